@@ -1,0 +1,279 @@
+"""One source of truth for every physical parameter in pneuarm.
+
+Each field carries its unit, an allowed range and its source: a thesis section/equation, a
+datasheet, or ``assumed: <reasoning>`` where the thesis gives no value. ``pneuarm params``
+prints the table (``docs/parameters.md`` is generated from it), so the list of assumed values
+lives here and nowhere else.
+
+Parameter sets are frozen dataclasses validated on construction; a bad value raises a
+``ValueError`` naming the field, the value and the allowed range. Overrides come from a
+mapping or a TOML file, and unknown keys are rejected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+
+def param(default: Any, unit: str, source: str, lo: float | None = None,
+          hi: float | None = None, *, lo_open: bool = False, choices: tuple = ()) -> Any:
+    """A dataclass field with unit, source and allowed range in its metadata."""
+    return field(default=default, metadata=dict(unit=unit, source=source, lo=lo, hi=hi,
+                                                lo_open=lo_open, choices=choices))
+
+
+class ParamSet:
+    """Mixin: validation, overrides from mappings/TOML, and a printable table."""
+
+    _name: ClassVar[str] = "params"
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            md = f.metadata
+            if "unit" not in md:
+                continue
+            value = getattr(self, f.name)
+            where = f"{self._name}.{f.name}"
+            if md["choices"]:
+                if value not in md["choices"]:
+                    raise ValueError(f"{where} = {value!r}: must be one of {list(md['choices'])}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{where} = {value!r}: must be a number ({md['unit']})")
+            if not math.isfinite(value):
+                raise ValueError(f"{where} = {value!r}: must be finite")
+            lo, hi = md["lo"], md["hi"]
+            if lo is not None and (value < lo or (md["lo_open"] and value == lo)):
+                op = ">" if md["lo_open"] else ">="
+                raise ValueError(f"{where} = {value!r}: must be {op} {lo} {md['unit']}")
+            if hi is not None and value > hi:
+                raise ValueError(f"{where} = {value!r}: must be <= {hi} {md['unit']}")
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field checks; subclasses override."""
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with ``changes`` applied (validated; unknown names rejected)."""
+        return self.with_overrides(changes)
+
+    def with_overrides(self, overrides: dict[str, Any], prefix: str = "") -> Self:
+        """A copy with overrides from a (possibly nested) mapping; unknown keys raise."""
+        names = {f.name: f for f in dataclasses.fields(self)}
+        changes: dict[str, Any] = {}
+        for key, value in overrides.items():
+            where = f"{prefix or self._name}.{key}"
+            if key not in names:
+                raise ValueError(f"unknown parameter {where!r}; known: {sorted(names)}")
+            current = getattr(self, key)
+            if isinstance(current, ParamSet):
+                if not isinstance(value, dict):
+                    raise ValueError(f"{where} must be a table of parameters, got {value!r}")
+                changes[key] = current.with_overrides(value, where)
+            else:
+                changes[key] = _coerce(value, current, where)
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Self:
+        """Defaults overridden by the tables of a TOML file."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except OSError as exc:
+            raise ValueError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"parameter file {str(path)!r} is not valid TOML: {exc}") from exc
+        return cls().with_overrides(data)
+
+    def rows(self, prefix: str = "") -> list[tuple[str, Any, str, str]]:
+        """(name, value, unit, source) for every field, nested sets flattened."""
+        out = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            name = f"{prefix}{f.name}"
+            if isinstance(value, ParamSet):
+                out += value.rows(name + ".")
+            elif "unit" in f.metadata:
+                out.append((name, value, f.metadata["unit"], f.metadata["source"]))
+        return out
+
+
+def _coerce(value: Any, current: Any, where: str) -> Any:
+    """Convert a CLI/TOML value to the type of the current value."""
+    if isinstance(current, bool):
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
+            return value.lower() in ("true", "1")
+        if isinstance(value, bool):
+            return value
+        raise ValueError(f"{where} = {value!r}: must be true or false")
+    if isinstance(current, int | float) and not isinstance(current, bool):
+        try:
+            return float(value) if isinstance(current, float) else int(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where} = {value!r}: must be a number") from None
+    if isinstance(current, str):
+        return str(value)
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# Gas and environment (§3.1)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GasParams(ParamSet):
+    """Air as an ideal gas, and the atmosphere around the cylinder."""
+
+    _name: ClassVar[str] = "gas"
+    k: float = param(1.4, "-", "§3.1: ratio of specific heats of air", 1.0, 2.0, lo_open=True)
+    r_j_per_kg_k: float = param(287.0, "J/(kg K)", "§3.1: gas constant of air", 0.0, lo_open=True)
+    cp_j_per_kg_k: float = param(1012.0, "J/(kg K)", "§3.1, eq. 8: c_p of room-temperature air", 0.0, lo_open=True)
+    critical_ratio: float = param(0.528, "-", "§3.1: critical pressure ratio (P_d/P_u)_cr for air", 0.0, 1.0, lo_open=True)
+    t_supply_k: float = param(293.15, "K", "assumed: room-temperature supply air (20 °C); the thesis gives no temperature", 200.0, 400.0)
+    p_atm_pa: float = param(101325.0, "Pa", "standard atmosphere (absolute)", 50e3, 120e3)
+    thermo: str = param("adiabatic", "-", "§3.1, eq. 8 (adiabatic, T from eq. 6); 'isothermal' holds T = t_supply_k (the assumption behind eqs. 28-30)", choices=("adiabatic", "isothermal"))
+
+
+# --------------------------------------------------------------------------------------------
+# Valve (§3.2.1, §3.3, App. B.1): Festo MPYE-5-M5-010-B proportional 5/3 valve
+# --------------------------------------------------------------------------------------------
+AREA_MAX_THESIS_M2 = 1.05e-5  # App. B.1, eqs. 127-128
+AREA_MAX_DATASHEET_M2 = 1.8e-6  # SPEC: 0.528-law fit to the MPYE-M5's 100 l/min nominal flow
+
+
+@dataclass(frozen=True)
+class ValveParams(ParamSet):
+    """Proportional 5/3 servo valve: voltage -> spool -> signed equivalent orifice area."""
+
+    _name: ClassVar[str] = "valve"
+    u_offset_v: float = param(5.25, "V", "§3.3.1: valve centre (offset) voltage", 0.0, 10.0)
+    u_min_v: float = param(0.0, "V", "§3.3.1 / MPYE datasheet: command range 0-10 V", 0.0, 10.0)
+    u_max_v: float = param(10.0, "V", "§3.3.1 / MPYE datasheet: command range 0-10 V", 0.0, 10.0)
+    spool_cutoff_hz: float = param(45.0, "Hz", "§3.3.2: spool as a first-order low-pass, 45 Hz best fit", 0.0, lo_open=True)
+    critical_frequency_hz: float = param(125.0, "Hz", "App. B.1: valve critical (full-stroke -3 dB) frequency, rate limit of A_eq", 0.0, lo_open=True)
+    area_max_m2: float = param(AREA_MAX_THESIS_M2, "m^2", "App. B.1, eqs. 127-128: max |A_eq| = c_d A (datasheet-derived alternative 1.8e-6, see docs)", 0.0, 1e-3, lo_open=True)
+    leak_area_m2: float = param(2.0e-8, "m^2", "assumed: |A_eq| never reaches zero in the underlapped valve (§3.2.1, Fig. 5); 2e-8 m^2 gives ~1.5 l/min leakage per port at 6 bar, within the MPYE's 7 l/min", 0.0)
+    underlap_half_width_v: float = param(0.75, "V", "§3.2.1: the underlapped region spans about +-0.75 V about the offset (eq. 10: C_HP - C_LP = 1.5 V)", 0.0, 5.0, lo_open=True)
+    model: str = param("underlapped", "-", "§3.2.1: 'underlapped' = port pressures as continuous tanh functions of voltage (eq. 10, method 4); 'overlapped' = ideal switch", choices=("underlapped", "overlapped"))
+
+    def _check(self) -> None:
+        if not self.u_min_v < self.u_offset_v < self.u_max_v:
+            raise ValueError(f"valve.u_offset_v = {self.u_offset_v}: must lie strictly inside "
+                             f"(u_min_v, u_max_v) = ({self.u_min_v}, {self.u_max_v}) V")
+
+
+# --------------------------------------------------------------------------------------------
+# Friction (§3.2.2, eq. 12)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FrictionParams(ParamSet):
+    """Stribeck-tanh friction of the cylinder seals (eq. 12); defaults: the current fit."""
+
+    _name: ClassVar[str] = "friction"
+    f_static_n: float = param(5.3, "N", "§3.2.2 / §3.3.2: current fit F_S (older fit: 20.0)", 0.0)
+    f_coulomb_n: float = param(5.3, "N", "§3.2.2 / §3.3.2: current fit F_C (older fit: 13.3)", 0.0)
+    c_viscous_kg_per_s: float = param(5.3, "kg/s", "§3.2.2 / §3.3.2: current fit C_v (older fit: 4.4)", 0.0)
+    exponent: float = param(5.0, "-", "§3.2.2: Stribeck exponent i", 0.0, lo_open=True)
+    v_stribeck_m_per_s: float = param(0.1, "m/s", "§3.2.2: sliding speed coefficient v_S", 0.0, lo_open=True)
+    k_tanh_s_per_m: float = param(1580.0, "s/m", "§3.2.2: tanh slope k_tanh (40 s/in)", 0.0, lo_open=True)
+
+    @classmethod
+    def older_fit(cls) -> FrictionParams:
+        """The original fit of [25] (§3.2.2): F_S = 20 N, F_C = 13.3 N, C_v = 4.4 kg/s."""
+        return cls(f_static_n=20.0, f_coulomb_n=13.3, c_viscous_kg_per_s=4.4)
+
+
+# --------------------------------------------------------------------------------------------
+# Cylinder (§3.1, eq. 9) -- the thesis gives no bore, stroke or dead volumes
+# --------------------------------------------------------------------------------------------
+INCH = 0.0254
+
+
+@dataclass(frozen=True)
+class CylinderParams(ParamSet):
+    """Double-acting single-rod cylinder with its supply; chamber a = cap side, b = rod side."""
+
+    _name: ClassVar[str] = "cylinder"
+    bore_m: float = param(1.0625 * INCH, "m", "assumed: Bimba PFC low-friction 1-1/16\" bore (§3.3; SPEC): reaches ~240 N at 6.5 bar, the 150-200 N of §4.3.3", 0.0, 0.5, lo_open=True)
+    rod_m: float = param(0.3125 * INCH, "m", "assumed: 5/16\" rod, Bimba's rod for the 1-1/16\" bore", 0.0, 0.5, lo_open=True)
+    stroke_m: float = param(2.0 * INCH, "m", "assumed: 2\" stroke (SPEC); B.2 uses positions 0...0.044 m inside it", 0.0, 2.0, lo_open=True)
+    dead_volume_cap_m3: float = param(4.0e-6, "m^3", "assumed: end-cap port plus ~0.3 m of 4 mm tubing to the valve", 0.0, lo_open=True)
+    dead_volume_rod_m3: float = param(4.0e-6, "m^3", "assumed: as the cap side (same tubing)", 0.0, lo_open=True)
+    p_supply_pa: float = param(6.5e5, "Pa", "assumed: 6.5 bar absolute (~80 psig) regulated supply (SPEC: 6-7 bar)", 0.0, 2e6, lo_open=True)
+    p_exhaust_pa: float = param(101325.0, "Pa", "exhaust to atmosphere (absolute)", 0.0, 2e6, lo_open=True)
+    end_stop_stiffness_n_per_m: float = param(2.0e6, "N/m", "assumed: bumper stiffness of the end caps (MuJoCo joint-limit solref is derived from it)", 0.0, lo_open=True)
+
+    def _check(self) -> None:
+        if self.rod_m >= self.bore_m:
+            raise ValueError(f"cylinder.rod_m = {self.rod_m}: must be smaller than bore_m = {self.bore_m} m")
+        if self.p_supply_pa <= self.p_exhaust_pa:
+            raise ValueError(f"cylinder.p_supply_pa = {self.p_supply_pa}: must exceed "
+                             f"p_exhaust_pa = {self.p_exhaust_pa} Pa")
+
+    @property
+    def area_cap_m2(self) -> float:
+        """Piston area on the cap side, A_cap of eq. 9."""
+        return math.pi * self.bore_m**2 / 4.0
+
+    @property
+    def area_rod_m2(self) -> float:
+        """Annulus area on the rod side, A_rod of eq. 9."""
+        return math.pi * (self.bore_m**2 - self.rod_m**2) / 4.0
+
+
+@dataclass(frozen=True)
+class ActuatorParams(ParamSet):
+    """A complete pneumatic actuator: gas, valve, cylinder, friction."""
+
+    _name: ClassVar[str] = "actuator"
+    gas: GasParams = field(default_factory=GasParams)
+    valve: ValveParams = field(default_factory=ValveParams)
+    cylinder: CylinderParams = field(default_factory=CylinderParams)
+    friction: FrictionParams = field(default_factory=FrictionParams)
+
+    def _check(self) -> None:
+        if self.cylinder.p_exhaust_pa < 0.2 * self.gas.p_atm_pa:
+            raise ValueError(f"cylinder.p_exhaust_pa = {self.cylinder.p_exhaust_pa}: implausibly "
+                             f"below atmosphere ({self.gas.p_atm_pa} Pa)")
+
+
+# --------------------------------------------------------------------------------------------
+# 1-DoF testbed (§3.3, Fig. 12; App. A.4.3; App. B.2)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TestbedParams(ParamSet):
+    """The air-bearing cart testbed with its shaker and stinger (horizontal)."""
+
+    __test__: ClassVar[bool] = False  # not a pytest class
+    _name: ClassVar[str] = "testbed"
+    actuator: ActuatorParams = field(default_factory=ActuatorParams)
+    moving_mass_kg: float = param(3.0, "kg", "App. B.2: 1-DoF moving mass (cart, rod and piston)", 0.0, lo_open=True)
+    shaker_mass_kg: float = param(0.3, "kg", "assumed: moving mass of a small electrodynamic shaker's armature", 0.0, lo_open=True)
+    stinger_stiffness_n_per_m: float = param(2.0e5, "N/m", "assumed: several inches of plastic 10-32 threaded rod (§3.3) in tension/compression", 0.0, lo_open=True)
+    stinger_damping_ns_per_m: float = param(20.0, "N s/m", "assumed: light structural damping of the stinger", 0.0)
+    shaker_kp_n_per_m: float = param(2.0e4, "N/m", "assumed: PD position loop of the shaker (§4.1.3 method 1), far stiffer than any controlled actuator", 0.0)
+    shaker_kd_ns_per_m: float = param(300.0, "N s/m", "assumed: shaker PD damping", 0.0)
+    shaker_force_max_n: float = param(400.0, "N", "assumed: shaker force limit, above the cylinder's ~240 N", 0.0, lo_open=True)
+    timestep_s: float = param(2e-4, "s", "§3.3.2: simulation at 5000 Hz", 1e-6, 1e-2)
+
+
+@dataclass(frozen=True)
+class SensorParams(ParamSet):
+    """Sensor noise and quantisation (defaults: ideal sensors)."""
+
+    _name: ClassVar[str] = "sensors"
+    position_noise_m: float = param(0.0, "m", "assumed: std of position noise (Bimba internal pot; set e.g. 2e-5)", 0.0)
+    pressure_noise_pa: float = param(0.0, "Pa", "assumed: std of pressure noise (SSI P51; set e.g. 500)", 0.0)
+    force_noise_n: float = param(0.0, "N", "assumed: std of interaction-force noise", 0.0)
+    position_quantum_m: float = param(0.0, "m", "assumed: position quantisation step (0 = none; 16-bit over 2\" ~ 8e-7)", 0.0)
+    pressure_quantum_pa: float = param(0.0, "Pa", "assumed: pressure quantisation step (0 = none)", 0.0)
+
+
+def all_param_sets() -> dict[str, ParamSet]:
+    """Every default parameter set, for listing (``pneuarm params``)."""
+    return {"testbed": TestbedParams(), "sensors": SensorParams()}
