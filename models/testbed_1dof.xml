@@ -1,0 +1,70 @@
+<!--
+  1-DoF pneumatic testbed of thesis §3.3 (Fig. 12): a cart on an air bearing (frictionless
+  slide), pushed by the piston rod of a double-acting cylinder, and an electrodynamic shaker
+  connected to the cart by a stinger (threaded plastic rod) with a force sensor.
+  Horizontal, SI units. The numbers here are the defaults of pneuarm.params.TestbedParams;
+  pneuarm.sim.testbed.build_testbed() rewrites them from the parameter set in use (the
+  parameter set is the source of truth; tests/test_testbed.py checks this file agrees with it).
+  The piston force (valve + chambers, pneuarm.pneumatics) enters as the control of the motor
+  `piston_force`; friction of the cylinder seals (eq. 12) is applied by the co-simulation.
+-->
+<mujoco model="testbed_1dof">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.0002" integrator="implicitfast" gravity="0 0 -9.81"/>
+
+  <default>
+    <default class="axis">
+      <joint type="slide" axis="1 0 0" damping="0" armature="0"/>
+    </default>
+    <default class="visual">
+      <geom contype="0" conaffinity="0" group="1"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <light name="top" pos="0 0 1"/>
+    <geom name="rail" class="visual" type="box" pos="0.15 0 0.02" size="0.25 0.03 0.01" rgba="0.5 0.5 0.5 1"/>
+    <body name="barrel" pos="-0.12 0 0.08">
+      <geom name="barrel" class="visual" type="cylinder" size="0.018 0.04" euler="0 1.5708 0" rgba="0.7 0.7 0.75 1"/>
+    </body>
+    <body name="cart" pos="0 0 0.08">
+      <joint name="cart_x" class="axis" range="0 0.0508"/>
+      <inertial pos="0 0 0" mass="3.0" diaginertia="0.005 0.005 0.005"/>
+      <geom name="cart" class="visual" type="box" size="0.04 0.04 0.03" rgba="0.2 0.4 0.8 1"/>
+      <geom name="rod" class="visual" type="cylinder" size="0.004 0.05" pos="-0.07 0 0" euler="0 1.5708 0" rgba="0.8 0.8 0.8 1"/>
+      <site name="piston_site" pos="-0.04 0 0"/>
+      <site name="stinger_cart" pos="0.04 0 0"/>
+    </body>
+    <body name="shaker" pos="0.2 0 0.08">
+      <joint name="shaker_x" class="axis" range="-0.1 0.1"/>
+      <inertial pos="0 0 0" mass="0.3" diaginertia="0.0005 0.0005 0.0005"/>
+      <geom name="shaker" class="visual" type="cylinder" size="0.03 0.03" euler="0 1.5708 0" rgba="0.3 0.3 0.3 1"/>
+      <site name="stinger_shaker" pos="-0.03 0 0"/>
+    </body>
+  </worldbody>
+
+  <tendon>
+    <!-- stinger: length = shaker_x - cart_x; a linear spring-damper while engaged -->
+    <fixed name="stinger" stiffness="200000" damping="20" springlength="0">
+      <joint joint="cart_x" coef="-1"/>
+      <joint joint="shaker_x" coef="1"/>
+    </fixed>
+  </tendon>
+
+  <actuator>
+    <motor name="piston_force" joint="cart_x" ctrlrange="-5000 5000"/>
+    <!-- shaker: PD position servo (method 1 of §4.1.3) and pure force source (method 2) -->
+    <general name="shaker_servo" joint="shaker_x" gainprm="20000" biasprm="0 -20000 -300" ctrlrange="-0.1 0.1" forcerange="-400 400"/>
+    <motor name="shaker_force" joint="shaker_x" ctrlrange="-400 400"/>
+  </actuator>
+
+  <sensor>
+    <jointpos name="cart_x" joint="cart_x"/>
+    <jointvel name="cart_v" joint="cart_x"/>
+    <tendonpos name="stinger_length" tendon="stinger"/>
+  </sensor>
+
+  <keyframe>
+    <key name="home" qpos="0.0254 0"/>
+  </keyframe>
+</mujoco>

@@ -1,0 +1,99 @@
+"""Inner force loops: net pressure force -> valve voltage (§4.2.1-4.2.2).
+
+A force loop runs at the plant's fast rate (1 kHz by default), between the position
+controller's ticks, and turns a force reference into a valve voltage.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+from pneuarm.control.base import Measurement, PlantInfo
+from pneuarm.params import ParamSet, param
+from pneuarm.pneumatics.cylinder import actuator_const, force_rate_terms, pneumatic_force
+from pneuarm.pneumatics.valve import voltage_for_area
+
+
+@dataclass(frozen=True)
+class ForcePIDParams(ParamSet):
+    """PID on net pressure force (§4.2.1), acting through the valve inverse A_eq -> u."""
+
+    _name: ClassVar[str] = "force_loop"
+    bandwidth_hz: float = param(45.0, "Hz", "App. B.2: the force loop behaves like w_n = 2 pi 45 rad/s, zeta = 0.5; P gain = 2 pi f / (dF/dA_eq) at mid-stroke gives exactly that with the 45 Hz spool", 0.1, 500.0)
+    integral_hz: float = param(3.0, "Hz", "assumed: integral corner, removes the underlap/leak offset without eroding the phase margin", 0.0, 100.0)
+    derivative_s: float = param(0.0, "s", "assumed: no derivative (pressure derivative is noisy)", 0.0, 1.0)
+    area_limit_fraction: float = param(1.0, "-", "fraction of the valve's max |A_eq| the loop may command", 0.0, 1.0, lo_open=True)
+
+
+class ForceLoop:
+    """Interface: ``reset(plant, dt)``; ``step(f_ref_n, y) -> valve voltage``."""
+
+    def reset(self, plant: PlantInfo, dt_s: float) -> None:
+        raise NotImplementedError
+
+    def step(self, f_ref_n: float, y: Measurement) -> float:
+        raise NotImplementedError
+
+
+class ForcePID(ForceLoop):
+    """PID on net pressure force with anti-windup by back-calculation at the area limit."""
+
+    def __init__(self, params: ForcePIDParams | None = None) -> None:
+        self.params = params or ForcePIDParams()
+
+    def reset(self, plant: PlantInfo, dt_s: float) -> None:
+        c = actuator_const(plant.actuator)
+        self.c, self.dt = c, dt_s
+        x_mid = 0.5 * c.stroke
+        p_mid = 0.5 * (c.p_s + c.p_e)
+        p_a = (p_mid * c.area_b + c.p_atm * (c.area_a - c.area_b)) / c.area_a
+        g_ext, _ = force_rate_terms(x_mid, 0.0, p_a, p_mid, c, True)
+        g_ret, _ = force_rate_terms(x_mid, 0.0, p_a, p_mid, c, False)
+        gain = 0.5 * (g_ext + g_ret)  # N/s per m^2 of A_eq
+        p = self.params
+        self.kp = 2 * math.pi * p.bandwidth_hz / gain  # m^2 per N
+        self.ki = self.kp * 2 * math.pi * p.integral_hz
+        self.kd = self.kp * p.derivative_s
+        self.a_lim = p.area_limit_fraction * c.a_max
+        self.integral = 0.0
+        self.prev_error = 0.0
+        self.area = 0.0
+
+    def force_of(self, y: Measurement) -> float:
+        """Net pressure force from the two pressure sensors (eq. 9 without friction)."""
+        return pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
+
+    def step(self, f_ref_n: float, y: Measurement) -> float:
+        e = f_ref_n - self.force_of(y)
+        d = (e - self.prev_error) / self.dt
+        self.prev_error = e
+        a = self.kp * e + self.integral + self.kd * d
+        a_sat = min(max(a, -self.a_lim), self.a_lim)
+        # back-calculation: the integrator only accumulates what the valve can deliver
+        self.integral += self.ki * e * self.dt + (a_sat - a) * 0.5
+        self.area = a_sat
+        c = self.c
+        return voltage_for_area(a_sat, c.u_off, c.u_min, c.u_max, c.a_max)
+
+
+def make_force_loop(kind: str, overrides: dict | None = None) -> ForceLoop:
+    """A force loop by name (``pid``; ``iol`` where registered)."""
+    loops = force_loops()
+    if kind not in loops:
+        raise ValueError(f"controller.force_loop = {kind!r}: must be one of {sorted(loops)}")
+    cls, params_cls = loops[kind]
+    return cls(params_cls().with_overrides(overrides or {}, prefix="force_loop"))
+
+
+_LOOPS: dict[str, tuple[type, type]] = {"pid": (ForcePID, ForcePIDParams)}
+
+
+def register_force_loop(name: str, cls: type, params_cls: type) -> None:
+    """Add a force loop (e.g. input-output linearisation) selectable by name."""
+    _LOOPS[name] = (cls, params_cls)
+
+
+def force_loops() -> dict[str, tuple[type, type]]:
+    return dict(_LOOPS)

@@ -1,0 +1,247 @@
+"""Chambers, force balance, friction and stiffness of the cylinder; the 5 kHz actuator substep.
+
+Coordinates: x is the piston position from the cap end (0 = retracted) to the stroke;
+chamber a (cap) has volume V_a = V_dead,a + A_a x, chamber b (rod) V_b = V_dead,b + A_b (L - x).
+A positive pneumatic force extends the piston.
+
+The substep state of one actuator is a float64 array (see ``STATE_*`` indices): the spool
+position (in volts), the two chamber air masses and pressures, and the last step's mass flows
+and force for logging.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from pneuarm.params import ActuatorParams
+from pneuarm.pneumatics.orifice import flow_function, orifice_mass_flow
+from pneuarm.pneumatics.valve import equivalent_area, port_pressures, spool_step
+
+STATE_SPOOL, STATE_M_A, STATE_M_B, STATE_P_A, STATE_P_B, STATE_MDOT_A, STATE_MDOT_B, \
+    STATE_F = range(8)
+STATE_SIZE = 8
+P_FLOOR_PA = 100.0  # numerical floor; a chamber never reaches vacuum through an orifice flow
+
+
+class ActuatorConst(NamedTuple):
+    """Flat, numba-friendly constants of one actuator (built from ``ActuatorParams``)."""
+
+    k: float
+    r_gas: float
+    r_cr: float
+    t_supply: float
+    p_atm: float
+    isothermal: bool
+    u_off: float
+    u_min: float
+    u_max: float
+    spool_hz: float
+    a_max: float
+    a_leak: float
+    half_width: float
+    underlapped: bool
+    area_a: float
+    area_b: float
+    stroke: float
+    v_dead_a: float
+    v_dead_b: float
+    p_s: float
+    p_e: float
+    f_s: float
+    f_c: float
+    c_v: float
+    fric_i: float
+    v_s: float
+    k_tanh: float
+
+
+def actuator_const(p: ActuatorParams) -> ActuatorConst:
+    """Flatten a validated parameter set for the numba kernels."""
+    g, v, c, f = p.gas, p.valve, p.cylinder, p.friction
+    return ActuatorConst(
+        k=g.k, r_gas=g.r_j_per_kg_k, r_cr=g.critical_ratio, t_supply=g.t_supply_k,
+        p_atm=g.p_atm_pa, isothermal=g.thermo == "isothermal",
+        u_off=v.u_offset_v, u_min=v.u_min_v, u_max=v.u_max_v, spool_hz=v.spool_cutoff_hz,
+        a_max=v.area_max_m2, a_leak=v.leak_area_m2, half_width=v.underlap_half_width_v,
+        underlapped=v.model == "underlapped",
+        area_a=c.area_cap_m2, area_b=c.area_rod_m2, stroke=c.stroke_m,
+        v_dead_a=c.dead_volume_cap_m3, v_dead_b=c.dead_volume_rod_m3,
+        p_s=c.p_supply_pa, p_e=c.p_exhaust_pa,
+        f_s=f.f_static_n, f_c=f.f_coulomb_n, c_v=f.c_viscous_kg_per_s, fric_i=f.exponent,
+        v_s=f.v_stribeck_m_per_s, k_tanh=f.k_tanh_s_per_m,
+    )
+
+
+@njit(cache=True)
+def chamber_volumes(x: float, c: ActuatorConst) -> tuple[float, float]:
+    """(V_a, V_b), m^3, including dead volumes (§3.1.1: x_abs includes the dead space)."""
+    return c.v_dead_a + c.area_a * x, c.v_dead_b + c.area_b * (c.stroke - x)
+
+
+@njit(cache=True)
+def pneumatic_force(p_a: float, p_b: float, c: ActuatorConst) -> float:
+    """Net pressure force, N (eq. 9 without friction).
+
+    F = P_cap A_cap - P_rod A_rod - P_atm (A_cap - A_rod): the atmosphere acts on the rod's
+    cross-section (the "A_piston" of eq. 9 read as the area not balanced by the rod side).
+    """
+    return p_a * c.area_a - p_b * c.area_b - c.p_atm * (c.area_a - c.area_b)
+
+
+@njit(cache=True)
+def friction_force(v: float, c: ActuatorConst) -> float:
+    """Stribeck-tanh friction opposing the velocity, N (eq. 12); the piston feels -F."""
+    stribeck = c.f_c + (c.f_s - c.f_c) * math.exp(-((abs(v) / c.v_s) ** c.fric_i))
+    return stribeck * math.tanh(c.k_tanh * v) + c.c_v * v
+
+
+@njit(cache=True)
+def friction_slope(v: float, c: ActuatorConst) -> float:
+    """dF_friction/dv of eq. 12, N s/m (for the linearly implicit friction update)."""
+    av = abs(v)
+    e = math.exp(-((av / c.v_s) ** c.fric_i))
+    stribeck = c.f_c + (c.f_s - c.f_c) * e
+    th = math.tanh(c.k_tanh * v)
+    d_stribeck = 0.0
+    if av > 0.0:
+        d_stribeck = -(c.f_s - c.f_c) * e * c.fric_i * (av / c.v_s) ** (c.fric_i - 1.0) / c.v_s
+        d_stribeck *= 1.0 if v > 0.0 else -1.0
+    return stribeck * c.k_tanh * (1.0 - th * th) + d_stribeck * th + c.c_v
+
+
+@njit(cache=True)
+def pneumatic_stiffness(x: float, p_a: float, p_b: float, c: ActuatorConst,
+                        adiabatic: bool) -> float:
+    """Pneumatic stiffness -dF/dx at fixed chamber masses, N/m (§4.1.5, eqs. 29-30).
+
+    eq. 30 with the chamber lengths L/2 +- x written as V/A (dead volume included):
+    K = P_a A_a^2 / V_a + P_b A_b^2 / V_b (isothermal, eq. 28). At fixed mass and entropy
+    (adiabatic compression) the pressures follow P V^k and the stiffness is k times larger.
+    """
+    v_a, v_b = chamber_volumes(x, c)
+    k_iso = p_a * c.area_a**2 / v_a + p_b * c.area_b**2 / v_b
+    return c.k * k_iso if adiabatic else k_iso
+
+
+@njit(cache=True)
+def _chamber_update(m: float, p: float, v_old: float, v_new: float, mdot: float,
+                    p_port: float, c: ActuatorConst, dt: float) -> tuple[float, float, float]:
+    """One step of a chamber's mass and energy balance; returns (m, p, mdot actually used).
+
+    eq. 8 (adiabatic): dP = k R T_in mdot dt / V  plus compression P (V_old/V_new)^k, the exact
+    solution of dP/dt = -k P Vdot / V over the step. Inflow enters at the supply temperature,
+    outflow leaves at the chamber temperature T = P V / (m R) (eq. 6). Isothermal: R T_s mdot /
+    V and P (V_old/V_new). The flow term may not carry the pressure past the port's pressure
+    within one step (it cannot physically), which keeps the update stable when the chamber is
+    small or the orifice large; the mass balance uses the same limited flow, so mass is
+    conserved exactly.
+    """
+    if c.isothermal:
+        t_flow = c.t_supply
+        gain = c.r_gas * t_flow / v_old
+        expo = 1.0
+    else:
+        t_flow = c.t_supply if mdot > 0.0 else p * v_old / (m * c.r_gas)
+        gain = c.k * c.r_gas * t_flow / v_old
+        expo = c.k
+    dp = gain * mdot * dt
+    if dp > 0.0 and p + dp > p_port and p < p_port:
+        scale = (p_port - p) / dp
+        dp *= scale
+        mdot *= scale
+    elif dp < 0.0 and p + dp < p_port and p > p_port:
+        scale = (p_port - p) / dp
+        dp *= scale
+        mdot *= scale
+    m_new = m + mdot * dt
+    if m_new < 1e-12:  # cannot empty below a trace of air
+        m_new = 1e-12
+        mdot = (m_new - m) / dt
+    p_new = (p + dp) * (v_old / v_new) ** expo
+    if c.isothermal:
+        p_new = m_new * c.r_gas * c.t_supply / v_new
+    return m_new, max(p_new, P_FLOOR_PA), mdot
+
+
+@njit(cache=True)
+def actuator_substep(s: np.ndarray, x: float, v: float, u_cmd: float, c: ActuatorConst,
+                     dt: float) -> float:
+    """Advance one actuator by dt with the piston moving at v from x; return the force, N.
+
+    Valve spool (first order), port pressures (eq. 10 or overlapped), orifice flows (eqs.
+    1-7) and chamber balances (eq. 8). The returned force is the pressure force of eq. 9 at
+    the new state (friction is applied by the caller, implicitly).
+    """
+    u = spool_step(s[STATE_SPOOL], u_cmd, c.spool_hz, dt)
+    s[STATE_SPOOL] = u
+    a_eq = equivalent_area(u, c.u_off, c.u_min, c.u_max, c.a_max)
+    p_in_a, p_in_b = port_pressures(u, c.u_off, c.half_width, c.p_s, c.p_e, c.underlapped)
+    if c.underlapped:
+        area = abs(a_eq) + c.a_leak
+    else:
+        area = abs(a_eq)
+    m_a, m_b, p_a, p_b = s[STATE_M_A], s[STATE_M_B], s[STATE_P_A], s[STATE_P_B]
+    t_a = p_a * (c.v_dead_a + c.area_a * x) / (m_a * c.r_gas)
+    t_b = p_b * (c.v_dead_b + c.area_b * (c.stroke - x)) / (m_b * c.r_gas)
+    mdot_a = orifice_mass_flow(area, p_in_a, c.t_supply, p_a, t_a, c.k, c.r_gas, c.r_cr)
+    mdot_b = orifice_mass_flow(area, p_in_b, c.t_supply, p_b, t_b, c.k, c.r_gas, c.r_cr)
+    x_new = min(max(x + v * dt, 0.0), c.stroke)
+    va0, vb0 = chamber_volumes(x, c)
+    va1, vb1 = chamber_volumes(x_new, c)
+    m_a, p_a, mdot_a = _chamber_update(m_a, p_a, va0, va1, mdot_a, p_in_a, c, dt)
+    m_b, p_b, mdot_b = _chamber_update(m_b, p_b, vb0, vb1, mdot_b, p_in_b, c, dt)
+    s[STATE_M_A], s[STATE_M_B], s[STATE_P_A], s[STATE_P_B] = m_a, m_b, p_a, p_b
+    s[STATE_MDOT_A], s[STATE_MDOT_B] = mdot_a, mdot_b
+    f = pneumatic_force(p_a, p_b, c)
+    s[STATE_F] = f
+    return f
+
+
+def equilibrium_state(c: ActuatorConst, x: float, p_b_pa: float | None = None,
+                      force_n: float = 0.0) -> np.ndarray:
+    """A substep state with the piston at x, the spool centred and the net force ``force_n``.
+
+    Rod-side pressure defaults to the mid pressure the centred underlapped valve settles to
+    ((P_S + P_E)/2, eq. 10); the cap pressure follows from eq. 9. Air at supply temperature.
+    """
+    if not 0.0 <= x <= c.stroke:
+        raise ValueError(f"piston position x = {x} m: must lie in [0, {c.stroke}] m")
+    p_b = 0.5 * (c.p_s + c.p_e) if p_b_pa is None else p_b_pa
+    p_a = (force_n + p_b * c.area_b + c.p_atm * (c.area_a - c.area_b)) / c.area_a
+    if p_a <= 0.0:
+        raise ValueError(f"force_n = {force_n} N: needs a cap pressure {p_a} Pa <= 0")
+    v_a, v_b = chamber_volumes(x, c)
+    s = np.zeros(STATE_SIZE)
+    s[STATE_SPOOL] = c.u_off
+    s[STATE_P_A], s[STATE_P_B] = p_a, p_b
+    s[STATE_M_A] = p_a * v_a / (c.r_gas * c.t_supply)
+    s[STATE_M_B] = p_b * v_b / (c.r_gas * c.t_supply)
+    s[STATE_F] = pneumatic_force(p_a, p_b, c)
+    return s
+
+
+@njit(cache=True)
+def force_rate_terms(x: float, v: float, p_a: float, p_b: float, c: ActuatorConst,
+                     extending: bool) -> tuple[float, float]:
+    """(gain, drift) with dF_press/dt = gain * A_eq + drift for the overlapped valve (§4.2.2).
+
+    eqs. 33-34 with A_eq,a = -A_eq,b = A_eq: extending (A_eq > 0) charges chamber a from
+    supply and vents b to exhaust; retracting the reverse. gain is the (positive) denominator
+    of eq. 36 times the areas, drift the volume-change terms of its numerator.
+    """
+    v_a, v_b = chamber_volumes(x, c)
+    t_s = c.t_supply
+    if extending:
+        psi_a = flow_function(c.p_s, p_a, t_s, c.k, c.r_gas, c.r_cr)
+        psi_b = flow_function(p_b, c.p_e, t_s, c.k, c.r_gas, c.r_cr)
+    else:
+        psi_a = flow_function(p_a, c.p_e, t_s, c.k, c.r_gas, c.r_cr)
+        psi_b = flow_function(c.p_s, p_b, t_s, c.k, c.r_gas, c.r_cr)
+    kk = 1.0 if c.isothermal else c.k
+    gain = kk * c.r_gas * t_s * (c.area_a * psi_a / v_a + c.area_b * psi_b / v_b)
+    drift = -kk * (p_a * c.area_a**2 / v_a + p_b * c.area_b**2 / v_b) * v
+    return gain, drift

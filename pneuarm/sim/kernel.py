@@ -1,0 +1,79 @@
+"""The 5 kHz co-simulation kernel: pneumatics and MuJoCo stepped together in compiled code.
+
+Between two ticks of the Python loop, ``advance`` runs ``n`` physics substeps. In each one,
+every actuator reads its piston position and velocity from ``mjData``, advances its valve and
+chambers (pneuarm.pneumatics), and writes its force into its motor's ``ctrl``; then
+``mj_step`` is called through MuJoCo's C API, so the pneumatic model sees every substep exactly
+as a Python loop of ``mj_step`` would, at a fraction of the cost.
+
+Seal friction (eq. 12) is stiff (slope F_S k_tanh ~ 8400 N s/m against a 3 kg cart: a time
+constant close to the 0.2 ms step), so it is integrated linearly implicitly: its local slope
+goes into the joint's ``dof_damping``, which MuJoCo's ``implicitfast`` integrator treats
+implicitly, and only the remainder F(v) - slope * v is applied explicitly.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+
+import mujoco
+import numpy as np
+from numba import njit
+
+from pneuarm.pneumatics.cylinder import actuator_substep, friction_force, friction_slope
+
+
+def _load_mj_step():
+    here = os.path.dirname(mujoco.__file__)
+    names = [n for n in os.listdir(here) if n.startswith("libmujoco.so")]
+    names += [n for n in os.listdir(here) if n.startswith("libmujoco") and n.endswith(".dylib")]
+    if not names:
+        raise RuntimeError(f"cannot find MuJoCo's shared library in {here}")
+    lib = ctypes.CDLL(os.path.join(here, sorted(names)[0]))
+    fn = lib.mj_step
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    fn.restype = None
+    return fn
+
+
+_mj_step = _load_mj_step()
+
+
+@njit
+def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, consts, u_cmd,
+            qadr, dadr, cadr):
+    """Run ``n`` substeps of pneumatics + ``mj_step``; states are updated in place.
+
+    consts is a tuple of ``ActuatorConst`` (one per actuator); qadr/dadr/cadr give each
+    actuator's piston joint qpos address, dof address and motor ctrl index.
+    """
+    n_act = len(consts)
+    for _ in range(n):
+        for i in range(n_act):
+            c = consts[i]
+            x = qpos[qadr[i]]
+            v = qvel[dadr[i]]
+            f = actuator_substep(states[i], x, v, u_cmd[i], c, dt)
+            slope = max(friction_slope(v, c), 0.0)
+            dof_damping[dadr[i]] = slope
+            ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
+        _mj_step(m_addr, d_addr)
+
+
+def make_advance(model: mujoco.MjModel, data: mujoco.MjData, consts: tuple,
+                 piston_joints: list[str], piston_motors: list[str]):
+    """Bind ``advance`` to a model/data pair; returns ``step(n, u_cmd, states)``."""
+    qadr = np.array([model.jnt_qposadr[model.joint(j).id] for j in piston_joints], np.int64)
+    dadr = np.array([model.jnt_dofadr[model.joint(j).id] for j in piston_joints], np.int64)
+    cadr = np.array([model.actuator(a).id for a in piston_motors], np.int64)
+    if not (len(consts) == len(qadr) == len(cadr)):
+        raise ValueError("one ActuatorConst, piston joint and motor per actuator")
+    m_addr, d_addr, dt = model._address, data._address, float(model.opt.timestep)
+    qpos, qvel, ctrl, damping = data.qpos, data.qvel, data.ctrl, model.dof_damping
+
+    def step(n: int, u_cmd: np.ndarray, states: np.ndarray) -> None:
+        advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, damping, states, consts, u_cmd,
+                qadr, dadr, cadr)
+
+    return step

@@ -1,0 +1,212 @@
+"""The 1-DoF testbed plant: MuJoCo cart + pneumatic cylinder + shaker on a stinger (§3.3)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from pneuarm.control.base import Measurement, PlantInfo
+from pneuarm.params import SensorParams, TestbedParams
+from pneuarm.pneumatics.cylinder import (
+    STATE_F,
+    STATE_P_A,
+    STATE_P_B,
+    STATE_SIZE,
+    actuator_const,
+    equilibrium_state,
+)
+from pneuarm.sim.kernel import make_advance
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+TESTBED_XML = MODELS_DIR / "testbed_1dof.xml"
+# Usable position range, App. B.2: 0...0.044 m of the stroke, centred in our 2" cylinder.
+RANGE_MARGIN_M = 0.0034
+
+
+def build_testbed_mjcf(p: TestbedParams) -> mjcf.RootElement:
+    """The testbed MJCF with every number taken from the parameter set ``p``."""
+    root = mjcf.from_path(str(TESTBED_XML))
+    cyl = p.actuator.cylinder
+    root.option.timestep = p.timestep_s
+    cart = root.find("body", "cart")
+    cart.inertial.mass = p.moving_mass_kg
+    joint = root.find("joint", "cart_x")
+    joint.range = [0.0, cyl.stroke_m]
+    # End stops: a joint-limit time constant from the bumper stiffness, at least 2 timesteps
+    # (MuJoCo needs timeconst >= 2 dt to stay stable).
+    timeconst = max(math.sqrt(p.moving_mass_kg / cyl.end_stop_stiffness_n_per_m), 2 * p.timestep_s)
+    joint.solreflimit = [timeconst, 1.0]
+    root.find("body", "shaker").inertial.mass = p.shaker_mass_kg
+    stinger = root.find("tendon", "stinger")
+    stinger.stiffness = p.stinger_stiffness_n_per_m
+    stinger.damping = p.stinger_damping_ns_per_m
+    servo = root.find("actuator", "shaker_servo")
+    servo.gainprm = [p.shaker_kp_n_per_m]
+    servo.biasprm = [0.0, -p.shaker_kp_n_per_m, -p.shaker_kd_ns_per_m]
+    servo.forcerange = [-p.shaker_force_max_n, p.shaker_force_max_n]
+    root.find("actuator", "shaker_force").ctrlrange = [-p.shaker_force_max_n, p.shaker_force_max_n]
+    root.keyframe.key[0].qpos = [0.5 * cyl.stroke_m, 0.5 * cyl.stroke_m]
+    return root
+
+
+@dataclass
+class Shaker:
+    """What the shaker does during a run (§4.1.3-4.1.4, App. A.4.3).
+
+    mode "off": stinger disengaged throughout. "position": PD servo to ``signal(t)`` (a cart
+    coordinate, m) with the stinger engaged over [engage_s, release_s). "force": ideal force
+    source ``signal(t)`` (N, positive pushes the cart towards +x) over the same window.
+    Before engagement the servo shadows the cart so that engaging is force-free.
+    """
+
+    mode: str = "off"
+    signal: Callable[[float], float] | None = None
+    engage_s: float = 0.0
+    release_s: float = math.inf
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("off", "position", "force"):
+            raise ValueError(f"shaker.mode = {self.mode!r}: must be off, position or force")
+        if self.mode != "off" and self.signal is None:
+            raise ValueError(f"shaker.mode = {self.mode!r} needs a signal")
+        if self.release_s < self.engage_s:
+            raise ValueError(f"shaker.release_s = {self.release_s}: before engage_s = {self.engage_s}")
+
+
+class Testbed:
+    """The simulated testbed: step it with valve voltages, read its sensors."""
+
+    piston_joint = "cart_x"
+
+    def __init__(self, params: TestbedParams | None = None,
+                 sensors: SensorParams | None = None) -> None:
+        self.params = params or TestbedParams()
+        self.sensors = sensors or SensorParams()
+        self.mjcf_root = build_testbed_mjcf(self.params)
+        self.model = mujoco.MjModel.from_xml_string(self.mjcf_root.to_xml_string(),
+                                                    self.mjcf_root.get_assets())
+        self.data = mujoco.MjData(self.model)
+        self.const = actuator_const(self.params.actuator)
+        self.states = np.zeros((1, STATE_SIZE))
+        self._advance = make_advance(self.model, self.data, (self.const,), [self.piston_joint],
+                                     ["piston_force"])
+        m = self.model
+        self._q_cart = m.jnt_qposadr[m.joint("cart_x").id]
+        self._q_shaker = m.jnt_qposadr[m.joint("shaker_x").id]
+        self._v_cart = m.jnt_dofadr[m.joint("cart_x").id]
+        self._servo = m.actuator("shaker_servo").id
+        self._shaker_motor = m.actuator("shaker_force").id
+        self._tendon = m.tendon("stinger").id
+        self._servo_gain = (m.actuator_gainprm[self._servo, 0], m.actuator_biasprm[self._servo, :3].copy())
+        self._stinger = (m.tendon_stiffness[self._tendon], m.tendon_damping[self._tendon])
+        self.u_cmd = np.zeros(1)
+        cyl = self.params.actuator.cylinder
+        self.x_min_m, self.x_max_m = RANGE_MARGIN_M, cyl.stroke_m - RANGE_MARGIN_M
+
+    def info(self, controller_dt_s: float) -> PlantInfo:
+        """The controller's view of this plant."""
+        return PlantInfo(actuator=self.params.actuator, moving_mass_kg=self.params.moving_mass_kg,
+                         x_min_m=self.x_min_m, x_max_m=self.x_max_m, dt_s=controller_dt_s)
+
+    @property
+    def substeps_per_s(self) -> float:
+        return 1.0 / self.model.opt.timestep
+
+    def reset(self, x0_m: float, rng: np.random.Generator, p_b_pa: float | None = None) -> None:
+        """Cart at rest at x0 with balanced chambers (centred spool), stinger disengaged."""
+        if not 0.0 <= x0_m <= self.params.actuator.cylinder.stroke_m:
+            raise ValueError(f"x0_m = {x0_m}: must lie in [0, {self.params.actuator.cylinder.stroke_m}] m")
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._q_cart] = x0_m
+        self.data.qpos[self._q_shaker] = x0_m
+        self.data.ctrl[self._servo] = x0_m
+        self.states[0] = equilibrium_state(self.const, x0_m, p_b_pa)
+        self.u_cmd[0] = self.const.u_off
+        self.rng = rng
+        self.set_stinger(False)
+        self.set_shaker_servo(True)
+        mujoco.mj_forward(self.model, self.data)
+
+    # -- shaker and stinger -------------------------------------------------------------
+    def set_stinger(self, engaged: bool) -> None:
+        """Engage (force-free at the current configuration) or release the stinger."""
+        m, d, t = self.model, self.data, self._tendon
+        if engaged:
+            length = d.qpos[self._q_shaker] - d.qpos[self._q_cart]
+            m.tendon_lengthspring[t] = [length, length]
+            m.tendon_stiffness[t], m.tendon_damping[t] = self._stinger
+        else:
+            m.tendon_stiffness[t] = 0.0
+            m.tendon_damping[t] = 0.0
+        self.stinger_engaged = engaged
+
+    def set_shaker_servo(self, on: bool) -> None:
+        """Switch the shaker's PD position servo on (method 1) or off (force source)."""
+        m, a = self.model, self._servo
+        kp, bias = self._servo_gain
+        m.actuator_gainprm[a, 0] = kp if on else 0.0
+        m.actuator_biasprm[a, :3] = bias if on else 0.0
+
+    def shaker_command(self, position_m: float | None = None, force_n: float = 0.0) -> None:
+        if position_m is not None:
+            self.data.ctrl[self._servo] = position_m
+        self.data.ctrl[self._shaker_motor] = force_n
+
+    # -- stepping and sensing -------------------------------------------------------------
+    def advance(self, n_substeps: int, u_volts: float) -> None:
+        """Hold the valve voltage for n physics substeps."""
+        self.u_cmd[0] = u_volts
+        self._advance(n_substeps, self.u_cmd, self.states)
+
+    @property
+    def time_s(self) -> float:
+        return self.data.time
+
+    @property
+    def x_m(self) -> float:
+        return self.data.qpos[self._q_cart]
+
+    @property
+    def v_m_per_s(self) -> float:
+        return self.data.qvel[self._v_cart]
+
+    @property
+    def shaker_x_m(self) -> float:
+        return self.data.qpos[self._q_shaker]
+
+    def interaction_force_n(self) -> float:
+        """Force of the stinger on the cart along +x (the force sensor of §3.3)."""
+        if not self.stinger_engaged:
+            return 0.0
+        m, d, t = self.model, self.data, self._tendon
+        stretch = d.ten_length[t] - m.tendon_lengthspring[t, 0]
+        return m.tendon_stiffness[t] * stretch + m.tendon_damping[t] * d.ten_velocity[t]
+
+    def pneumatic_force_n(self) -> float:
+        return self.states[0, STATE_F]
+
+    def measure(self) -> Measurement:
+        """Sensor readings with the configured noise and quantisation."""
+        s, rng = self.sensors, self.rng
+        x = self.x_m
+        p_a, p_b = self.states[0, STATE_P_A], self.states[0, STATE_P_B]
+        f = self.interaction_force_n()
+        if s.position_noise_m:
+            x += s.position_noise_m * rng.standard_normal()
+        if s.pressure_noise_pa:
+            p_a += s.pressure_noise_pa * rng.standard_normal()
+            p_b += s.pressure_noise_pa * rng.standard_normal()
+        if s.force_noise_n:
+            f += s.force_noise_n * rng.standard_normal()
+        if s.position_quantum_m:
+            x = s.position_quantum_m * round(x / s.position_quantum_m)
+        if s.pressure_quantum_pa:
+            q = s.pressure_quantum_pa
+            p_a, p_b = q * round(p_a / q), q * round(p_b / q)
+        return Measurement(t=self.data.time, x_m=x, p_a_pa=p_a, p_b_pa=p_b, f_interaction_n=f)
