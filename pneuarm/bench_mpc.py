@@ -1,0 +1,189 @@
+"""Benchmark of one MPC step (QP update + solve) against a general-purpose cvxpy + OSQP path.
+
+The controller runs closed loop for thousands of 100 Hz steps on the *model plant*: the
+force-loop-closed cylinder of eqs. 60-61 with Stribeck-tanh friction (eq. 12) integrated at
+1 kHz, and a 1 Hz sine reference plus steps (so the band and admittance constraints switch on
+and off). Every QP the controller solves is recorded and solved again, in the same process, by
+the path a user would otherwise write: a cvxpy problem built once with parameters, solved by
+OSQP. ``pneuarm bench mpc --out DIR`` writes ``DIR/bench.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pneuarm.control.base import Measurement, PlantInfo, make_controller
+from pneuarm.control.mpc_qp import force_loop_model
+from pneuarm.params import TestbedParams
+from pneuarm.pneumatics.cylinder import actuator_const, friction_force
+
+
+class ModelPlant:
+    """The MPC's own design model as a plant, with friction: the loop without MuJoCo.
+
+    State ``[x, v, F, Fdot]`` of eq. 60 (F = F_pneu, the force loop's output), friction of eq. 12
+    on the cart, semi-implicit Euler at ``dt_sim_s``. Pressures are synthesised so that eq. 9
+    returns F with the rod side at ``p_b_pa``.
+    """
+
+    def __init__(self, params: TestbedParams | None = None, dt_sim_s: float = 2e-4,
+                 p_b_pa: float = 3.0e5, friction: bool = True) -> None:
+        self.params = params or TestbedParams()
+        self.c = actuator_const(self.params.actuator)
+        self.dt = dt_sim_s
+        self.p_b = p_b_pa
+        self.friction = friction
+        from pneuarm.control.mpc import FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA
+
+        self.a, self.b, self.e = force_loop_model(self.params.moving_mass_kg,
+                                                  FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA)
+        self.s = np.zeros(4)
+        self.t = 0.0
+        self.f_ext = 0.0
+
+    def info(self, controller_dt_s: float) -> PlantInfo:
+        return PlantInfo(actuator=self.params.actuator, moving_mass_kg=self.params.moving_mass_kg,
+                         x_min_m=0.0, x_max_m=self.params.actuator.cylinder.stroke_m,
+                         dt_s=controller_dt_s)
+
+    def reset(self, x0_m: float) -> None:
+        self.s = np.array([x0_m, 0.0, 0.0, 0.0])
+        self.t = 0.0
+
+    def advance(self, duration_s: float, f_ref_n: float) -> None:
+        for _ in range(max(1, round(duration_s / self.dt))):
+            x, v, f, fd = self.s
+            fr = -friction_force(v, self.c) if self.friction else 0.0
+            acc = (f + fr + self.f_ext) / self.params.moving_mass_kg
+            fdd = self.a[3, 2] * f + self.a[3, 3] * fd + self.b[3, 0] * f_ref_n
+            fd += self.dt * fdd
+            f += self.dt * fd
+            v += self.dt * acc
+            x += self.dt * v
+            self.s = np.array([x, v, f, fd])
+            self.t += self.dt
+
+    def measure(self) -> Measurement:
+        c = self.c
+        p_a = (self.s[2] + self.p_b * c.area_b + c.p_atm * (c.area_a - c.area_b)) / c.area_a
+        return Measurement(t=self.t, x_m=float(self.s[0]), p_a_pa=p_a, p_b_pa=self.p_b)
+
+
+class BenchReference:
+    """1 Hz sine of 8 mm about 22 mm with a 4 mm square step every 1.5 s (excites constraints)."""
+
+    def __call__(self, t):
+        tt = np.asarray(t, float)
+        out = 0.022 + 0.008 * np.sin(2 * np.pi * tt) + 0.004 * (np.floor(tt / 1.5) % 2)
+        return out if np.ndim(t) else float(out)
+
+    def derivatives(self, t: float) -> tuple[float, float, float]:
+        w = 2 * math.pi
+        return (float(self(t)), 0.008 * w * math.cos(w * t), -0.008 * w * w * math.sin(w * t))
+
+
+def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
+                   plant: ModelPlant | None = None, ref=None, record_qp: bool = False,
+                   x0_m: float = 0.022) -> dict[str, Any]:
+    """Closed loop of ``controller`` on the model plant; returns traces (and the QPs)."""
+    plant = plant or ModelPlant()
+    ref = ref or BenchReference()
+    plant.reset(x0_m)
+    controller.reset(plant.info(dt_s))
+    n = int(round(duration_s / dt_s))
+    t = np.arange(n) * dt_s
+    x = np.zeros(n)
+    f = np.zeros(n)
+    qps = []
+    for i in range(n):
+        y = plant.measure()
+        f[i] = controller.step(t[i], y, ref)
+        x[i] = y.x_m
+        if record_qp:
+            qps.append(controller.qp.qp())
+        plant.advance(dt_s, f[i])
+    return dict(t=t, x=x, f_ref=f, r=np.asarray(ref(t)), qps=qps,
+                metrics=controller.run_metrics())
+
+
+def _cvxpy_peer(qp0: dict[str, np.ndarray]):
+    """The QP as a cvxpy problem built once with parameters (the general-purpose path)."""
+    import cvxpy as cp
+
+    n = qp0["P"].shape[0]
+    y = cp.Variable(n)
+    c = cp.Parameter(n)
+    h_l = cp.Parameter(qp0["G"].shape[0])
+    h_u = cp.Parameter(qp0["G"].shape[0])
+    p_sqrt = np.linalg.cholesky(qp0["P"] + 1e-12 * np.eye(n)).T
+    x_l = np.maximum(qp0["x_l"], -OSQP_INF)
+    x_u = np.minimum(qp0["x_u"], OSQP_INF)
+    cons = [y >= x_l, y <= x_u, qp0["G"] @ y >= h_l, qp0["G"] @ y <= h_u]
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(p_sqrt @ y) + c @ y), cons)
+    return prob, y, c, h_l, h_u
+
+
+OSQP_INF = 1e30  # OSQP treats bounds beyond 1e30 as infinite
+
+
+def peer_solve(qps: list[dict[str, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Solve each QP with cvxpy + OSQP; wall time (us) per solve and the solutions."""
+    import cvxpy as cp
+
+    prob, y, c, h_l, h_u = _cvxpy_peer(qps[0])
+    times = np.zeros(len(qps))
+    sols = np.zeros((len(qps), qps[0]["P"].shape[0]))
+    for i, qp in enumerate(qps):
+        c.value = qp["c"]
+        h_l.value = np.maximum(qp["h_l"], -OSQP_INF)
+        h_u.value = np.minimum(qp["h_u"], OSQP_INF)
+        t0 = time.perf_counter_ns()
+        prob.solve(solver=cp.OSQP, warm_start=True, eps_abs=1e-7, eps_rel=1e-7, max_iter=20000)
+        times[i] = (time.perf_counter_ns() - t0) * 1e-3
+        sols[i] = y.value if y.value is not None else np.nan
+    return times, sols
+
+
+def bench_mpc(out_dir: str | Path, steps: int = 3000, peer_steps: int = 600) -> dict[str, Any]:
+    """Median/p99 per-step MPC solve time for v1 and v2 (N_p = 15), and the cvxpy+OSQP peer.
+
+    Parameters
+    ----------
+    out_dir : where ``bench.json`` is written.
+    steps : closed-loop 100 Hz steps per variant (timed with PIQP).
+    peer_steps : how many of those recorded QPs the (slow) peer solves.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = dict(machine=platform.processor() or platform.machine(),
+                                  horizon=15, rate_hz=100, steps=steps)
+    variants = {}
+    for name in ("mpc-v1", "mpc-v2"):
+        ctrl = make_controller(name, {"friction": "additive"})
+        run = run_model_loop(ctrl, steps * 0.01, record_qp=True)
+        s = np.asarray(ctrl.solve_us)
+        sel = np.linspace(0, len(run["qps"]) - 1, min(peer_steps, len(run["qps"]))).astype(int)
+        peer, _ = peer_solve([run["qps"][i] for i in sel])
+        variants[name] = dict(
+            solve_us_median=float(np.median(s)), solve_us_p99=float(np.percentile(s, 99)),
+            solve_us_max=float(np.max(s)), peer_solve_us_median=float(np.median(peer)),
+            peer_solve_us_p99=float(np.percentile(peer, 99)),
+            speedup=float(np.median(peer) / np.median(s)),
+            n_var=int(ctrl.qp.nvar), n_ineq=int(ctrl.qp.n_ineq),
+            rmse_m=float(np.sqrt(np.mean((run["x"] - run["r"])[len(s) // 2:] ** 2))),
+            **{k: v for k, v in run["metrics"].items() if k.startswith("mpc_")})
+    result["variants"] = variants
+    worst = max(variants.values(), key=lambda v: v["solve_us_median"])
+    result.update(solve_us_median=worst["solve_us_median"], solve_us_p99=max(
+        v["solve_us_p99"] for v in variants.values()),
+        peer_solve_us_median=worst["peer_solve_us_median"],
+        speedup=min(v["speedup"] for v in variants.values()))
+    (out / "bench.json").write_text(json.dumps(result, indent=2))
+    return result
