@@ -1,0 +1,160 @@
+"""What every experiment shares: its setup (controller, plant, operating point), its result.
+
+An experiment is one file: a frozen ``ParamSet`` of its settings and a function
+``run(setup, params) -> Result`` registered with ``@register_experiment`` (registry.py).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pneuarm.control.base import Controller, make_controller
+from pneuarm.experiments.operating_points import OperatingPoint
+from pneuarm.params import ParamSet, SensorParams, TestbedParams
+
+OVERRIDE_SCOPES = ("controller", "experiment", "testbed", "sensors")
+
+
+def package_version() -> str:
+    """Installed version of pneuarm (``"unknown"`` when run from a bare checkout)."""
+    try:
+        return version("pneuarm")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def split_overrides(overrides: dict[str, Any] | None) -> dict[str, dict[str, Any]]:
+    """Flat dotted overrides -> nested tables per scope.
+
+    ``controller.kp_n_per_m=...``, ``experiment.duration_s=...``,
+    ``testbed.actuator.cylinder.p_supply_pa=...``, ``sensors.position_noise_m=...``; a key
+    without a known scope belongs to the controller (``kp_n_per_m=...``).
+    """
+    out: dict[str, dict[str, Any]] = {s: {} for s in OVERRIDE_SCOPES}
+    for key, value in (overrides or {}).items():
+        if not isinstance(key, str) or not key:
+            raise ValueError(f"override key {key!r}: must be a non-empty string")
+        parts = key.split(".")
+        scope = parts[0] if parts[0] in OVERRIDE_SCOPES and len(parts) > 1 else "controller"
+        path = parts[1:] if scope == parts[0] and len(parts) > 1 else parts
+        node = out[scope]
+        for name in path[:-1]:
+            node = node.setdefault(name, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"override {key!r} conflicts with a value set for {name!r}")
+        node[path[-1]] = value
+    return out
+
+
+def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+@dataclass(frozen=True)
+class Setup:
+    """The configuration an experiment runs: which controller, which plant, where, which seed."""
+
+    controller_name: str
+    controller_overrides: dict[str, Any]
+    testbed: TestbedParams
+    sensors: SensorParams
+    operating_point: OperatingPoint
+    seed: int
+
+    def controller(self) -> Controller:
+        """A fresh controller instance (one per simulated trial)."""
+        return make_controller(self.controller_name, self.controller_overrides)
+
+    def plant(self):
+        """A fresh 1-DoF testbed with this setup's parameters."""
+        from pneuarm.sim.testbed import Testbed
+
+        return Testbed(self.testbed, self.sensors)
+
+    def range_m(self) -> tuple[float, float]:
+        """Usable position range of the plant (x_min, x_max)."""
+        from pneuarm.sim.testbed import RANGE_MARGIN_M
+
+        stroke = self.testbed.actuator.cylinder.stroke_m
+        return RANGE_MARGIN_M, stroke - RANGE_MARGIN_M
+
+    def bias_amplitude_m(self, amplitude_scale: float = 1.0) -> tuple[float, float]:
+        """The operating point's bias and (scaled) amplitude, m."""
+        lo, hi = self.range_m()
+        op = self.operating_point
+        return op.bias(lo, hi), amplitude_scale * op.amplitude(lo, hi)
+
+
+@dataclass
+class Result:
+    """What an experiment returns; ``metrics`` are the scalars a sweep tabulates."""
+
+    experiment: str
+    controller: str
+    operating_point: int
+    seed: int
+    metrics: dict[str, float | int | bool]
+    params: dict[str, Any]  # the experiment's settings
+    controller_params: dict[str, Any]
+    traces: list[Any] = field(default_factory=list, repr=False)  # pneuarm.sim Trace per trial
+    response: Any = field(default=None, repr=False)  # FrequencyResponse where there is one
+
+    def write(self, out_dir: str | Path) -> Path:
+        """Write ``metrics.json`` (and ``response.npz`` for frequency-domain tests)."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        doc = dict(experiment=self.experiment, controller=self.controller,
+                   operating_point=self.operating_point, seed=self.seed,
+                   version=package_version(), metrics=_jsonable(self.metrics),
+                   params=_jsonable(self.params), controller_params=_jsonable(self.controller_params))
+        path = out / "metrics.json"
+        path.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+        if self.response is not None:
+            r = self.response
+            np.savez(out / "response.npz", f_hz=r.f_hz, h=r.h, coherence=r.coherence,
+                     weight=r.weight)
+        return path
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[k] = v
+    return out
+
+
+def params_dict(p: ParamSet) -> dict[str, Any]:
+    """Flat name -> value of a parameter set (nested sets dotted)."""
+    return {name: value for name, value, _, _ in p.rows()}
+
+
+def make_result(name: str, setup: Setup, params: ParamSet, metrics: dict[str, Any],
+                traces: list[Any] | None = None, response: Any = None) -> Result:
+    """Assemble a ``Result``; controller run counters of the last trial join the metrics."""
+    traces = traces or []
+    metrics = dict(metrics)
+    if traces:
+        for k, v in traces[-1].run_metrics.items():
+            if isinstance(v, int | float) and k not in metrics:
+                metrics[k] = v
+    return Result(experiment=name, controller=setup.controller_name,
+                  operating_point=setup.operating_point.index, seed=setup.seed, metrics=metrics,
+                  params=params_dict(params), controller_params=params_dict(setup.controller().params),
+                  traces=traces, response=response)
