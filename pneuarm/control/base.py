@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
@@ -31,9 +31,8 @@ class PlantInfo:
     gravity_n: float = 0.0  # constant load on the axis (0 on the horizontal testbed)
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """Sensor readings at a controller tick (possibly noisy/quantised)."""
+class Measurement(NamedTuple):
+    """Sensor readings at a tick (possibly noisy/quantised); a NamedTuple: cheap at 1 kHz."""
 
     t: float
     x_m: float  # position
@@ -59,7 +58,9 @@ class Controller:
     """Base class. Subclasses set ``output``, ``Params`` and implement ``reset``/``step``."""
 
     name: ClassVar[str] = ""
-    output: ClassVar[str] = "force"  # "force" (N, via the inner force loop) or "area" (A_eq, m^2)
+    # "force" (N, via the inner force loop), "area" (A_eq, m^2, via the valve inverse) or
+    # "voltage" (V, straight to the valve)
+    output: ClassVar[str] = "force"
     Params: ClassVar[type[ParamSet]]
     dominant: ClassVar[str] = ""  # the dominant tuning parameter (§4.3.1)
 

@@ -9,7 +9,8 @@ from numba import njit
 # Above this pressure ratio the flow function is replaced by its secant to zero at r = 1.
 # eq. 4 has an infinite slope at r -> 1 (sqrt(1 - r^((k-1)/k))), which makes explicit
 # integration chatter at equilibrium; the secant keeps the flow continuous and monotone and
-# changes it by < 0.5 % of the choked flow (tests/test_pneumatics.py measures it).
+# changes it by at most 1.63 % of the choked flow, only within 0.1 % of pressure equality
+# (tests/test_pneumatics.py measures it).
 R_LAMINAR = 0.999
 
 

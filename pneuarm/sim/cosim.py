@@ -103,7 +103,7 @@ def simulate(plant: Testbed, controller: Controller, reference: Reference, durat
     engaged = False
     wall0 = time.perf_counter()
     for i in range(n):
-        t = plant.time_s
+        t = i / fast_hz  # exact tick times (MuJoCo's clock accumulates rounding)
         y = plant.measure()
         # shaker program
         if shaker.mode != "off":
@@ -131,18 +131,21 @@ def simulate(plant: Testbed, controller: Controller, reference: Reference, durat
         if force_loop is not None:
             u = force_loop.step(command, y)
             f_ref = command
-        else:
+        elif controller.output == "area":
             u = voltage_for_area(command, c.u_off, c.u_min, c.u_max, c.a_max)
+            f_ref = math.nan
+        else:  # "voltage"
+            u = min(max(command, c.u_min), c.u_max)
             f_ref = math.nan
         plant.advance(sub, u)
         s = plant.states[0]
-        buf[i] = (t, plant.x_m, plant.v_m_per_s, reference(t), s[3], s[4], u, s[STATE_SPOOL],
+        buf[i] = (t, plant.x_m, plant.v_m_per_s, 0.0, s[3], s[4], u, s[STATE_SPOOL],
                   s[7], f_ref, plant.interaction_force_n(), plant.shaker_x_m, s[STATE_MDOT_A],
                   s[STATE_MDOT_B])
     wall = time.perf_counter() - wall0
     # the row at tick i holds the time at its start and the state at its end: shift the state
     # columns so that every row is one instant (t, state at t + dt) -> (t + dt, ...)
-    buf[:, 0] += 1.0 / fast_hz
+    buf[:, 0] = np.arange(1, n + 1) / fast_hz
     ref_t = np.asarray(reference(buf[:, 0]), float)
     buf[:, 3] = ref_t
     data = {name: buf[:, j].copy() for j, name in enumerate(COLUMNS)}

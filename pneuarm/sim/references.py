@@ -90,3 +90,19 @@ def smooth_step(t, t_start: float, t_rise: float):
     s = np.clip((np.asarray(t, float) - t_start) / t_rise, 0.0, 1.0)
     out = np.where(s < 0.5, 2 * s**2, 1 - 2 * (1 - s) ** 2)
     return out if np.ndim(t) else float(out)
+
+
+@dataclass(frozen=True)
+class Steps:
+    """Piecewise-constant levels, each held for ``period_s`` (e.g. open-loop voltages)."""
+
+    levels_v: tuple[float, ...] | list[float]
+    period_s: float
+
+    def __call__(self, t):
+        idx = np.clip((np.asarray(t, float) // self.period_s).astype(int), 0, len(self.levels_v) - 1)
+        out = np.asarray(self.levels_v, float)[idx]
+        return out if np.ndim(t) else float(out)
+
+    def derivatives(self, t: float) -> tuple[float, float, float]:
+        return float(self(t)), 0.0, 0.0

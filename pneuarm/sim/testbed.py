@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import mujoco
 import numpy as np
@@ -82,6 +82,7 @@ class Shaker:
 class Testbed:
     """The simulated testbed: step it with valve voltages, read its sensors."""
 
+    __test__ = False  # not a pytest class
     piston_joint = "cart_x"
 
     def __init__(self, params: TestbedParams | None = None,

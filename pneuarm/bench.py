@@ -1,0 +1,66 @@
+"""Benchmarks that print ratios against a baseline measured in the same process."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+
+def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: float,
+                      ctrl_index: int, force_n: float) -> float:
+    """Simulated seconds per wall second of a plain Python loop of ``mj_step``.
+
+    This is what a user without the compiled kernel would write: one ``mj_step`` call per
+    5 kHz substep with a constant piston force.
+    """
+    n = int(round(sim_seconds / model.opt.timestep))
+    data.ctrl[ctrl_index] = force_n
+    step = mujoco.mj_step
+    t0 = time.perf_counter()
+    for _ in range(n):
+        step(model, data)
+    return n * model.opt.timestep / (time.perf_counter() - t0)
+
+
+def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
+    """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping."""
+    from pneuarm.control.base import make_controller
+    from pneuarm.scenarios import DEFAULT_SCENARIO, load_scenario, make_reference
+    from pneuarm.sim.cosim import simulate
+    from pneuarm.sim.testbed import Testbed
+
+    scn = load_scenario(DEFAULT_SCENARIO)
+    plant = Testbed()
+    reference = make_reference(scn.reference)
+    simulate(plant, make_controller(scn.controller), reference, 0.1)  # compile the kernel
+    rtf = []
+    bare = []
+    for _ in range(repeats):  # interleaved, best of n: robust to other load on the machine
+        trace = simulate(plant, make_controller(scn.controller), reference, sim_seconds)
+        rtf.append(trace.real_time_factor)
+        plant.reset(0.0254, np.random.default_rng(0))
+        bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
+                                      plant.model.actuator("piston_force").id, 0.0))
+    result = {
+        "scenario": scn.name,
+        "sim_seconds": sim_seconds,
+        "real_time_factor": max(rtf),
+        "bare_real_time_factor": max(bare),
+        "cost_ratio": max(bare) / max(rtf),
+        "substep_us": 1e6 / (max(rtf) * plant.substeps_per_s),
+        "bare_substep_us": 1e6 / (max(bare) * plant.substeps_per_s),
+    }
+    _write(out_dir, result)
+    return result
+
+
+def _write(out_dir: Path | None, result: dict[str, Any]) -> None:
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
