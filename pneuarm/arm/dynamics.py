@@ -281,9 +281,11 @@ def joint_linearisation(dyn: _ArmDynamicsBase, theta, joint: int,
         raise ValueError(f"joint = {joint!r}: must be 1 (θ13) or 2 (θ35)")
     th = _theta(theta)
     k = joint - 1
-    e = np.zeros(2)
-    e[k] = step_rad
-    dg = (dyn.gravity(th + e)[k] - dyn.gravity(th - e)[k]) / (2.0 * step_rad)
+    lo, hi = (geo.theta13_range if joint == 1 else geo.theta35_range)(dyn.p)
+    a, b = th.copy(), th.copy()
+    a[k] = max(th[k] - step_rad, lo)  # one-sided at the ends of the range
+    b[k] = min(th[k] + step_rad, hi)
+    dg = (dyn.gravity(b)[k] - dyn.gravity(a)[k]) / (b[k] - a[k])
     return JointLinearisation(float(dyn.mass_matrix(th)[k, k]), float(-dg),
                               float(dyn.gravity(th)[k]))
 

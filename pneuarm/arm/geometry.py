@@ -172,7 +172,8 @@ def _check_range(name: str, x: np.ndarray, rng: tuple[float, float], unit: str,
                  tol: float = _RANGE_TOL_RAD) -> None:
     lo, hi = rng
     if not np.all(np.isfinite(x)):
-        raise ValueError(f"{name} = {x!r}: must be finite")
+        bad = np.asarray(x).ravel()[~np.isfinite(np.asarray(x).ravel())][0]
+        raise ValueError(f"{name} = {bad}: must be finite")
     if np.any(x < lo - tol) or np.any(x > hi + tol):
         bad = x[(x < lo - tol) | (x > hi + tol)] if x.ndim else x
         raise ValueError(f"{name} = {np.asarray(bad).ravel()[0]:.9g} {unit}: outside the "
