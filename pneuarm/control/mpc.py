@@ -213,6 +213,7 @@ class _ImpedanceBoundedMPC(Controller):
         self.prev_z: np.ndarray | None = None
         self.plan_age = 0
         self.n_steps = self.n_infeasible = self.n_fallback = self.n_solver_fail = 0
+        self.n_band_violation = 0
         self.solve_us: list[float] = []
         self._diag: dict[str, Any] = {}
 
@@ -329,6 +330,7 @@ class _ImpedanceBoundedMPC(Controller):
             u = min(max(u, lo), hi)
         u = min(max(u, self.u_min), self.u_max)
         self.u_prev = u
+        self.n_band_violation += int(u > hi + p.infeasible_tol_n or u < lo - p.infeasible_tol_n)
         # Additive friction compensation (eq. 94): F_d,act = F_d - F_frict.
         comp = 0.0
         if p.friction == "additive":
@@ -393,6 +395,7 @@ class _ImpedanceBoundedMPC(Controller):
         s = np.asarray(self.solve_us) if self.solve_us else np.zeros(1)
         return dict(mpc_steps=self.n_steps, mpc_infeasible_steps=self.n_infeasible,
                     mpc_fallback_steps=self.n_fallback, mpc_solver_failures=self.n_solver_fail,
+                    mpc_band_violation_steps=self.n_band_violation,
                     mpc_solve_us_median=float(np.median(s)),
                     mpc_solve_us_p99=float(np.percentile(s, 99)), mpc_k_u=self.k_u,
                     mpc_k_x=self.k_x)

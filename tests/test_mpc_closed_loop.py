@@ -1,0 +1,126 @@
+"""MPC v1/v2 closed loop on the MuJoCo testbed: tracking, stiffness bound, infeasibility."""
+
+import numpy as np
+import pytest
+
+import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
+import pneuarm.experiments.release  # noqa: F401  (registers the release test)
+from pneuarm.control.base import make_controller
+from pneuarm.experiments.registry import run_experiment
+from pneuarm.params import FrictionParams
+from pneuarm.sim.cosim import simulate
+from pneuarm.sim.references import Sine
+from pneuarm.sim.testbed import Testbed
+
+# Stated tolerance of the stiffness bound: the perturbation stiffness is F_interaction / e in the
+# hold; the interaction force adds what the force loop over-delivers and what static friction
+# carries, so we allow 10 % above K_max.
+STIFFNESS_TOL = 0.10
+
+
+def _sine_rmse_mm(name, overrides, duration_s=4.0):
+    ctrl = make_controller(name, overrides)
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), duration_s)
+    w = trace.window(duration_s / 2)
+    return 1e3 * float(np.sqrt(np.mean((w["x"] - w["r"]) ** 2))), trace
+
+
+@pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
+def test_sine_tracking_1hz(name):
+    """1 Hz, 10 mm sine: mm-level error; additive friction compensation improves it (§5.5)."""
+    rmse_none, trace = _sine_rmse_mm(name, {})
+    rmse_add, _ = _sine_rmse_mm(name, {"friction": "additive"})
+    assert rmse_none < 2.5
+    assert rmse_add < 0.8 * rmse_none
+    m = trace.run_metrics
+    assert m["mpc_fallback_steps"] == 0 and m["mpc_solver_failures"] == 0
+    d = trace.diagnostics[-1]
+    assert d["plan_x_m"].shape == (16,) and d["plan_u_n"].shape == (15,)
+    assert "active_band" in d and d["solve_us"] > 0.0
+
+
+@pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
+def test_force_band_respected(name):
+    """The applied force reference never leaves the eq. 65 band (soft slacks stay tiny)."""
+    ctrl = make_controller(name, {"k_max_n_per_m": 1500.0})
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 3.0)
+    band = np.array([d["f_band_n"] for d in trace.diagnostics])
+    u = np.array([d["u_mpc_n"] for d in trace.diagnostics])
+    assert np.all(np.abs(u) <= band + 0.05)
+    assert trace.run_metrics["mpc_band_violation_steps"] == 0
+
+
+@pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
+def test_perturbation_stiffness_below_bound_ten_operating_points(name):
+    """Release test (§4.1.4): F/e in the hold <= K_max (1 + 10 %) at all ten operating points."""
+    k_max = 2000.0
+    ks = []
+    for op in range(10):
+        res = run_experiment("release", name, {"controller.k_max_n_per_m": k_max},
+                             operating_point=op)
+        k = res.metrics["perturbation_stiffness_n_per_m"]
+        assert np.isfinite(k)
+        ks.append(k)
+    assert max(ks) <= k_max * (1 + STIFFNESS_TOL), ks
+    assert min(ks) >= 0.5 * k_max  # the bound is used, not just respected
+
+
+def test_stiffness_levels_off_above_need():
+    """§5.5: a high bound is not a target; the observed stiffness stays below it."""
+    res = run_experiment("release", "mpc-v1", {"controller.k_max_n_per_m": 50000.0},
+                         operating_point=1)
+    assert res.metrics["perturbation_stiffness_n_per_m"] < 0.5 * 50000.0
+
+
+@pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
+@pytest.mark.parametrize("soft", [True, False])
+def test_zero_stiffness_bound_completes(name, soft):
+    """K_max = B_max = 0: no force allowed; the run completes with the events counted."""
+    ov = {"k_max_n_per_m": 0.0, "b_max_ns_per_m": 0.0, "soft_constraints": soft}
+    ctrl = make_controller(name, ov)
+    # start away from rest force: the rate limit cannot reach F = 0 in one step
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 1.0)
+    m = trace.run_metrics
+    assert m["mpc_steps"] == 100
+    u = np.array([d["u_mpc_n"] for d in trace.diagnostics])
+    assert np.max(np.abs(u)) <= 10.0  # never more than one rate step away from zero
+
+
+def test_conflicting_limits_fall_back_when_hard():
+    """Hard v2 rows that the rate limit cannot satisfy (the admittance sign flips faster than
+    |Δu| <= 10 N allows): infeasible QPs, fallback counted, no exception."""
+    ctrl = make_controller("mpc-v2", {"soft_constraints": False})
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 2.0)
+    m = trace.run_metrics
+    assert m["mpc_fallback_steps"] > 0
+    assert m["mpc_infeasible_steps"] > 0
+    assert m["mpc_steps"] == 200
+    fb = {d["fallback"] for d in trace.diagnostics}
+    assert fb & {"shifted_plan", "lqr"}
+
+
+def test_soft_infeasible_counted():
+    """The same conflict with soft constraints: every QP solves, slack steps counted."""
+    ctrl = make_controller("mpc-v2", {})
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 2.0)
+    m = trace.run_metrics
+    assert m["mpc_fallback_steps"] == 0 and m["mpc_infeasible_steps"] > 0
+
+
+def test_cascaded_and_dual_mode_run():
+    """Cascaded compensation and dual mode complete and track on the testbed."""
+    for ov in ({"friction": "cascaded"}, {"dual_mode": True}, {"friction": "additive",
+                                                               "friction_velocity": "reference"}):
+        rmse, trace = _sine_rmse_mm("mpc-v2", ov, 3.0)
+        assert rmse < 2.5, (ov, rmse)
+        assert trace.run_metrics["mpc_solver_failures"] == 0
+
+
+def test_friction_params_used():
+    """The additive term is the shared eq. 12 model: at 0.1 m/s it equals F_C + ... (eq. 12)."""
+    ctrl = make_controller("mpc-v1", {"friction": "additive", "friction_velocity": "reference"})
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 1.0)
+    comp = np.array([d["f_friction_comp_n"] for d in trace.diagnostics])
+    f = FrictionParams()
+    assert np.max(np.abs(comp)) <= f.f_static_n + f.c_viscous_kg_per_s * 0.07 + 1e-9
+    assert np.max(np.abs(comp)) > 0.9 * f.f_coulomb_n
