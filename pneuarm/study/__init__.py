@@ -1,0 +1,1 @@
+"""Studies: parameter sweeps (local processes or Dask) to Parquet, and combination plots."""

@@ -1,0 +1,115 @@
+"""Combination plots (App. A.4.5, Figs. 34-38): one metric against another across a sweep.
+
+Each point is one controller configuration at one operating point: the metrics of its runs in
+different experiments (e.g. ``rmse_mm`` from the sine test, ``stiffness_n_per_m`` from the
+impedance test) are joined on the configuration, so the plot is parametric in the tuning
+parameter. Configurations whose nRMSvE exceeds the validity bound are dropped (§4.3.2), each
+controller gets one colour, and its convex hull is shaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from pneuarm.experiments.metrics import NRMSVE_BOUND
+
+
+def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | None = NRMSVE_BOUND
+                       ) -> dict[str, dict[str, np.ndarray]]:
+    """Per controller: x, y and the dominant-parameter value of every valid configuration.
+
+    Parameters
+    ----------
+    rows : the sweep table as a list of row dicts (``pyarrow.Table.to_pylist()``).
+    x, y : metric column names.
+    nrmsve_bound : drop configurations whose ``nrmsve`` (from any of its runs) exceeds it;
+        None keeps them all.
+    """
+    configs: dict[str, dict] = {}
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        c = configs.setdefault(r["config_id"], {"controller": r["controller"],
+                                               "dominant": r.get("dominant_value")})
+        for k, v in r.items():
+            if v is not None and k not in c:
+                c[k] = v
+        if r.get("nrmsve") is not None:
+            c["nrmsve"] = max(c.get("nrmsve", -np.inf), r["nrmsve"])
+    known = set().union(*(c.keys() for c in configs.values())) if configs else set()
+    for name in (x, y):
+        if name not in known:
+            raise ValueError(f"metric {name!r} is not in the results; known: "
+                             f"{sorted(k for k in known if not k.startswith('param.'))}")
+    out: dict[str, dict[str, list]] = {}
+    for c in configs.values():
+        if nrmsve_bound is not None and c.get("nrmsve", -np.inf) > nrmsve_bound:
+            continue
+        xv, yv = c.get(x), c.get(y)
+        if xv is None or yv is None or not (np.isfinite(xv) and np.isfinite(yv)):
+            continue
+        d = out.setdefault(c["controller"], {"x": [], "y": [], "dominant": []})
+        d["x"].append(float(xv))
+        d["y"].append(float(yv))
+        d["dominant"].append(np.nan if c["dominant"] is None else float(c["dominant"]))
+    return {k: {kk: np.asarray(vv) for kk, vv in v.items()} for k, v in sorted(out.items())}
+
+
+def hull_polygon(xs: np.ndarray, ys: np.ndarray, log_y: bool = False) -> np.ndarray | None:
+    """Vertices of the convex hull of the points (None if fewer than 3 non-collinear points)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.column_stack([xs, np.log10(ys) if log_y else ys])
+    if len(np.unique(pts, axis=0)) < 3:
+        return None
+    try:
+        hull = ConvexHull(pts)
+    except QhullError:
+        return None
+    poly = pts[hull.vertices]
+    if log_y:
+        poly[:, 1] = 10 ** poly[:, 1]
+    return poly
+
+
+def plot(results_path: str | Path, x: str, y: str, out_png: str | Path,
+         nrmsve_bound: float | None = NRMSVE_BOUND, log_y: bool = False,
+         title: str | None = None) -> Path:
+    """Write a combination plot of metric ``y`` against metric ``x`` (App. A.4.5) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = pq.read_table(results_path).to_pylist()
+    groups = combination_points(rows, x, y, nrmsve_bound)
+    if not groups:
+        raise ValueError(f"no valid configurations with both {x!r} and {y!r} in {str(results_path)!r}")
+    fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (name, d) in enumerate(groups.items()):
+        colour = colours[i % len(colours)]
+        poly = hull_polygon(d["x"], d["y"], log_y)
+        if poly is not None:
+            ax.fill(poly[:, 0], poly[:, 1], color=colour, alpha=0.18, lw=0)
+            ax.plot(np.append(poly[:, 0], poly[0, 0]), np.append(poly[:, 1], poly[0, 1]),
+                    color=colour, lw=0.8, alpha=0.6)
+        ax.scatter(d["x"], d["y"], s=18, color=colour, label=f"{name} ({len(d['x'])})",
+                   edgecolors="none")
+    if log_y:
+        ax.set_yscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    bound = "" if nrmsve_bound is None else f", nRMSvE <= {nrmsve_bound:g}"
+    ax.set_title(title or f"{y} vs {x}{bound}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(title="controller")
+    fig.tight_layout()
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out

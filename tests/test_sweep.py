@@ -1,0 +1,167 @@
+"""Sweep machinery: expansion, failure recording, resume after a kill, Dask path, plots."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from pneuarm.study.plots import combination_points, hull_polygon, plot
+from pneuarm.study.sweep import PARTS_DIR, load_sweep, parse_sweep, read_results, run_sweep
+
+SYN = "pneuarm.study.synthetic:run"
+
+
+def write_sweep(tmp_path, kp, kd, n_steps=2000, ops=(0, 1), name="toy"):
+    text = textwrap.dedent(f"""
+        name = "{name}"
+        seed = 3
+        experiments = ["{SYN}"]
+        operating_points = {list(ops)}
+        [experiment."{SYN}"]
+        n_steps = {n_steps}
+        [[controllers]]
+        name = "pd"
+        dominant = "kp"
+        [controllers.grid]
+        kp = {list(kp)}
+        kd = {list(kd)}
+    """)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def comparable(table):
+    rows = sorted(table.to_pylist(), key=lambda r: r["run_id"])
+    for r in rows:
+        r.pop("wall_time_s")
+    return rows
+
+
+def test_expansion_is_the_cartesian_product_with_stable_ids(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path, [1.0, 2.0, 3.0], [0.5, 1.0], ops=(0, 3, 9)))
+    assert len(sweep.runs) == 3 * 2 * 3
+    assert len({r.run_id for r in sweep.runs}) == 18
+    again = load_sweep(write_sweep(tmp_path, [1.0, 2.0, 3.0], [0.5, 1.0], ops=(0, 3, 9)))
+    assert [r.run_id for r in again.runs] == [r.run_id for r in sweep.runs]
+    assert [r.seed for r in again.runs] == [r.seed for r in sweep.runs]
+    doc = dict(experiments=["sine", "impedance"], operating_points="all",
+               controllers=[dict(name="pid", grid=dict(kp_n_per_m=[1e3, 2e3]))])
+    s = parse_sweep(doc)
+    assert len(s.runs) == 2 * 2 * 10
+    # the two experiments of one configuration share its config_id (joins metrics for plots)
+    by_config = {}
+    for r in s.runs:
+        by_config.setdefault(r.config_id, set()).add(r.experiment)
+    assert all(v == {"sine", "impedance"} for v in by_config.values())
+    with pytest.raises(ValueError, match="unknown sweep keys"):
+        parse_sweep(dict(doc, experimnts=["x"]))
+    with pytest.raises(ValueError, match="operating point"):
+        parse_sweep(dict(doc, operating_points=[12]))
+
+
+def test_failures_are_recorded_and_the_rest_complete(tmp_path):
+    # kp < 0 raises; kd = -1000 diverges to NaN; the other configurations are fine
+    path = write_sweep(tmp_path, [100.0, -1.0, 1000.0], [10.0, -1000.0], n_steps=20_000)
+    summary = run_sweep(path, workers=0, out_dir=tmp_path / "out", progress=False)
+    rows = pq.read_table(summary.results_path).to_pylist()
+    assert len(rows) == summary.total == 12
+    for r in rows:
+        params = json.loads(r["params"])
+        if params["kp"] < 0:
+            assert r["status"] == "failed" and "controller.kp = -1.0" in r["error"]
+        elif params["kd"] < 0:
+            assert r["status"] == "failed" and "non-finite" in r["error"]
+        else:
+            assert r["status"] == "ok" and r["error"] is None and np.isfinite(r["rmse_mm"])
+            assert r["version"] and r["wall_time_s"] > 0 and r["param.kp"] == params["kp"]
+    assert summary.failed == 8
+    # stiffer PD, smaller error: the synthetic experiment is physics, not a stub
+    ok = {(json.loads(r["params"])["kp"], r["operating_point"]): r["rmse_mm"] for r in rows
+          if r["status"] == "ok"}
+    assert ok[(1000.0, 1)] < ok[(100.0, 1)]
+
+
+def test_resume_after_kill_does_not_repeat_recorded_runs(tmp_path):
+    path = write_sweep(tmp_path, [float(k) for k in range(100, 2100, 100)], [10.0],
+                       n_steps=60_000, ops=(0,))
+    out = tmp_path / "out"
+    code = ("from pneuarm.study.sweep import run_sweep; import sys; "
+            "run_sweep(sys.argv[1], workers=0, out_dir=sys.argv[2], progress=False, flush_s=0)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path), str(out)])
+    parts = out / PARTS_DIR
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if parts.exists() and len(list(parts.glob("part-*.parquet"))) >= 4:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = {r["run_id"]: r["wall_time_s"] for r in read_results(out).to_pylist()}
+    assert 4 <= len(before) < 20, "the kill must land mid-sweep"
+    assert not (out / "results.parquet").exists()
+    summary = run_sweep(path, workers=0, out_dir=out, progress=False)
+    assert summary.skipped == len(before) and summary.ran == 20 - len(before)
+    rows = pq.read_table(summary.results_path).to_pylist()
+    assert len(rows) == 20 and len({r["run_id"] for r in rows}) == 20
+    after = {r["run_id"]: r["wall_time_s"] for r in rows}
+    assert all(after[k] == v for k, v in before.items())  # recorded rows were not re-run
+    assert not list(parts.glob("*.parquet"))  # consolidated
+    # a third call has nothing to do
+    assert run_sweep(path, workers=0, out_dir=out, progress=False).ran == 0
+
+
+def test_local_cluster_matches_process_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    path = write_sweep(tmp_path, [100.0, 1000.0, -1.0], [10.0, 30.0], n_steps=3000)
+    local = run_sweep(path, workers=2, out_dir=tmp_path / "local", progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        dask = run_sweep(path, scheduler=cluster.scheduler_address, out_dir=tmp_path / "dask",
+                         progress=False)
+    a = comparable(pq.read_table(local.results_path))
+    b = comparable(pq.read_table(dask.results_path))
+    assert len(a) == 12 and a == b
+
+
+def test_combination_plot_filters_and_hulls(tmp_path):
+    rows = []
+    for i, (ctrl, k, nrmsve) in enumerate([("a", 1.0, 1.0), ("a", 2.0, 2.0), ("a", 3.0, 1.0),
+                                           ("a", 4.0, 99.0), ("b", 1.0, 1.0), ("b", 5.0, 3.0)]):
+        cid = f"c{i}"
+        base = dict(config_id=cid, controller=ctrl, dominant_value=k, status="ok")
+        rows.append(dict(base, experiment="sine", rmse_mm=10.0 / k, nrmsve=nrmsve))
+        rows.append(dict(base, experiment="impedance", stiffness_n_per_m=1000.0 * k + (k == 2) * 900))
+    rows.append(dict(config_id="c9", controller="b", dominant_value=9.0, status="failed",
+                     experiment="sine", rmse_mm=None, nrmsve=None))
+    groups = combination_points(rows, "rmse_mm", "stiffness_n_per_m")
+    assert sorted(groups) == ["a", "b"]
+    assert len(groups["a"]["x"]) == 3  # nRMSvE 99 dropped
+    np.testing.assert_allclose(sorted(groups["a"]["y"]), [1000.0, 2900.0, 3000.0])
+    assert hull_polygon(groups["a"]["x"], groups["a"]["y"]).shape == (3, 2)
+    assert hull_polygon(groups["b"]["x"], groups["b"]["y"]) is None  # two points: no hull
+    assert len(combination_points(rows, "rmse_mm", "stiffness_n_per_m", None)["a"]["x"]) == 4
+    with pytest.raises(ValueError, match="bandwidth_hz"):
+        combination_points(rows, "rmse_mm", "bandwidth_hz")
+    import pyarrow as pa
+
+    names = sorted(set().union(*rows))
+    table = pa.Table.from_pylist([{k: r.get(k) for k in names} for r in rows])
+    pq.write_table(table, tmp_path / "r.parquet")
+    png = plot(tmp_path / "r.parquet", "rmse_mm", "stiffness_n_per_m", tmp_path / "p.png")
+    assert png.stat().st_size > 5000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_sweep_examples_parse():
+    root = os.path.join(os.path.dirname(__file__), "..", "sweeps")
+    files = [f for f in os.listdir(root) if f.endswith(".toml")]
+    assert files
+    for f in files:
+        assert load_sweep(os.path.join(root, f)).runs
