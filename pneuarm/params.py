@@ -77,7 +77,13 @@ class ParamSet:
                 changes[key] = current.with_overrides(value, where)
             else:
                 changes[key] = _coerce(value, current, where)
-        return dataclasses.replace(self, **changes)
+        try:
+            return dataclasses.replace(self, **changes)
+        except ValueError as exc:  # name the field by the path the user wrote
+            msg = str(exc)
+            if prefix and msg.startswith(self._name + "."):
+                msg = prefix + msg[len(self._name):]
+            raise ValueError(msg) from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Self:

@@ -1,0 +1,60 @@
+"""The pneuarm command line: outputs, and exit code 2 with one clear line on bad input."""
+
+import json
+
+import pytest
+
+from pneuarm.cli import main
+from pneuarm.sim.record import rrd_entity_rows
+
+
+def test_run_writes_metrics_and_recording(tmp_path, capsys):
+    assert main(["run", "--duration", "2", "--out", str(tmp_path)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for key in ("scenario", "duration_s", "wall_s", "real_time_factor", "rmse_mm"):
+        assert key in metrics
+    assert metrics["duration_s"] == pytest.approx(2.0)
+    rows = rrd_entity_rows(tmp_path / "recording.rrd")
+    assert rows["/position/piston_mm"] >= 2000  # 1 kHz for 2 s
+    assert "/pressure/chambers_bar" in rows and "/world/cart" in rows
+    assert "rmse_mm" in capsys.readouterr().out
+
+
+def test_set_overrides_reach_the_controller(tmp_path):
+    assert main(["run", "--duration", "2", "--no-record", "--out", str(tmp_path),
+                 "--set", "controller.kp_n_per_m=1500", "--set", "reference.amplitude_m=0.01"]) == 0
+    soft = json.loads((tmp_path / "metrics.json").read_text())
+    assert main(["run", "--duration", "2", "--no-record", "--out", str(tmp_path),
+                 "--set", "reference.amplitude_m=0.01"]) == 0
+    stiff = json.loads((tmp_path / "metrics.json").read_text())
+    assert soft["rmse_mm"] > stiff["rmse_mm"]  # a softer PID tracks worse
+    assert not (tmp_path / "recording.rrd").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--scenario", "nope"], "unknown scenario 'nope'"),
+        (["run", "--set", "controller.zz=1"], "unknown parameter 'controller.zz'"),
+        (["run", "--set", "controller.kp_n_per_m=-5"], "controller.kp_n_per_m = -5.0"),
+        (["run", "--set", "plant.actuator.cylinder.bore_m=0"], "plant.actuator.cylinder.bore_m"),
+        (["run", "--set", "duration_s=-1"], "duration_s = -1.0"),
+        (["run", "--set", "bogus"], "expected key=value"),
+        (["run", "--out", "/proc/pneuarm-cannot-write"], "cannot create directory"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_listings(capsys):
+    assert main(["scenarios"]) == 0
+    assert "testbed-sine" in capsys.readouterr().out
+    assert main(["controllers"]) == 0
+    out = capsys.readouterr().out
+    assert "controller.kp_n_per_m = 6000.0 [N/m]" in out
+    assert main(["params", "--assumed"]) == 0
+    out = capsys.readouterr().out
+    assert "bore_m" in out and "assumed" in out
