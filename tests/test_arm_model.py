@@ -37,7 +37,8 @@ def test_scene_compiles_and_steps_without_warnings():
     m = mujoco.MjModel.from_xml_path(str(SCENE_XML))
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
-    assert loop_residual_m(m, d) < 1e-8 or (mujoco.mj_forward(m, d), loop_residual_m(m, d))[1] < 1e-8
+    mujoco.mj_forward(m, d)
+    assert loop_residual_m(m, d) < 1e-8  # the home keyframe is consistent with the loops
     for _ in range(500):
         mujoco.mj_step(m, d)
     assert np.all(np.isfinite(d.qpos))
