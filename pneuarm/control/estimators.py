@@ -1,0 +1,258 @@
+"""Derivatives and filters for the benchmark controllers (§4.2.6).
+
+- :class:`Butterworth`: a streaming low-pass (second-order sections) applied sample by sample.
+- :class:`FilteredDifferences`: velocity, acceleration and jerk of the position by two-step
+  (backward) differences, each stage Butterworth-filtered (§4.2.6, "two-step derivatives and
+  ... low pass filters, enforced via Butterworth filters").
+- :class:`KalmanDerivatives`: a Kalman filter on a linear model of the cart with a
+  Coulomb-viscous friction term, fed by position and the net pressure force (§4.2.6: "a Kalman
+  Filter was used to obtain acceleration and jerk, using a linear model that approximated the
+  static friction with high coulomb-viscous terms").
+- :class:`ReferenceDerivatives`: reference velocity, acceleration and jerk, either from the
+  reference's analytic derivatives (jerk by a central difference of the known acceleration),
+  or by Butterworth-filtered finite differences of the sampled reference as in §4.2.6.
+
+Every estimator works at the controller's rate on the ``Measurement`` only: the testbed has no
+velocity sensor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
+
+import numpy as np
+from scipy.signal import butter
+
+from pneuarm.control.base import Measurement, PlantInfo, Reference
+from pneuarm.params import ParamSet, param
+from pneuarm.pneumatics.cylinder import actuator_const, pneumatic_force
+
+ESTIMATORS = ("kalman", "fd")
+REFERENCE_DERIVATIVES = ("analytic", "filtered")
+
+
+@dataclass(frozen=True)
+class EstimatedStateParams(ParamSet):
+    """Settings every benchmark controller shares: its rate and how it obtains derivatives."""
+
+    _name: ClassVar[str] = "controller"
+    rate_hz: float = param(100.0, "Hz", "§3.3.2: controllers at 100 Hz (100-300 Hz)", 1.0, 5000.0)
+    estimator: str = param("kalman", "-", "§4.2.6: state velocity/acceleration/jerk from a Kalman filter ('kalman') or Butterworth-filtered differences ('fd')", choices=ESTIMATORS)
+    derivative_cutoff_hz: float = param(20.0, "Hz", "assumed: Butterworth cutoff of the filtered differences (estimator = 'fd', reference_derivatives = 'filtered'), below the 50 Hz Nyquist at 100 Hz", 0.1)
+    reference_derivatives: str = param("analytic", "-", "§4.2.6: reference derivatives from the reference itself ('analytic') or Butterworth-filtered differences ('filtered')", choices=REFERENCE_DERIVATIVES)
+
+
+class StateEstimate(NamedTuple):
+    """Position (m), velocity (m/s), acceleration (m/s^2), jerk (m/s^3), pressure force (N)
+    and its rate (N/s)."""
+
+    x: float
+    v: float
+    a: float
+    j: float
+    f_pneu: float
+    f_dot: float
+
+
+class Butterworth:
+    """Causal Butterworth low-pass of a scalar stream (direct form II transposed sections).
+
+    Parameters
+    ----------
+    order : int
+        Filter order (>= 1).
+    cutoff_hz, rate_hz : float
+        -3 dB frequency and sample rate; the cutoff must lie below Nyquist.
+    """
+
+    def __init__(self, order: int, cutoff_hz: float, rate_hz: float) -> None:
+        if not 0 < cutoff_hz < 0.5 * rate_hz:
+            raise ValueError(f"cutoff_hz = {cutoff_hz}: must lie in (0, {0.5 * rate_hz}) Hz "
+                             f"(Nyquist at rate_hz = {rate_hz})")
+        if order < 1:
+            raise ValueError(f"order = {order}: must be >= 1")
+        self.sos = butter(order, cutoff_hz, fs=rate_hz, output="sos")
+        self.z = np.zeros((self.sos.shape[0], 2))
+        self.primed = False
+
+    def reset(self, value: float) -> None:
+        """Set the internal state to the steady state of a constant input ``value``."""
+        self.z[:] = 0.0
+        x = value
+        for i, (b0, b1, b2, _, a1, a2) in enumerate(self.sos):
+            # steady state of one section for constant input x: output y = x (unit DC gain)
+            gain = (b0 + b1 + b2) / (1.0 + a1 + a2)
+            y = gain * x
+            self.z[i, 1] = b2 * x - a2 * y
+            self.z[i, 0] = b1 * x - a1 * y + self.z[i, 1]
+            x = y
+        self.primed = True
+
+    def __call__(self, x: float) -> float:
+        if not self.primed:
+            self.reset(x)
+        z = self.z
+        for i, (b0, b1, b2, _, a1, a2) in enumerate(self.sos):
+            y = b0 * x + z[i, 0]
+            z[i, 0] = b1 * x - a1 * y + z[i, 1]
+            z[i, 1] = b2 * x - a2 * y
+            x = y
+        return x
+
+
+class FilteredDifferences:
+    """x -> (v, a, j) by cascaded two-step differences, each Butterworth low-passed (§4.2.6)."""
+
+    def __init__(self, cutoff_hz: float, rate_hz: float, order: int = 2) -> None:
+        self.dt = 1.0 / rate_hz
+        self.filters = [Butterworth(order, cutoff_hz, rate_hz) for _ in range(3)]
+        self.prev = [math.nan, math.nan, math.nan]  # previous x, v, a
+
+    def update(self, x: float) -> tuple[float, float, float]:
+        out = []
+        value = x
+        for k in range(3):
+            prev = self.prev[k]
+            self.prev[k] = value
+            raw = 0.0 if math.isnan(prev) else (value - prev) / self.dt
+            value = self.filters[k](raw)
+            out.append(value)
+        return out[0], out[1], out[2]
+
+
+@dataclass(frozen=True)
+class KalmanParams(ParamSet):
+    """Noise model of the derivative Kalman filter (§4.2.6)."""
+
+    _name: ClassVar[str] = "kalman"
+    position_std_m: float = param(2.0e-5, "m", "assumed: position measurement noise, at least the pot's noise (SensorParams suggests 2e-5)", 0.0, lo_open=True)
+    force_std_n: float = param(1.0, "N", "assumed: pressure-force measurement noise (2 x 500 Pa on ~5.5 cm^2 is ~0.4 N) plus model error", 0.0, lo_open=True)
+    accel_std_m_per_s2: float = param(3.0, "m/s^2", "assumed: unmodelled acceleration (friction mismatch, contact forces of ~10 N on 3 kg)", 0.0, lo_open=True)
+    force_jerk_std_n_per_s2: float = param(2.0e5, "N/s^2", "assumed: random-walk intensity of dF/dt; the 45 Hz force loop moves 100 N in ~10 ms", 0.0, lo_open=True)
+    coulomb_n: float = param(5.3, "N", "§4.2.6: Coulomb term of the linear model (the friction fit's F_C, §3.3.2)", 0.0)
+    viscous_kg_per_s: float = param(5.3, "kg/s", "§4.2.6: viscous term of the linear model (the friction fit's C_v, §3.3.2)", 0.0)
+    coulomb_smoothing_m_per_s: float = param(0.005, "m/s", "assumed: the sign of v is smoothed as tanh(v / this) so the model stays continuous at rest", 0.0, lo_open=True)
+
+
+class KalmanDerivatives:
+    """Kalman filter on z = [x, v, F, dF/dt] with measurements y = [x, F_pressure] (§4.2.6).
+
+    Model (discretised exactly by ZOH at the controller period):
+    m dv/dt = F - c_v v - F_C tanh(v / v_eps), dF/dt = F_dot, dF_dot/dt = white noise. The
+    Coulomb term enters as a known input evaluated at the current velocity estimate. The
+    acceleration and jerk follow from the model: a = (F - c_v v - F_C tanh)/m,
+    j = (F_dot - c_v a)/m.
+    """
+
+    def __init__(self, plant: PlantInfo, params: KalmanParams | None = None) -> None:
+        from scipy.linalg import expm
+
+        p = self.params = params or KalmanParams()
+        self.c = actuator_const(plant.actuator)
+        m, dt, b = plant.moving_mass_kg, plant.dt_s, p.viscous_kg_per_s
+        self.m, self.dt = m, dt
+        a_c = np.array([[0.0, 1.0, 0.0, 0.0],
+                        [0.0, -b / m, 1.0 / m, 0.0],
+                        [0.0, 0.0, 0.0, 1.0],
+                        [0.0, 0.0, 0.0, 0.0]])
+        b_c = np.array([0.0, 1.0 / m, 0.0, 0.0])  # input: Coulomb force and the constant load
+        # Van Loan: discrete transition, input matrix and process-noise covariance together
+        g = np.diag([0.0, p.accel_std_m_per_s2**2, 0.0, p.force_jerk_std_n_per_s2**2])
+        n = 4
+        big = np.zeros((2 * n, 2 * n))
+        big[:n, :n] = -a_c
+        big[:n, n:] = g
+        big[n:, n:] = a_c.T
+        e = expm(big * dt)
+        self.a_d = e[n:, n:].T
+        self.q_d = self.a_d @ e[:n, n:]
+        aug = np.zeros((n + 1, n + 1))
+        aug[:n, :n] = a_c
+        aug[:n, n] = b_c
+        self.b_d = expm(aug * dt)[:n, n]
+        self.h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+        self.r = np.diag([p.position_std_m**2, p.force_std_n**2])
+        self.gravity_n = plant.gravity_n
+        self.z: np.ndarray | None = None
+        self.p_cov = np.diag([p.position_std_m**2, 1e-2, p.force_std_n**2, 1e4])
+
+    def _friction_input(self, v: float) -> float:
+        p = self.params
+        return -p.coulomb_n * math.tanh(v / p.coulomb_smoothing_m_per_s) + self.gravity_n
+
+    def update(self, y: Measurement) -> StateEstimate:
+        f_meas = pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
+        meas = np.array([y.x_m, f_meas])
+        if self.z is None:
+            self.z = np.array([y.x_m, 0.0, f_meas, 0.0])
+        else:
+            self.z = self.a_d @ self.z + self.b_d * self._friction_input(self.z[1])
+            self.p_cov = self.a_d @ self.p_cov @ self.a_d.T + self.q_d
+        innov = meas - self.h @ self.z
+        s = self.h @ self.p_cov @ self.h.T + self.r
+        gain = np.linalg.solve(s, self.h @ self.p_cov).T
+        self.z = self.z + gain @ innov
+        ikh = np.eye(4) - gain @ self.h
+        self.p_cov = ikh @ self.p_cov @ ikh.T + gain @ self.r @ gain.T  # Joseph form
+        x, v, f, f_dot = self.z
+        p = self.params
+        a = (f - p.viscous_kg_per_s * v + self._friction_input(v)) / self.m
+        j = (f_dot - p.viscous_kg_per_s * a) / self.m
+        return StateEstimate(float(x), float(v), float(a), float(j), float(f_meas), float(f_dot))
+
+
+class DifferenceEstimator:
+    """:class:`FilteredDifferences` behind the same ``update(y)`` interface as the Kalman filter."""
+
+    def __init__(self, plant: PlantInfo, cutoff_hz: float) -> None:
+        self.c = actuator_const(plant.actuator)
+        self.fd = FilteredDifferences(cutoff_hz, 1.0 / plant.dt_s)
+        self.f_fd = FilteredDifferences(cutoff_hz, 1.0 / plant.dt_s)
+
+    def update(self, y: Measurement) -> StateEstimate:
+        v, a, j = self.fd.update(y.x_m)
+        f = pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
+        f_dot = self.f_fd.update(f)[0]
+        return StateEstimate(y.x_m, v, a, j, f, f_dot)
+
+
+def make_estimator(kind: str, plant: PlantInfo, cutoff_hz: float,
+                   kalman: KalmanParams | None = None) -> KalmanDerivatives | DifferenceEstimator:
+    """The state-derivative estimator named ``kind`` ("kalman" or "fd")."""
+    if kind == "kalman":
+        return KalmanDerivatives(plant, kalman)
+    if kind == "fd":
+        if not 0 < cutoff_hz < 0.5 / plant.dt_s:
+            raise ValueError(f"controller.derivative_cutoff_hz = {cutoff_hz}: must lie below "
+                             f"the controller's Nyquist frequency {0.5 / plant.dt_s} Hz")
+        return DifferenceEstimator(plant, cutoff_hz)
+    raise ValueError(f"controller.estimator = {kind!r}: must be one of {list(ESTIMATORS)}")
+
+
+class ReferenceDerivatives:
+    """(r, r_dot, r_ddot, r_dddot) of a reference at the controller ticks (§4.2.6).
+
+    mode "analytic": the reference's own derivatives; jerk by a central difference of the
+    known acceleration over one controller period (the reference is known in advance).
+    mode "filtered": two-step differences of the sampled reference, each Butterworth
+    low-passed, as the thesis did (adds the filter's phase lag).
+    """
+
+    def __init__(self, mode: str, dt_s: float, cutoff_hz: float) -> None:
+        if mode not in REFERENCE_DERIVATIVES:
+            raise ValueError(f"controller.reference_derivatives = {mode!r}: must be one of "
+                             f"{list(REFERENCE_DERIVATIVES)}")
+        self.mode, self.dt = mode, dt_s
+        self.fd = FilteredDifferences(cutoff_hz, 1.0 / dt_s) if mode == "filtered" else None
+
+    def __call__(self, t: float, ref: Reference) -> tuple[float, float, float, float]:
+        if self.fd is not None:
+            r = float(ref(t))
+            v, a, j = self.fd.update(r)
+            return r, v, a, j
+        r, r_dot, r_ddot = ref.derivatives(t)
+        h = self.dt
+        jerk = (ref.derivatives(t + h)[2] - ref.derivatives(max(t - h, 0.0))[2]) / (t + h - max(t - h, 0.0))
+        return r, r_dot, r_ddot, jerk
