@@ -5,8 +5,6 @@ import pneuarm.control.iol  # noqa: F401  (registers force loop "iol")
 import pneuarm.control.lqt  # noqa: F401  (registers "lqt")
 import pneuarm.control.smc  # noqa: F401  (registers "smc")
 from pneuarm.control import open_loop, pid  # noqa: F401  (modules register their controllers)
-from pneuarm.control import iol  # noqa: F401  (registers force loop "iol")
-from pneuarm.control import lqt  # noqa: F401  (registers "lqt")
 from pneuarm.control.base import Controller, Measurement, PlantInfo, make_controller, registry
 
 __all__ = ["Controller", "Measurement", "PlantInfo", "make_controller", "registry"]
