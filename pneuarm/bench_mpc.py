@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
 from pneuarm.control.base import Measurement, PlantInfo, make_controller
 from pneuarm.control.mpc_qp import force_loop_model
 from pneuarm.params import TestbedParams
