@@ -17,8 +17,8 @@ from pneuarm.study.sweep import parse_sweep, run_sweep
 SYNTHETIC = "pneuarm.study.synthetic:run"
 
 
-def bench_sweep(workers: int = 2, n_runs: int = 16, experiment: str = SYNTHETIC,
-                n_steps: int = 400_000, progress: bool = False) -> dict[str, Any]:
+def bench_sweep(workers: int = 2, n_runs: int = 24, experiment: str = SYNTHETIC,
+                n_steps: int = 1_500_000, progress: bool = False) -> dict[str, Any]:
     """Throughput of ``n_runs`` runs with 1 worker and with ``workers`` workers.
 
     Parameters
@@ -26,7 +26,8 @@ def bench_sweep(workers: int = 2, n_runs: int = 16, experiment: str = SYNTHETIC,
     workers : the parallel worker count to compare with 1.
     n_runs : runs per measurement (kp grid of the synthetic PD loop, or of the PID).
     experiment : ``pneuarm.study.synthetic:run`` (default) or a registered experiment.
-    n_steps : steps per synthetic run (about 0.3 us each): sets the run length.
+    n_steps : steps per synthetic run (about 0.3 us each, ~0.5 s per run): long enough that
+        the ~1 s start-up of the worker processes does not dominate.
 
     Returns
     -------
