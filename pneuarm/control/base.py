@@ -35,11 +35,15 @@ class Measurement(NamedTuple):
     """Sensor readings at a tick (possibly noisy/quantised); a NamedTuple: cheap at 1 kHz."""
 
     t: float
-    x_m: float  # position
+    x_m: float  # position (m; rad for an arm joint)
     p_a_pa: float  # cap-side chamber pressure (absolute)
     p_b_pa: float  # rod-side chamber pressure (absolute)
     f_interaction_n: float = 0.0  # force sensor (testbed stinger), 0 where there is none
     v_m_per_s: float = float("nan")  # only set where a velocity sensor exists (not on the testbed)
+    # Actuator effort in the controller's own units where it is not the piston force of the
+    # two pressures (an arm joint: torque from the pressures through the moment arm, less the
+    # gravity torque the joint adapter feeds forward); NaN = use eq. 9 on p_a, p_b.
+    f_n: float = float("nan")
 
 
 class Reference(Protocol):

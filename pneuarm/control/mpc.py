@@ -250,7 +250,7 @@ class _ImpedanceBoundedMPC(Controller):
         p: MPCParams = self.params
         mdl = self.model
         n = self.n
-        f_meas = pneumatic_force(y.p_a_pa, y.p_b_pa, self.act)
+        f_meas = y.f_n if math.isfinite(y.f_n) else pneumatic_force(y.p_a_pa, y.p_b_pa, self.act)
         if not self._started:
             self.kf.reset(y.x_m, f_meas if p.use_pressure_force else 0.0)
             self._started = True
@@ -387,6 +387,27 @@ class _ImpedanceBoundedMPC(Controller):
         con.lo[:] += shift
         con.hi[:] += shift
         return z_ref
+
+    def set_bounds(self, **bounds: float) -> None:
+        """Change k_max_n_per_m / b_max_ns_per_m / m_max_kg during a run (§6.4.3, Fig. 61).
+
+        v1 reads the bounds afresh every step; v2's horizon constraint matrix depends on them,
+        so its QP is set up again, keeping the estimator, integral and plan.
+        """
+        allowed = {"k_max_n_per_m", "b_max_ns_per_m", "m_max_kg"}
+        unknown = set(bounds) - allowed
+        if unknown:
+            raise ValueError(f"set_bounds: unknown bounds {sorted(unknown)}; known: {sorted(allowed)}")
+        self.params = self.params.replace(**bounds)
+        if not self.admittance and not self.params.dual_mode:
+            return
+        keep = ("kf", "e_int", "u_prev", "f_applied", "prev_v", "prev_z", "plan_age", "n_steps",
+                "n_infeasible", "n_fallback", "n_solver_fail", "n_band_violation", "solve_us",
+                "_started")
+        saved = {k: getattr(self, k) for k in keep}
+        self.reset(self.plant)
+        for k, v in saved.items():
+            setattr(self, k, v)
 
     def diagnostics(self) -> dict[str, Any]:
         return self._diag

@@ -1,0 +1,188 @@
+"""The pneumatic CRR arm as a plant: MuJoCo arm + two valve/cylinder actuators at 5 kHz (§6.2).
+
+Each cylinder is the actuator of pneuarm.pneumatics (its own bore and stroke from
+``ArmParams.cylinder1/2``; gas, valve and seal friction shared), coupled exactly as on the
+1-DoF testbed: the compiled kernel reads each piston's stroke and velocity from MuJoCo every
+substep and writes its force into the piston motor.
+
+Disturbances: prescribed pushes at the link sites (the thesis's spring scale, §6.4.2) through
+``qfrc_applied``, and a rigid mocap "hand" that strikes the links through contact, so that the
+impact force depends on the arm's impedance (``contact_force_n`` measures it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from pneuarm.arm import geometry as geo
+from pneuarm.arm.dynamics import FullArmDynamics
+from pneuarm.arm.model import build_arm_mjcf, set_configuration
+from pneuarm.arm.params import ArmParams, default_arm_params
+from pneuarm.control.base import Measurement
+from pneuarm.params import ActuatorParams, SensorParams
+from pneuarm.pneumatics.cylinder import (
+    STATE_P_A,
+    STATE_P_B,
+    STATE_SIZE,
+    actuator_const,
+    equilibrium_state,
+)
+from pneuarm.sim.kernel import make_advance
+
+JOINTS = ("theta13", "theta35")
+PISTONS = ("piston1", "piston2")
+PUSH_SITES = {"link3": "push_link3", "link5": "push_link5"}
+HAND_RADIUS_M = 0.02  # assumed: a fist-sized rigid striker
+HAND_PARK = np.array([0.6, 0.0, 0.05])  # out of reach of the arm
+
+
+def arm_actuators(arm: ArmParams, actuator: ActuatorParams) -> tuple[ActuatorParams, ActuatorParams]:
+    """The two actuators: shared gas/valve/friction, each with its own cylinder."""
+    return (dataclasses.replace(actuator, cylinder=arm.cylinder1),
+            dataclasses.replace(actuator, cylinder=arm.cylinder2))
+
+
+class ArmPlant:
+    """Step the arm with two valve voltages; read joint angles, strokes, pressures, forces."""
+
+    def __init__(self, arm: ArmParams | None = None, actuator: ActuatorParams | None = None,
+                 sensors: SensorParams | None = None) -> None:
+        self.arm = arm or default_arm_params()
+        self.actuator = actuator or ActuatorParams()
+        self.sensors = sensors or SensorParams()
+        self.actuators = arm_actuators(self.arm, self.actuator)
+        self.consts = tuple(actuator_const(a) for a in self.actuators)
+        spec = mujoco.MjSpec.from_string(build_arm_mjcf(self.arm))
+        hand = spec.worldbody.add_body(name="hand", mocap=True, pos=HAND_PARK.tolist())
+        hand.add_geom(name="hand", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                      size=[HAND_RADIUS_M, 0, 0], contype=2, conaffinity=0, rgba=[0.9, 0.6, 0.4, 1])
+        for link in ("link3", "link5"):  # only the hand collides, and only with the links
+            spec.geom(link).conaffinity = 2
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.dynamics = FullArmDynamics(self.arm)
+        self.states = np.zeros((2, STATE_SIZE))
+        self.u_cmd = np.zeros(2)
+        self._advance = make_advance(self.model, self.data, self.consts, list(PISTONS),
+                                     [f"{p}_force" for p in PISTONS])
+        m = self.model
+        self._qj = [m.joint(j).qposadr[0] for j in JOINTS]
+        self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
+        self._qp = [m.joint(p).qposadr[0] for p in PISTONS]
+        self._dp = [m.joint(p).dofadr[0] for p in PISTONS]
+        self._hand_geom = m.geom("hand").id
+        self._hand_mocap = m.body("hand").mocapid[0]
+        self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
+        self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
+        self.ranges = (geo.theta13_range(self.arm), geo.theta35_range(self.arm))
+        self.pushes: dict[str, np.ndarray] = {}
+        self._force6 = np.zeros(6)
+
+    @property
+    def substeps_per_s(self) -> float:
+        return 1.0 / self.model.opt.timestep
+
+    def reset(self, theta: tuple[float, float], rng: np.random.Generator,
+              pressurised: bool = True) -> None:
+        """Arm at rest at θ = (θ13, θ35), chambers holding it against gravity (or at
+        atmosphere with ``pressurised=False``), hand parked, no pushes."""
+        mujoco.mj_resetData(self.model, self.data)
+        set_configuration(self.model, self.data, theta[0], theta[1], self.arm)
+        hold = self.dynamics.holding_forces(np.asarray(theta, float))
+        for i, c in enumerate(self.consts):
+            stroke = float(self.data.qpos[self._qp[i]])
+            if pressurised:
+                self.states[i] = equilibrium_state(c, stroke, force_n=float(hold[i]))
+            else:
+                self.states[i] = equilibrium_state(c, stroke, p_b_pa=c.p_atm)
+                self.states[i, STATE_P_A] = c.p_atm
+                self.states[i, 1] = c.p_atm * (c.v_dead_a + c.area_a * stroke) / (c.r_gas * c.t_supply)
+            self.u_cmd[i] = c.u_off
+        self.data.mocap_pos[self._hand_mocap] = HAND_PARK
+        self.pushes = {}
+        self.rng = rng
+        mujoco.mj_forward(self.model, self.data)
+
+    # -- disturbances --------------------------------------------------------------------
+    def set_push(self, link: str, force_world_n: np.ndarray | None) -> None:
+        """A force (world frame, N) at the push site of ``link`` ("link3"/"link5"); None ends it."""
+        if link not in PUSH_SITES:
+            raise ValueError(f"push link {link!r}: must be one of {sorted(PUSH_SITES)}")
+        if force_world_n is None:
+            self.pushes.pop(link, None)
+        else:
+            self.pushes[link] = np.asarray(force_world_n, float)
+
+    def _apply_pushes(self) -> None:
+        d = self.data
+        d.qfrc_applied[:] = 0.0
+        for link, f in self.pushes.items():
+            mujoco.mj_applyFT(self.model, d, f, np.zeros(3), d.site_xpos[self._push_site[link]],
+                              self._push_body[link], d.qfrc_applied)
+
+    def set_hand(self, pos_world_m: np.ndarray) -> None:
+        """Move the mocap hand (it moves kinematically; contact pushes the arm)."""
+        self.data.mocap_pos[self._hand_mocap] = pos_world_m
+
+    def contact_force_n(self) -> float:
+        """Magnitude of the hand's contact force on the arm (0 when not touching)."""
+        d, total = self.data, 0.0
+        for i in range(d.ncon):
+            con = d.contact[i]
+            if self._hand_geom in (con.geom1, con.geom2):
+                mujoco.mj_contactForce(self.model, d, i, self._force6)
+                total += math.hypot(*self._force6[:3])
+        return total
+
+    def site_position(self, site: str) -> np.ndarray:
+        return self.data.site(site).xpos.copy()
+
+    # -- stepping and sensing --------------------------------------------------------------
+    def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:
+        """Hold the two valve voltages for n physics substeps."""
+        self._apply_pushes()
+        self.u_cmd[:] = u_volts
+        self._advance(n_substeps, self.u_cmd, self.states)
+
+    @property
+    def theta(self) -> np.ndarray:
+        return np.array([self.data.qpos[a] for a in self._qj])
+
+    @property
+    def theta_dot(self) -> np.ndarray:
+        return np.array([self.data.qvel[a] for a in self._dj])
+
+    @property
+    def strokes(self) -> np.ndarray:
+        return np.array([self.data.qpos[a] for a in self._qp])
+
+    @property
+    def stroke_rates(self) -> np.ndarray:
+        return np.array([self.data.qvel[a] for a in self._dp])
+
+    def moment_arms(self, theta: np.ndarray | None = None) -> np.ndarray:
+        """Exact moment arms ds/dθ (m/rad) at θ (default: the measured angles, clipped)."""
+        th = self.theta if theta is None else np.asarray(theta, float)
+        lo = [r[0] for r in self.ranges]
+        hi = [r[1] for r in self.ranges]
+        th = np.clip(th, lo, hi)
+        return np.array([geo.moment_arm_1(th[0], self.arm), geo.moment_arm_2(th[1], self.arm)],
+                        float).ravel()
+
+    def measure(self) -> list[Measurement]:
+        """Per joint: angle (as ``x_m``, rad) and that cylinder's two chamber pressures."""
+        s, rng, out = self.sensors, self.rng, []
+        for i in range(2):
+            th = self.data.qpos[self._qj[i]]
+            p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]
+            if s.position_noise_m:  # angle noise: the stroke noise through the moment arm
+                th += s.position_noise_m / abs(self.moment_arms()[i]) * rng.standard_normal()
+            if s.pressure_noise_pa:
+                p_a += s.pressure_noise_pa * rng.standard_normal()
+                p_b += s.pressure_noise_pa * rng.standard_normal()
+            out.append(Measurement(t=self.data.time, x_m=th, p_a_pa=p_a, p_b_pa=p_b))
+        return out
