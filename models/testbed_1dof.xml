@@ -45,7 +45,7 @@
 
   <tendon>
     <!-- stinger: length = shaker_x - cart_x; a linear spring-damper while engaged -->
-    <fixed name="stinger" stiffness="200000" damping="20" springlength="0">
+    <fixed name="stinger" stiffness="1000000" damping="20" springlength="0">
       <joint joint="cart_x" coef="-1"/>
       <joint joint="shaker_x" coef="1"/>
     </fixed>
@@ -54,7 +54,7 @@
   <actuator>
     <motor name="piston_force" joint="cart_x" ctrlrange="-5000 5000"/>
     <!-- shaker: PD position servo (method 1 of §4.1.3) and pure force source (method 2) -->
-    <general name="shaker_servo" joint="shaker_x" gainprm="20000" biastype="affine" biasprm="0 -20000 -300" ctrlrange="-0.1 0.1" forcerange="-400 400"/>
+    <general name="shaker_servo" joint="shaker_x" gainprm="300000" biastype="affine" biasprm="0 -300000 -2000" ctrlrange="-0.1 0.1" forcerange="-400 400"/>
     <motor name="shaker_force" joint="shaker_x" ctrlrange="-400 400"/>
   </actuator>
 

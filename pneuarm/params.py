@@ -260,10 +260,10 @@ class TestbedParams(ParamSet):
     actuator: ActuatorParams = field(default_factory=ActuatorParams)
     moving_mass_kg: float = param(3.0, "kg", "App. B.2: 1-DoF moving mass (cart, rod and piston)", 0.0, lo_open=True)
     shaker_mass_kg: float = param(0.3, "kg", "assumed: moving mass of a small electrodynamic shaker's armature", 0.0, lo_open=True)
-    stinger_stiffness_n_per_m: float = param(2.0e5, "N/m", "assumed: several inches of plastic 10-32 threaded rod (§3.3) in tension/compression", 0.0, lo_open=True)
+    stinger_stiffness_n_per_m: float = param(1.0e6, "N/m", "assumed: a few inches of 10-32 threaded rod (§3.3) in tension/compression, stiff enough that 250 N deflect it by 0.25 mm", 0.0, lo_open=True)
     stinger_damping_ns_per_m: float = param(20.0, "N s/m", "assumed: light structural damping of the stinger", 0.0)
-    shaker_kp_n_per_m: float = param(2.0e4, "N/m", "assumed: PD position loop of the shaker (§4.1.3 method 1), far stiffer than any controlled actuator", 0.0)
-    shaker_kd_ns_per_m: float = param(300.0, "N s/m", "assumed: shaker PD damping", 0.0)
+    shaker_kp_n_per_m: float = param(3.0e5, "N/m", "assumed: PD position loop of the shaker (§4.1.3 method 1): holds its displacement within 1 mm against the 250 N an integrating controller can push back with", 0.0)
+    shaker_kd_ns_per_m: float = param(2000.0, "N s/m", "assumed: shaker PD damping (about critical for shaker + cart)", 0.0)
     shaker_force_max_n: float = param(400.0, "N", "assumed: shaker force limit, above the cylinder's ~240 N", 0.0, lo_open=True)
     timestep_s: float = param(2e-4, "s", "§3.3.2: simulation at 5000 Hz", 1e-6, 1e-2)
 

@@ -31,7 +31,7 @@ class ReleaseParams(ParamSet):
     push_s: float = param(0.5, "s", "assumed: duration of the square-acceleration push", 0.01)
     hold_s: float = param(2.0, "s", "assumed: hold at the disturbed position", 0.1)
     post_s: float = param(3.0, "s", "assumed: observation after release", 0.5)
-    amplitude_scale: float = param(0.5, "-", "assumed: push = operating-point amplitude times this, towards the centre of the stroke", 0.0, 1.0, lo_open=True)
+    push_m: float = param(0.01 * 0.0254, "m", "App. A.4.3: the shaker perturbs the set point by 0.01 in, towards the centre of the stroke", 0.0, 0.02, lo_open=True)
     hold_average_from: float = param(0.5, "-", "assumed: interaction force averaged over the hold's last (1 - this) fraction", 0.0, 0.95)
     final_window_s: float = param(0.5, "s", "assumed: final window for the steady-state error", 0.05)
     settle_band_fraction: float = param(0.05, "-", "assumed: settling band as a fraction of the release offset", 0.0, 1.0, lo_open=True)
@@ -49,7 +49,8 @@ def run(setup: Setup, p: ReleaseParams) -> Result:
     from pneuarm.sim.references import Constant, smooth_step
     from pneuarm.sim.testbed import Shaker
 
-    bias, d = setup.bias_amplitude_m(p.amplitude_scale)
+    bias, _ = setup.bias_amplitude_m(1.0)
+    d = p.push_m
     lo, hi = setup.range_m()
     direction = 1.0 if bias <= 0.5 * (lo + hi) else -1.0  # push towards the centre
     t_push, t_release = p.settle_s, p.settle_s + p.push_s + p.hold_s
