@@ -131,19 +131,21 @@ class KalmanParams(ParamSet):
     force_std_n: float = param(1.0, "N", "assumed: pressure-force measurement noise (2 x 500 Pa on ~5.5 cm^2 is ~0.4 N) plus model error", 0.0, lo_open=True)
     accel_std_m_per_s2: float = param(3.0, "m/s^2", "assumed: unmodelled acceleration (friction mismatch, contact forces of ~10 N on 3 kg)", 0.0, lo_open=True)
     force_jerk_std_n_per_s2: float = param(2.0e5, "N/s^2", "assumed: random-walk intensity of dF/dt; the 45 Hz force loop moves 100 N in ~10 ms", 0.0, lo_open=True)
+    disturbance_rate_std_n_per_s: float = param(300.0, "N/s^0.5", "assumed: random-walk intensity of the unmeasured force d (contact forces of tens of N build up in ~0.1 s)", 0.0, lo_open=True)
     coulomb_n: float = param(5.3, "N", "§4.2.6: Coulomb term of the linear model (the friction fit's F_C, §3.3.2)", 0.0)
     viscous_kg_per_s: float = param(5.3, "kg/s", "§4.2.6: viscous term of the linear model (the friction fit's C_v, §3.3.2)", 0.0)
-    coulomb_smoothing_m_per_s: float = param(0.005, "m/s", "assumed: the sign of v is smoothed as tanh(v / this) so the model stays continuous at rest", 0.0, lo_open=True)
+    coulomb_smoothing_m_per_s: float = param(0.005, "m/s", "assumed: the sign of v is smoothed as tanh(v / this) so the model stays continuous at rest (raised to 2 F_C dt / m if smaller, see KalmanDerivatives)", 0.0, lo_open=True)
 
 
 class KalmanDerivatives:
-    """Kalman filter on z = [x, v, F, dF/dt] with measurements y = [x, F_pressure] (§4.2.6).
+    """Kalman filter on z = [x, v, F, dF/dt, d] with measurements y = [x, F_pressure] (§4.2.6).
 
     Model (discretised exactly by ZOH at the controller period):
-    m dv/dt = F - c_v v - F_C tanh(v / v_eps), dF/dt = F_dot, dF_dot/dt = white noise. The
-    Coulomb term enters as a known input evaluated at the current velocity estimate. The
-    acceleration and jerk follow from the model: a = (F - c_v v - F_C tanh)/m,
-    j = (F_dot - c_v a)/m.
+    m dv/dt = F + d - c_v v - F_C tanh(v / v_eps), dF/dt = F_dot, dF_dot/dt = white noise,
+    dd/dt = white noise. d lumps the forces the pressures do not see (contact, friction
+    mismatch), so that a steady push leaves no bias in the velocity. The Coulomb term enters as
+    a known input evaluated at the current velocity estimate. Acceleration and jerk follow from
+    the model: a = (F + d - c_v v - F_C tanh)/m, j = (F_dot - c_v a)/m.
     """
 
     def __init__(self, plant: PlantInfo, params: KalmanParams | None = None) -> None:
@@ -153,14 +155,16 @@ class KalmanDerivatives:
         self.c = actuator_const(plant.actuator)
         m, dt, b = plant.moving_mass_kg, plant.dt_s, p.viscous_kg_per_s
         self.m, self.dt = m, dt
-        a_c = np.array([[0.0, 1.0, 0.0, 0.0],
-                        [0.0, -b / m, 1.0 / m, 0.0],
-                        [0.0, 0.0, 0.0, 1.0],
-                        [0.0, 0.0, 0.0, 0.0]])
-        b_c = np.array([0.0, 1.0 / m, 0.0, 0.0])  # input: Coulomb force and the constant load
-        # Van Loan: discrete transition, input matrix and process-noise covariance together
-        g = np.diag([0.0, p.accel_std_m_per_s2**2, 0.0, p.force_jerk_std_n_per_s2**2])
-        n = 4
+        n = 5
+        a_c = np.array([[0.0, 1.0, 0.0, 0.0, 0.0],
+                        [0.0, -b / m, 1.0 / m, 0.0, 1.0 / m],
+                        [0.0, 0.0, 0.0, 1.0, 0.0],
+                        [0.0, 0.0, 0.0, 0.0, 0.0],
+                        [0.0, 0.0, 0.0, 0.0, 0.0]])
+        b_c = np.array([0.0, 1.0 / m, 0.0, 0.0, 0.0])  # input: Coulomb force and the constant load
+        # Van Loan: discrete transition and process-noise covariance together
+        g = np.diag([0.0, p.accel_std_m_per_s2**2, 0.0, p.force_jerk_std_n_per_s2**2,
+                     p.disturbance_rate_std_n_per_s**2])
         big = np.zeros((2 * n, 2 * n))
         big[:n, :n] = -a_c
         big[:n, n:] = g
@@ -172,21 +176,26 @@ class KalmanDerivatives:
         aug[:n, :n] = a_c
         aug[:n, n] = b_c
         self.b_d = expm(aug * dt)[:n, n]
-        self.h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+        self.h = np.array([[1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0]])
         self.r = np.diag([p.position_std_m**2, p.force_std_n**2])
         self.gravity_n = plant.gravity_n
+        # the Coulomb input is applied explicitly over a step; its slope F_C / v_eps must not
+        # overturn the velocity within one period (|dt F_C / (v_eps m)| <= 1/2), else v = 0
+        # turns into a limit cycle of the filter
+        self.v_eps = max(p.coulomb_smoothing_m_per_s, 2.0 * p.coulomb_n * dt / m)
+        self.eye = np.eye(n)
         self.z: np.ndarray | None = None
-        self.p_cov = np.diag([p.position_std_m**2, 1e-2, p.force_std_n**2, 1e4])
+        self.p_cov = np.diag([p.position_std_m**2, 1e-2, p.force_std_n**2, 1e4, 1e2])
 
     def _friction_input(self, v: float) -> float:
         p = self.params
-        return -p.coulomb_n * math.tanh(v / p.coulomb_smoothing_m_per_s) + self.gravity_n
+        return -p.coulomb_n * math.tanh(v / self.v_eps) + self.gravity_n
 
     def update(self, y: Measurement) -> StateEstimate:
         f_meas = pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
         meas = np.array([y.x_m, f_meas])
         if self.z is None:
-            self.z = np.array([y.x_m, 0.0, f_meas, 0.0])
+            self.z = np.array([y.x_m, 0.0, f_meas, 0.0, -f_meas - self._friction_input(0.0)])
         else:
             self.z = self.a_d @ self.z + self.b_d * self._friction_input(self.z[1])
             self.p_cov = self.a_d @ self.p_cov @ self.a_d.T + self.q_d
@@ -194,13 +203,18 @@ class KalmanDerivatives:
         s = self.h @ self.p_cov @ self.h.T + self.r
         gain = np.linalg.solve(s, self.h @ self.p_cov).T
         self.z = self.z + gain @ innov
-        ikh = np.eye(4) - gain @ self.h
+        ikh = self.eye - gain @ self.h
         self.p_cov = ikh @ self.p_cov @ ikh.T + gain @ self.r @ gain.T  # Joseph form
-        x, v, f, f_dot = self.z
+        x, v, f, f_dot, d = self.z
         p = self.params
-        a = (f - p.viscous_kg_per_s * v + self._friction_input(v)) / self.m
+        a = (f + d - p.viscous_kg_per_s * v + self._friction_input(v)) / self.m
         j = (f_dot - p.viscous_kg_per_s * a) / self.m
         return StateEstimate(float(x), float(v), float(a), float(j), float(f_meas), float(f_dot))
+
+    @property
+    def disturbance_n(self) -> float:
+        """Current estimate of the unmeasured force d, N."""
+        return float(self.z[4]) if self.z is not None else 0.0
 
 
 class DifferenceEstimator:
