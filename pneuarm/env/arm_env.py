@@ -1,0 +1,560 @@
+"""The pneumatic CRR arm as a ``dm_control.composer`` environment (``dm_env`` interface).
+
+The arm's MJCF (``pneuarm.arm.model.build_arm_mjcf``) plus the mocap "hand" of
+``pneuarm.arm.plant`` is a composer :class:`ArmEntity`; a task steps the two valve/cylinder
+actuators inside every physics substep (``before_substep``) with the very per-substep
+functions of the compiled co-simulation kernel (``pneuarm.sim.kernel``): the valve spool,
+orifices and chambers of ``actuator_substep`` (§3.1, eqs. 1-10), the pressure force written
+into the piston motor, and the seal friction (eq. 12) linearly implicit through the piston's
+``dof_damping``. Composer then calls ``mj_step`` (``legacy_step=False``), so the environment's
+trajectory is the one of :class:`pneuarm.arm.plant.ArmPlant` (and of ``pneuarm run``) for the
+same valve voltages, to round-off.
+
+Time scales: physics substeps at the arm's timestep (0.2 ms, 5 kHz); a fast tick (1 kHz, the
+rate of the inner force loops and of the disturbance profiles, as in
+``pneuarm.arm.cosim.simulate_arm``); the agent's control step (default 10 ms, 100 Hz, the
+thesis's position-controller rate).
+
+Actions (``action`` of :class:`ArmTaskParams`):
+
+- ``"voltage"``: the two valve voltages (V), bounded by the valve's range [u_min, u_max];
+- ``"force"``: the two piston force references (N), tracked by the inner force PID loops
+  (§4.2.1) at the fast tick, bounded by the pressure force the chambers can deliver;
+- ``"torque"``: the two joint torque references (N m), divided by the exact moment arms
+  ds/dθ (§6.3.2, eq. 106) at every fast tick and then tracked by the force loops.
+
+Tasks: :class:`JointTracking` (follow a joint-space reference; Gaussian reward on the
+tracking error, minus a compliance penalty on the interaction force) and :class:`Reaching`
+(bring the end effector to a target point in the arm plane). Both take optional prescribed
+pushes (``pneuarm.arm.cosim.Push``) and impacts of the rigid hand (``Impact``), and random
+pushes drawn per episode. All randomness comes from the environment's random state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+from dm_control import composer, mjcf
+from dm_control.composer.observation import observable
+from dm_env import specs
+from numba import njit
+
+from pneuarm.arm import geometry as geo
+from pneuarm.arm.cosim import Impact, Push
+from pneuarm.arm.dynamics import FullArmDynamics
+from pneuarm.arm.model import ARM_JOINTS, build_arm_mjcf, tree_qpos
+from pneuarm.arm.params import ArmParams, default_arm_params
+from pneuarm.arm.plant import (
+    HAND_PARK,
+    HAND_RADIUS_M,
+    PISTONS,
+    PUSH_SITES,
+    arm_actuators,
+)
+from pneuarm.control.base import Measurement, PlantInfo
+from pneuarm.control.force_loop import ForceLoop, make_force_loop
+from pneuarm.params import ActuatorParams, ParamSet, SensorParams, param
+from pneuarm.pneumatics.cylinder import (
+    STATE_P_A,
+    STATE_P_B,
+    STATE_SIZE,
+    actuator_const,
+    actuator_substep,
+    equilibrium_state,
+    friction_force,
+    friction_slope,
+    pneumatic_force,
+)
+
+ACTIONS = ("voltage", "force", "torque")
+
+
+@dataclass(frozen=True)
+class ArmTaskParams(ParamSet):
+    """Tunables shared by the arm tasks (action mode, rates, initial state, perturbations)."""
+
+    _name: ClassVar[str] = "env"
+    action: str = param("voltage", "-", "valve voltages, piston force references or joint torque references", choices=ACTIONS)
+    control_timestep_s: float = param(0.01, "s", "§6.3: the joint controllers run at 100 Hz", 1e-3, 1.0)
+    fast_hz: float = param(1000.0, "Hz", "§4.2.1: the inner force loop's rate (as in simulate_arm)", 1.0, 5000.0)
+    time_limit_s: float = param(5.0, "s", "assumed: episode length of a few reference periods", 0.0, 3600.0, lo_open=True)
+    init_margin_rad: float = param(0.15, "rad", "assumed: initial angles drawn this far inside the joint ranges", 0.0, 1.0)
+    random_init: bool = param(True, "-", "draw the initial angles (else start at the middle of the ranges)", choices=(True, False))
+    random_push_n: float = param(0.0, "N", "assumed: largest random push per episode (0 = none); the thesis's spring-scale pushes were up to about 20 N (§6.4.2)", 0.0, 200.0)
+    random_push_s: float = param(0.5, "s", "assumed: duration of a random push", 0.0, 10.0, lo_open=True)
+    compliance_weight: float = param(0.1, "-", "assumed: weight of the interaction-force penalty in the reward", 0.0)
+    force_scale_n: float = param(10.0, "N", "assumed: interaction force that costs compliance_weight", 0.0, lo_open=True)
+    observe_interaction: bool = param(True, "-", "add the interaction-force observation", choices=(True, False))
+
+
+@dataclass(frozen=True)
+class TrackingParams(ParamSet):
+    """Joint-space tracking: random sine references about the initial pose."""
+
+    _name: ClassVar[str] = "tracking"
+    amplitude_max_rad: float = param(0.2, "rad", "assumed: about 11 deg, within the §6.4 tracking experiments", 0.0)
+    freq_min_hz: float = param(0.1, "Hz", "assumed: slow end of the §6.4 references", 0.0)
+    freq_max_hz: float = param(0.5, "Hz", "assumed: well inside the arm's position bandwidth", 0.0)
+    error_scale_rad: float = param(0.035, "rad", "assumed: 2 deg tracking error halves the reward term exp(-e^2/2s^2) to 0.61", 0.0, lo_open=True)
+
+    def _check(self) -> None:
+        if self.freq_max_hz < self.freq_min_hz:
+            raise ValueError(f"tracking.freq_max_hz = {self.freq_max_hz}: must be >= freq_min_hz = {self.freq_min_hz}")
+
+
+@dataclass(frozen=True)
+class ReachingParams(ParamSet):
+    """Reaching: a target end-effector point drawn from the reachable workspace."""
+
+    _name: ClassVar[str] = "reaching"
+    distance_scale_m: float = param(0.02, "m", "assumed: a 2 cm miss costs the reward term exp(-1/2)", 0.0, lo_open=True)
+
+
+class ArmEntity(composer.Entity):
+    """The CRR arm (two links, two cylinders, closed loops) and the rigid mocap hand."""
+
+    def _build(self, arm: ArmParams | None = None) -> None:
+        self.arm = arm or default_arm_params()
+        root = mjcf.from_xml_string(build_arm_mjcf(self.arm))
+        hand = root.worldbody.add("body", name="hand", mocap=True, pos=HAND_PARK.tolist())
+        hand.add("geom", name="hand", type="sphere", size=[HAND_RADIUS_M], contype=2,
+                 conaffinity=0, rgba=[0.9, 0.6, 0.4, 1])
+        for link in ("link3", "link5"):  # as in ArmPlant: only the hand collides, with the links
+            root.find("geom", link).conaffinity = 2
+        self._mjcf_root = root
+
+    @property
+    def mjcf_model(self) -> mjcf.RootElement:
+        return self._mjcf_root
+
+    @property
+    def joints(self) -> list:
+        return [self._mjcf_root.find("joint", j) for j in ARM_JOINTS]
+
+    @property
+    def pistons(self) -> list:
+        return [self._mjcf_root.find("joint", p) for p in PISTONS]
+
+
+@njit(cache=True)
+def _pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, consts, u_volts, qadr, dadr, cadr,
+                        dt):
+    """One substep of both actuators, the body of ``pneuarm.sim.kernel.advance`` before its
+    ``mj_step``: chambers and valve (§3.1), pressure force into the motor, seal friction
+    (eq. 12) linearly implicit through the piston's ``dof_damping``."""
+    for i in range(len(consts)):
+        c = consts[i]
+        x = qpos[qadr[i]]
+        v = qvel[dadr[i]]
+        f = actuator_substep(states[i], x, v, u_volts[i], c, dt)
+        slope = max(friction_slope(v, c), 0.0)
+        dof_damping[dadr[i]] = slope
+        ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
+
+
+def _force_bounds(c) -> tuple[float, float]:
+    """(min, max) pressure force of one cylinder, N: one chamber at supply, the other at exhaust."""
+    return pneumatic_force(c.p_e, c.p_s, c), pneumatic_force(c.p_s, c.p_e, c)
+
+
+class PneumaticArmTask(composer.Task):
+    """Base task: the pneumatics in ``before_substep``, the action modes, perturbations.
+
+    Subclasses define the goal (``_sample_goal``, ``_goal_observation``, ``_goal_reward``).
+    """
+
+    def __init__(self, params: ArmTaskParams | None = None, *, arm: ArmParams | None = None,
+                 actuator: ActuatorParams | None = None, sensors: SensorParams | None = None,
+                 pushes: Sequence[Push] = (), impacts: Sequence[Impact] = ()) -> None:
+        self.params = p = params or ArmTaskParams()
+        self._arm = ArmEntity(arm)
+        self.arm = self._arm.arm
+        self.sensors = sensors or SensorParams()
+        self.actuators = arm_actuators(self.arm, actuator or ActuatorParams())
+        self.consts = tuple(actuator_const(a) for a in self.actuators)
+        self.dynamics = FullArmDynamics(self.arm)
+        self.ranges = (geo.theta13_range(self.arm), geo.theta35_range(self.arm))
+        for link in [q.link for q in pushes] + [q.link for q in impacts]:
+            if link not in PUSH_SITES:
+                raise ValueError(f"perturbation link {link!r}: must be one of {sorted(PUSH_SITES)}")
+        self.fixed_pushes, self.impacts = tuple(pushes), tuple(impacts)
+        dt = self.arm.timestep_s
+        self.substeps_per_tick = int(round(1.0 / (p.fast_hz * dt)))
+        if self.substeps_per_tick < 1 or abs(self.substeps_per_tick * p.fast_hz * dt - 1.0) > 1e-9:
+            raise ValueError(f"env.fast_hz = {p.fast_hz}: the physics rate {1 / dt:g} Hz must be a multiple of it")
+        ticks = p.control_timestep_s * p.fast_hz
+        if abs(ticks - round(ticks)) > 1e-9:
+            raise ValueError(f"env.control_timestep_s = {p.control_timestep_s}: must be a multiple of 1/fast_hz = {1 / p.fast_hz:g} s")
+        self.set_timesteps(control_timestep=p.control_timestep_s, physics_timestep=dt)
+        self.states = np.zeros((2, STATE_SIZE))
+        self.u_volts = np.zeros(2)
+        self.f_ref_n = np.zeros(2)
+        self.loops: list[ForceLoop] = []
+        self.pushes: tuple[Push, ...] = self.fixed_pushes
+        self.push_force_n = 0.0
+        self._force6 = np.zeros(6)
+        self._zero3 = np.zeros(3)
+        self._build_observables()
+
+    # -- composer plumbing --------------------------------------------------------------
+    @property
+    def root_entity(self) -> ArmEntity:
+        return self._arm
+
+    @property
+    def task_observables(self) -> dict:
+        return self._observables
+
+    def after_compile(self, physics, random_state) -> None:
+        m, d = physics.model.ptr, physics.data.ptr
+        self._m, self._d = m, d
+        self._qj = [m.joint(j).qposadr[0] for j in ARM_JOINTS]
+        self._dj = [m.joint(j).dofadr[0] for j in ARM_JOINTS]
+        self._qp = [m.joint(q).qposadr[0] for q in PISTONS]
+        self._dp = [m.joint(q).dofadr[0] for q in PISTONS]
+        self._ctrl = [m.actuator(f"{q}_force").id for q in PISTONS]
+        self._hand_geom = m.geom("hand").id
+        self._hand_mocap = m.body("hand").mocapid[0]
+        self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
+        self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
+        self._ee_site = m.site("end_effector").id
+        self._qpos, self._qvel, self._ctrl_arr, self._damping = d.qpos, d.qvel, d.ctrl, m.dof_damping
+        self._qadr = np.array(self._qp, np.int64)
+        self._dadr = np.array(self._dp, np.int64)
+        self._cadr = np.array(self._ctrl, np.int64)
+
+    def action_spec(self, physics) -> specs.BoundedArray:
+        mode = self.params.action
+        if mode == "voltage":
+            lo = [c.u_min for c in self.consts]
+            hi = [c.u_max for c in self.consts]
+            names = "u1_volts\tu2_volts"
+        elif mode == "force":
+            lo, hi = zip(*(_force_bounds(c) for c in self.consts), strict=True)
+            names = "f1_ref_n\tf2_ref_n"
+        else:
+            hi = [self._torque_bound(j) for j in range(2)]
+            lo = [-h for h in hi]
+            names = "tau13_ref_nm\ttau35_ref_nm"
+        return specs.BoundedArray((2,), np.float64, np.asarray(lo, float), np.asarray(hi, float),
+                                  name=names)
+
+    def _torque_bound(self, j: int) -> float:
+        """Largest torque the cylinder can exert on joint j over its range, N m."""
+        th = np.linspace(*self.ranges[j], 201)
+        arm = geo.moment_arm_1(th, self.arm) if j == 0 else geo.moment_arm_2(th, self.arm)
+        return float(np.max(np.abs(arm)) * max(abs(f) for f in _force_bounds(self.consts[j])))
+
+    # -- episode ------------------------------------------------------------------------
+    def initialize_episode(self, physics, random_state) -> None:
+        p = self.params
+        theta0 = self._initial_theta(random_state)
+        self.reset_state(physics, theta0)
+        pushes = list(self.fixed_pushes)
+        if p.random_push_n > 0:
+            t_start = random_state.uniform(0.0, max(p.time_limit_s - p.random_push_s, 0.0))
+            link = ("link3", "link5")[random_state.randint(2)]
+            ang = random_state.uniform(0.0, 2 * math.pi)  # in the arm's x-z plane
+            mag = random_state.uniform(0.0, p.random_push_n)
+            pushes.append(Push(link, t_start, p.random_push_s,
+                               (mag * math.cos(ang), 0.0, mag * math.sin(ang))))
+        self.pushes = tuple(pushes)
+        self._sample_goal(physics, random_state, theta0)
+
+    def _initial_theta(self, random_state) -> np.ndarray:
+        p = self.params
+        return self._sample_theta(random_state, p.init_margin_rad if p.random_init else None)
+
+    def _sample_theta(self, random_state, margin_rad: float | None) -> np.ndarray:
+        """Joint angles uniform in the ranges shrunk by ``margin_rad`` (None: the mid-range)."""
+        out = np.zeros(2)
+        for j, (lo, hi) in enumerate(self.ranges):
+            if margin_rad is None:
+                out[j] = 0.5 * (lo + hi)
+            else:
+                m = min(margin_rad, 0.45 * (hi - lo))
+                out[j] = random_state.uniform(lo + m, hi - m)
+        return out
+
+    def reset_state(self, physics, theta0: np.ndarray) -> None:
+        """Arm at rest at θ0, chambers holding it against gravity (as ``ArmPlant.reset``)."""
+        m, d = self._m, self._d
+        qpos = tree_qpos(float(theta0[0]), float(theta0[1]), self.arm)
+        for name, value in qpos.items():
+            d.qpos[m.joint(name).qposadr[0]] = value
+        d.qvel[:] = 0.0
+        d.qfrc_applied[:] = 0.0
+        d.mocap_pos[self._hand_mocap] = HAND_PARK
+        mujoco.mj_forward(m, d)
+        hold = self.dynamics.holding_forces(np.asarray(theta0, float))
+        for i, c in enumerate(self.consts):
+            self.states[i] = equilibrium_state(c, float(d.qpos[self._qp[i]]), force_n=float(hold[i]))
+            self.u_volts[i] = c.u_off
+        self.loops = []
+        for act in self.actuators:
+            fl = make_force_loop("pid")
+            fl.reset(PlantInfo(actuator=act, moving_mass_kg=1.0, x_min_m=0.0,
+                               x_max_m=act.cylinder.stroke_m, dt_s=1.0 / self.params.fast_hz),
+                     1.0 / self.params.fast_hz)
+            self.loops.append(fl)
+        self.f_ref_n[:] = 0.0
+        self.push_force_n = 0.0
+        self._substep = 0
+        self._impact_origin: dict[int, np.ndarray] = {}
+
+    # -- stepping -----------------------------------------------------------------------
+    def before_step(self, physics, action, random_state) -> None:
+        self._action = np.asarray(action, float)
+        if self._action.shape != (2,) or not np.all(np.isfinite(self._action)):
+            raise ValueError(f"action = {action!r}: must be two finite numbers")
+
+    def before_substep(self, physics, action, random_state) -> None:
+        if self._substep % self.substeps_per_tick == 0:
+            self._fast_tick(self._substep // self.substeps_per_tick, random_state)
+        self._substep += 1
+        _pneumatics_substep(self._qpos, self._qvel, self._ctrl_arr, self._damping, self.states,
+                            self.consts, self.u_volts, self._qadr, self._dadr, self._cadr,
+                            self.arm.timestep_s)
+
+    def _fast_tick(self, tick: int, random_state) -> None:
+        """Disturbances, measurement and the valve voltages, at the fast rate (as simulate_arm)."""
+        t = tick / self.params.fast_hz
+        m, d = self._m, self._d
+        d.qfrc_applied[:] = 0.0
+        self.push_force_n = 0.0
+        for push in self.pushes:
+            s = push.magnitude(t)
+            if s > 0.0:
+                f = s * np.asarray(push.force_n, float)
+                mujoco.mj_applyFT(m, d, f, self._zero3, d.site_xpos[self._push_site[push.link]],
+                                  self._push_body[push.link], d.qfrc_applied)
+                self.push_force_n += float(np.linalg.norm(f))
+        for k, imp in enumerate(self.impacts):
+            if t >= imp.start_s and k not in self._impact_origin:
+                self._impact_origin[k] = d.site_xpos[self._push_site[imp.link]].copy()
+            if k in self._impact_origin:
+                pos = imp.position(t, self._impact_origin[k])
+                if pos is not None:
+                    d.mocap_pos[self._hand_mocap] = pos
+        mode = self.params.action
+        if mode == "voltage":
+            for i, c in enumerate(self.consts):
+                self.u_volts[i] = min(max(self._action[i], c.u_min), c.u_max)
+            return
+        f_ref = self._action
+        if mode == "torque":  # eq. 106: F_ref = tau / (ds/dθ) at the measured angles
+            f_ref = self._action / self.moment_arms()
+        self.f_ref_n[:] = f_ref
+        for i in range(2):
+            self.u_volts[i] = self.loops[i].step(float(f_ref[i]), self._measure(i, t, random_state))
+
+    def _measure(self, i: int, t: float, random_state) -> Measurement:
+        s = self.sensors
+        p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]
+        if s.pressure_noise_pa:
+            p_a += s.pressure_noise_pa * random_state.standard_normal()
+            p_b += s.pressure_noise_pa * random_state.standard_normal()
+        return Measurement(t=t, x_m=float(self._d.qpos[self._qj[i]]), p_a_pa=p_a, p_b_pa=p_b)
+
+    # -- state --------------------------------------------------------------------------
+    def theta(self) -> np.ndarray:
+        return np.array([self._d.qpos[a] for a in self._qj])
+
+    def theta_dot(self) -> np.ndarray:
+        return np.array([self._d.qvel[a] for a in self._dj])
+
+    def strokes(self) -> np.ndarray:
+        return np.array([self._d.qpos[a] for a in self._qp])
+
+    def pressures(self) -> np.ndarray:
+        """[p1a, p1b, p2a, p2b], Pa (absolute)."""
+        return self.states[:, [STATE_P_A, STATE_P_B]].ravel().copy()
+
+    def moment_arms(self) -> np.ndarray:
+        """Exact moment arms ds/dθ at the current angles (clipped to the ranges), m/rad."""
+        th = self.theta()
+        th = [min(max(th[j], self.ranges[j][0]), self.ranges[j][1]) for j in range(2)]
+        return np.array([float(geo.moment_arm_1(th[0], self.arm)),
+                         float(geo.moment_arm_2(th[1], self.arm))])
+
+    def end_effector(self) -> np.ndarray:
+        return self._d.site_xpos[self._ee_site].copy()
+
+    def contact_force_n(self) -> float:
+        """Magnitude of the hand's contact force on the arm (0 when not touching)."""
+        total = 0.0
+        for i in range(self._d.ncon):
+            con = self._d.contact[i]
+            if self._hand_geom in (con.geom1, con.geom2):
+                mujoco.mj_contactForce(self._m, self._d, i, self._force6)
+                total += math.hypot(*self._force6[:3])
+        return total
+
+    def interaction_force_n(self) -> float:
+        """Pushes plus hand contact on the arm, N (the force the compliance term penalises)."""
+        return self.push_force_n + self.contact_force_n()
+
+    # -- observations and reward ---------------------------------------------------------
+    def _build_observables(self) -> None:
+        s = self.sensors
+
+        def noisy(std: float):
+            if not std:
+                return None
+            return lambda value, random_state: value + std * random_state.standard_normal(np.shape(value))
+
+        obs = {
+            "theta_rad": observable.Generic(lambda physics: self.theta()),
+            "theta_dot_rad_per_s": observable.Generic(lambda physics: self.theta_dot()),
+            "stroke_m": observable.Generic(lambda physics: self.strokes(),
+                                           corruptor=noisy(s.position_noise_m)),
+            "pressure_pa": observable.Generic(lambda physics: self.pressures(),
+                                              corruptor=noisy(s.pressure_noise_pa)),
+            self.goal_name: observable.Generic(lambda physics: self._goal_observation()),
+        }
+        if self.params.observe_interaction:
+            obs["interaction_force_n"] = observable.Generic(
+                lambda physics: np.array([self.interaction_force_n()]),
+                corruptor=noisy(s.force_noise_n))
+        for o in obs.values():
+            o.enabled = True
+        self._observables = obs
+
+    goal_name: ClassVar[str] = "reference"
+
+    def _sample_goal(self, physics, random_state, theta0: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _goal_observation(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _goal_reward(self) -> float:
+        raise NotImplementedError
+
+    def get_reward(self, physics) -> float:
+        """Goal term in [0, 1] minus the compliance penalty w (F_int / F_scale)^2."""
+        p = self.params
+        penalty = p.compliance_weight * (self.interaction_force_n() / p.force_scale_n) ** 2
+        return float(self._goal_reward() - penalty)
+
+
+class JointTracking(PneumaticArmTask):
+    """Track joint references: sines about the initial pose drawn per episode, or given ones.
+
+    ``references`` (optional): two callables ``r(t) -> rad`` (e.g. ``pneuarm.sim.references``
+    objects); the arm then starts at rest at ``(r13(0), r35(0))``.
+    """
+
+    goal_name = "reference_rad"
+
+    def __init__(self, params: ArmTaskParams | None = None, tracking: TrackingParams | None = None,
+                 references: Sequence | None = None, **kwargs) -> None:
+        self.tracking = tracking or TrackingParams()
+        if references is not None and len(references) != 2:
+            raise ValueError(f"references: one per joint (theta13, theta35), got {len(references)}")
+        self.fixed_references = references
+        super().__init__(params, **kwargs)
+        mid = self._sample_theta(None, None)
+        self.references = [_SineRad(float(mid[j]), 0.0, 0.0) for j in range(2)]
+
+    def _initial_theta(self, random_state) -> np.ndarray:
+        if self.fixed_references is None:
+            return super()._initial_theta(random_state)
+        theta0 = np.array([float(r(0.0)) for r in self.fixed_references])
+        for j, (lo, hi) in enumerate(self.ranges):
+            if not lo <= theta0[j] <= hi:
+                raise ValueError(f"reference of {ARM_JOINTS[j]} starts at {theta0[j]:.4f} rad, "
+                                 f"outside [{lo:.4f}, {hi:.4f}] rad")
+        return theta0
+
+    def _sample_goal(self, physics, random_state, theta0: np.ndarray) -> None:
+        if self.fixed_references is not None:
+            self.references = list(self.fixed_references)
+            return
+        tp, refs = self.tracking, []
+        for j, (lo, hi) in enumerate(self.ranges):
+            room = min(theta0[j] - lo, hi - theta0[j])
+            amp = random_state.uniform(0.0, min(tp.amplitude_max_rad, room))
+            freq = random_state.uniform(tp.freq_min_hz, tp.freq_max_hz)
+            refs.append(_SineRad(float(theta0[j]), float(amp), float(freq)))
+        self.references = refs
+
+    def reference(self) -> np.ndarray:
+        t = self._d.time
+        return np.array([float(r(t)) for r in self.references])
+
+    def _goal_observation(self) -> np.ndarray:
+        return self.reference()
+
+    def _goal_reward(self) -> float:
+        e = (self.theta() - self.reference()) / self.tracking.error_scale_rad
+        return float(np.mean(np.exp(-0.5 * e**2)))
+
+
+@dataclass(frozen=True)
+class _SineRad:
+    bias_rad: float
+    amplitude_rad: float
+    freq_hz: float
+
+    def __call__(self, t: float) -> float:
+        return self.bias_rad + self.amplitude_rad * math.sin(2 * math.pi * self.freq_hz * t)
+
+
+class Reaching(PneumaticArmTask):
+    """Bring the end effector to a target point, drawn per episode from the workspace."""
+
+    goal_name = "target_m"
+
+    def __init__(self, params: ArmTaskParams | None = None, reaching: ReachingParams | None = None,
+                 **kwargs) -> None:
+        self.reaching = reaching or ReachingParams()
+        super().__init__(params, **kwargs)
+        self.target_m = np.zeros(3)
+
+    def _sample_goal(self, physics, random_state, theta0: np.ndarray) -> None:
+        theta_t = self._sample_theta(random_state, self.params.init_margin_rad)
+        self.target_theta = theta_t
+        self.target_m = np.asarray(self.dynamics.site_position(theta_t, "end_effector"), float)
+
+    def _goal_observation(self) -> np.ndarray:
+        return self.target_m.copy()
+
+    def _goal_reward(self) -> float:
+        dist = float(np.linalg.norm(self.end_effector() - self.target_m))
+        return math.exp(-0.5 * (dist / self.reaching.distance_scale_m) ** 2)
+
+
+TASKS = {"tracking": JointTracking, "reaching": Reaching}
+
+
+def make_env(task: str = "tracking", *, seed: int | np.random.RandomState | None = None,
+             params: ArmTaskParams | None = None, **kwargs) -> composer.Environment:
+    """A composer environment of the pneumatic arm.
+
+    Parameters
+    ----------
+    task : "tracking" or "reaching".
+    seed : the environment's random state (int seed or ``numpy.random.RandomState``); fixes
+        initial poses, references/targets, random pushes and sensor noise.
+    params : :class:`ArmTaskParams` (action mode, control step, episode length, ...).
+    **kwargs : passed to the task (``arm``, ``actuator``, ``sensors``, ``pushes``, ``impacts``,
+        ``tracking``/``references`` or ``reaching``).
+    """
+    if task not in TASKS:
+        raise ValueError(f"task = {task!r}: must be one of {sorted(TASKS)}")
+    params = params or ArmTaskParams()
+    t = TASKS[task](params, **kwargs)
+    # legacy_step=False: physics.step() is a plain mj_step, as in the compiled kernel (the
+    # legacy mj_step2/mj_step1 split would evaluate the friction damping one substep late).
+    return composer.Environment(t, time_limit=params.time_limit_s, random_state=seed,
+                                strip_singleton_obs_buffer_dim=True, legacy_step=False)
+
+
+__all__ = ["ACTIONS", "ArmEntity", "ArmTaskParams", "JointTracking", "PneumaticArmTask",
+           "Reaching", "ReachingParams", "TrackingParams", "make_env"]
