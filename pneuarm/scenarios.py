@@ -20,7 +20,8 @@ import numpy as np
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 DEFAULT_SCENARIO = "testbed-sine"
 _TOP_KEYS = {"description", "plant", "duration_s", "seed", "controller", "reference",
-             "controller_params", "plant_params", "sensors"}
+             "controller_params", "plant_params", "sensors", "joints", "pushes", "impacts",
+             "bound_changes"}
 
 
 @dataclass(frozen=True)
@@ -32,11 +33,16 @@ class Scenario:
     plant: str
     duration_s: float
     seed: int
-    controller: str
+    controller: str = ""
     reference: dict[str, Any] = field(default_factory=dict)
     controller_params: dict[str, Any] = field(default_factory=dict)
     plant_params: dict[str, Any] = field(default_factory=dict)
     sensors: dict[str, Any] = field(default_factory=dict)
+    # arm scenarios (plant = "arm"): per-joint controller/params/reference, and events
+    joints: dict[str, Any] = field(default_factory=dict)
+    pushes: list[dict[str, Any]] = field(default_factory=list)
+    impacts: list[dict[str, Any]] = field(default_factory=list)
+    bound_changes: list[dict[str, Any]] = field(default_factory=list)
 
 
 def list_scenarios() -> dict[str, str]:
@@ -97,6 +103,11 @@ def apply_sets(scn: Scenario, sets: list[str]) -> Scenario:
             scn = replace(scn, sensors={**scn.sensors, rest: value})
         elif head == "plant":
             scn = replace(scn, plant_params=_nested_set(scn.plant_params, rest.split("."), value))
+        elif head == "joints":
+            path = rest.split(".")
+            if path[0] not in scn.joints:
+                raise ValueError(f"--set {key!r}: unknown joint {path[0]!r}; known: {sorted(scn.joints)}")
+            scn = replace(scn, joints=_nested_set(scn.joints, path, value))
         else:
             raise ValueError(f"--set {key!r}: unknown prefix {head!r}")
     if not (scn.duration_s > 0 and math.isfinite(scn.duration_s)):
@@ -119,6 +130,8 @@ def make_reference(spec: dict[str, Any]):
 
     spec = dict(spec)
     kind = spec.pop("kind", None)
+    for key in [k for k in spec if k.endswith("_deg")]:  # arm joints: degrees -> rad
+        spec[key[:-4] + "_m"] = math.radians(float(spec.pop(key)))
     kinds = {"sine": references.Sine, "chirp": references.Chirp,
              "constant": references.Constant, "steps": references.Steps}
     if kind not in kinds:
@@ -133,15 +146,22 @@ def run_scenario(scn: Scenario, out_dir: Path | None, *, record: bool = True) ->
     """Run a scenario; write ``metrics.json`` (and ``recording.rrd``) to ``out_dir``."""
     if scn.plant == "testbed":
         metrics, trace = _run_testbed(scn)
+        writer = "pneuarm.sim.record:write_testbed_rerun"
+    elif scn.plant == "arm":
+        from pneuarm.arm.scenario import run_arm_scenario
+
+        metrics, trace = run_arm_scenario(scn)
+        writer = "pneuarm.arm.record:write_arm_rerun"
     else:
-        raise ValueError(f"plant = {scn.plant!r}: unknown plant")
+        raise ValueError(f"plant = {scn.plant!r}: unknown plant (testbed or arm)")
     if out_dir is not None:
         out_dir = Path(out_dir)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         if record:
-            from pneuarm.sim.record import write_testbed_rerun
+            import importlib
 
-            write_testbed_rerun(trace, out_dir / "recording.rrd")
+            module, fn = writer.split(":")
+            getattr(importlib.import_module(module), fn)(trace, out_dir / "recording.rrd")
     return metrics
 
 

@@ -31,6 +31,8 @@ from pneuarm.pneumatics.cylinder import STATE_SPOOL, pneumatic_force
 from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.sim.cosim import SimulationDiverged
 
+FRAME_SITES = ("A", "B", "end_effector", "P", "R", "S", "U", "piston1_site", "piston2_site",
+               "push_link3", "push_link5")
 COLUMNS = ("t", "theta13", "theta35", "ref13", "ref35", "theta13_dot", "theta35_dot",
            "s1", "s2", "p1a", "p1b", "p2a", "p2b", "u1", "u2", "spool1", "spool2",
            "f1", "f2", "f1_ref", "f2_ref", "tau13", "tau35", "push_n", "contact_n",
@@ -133,7 +135,7 @@ class JointAdapter:
             self.last_update = t
         ff = 0.0
         if self.feedforward != "none":
-            ff = float(dyn.gravity(theta)[j])
+            ff = float(self.plant.gravity_torque(theta)[j])
         if self.feedforward == "full":  # eq. 105's cross-joint terms as a known disturbance
             k = 1 - j
             ff += float(dyn.coriolis(theta, theta_dot)[j])
@@ -170,6 +172,10 @@ class ArmTrace:
     diagnostics: list[list[dict[str, Any]]] = field(default_factory=lambda: [[], []])
     run_metrics: list[dict[str, Any]] = field(default_factory=lambda: [{}, {}])
     push_windows: list[tuple[float, float]] = field(default_factory=list)
+    frame_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    frames: np.ndarray = field(default_factory=lambda: np.zeros((0, len(FRAME_SITES), 3)))
+    """World positions of ``FRAME_SITES`` at ``frame_t`` (for the 3-D view)."""
+    pushes: list[Push] = field(default_factory=list)
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.data[key]
@@ -186,7 +192,8 @@ class ArmTrace:
 def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list[Reference],
                  duration_s: float, *, pushes: list[Push] = (), impacts: list[Impact] = (),
                  bound_changes: list[BoundChange] = (), seed: int = 0,
-                 fast_hz: float = 1000.0, keep_plans: bool = True) -> ArmTrace:
+                 fast_hz: float = 1000.0, keep_plans: bool = True,
+                 frame_hz: float = 50.0) -> ArmTrace:
     """Run the arm with one adapter (joint controller) per joint, tracking ``references``."""
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s = {duration_s}: must be a positive finite number")
@@ -225,6 +232,16 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
     impact_origin: dict[int, np.ndarray] = {}
     hand = plant.data.mocap_pos[0].copy()
     ee_site = plant.model.site("end_effector").id
+    frame_ids = [plant.model.site(name).id for name in FRAME_SITES]
+    frame_div = max(int(round(fast_hz / frame_hz)), 1)
+    frames = np.empty(((n + frame_div - 1) // frame_div, len(frame_ids), 3))
+    push_norms = {push: float(np.linalg.norm(push.force_n)) for push in pushes}
+    outputs = [ad.controller.output for ad in adapters]
+    qpos, qvel, site_xpos = plant.data.qpos, plant.data.qvel, plant.data.site_xpos
+    qj0, qj1 = plant._qj
+    dj0, dj1 = plant._dj
+    qp0, qp1 = plant._qp
+    theta = theta_dot = arms = None
     wall0 = time.perf_counter()
     for i in range(n):
         t = i / fast_hz
@@ -240,7 +257,7 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
         for push in pushes:
             s = push.magnitude(t)
             plant.set_push(push.link, None if s == 0.0 else s * np.asarray(push.force_n))
-            push_mag += s * float(np.linalg.norm(push.force_n))
+            push_mag += s * push_norms[push]
         for k, imp in enumerate(impacts):
             if t >= imp.start_s and k not in impact_origin:
                 impact_origin[k] = plant.site_position(f"push_{imp.link}")
@@ -250,12 +267,13 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
                     hand = pos
                     plant.set_hand(pos)
         ys = plant.measure()
-        theta, theta_dot = plant.theta, plant.theta_dot
-        if not np.all(np.isfinite(theta)) or not np.all(np.isfinite(plant.states)):
-            raise SimulationDiverged(f"non-finite arm state at t = {t:.4f} s")
-        arms = plant.moment_arms(theta)
         for j, ad in enumerate(adapters):
             if i % divs[j] == 0:
+                if j == 0 or divs[0] != divs[1] or i % divs[0] != 0:
+                    theta, theta_dot = plant.theta, plant.theta_dot
+                    if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(plant.states))):
+                        raise SimulationDiverged(f"non-finite arm state at t = {t:.4f} s")
+                    arms = plant.moment_arms(theta)
                 other = references[1 - j].derivatives(t)[2]
                 tau[j] = ad.step(t, ys[j], theta, theta_dot, references[j], other)
                 if not math.isfinite(tau[j]):
@@ -263,24 +281,24 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
                 d = ad.controller.diagnostics()
                 if d and keep_plans:
                     diags[j].append({"t": t, "tau_ff": ad.tau_ff, **d})
-            f_ref[j] = tau[j] / arms[j]  # torque -> piston force through the moment arm (eq. 106)
+                f_ref[j] = tau[j] / arms[j]  # torque -> piston force via the moment arm (eq. 106)
             c = plant.consts[j]
-            if ad.controller.output == "force":
+            if outputs[j] == "force":
                 u[j] = loops[j].step(f_ref[j], ys[j])
-            elif ad.controller.output == "area":
+            elif outputs[j] == "area":
                 u[j] = voltage_for_area(tau[j], c.u_off, c.u_min, c.u_max, c.a_max)
             else:
                 u[j] = min(max(tau[j], c.u_min), c.u_max)
         plant.advance(sub, u)
         st = plant.states
-        ee = plant.data.site_xpos[ee_site]
-        th = plant.theta
-        buf[i] = (t, th[0], th[1], 0.0, 0.0, plant.data.qvel[plant._dj[0]], plant.data.qvel[plant._dj[1]],
-                  plant.data.qpos[plant._qp[0]], plant.data.qpos[plant._qp[1]],
+        ee = site_xpos[ee_site]
+        buf[i] = (t, qpos[qj0], qpos[qj1], 0.0, 0.0, qvel[dj0], qvel[dj1], qpos[qp0], qpos[qp1],
                   st[0, 3], st[0, 4], st[1, 3], st[1, 4], u[0], u[1], st[0, STATE_SPOOL],
                   st[1, STATE_SPOOL], st[0, 7], st[1, 7], f_ref[0], f_ref[1], tau[0], tau[1],
-                  push_mag, plant.contact_force_n(), hand[0], hand[1], hand[2], ee[0], ee[1],
-                  ee[2], k_max[0], k_max[1])
+                  push_mag, plant.contact_force_n() if impacts else 0.0, hand[0], hand[1], hand[2],
+                  ee[0], ee[1], ee[2], k_max[0], k_max[1])
+        if i % frame_div == 0:
+            frames[i // frame_div] = plant.data.site_xpos[frame_ids]
     wall = time.perf_counter() - wall0
     buf[:, 0] = np.arange(1, n + 1) / fast_hz
     buf[:, 3] = references[0](buf[:, 0])
@@ -289,7 +307,8 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
     windows = [(p.start_s, p.start_s + p.duration_s) for p in pushes]
     return ArmTrace(data=data, dt_s=1.0 / fast_hz, wall_s=wall, diagnostics=diags,
                     run_metrics=[ad.controller.run_metrics() for ad in adapters],
-                    push_windows=windows)
+                    push_windows=windows, frame_t=(np.arange(len(frames)) * frame_div + 1) / fast_hz,
+                    frames=frames, pushes=list(pushes))
 
 
 def stroke_error_m(trace: ArmTrace, plant: ArmPlant) -> tuple[np.ndarray, np.ndarray]:

@@ -38,6 +38,8 @@ PISTONS = ("piston1", "piston2")
 PUSH_SITES = {"link3": "push_link3", "link5": "push_link5"}
 HAND_RADIUS_M = 0.02  # assumed: a fist-sized rigid striker
 HAND_PARK = np.array([0.6, 0.0, 0.05])  # out of reach of the arm
+MOMENT_ARM_TABLE_POINTS = 4001
+GRAVITY_TABLE_POINTS = 41
 
 
 def arm_actuators(arm: ArmParams, actuator: ActuatorParams) -> tuple[ActuatorParams, ActuatorParams]:
@@ -79,6 +81,18 @@ class ArmPlant:
         self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
         self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
         self.ranges = (geo.theta13_range(self.arm), geo.theta35_range(self.arm))
+        # Exact moment arms ds/dθ tabulated over each joint's range: the controllers need
+        # them at every tick, and the vectorised maps cost ~100 us a call.
+        self._arm_grid = []
+        for j, (lo, hi) in enumerate(self.ranges):
+            grid = np.linspace(lo, hi, MOMENT_ARM_TABLE_POINTS)
+            fn = geo.moment_arm_1 if j == 0 else geo.moment_arm_2
+            self._arm_grid.append((grid, np.asarray(fn(grid, self.arm), float)))
+        # Gravity torques g(θ) of the full model (App. D.3) tabulated over the workspace for
+        # the controllers' feedforward: bilinear interpolation, error < 1e-3 N m (tests).
+        self._g_axes = tuple(np.linspace(lo, hi, GRAVITY_TABLE_POINTS) for lo, hi in self.ranges)
+        self._g_table = np.array([[self.dynamics.gravity(np.array([a, b])) for b in self._g_axes[1]]
+                                  for a in self._g_axes[0]])
         self.pushes: dict[str, np.ndarray] = {}
         self._force6 = np.zeros(6)
 
@@ -104,6 +118,7 @@ class ArmPlant:
             self.u_cmd[i] = c.u_off
         self.data.mocap_pos[self._hand_mocap] = HAND_PARK
         self.pushes = {}
+        self._pushed = False
         self.rng = rng
         mujoco.mj_forward(self.model, self.data)
 
@@ -119,6 +134,9 @@ class ArmPlant:
 
     def _apply_pushes(self) -> None:
         d = self.data
+        if not self.pushes and not self._pushed:
+            return
+        self._pushed = bool(self.pushes)
         d.qfrc_applied[:] = 0.0
         for link, f in self.pushes.items():
             mujoco.mj_applyFT(self.model, d, f, np.zeros(3), d.site_xpos[self._push_site[link]],
@@ -165,13 +183,29 @@ class ArmPlant:
         return np.array([self.data.qvel[a] for a in self._dp])
 
     def moment_arms(self, theta: np.ndarray | None = None) -> np.ndarray:
-        """Exact moment arms ds/dθ (m/rad) at θ (default: the measured angles, clipped)."""
+        """Exact moment arms ds/dθ (m/rad) at θ (default: the measured angles).
+
+        Interpolated in a table of the exact maps (``MOMENT_ARM_TABLE_POINTS`` per joint,
+        error < 1e-8 m/rad, tests/test_arm_control.py); clipped to the joint ranges, so a piston
+        a few micrometres past its end cap sees the end-of-range arm.
+        """
         th = self.theta if theta is None else np.asarray(theta, float)
-        lo = [r[0] for r in self.ranges]
-        hi = [r[1] for r in self.ranges]
-        th = np.clip(th, lo, hi)
-        return np.array([geo.moment_arm_1(th[0], self.arm), geo.moment_arm_2(th[1], self.arm)],
-                        float).ravel()
+        return np.array([np.interp(th[j], *self._arm_grid[j]) for j in range(2)])
+
+    def gravity_torque(self, theta: np.ndarray) -> np.ndarray:
+        """g(θ), N m: the joint torques that hold the arm against gravity (tabulated)."""
+        out = []
+        idx = []
+        for k in range(2):
+            ax = self._g_axes[k]
+            x = min(max(float(theta[k]), ax[0]), ax[-1])
+            i = min(int((x - ax[0]) / (ax[1] - ax[0])), len(ax) - 2)
+            idx.append((i, (x - ax[i]) / (ax[i + 1] - ax[i])))
+        (i, u), (j, v) = idx
+        g = self._g_table
+        out = ((1 - u) * (1 - v) * g[i, j] + u * (1 - v) * g[i + 1, j]
+               + (1 - u) * v * g[i, j + 1] + u * v * g[i + 1, j + 1])
+        return out
 
     def measure(self) -> list[Measurement]:
         """Per joint: angle (as ``x_m``, rad) and that cylinder's two chamber pressures."""

@@ -29,6 +29,9 @@ class PlantInfo:
     x_max_m: float
     dt_s: float  # controller period
     gravity_n: float = 0.0  # constant load on the axis (0 on the horizontal testbed)
+    # Position-dependent load stiffness K of x_ddot = (K x + F)/m (eq. 105's gravity stiffness
+    # K(g, x) for an arm joint; > 0 destabilises). 0 on the testbed.
+    stiffness_n_per_m: float = 0.0
 
 
 class Measurement(NamedTuple):

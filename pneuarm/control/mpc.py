@@ -153,7 +153,8 @@ class _ImpedanceBoundedMPC(Controller):
             self.u_max = c.p_s * c.area_a - c.p_e * c.area_b - ring
         else:
             self.u_min, self.u_max = -p.f_max_n, p.f_max_n
-        a_c, b_c, e_c = force_loop_model(self.mass, p.omega_n_rad_s, p.zeta)
+        a_c, b_c, e_c = force_loop_model(self.mass, p.omega_n_rad_s, p.zeta,
+                                         plant.stiffness_n_per_m)
         self.model = tracking_model(a_c, b_c, e_c, dt)
         mdl = self.model
         nz, n = mdl.nz, p.horizon

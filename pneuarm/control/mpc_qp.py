@@ -50,12 +50,15 @@ def zoh_discretize(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarra
     return big[:n, :n], big[:n, n:]
 
 
-def force_loop_model(mass_kg: float, omega_n_rad_s: float, zeta: float
+def force_loop_model(mass_kg: float, omega_n_rad_s: float, zeta: float,
+                     stiffness_n_per_m: float = 0.0
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous model of the force-loop-closed actuator (§5.3.1, eqs. 60-61).
 
     State ``[x1 (m), x2 (m/s), F1 (N), F2 (N/s)]``, input the force reference F_d (N). The third
     matrix maps a force disturbance (friction, N, the D term of eq. 60) into the velocity row.
+    ``stiffness_n_per_m`` adds a load stiffness x_ddot = (K x + F)/m: the gravity stiffness
+    K(g, x) of an arm joint's angular model (§6.3.1, eq. 105), in joint units (N m/rad).
 
     Returns
     -------
@@ -68,7 +71,7 @@ def force_loop_model(mass_kg: float, omega_n_rad_s: float, zeta: float
         raise ValueError(f"zeta = {zeta!r}: must be >= 0")
     wn2 = omega_n_rad_s**2
     a = np.array([[0.0, 1.0, 0.0, 0.0],
-                  [0.0, 0.0, 1.0 / mass_kg, 0.0],
+                  [stiffness_n_per_m / mass_kg, 0.0, 1.0 / mass_kg, 0.0],
                   [0.0, 0.0, 0.0, 1.0],
                   [0.0, 0.0, -wn2, -2.0 * zeta * omega_n_rad_s]])
     b = np.array([[0.0], [0.0], [0.0], [wn2]])
