@@ -1,0 +1,228 @@
+"""The dm-control environment of the arm: conformance, equality with ArmPlant, physics, seeds."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from absl.testing import absltest
+from dm_env import test_utils
+
+from pneuarm.arm.cosim import Impact, Push
+from pneuarm.arm.plant import ArmPlant
+from pneuarm.env import ArmTaskParams, make_env
+from pneuarm.pneumatics.cylinder import pneumatic_force
+from pneuarm.sim.references import Constant
+
+THETA0 = (0.7, -2.0)
+PUSHES = [Push("link5", 0.05, 0.1, (8.0, 0.0, -3.0), ramp_s=0.02)]
+IMPACTS = [Impact("link3", 0.15, 0.3, (0.0, 0.0, 1.0))]
+
+
+def _fixed_env(action: str = "voltage", **kwargs):
+    params = ArmTaskParams(action=action, time_limit_s=2.0)
+    return make_env(seed=0, params=params, references=[Constant(THETA0[0]), Constant(THETA0[1])],
+                    **kwargs)
+
+
+# -- dm_env's own conformance tests, for each task and action mode ---------------------------
+class TrackingVoltageConformance(test_utils.EnvironmentTestMixin, absltest.TestCase):
+    def make_object_under_test(self):
+        return make_env("tracking", seed=1, params=ArmTaskParams(time_limit_s=0.1))
+
+
+class ReachingTorqueConformance(test_utils.EnvironmentTestMixin, absltest.TestCase):
+    def make_object_under_test(self):
+        return make_env("reaching", seed=2,
+                        params=ArmTaskParams(action="torque", time_limit_s=0.1))
+
+
+class TrackingForcePushConformance(test_utils.EnvironmentTestMixin, absltest.TestCase):
+    def make_object_under_test(self):
+        return make_env("tracking", seed=3, params=ArmTaskParams(
+            action="force", time_limit_s=0.1, random_push_n=15.0, random_push_s=0.05))
+
+
+# -- the environment's dynamics are ArmPlant's (the kernel of `pneuarm run`) -----------------
+def test_trajectory_equals_arm_plant_under_push_and_impact():
+    """Same voltages, push and hand impact: the env and ArmPlant.advance agree to round-off."""
+    env = _fixed_env(pushes=PUSHES, impacts=IMPACTS)
+    task = env.task
+    env.reset()
+    plant = ArmPlant()
+    plant.reset(THETA0, np.random.default_rng(0))
+    rng = np.random.default_rng(3)
+    origin: dict[int, np.ndarray] = {}
+    worst_theta = worst_state = 0.0
+    peak_contact = 0.0
+    for k in range(40):  # 0.4 s: the push (0.05-0.15 s) and the impact (from 0.15 s)
+        u = rng.uniform(3.5, 6.5, 2)
+        ts = env.step(u)
+        for tick in range(10):
+            t = (k * 10 + tick) / 1000.0
+            for p in PUSHES:
+                s = p.magnitude(t)
+                plant.set_push(p.link, None if s == 0.0 else s * np.asarray(p.force_n))
+            for i, imp in enumerate(IMPACTS):
+                if t >= imp.start_s and i not in origin:
+                    origin[i] = plant.site_position(f"push_{imp.link}")
+                if i in origin and (pos := imp.position(t, origin[i])) is not None:
+                    plant.set_hand(pos)
+            plant.advance(5, u)
+        worst_theta = max(worst_theta, np.max(np.abs(ts.observation["theta_rad"] - plant.theta)))
+        scale = np.maximum(np.abs(plant.states), 1.0)
+        worst_state = max(worst_state, np.max(np.abs(task.states - plant.states) / scale))
+        peak_contact = max(peak_contact, plant.contact_force_n())
+        assert abs(task.contact_force_n() - plant.contact_force_n()) <= 1e-9 * (1 + plant.contact_force_n())
+    assert peak_contact > 1.0  # the impact did happen and was compared
+    assert worst_theta < 1e-9
+    assert worst_state < 1e-9
+    assert np.max(np.abs(env.physics.data.qpos - plant.data.qpos)) < 1e-9
+    assert env.physics.data.time == pytest.approx(plant.data.time, abs=1e-12)
+
+
+def test_voltage_actions_are_clipped_to_the_valve_range():
+    """Voltages beyond the spec act as the valve's limits (spec bounds = valve range)."""
+    spec = _fixed_env().action_spec()
+    np.testing.assert_allclose(spec.minimum, [0.0, 0.0])
+    np.testing.assert_allclose(spec.maximum, [10.0, 10.0])
+    traj = []
+    for u in ([12.0, -3.0], [10.0, 0.0]):
+        env = _fixed_env()
+        env.reset()
+        traj.append([env.step(np.array(u)).observation["theta_rad"] for _ in range(5)])
+    np.testing.assert_array_equal(traj[0], traj[1])
+
+
+# -- force and torque references through the inner force loops -------------------------------
+def test_force_mode_holding_forces_keep_the_arm_still():
+    """Piston force refs = Pinocchio's holding forces: the force loop tracks them, the arm stays."""
+    env = _fixed_env("force")
+    task = env.task
+    env.reset()
+    hold = task.dynamics.holding_forces(np.asarray(THETA0))
+    lo, hi = env.action_spec().minimum, env.action_spec().maximum
+    assert np.all((lo < hold) & (hold < hi))
+    for _ in range(50):  # 0.5 s
+        ts = env.step(hold)
+    f = [pneumatic_force(*task.states[i, 3:5], task.consts[i]) for i in range(2)]
+    np.testing.assert_allclose(f, hold, rtol=0.02, atol=0.5)
+    np.testing.assert_allclose(ts.observation["theta_rad"], THETA0, atol=0.01)
+    assert np.max(np.abs(ts.observation["theta_dot_rad_per_s"])) < 0.05
+
+
+def test_force_bounds_are_the_chamber_extremes():
+    env = _fixed_env("force")
+    c = env.task.consts[0]
+    spec = env.action_spec()
+    assert spec.maximum[0] == pytest.approx(c.p_s * c.area_a - c.p_e * c.area_b - c.p_atm * (c.area_a - c.area_b))
+    assert spec.minimum[0] == pytest.approx(c.p_e * c.area_a - c.p_s * c.area_b - c.p_atm * (c.area_a - c.area_b))
+
+
+def test_torque_mode_gravity_torque_holds_and_steps_move_the_joint():
+    """tau = g(θ0) holds the arm (eq. 106 turns it into the holding piston forces); adding
+    +1 N m on θ13 accelerates θ13 the positive way."""
+    env = _fixed_env("torque")
+    task = env.task
+    env.reset()
+    g = task.dynamics.gravity(np.asarray(THETA0))
+    for _ in range(40):
+        ts = env.step(g)
+    np.testing.assert_allclose(ts.observation["theta_rad"], THETA0, atol=0.01)
+    theta_hold = ts.observation["theta_rad"].copy()
+    for _ in range(10):
+        ts = env.step(g + np.array([1.0, 0.0]))
+    assert ts.observation["theta_rad"][0] - theta_hold[0] > 0.005
+
+
+# -- tasks ----------------------------------------------------------------------------------
+def test_reaching_target_is_where_mujoco_puts_the_end_effector():
+    """The target comes from Pinocchio's kinematics; MuJoCo at the target angles agrees."""
+    env = make_env("reaching", seed=5)
+    env.reset()
+    task = env.task
+    target = task.target_m.copy()
+    task.reset_state(env.physics, task.target_theta)
+    np.testing.assert_allclose(task.end_effector(), target, atol=1e-6)
+    assert task.get_reward(env.physics) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_tracking_reward_and_compliance_penalty():
+    """Reward 1 on the reference without contact; under a held push of F the observation reads
+    F and the reward drops by w (F / F_scale)^2."""
+    push = Push("link3", 0.0, 10.0, (0.0, 0.0, -12.0), ramp_s=0.0)
+    params = ArmTaskParams(action="voltage", time_limit_s=2.0, compliance_weight=0.1, force_scale_n=10.0)
+    env = make_env(seed=0, params=params, references=[Constant(THETA0[0]), Constant(THETA0[1])])
+    env.reset()
+    assert env.task.get_reward(env.physics) == pytest.approx(1.0)
+    env = make_env(seed=0, params=params, references=[Constant(THETA0[0]), Constant(THETA0[1])],
+                   pushes=[push])
+    env.reset()
+    ts = env.step(np.array([c.u_off for c in env.task.consts]))
+    assert ts.observation["interaction_force_n"][0] == pytest.approx(12.0)
+    e = (ts.observation["theta_rad"] - np.asarray(THETA0)) / env.task.tracking.error_scale_rad
+    assert ts.reward == pytest.approx(np.mean(np.exp(-0.5 * e**2)) - 0.1 * 1.2**2)
+
+
+def test_random_references_stay_in_range_and_start_at_the_pose():
+    env = make_env(seed=11)
+    task = env.task
+    for _ in range(5):
+        ts = env.reset()
+        np.testing.assert_allclose(ts.observation["reference_rad"], ts.observation["theta_rad"], atol=1e-12)
+        t = np.linspace(0, 20, 2001)
+        for j, r in enumerate(task.references):
+            lo, hi = task.ranges[j]
+            vals = np.array([r(tt) for tt in t])
+            assert lo <= vals.min() and vals.max() <= hi
+
+
+def test_bad_parameters_name_the_field():
+    with pytest.raises(ValueError, match="env.action"):
+        ArmTaskParams(action="pressure")
+    with pytest.raises(ValueError, match="control_timestep_s"):
+        make_env(params=ArmTaskParams(control_timestep_s=0.0015))
+    with pytest.raises(ValueError, match="task"):
+        make_env("juggling")
+    with pytest.raises(ValueError, match="perturbation link"):
+        make_env(pushes=[Push("link4", 0.0, 1.0, (1.0, 0.0, 0.0))])
+
+
+# -- seeds -----------------------------------------------------------------------------------
+def _rollout(seed: int, n: int, action: str = "voltage") -> np.ndarray:
+    env = make_env(seed=seed, params=ArmTaskParams(action=action, random_push_n=20.0))
+    spec = env.action_spec()
+    rng = np.random.default_rng(seed)
+    out = [np.concatenate(list(env.reset().observation.values()))]
+    for _ in range(n):
+        out.append(np.concatenate(list(env.step(rng.uniform(spec.minimum, spec.maximum)).observation.values())))
+    return np.array(out)
+
+
+def test_deterministic_for_a_fixed_seed():
+    a, b, c = _rollout(4, 30, "force"), _rollout(4, 30, "force"), _rollout(5, 30, "force")
+    np.testing.assert_array_equal(a, b)
+    assert np.max(np.abs(a[0] - c[0])) > 1e-3
+
+
+def _random_steps(n: int) -> float:
+    """n random-voltage steps (end stops hit hard); returns steps per second."""
+    env = make_env(seed=7, params=ArmTaskParams(time_limit_s=2.0, random_push_n=20.0))
+    spec = env.action_spec()
+    rng = np.random.default_rng(7)
+    ts = env.reset()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        ts = env.step(rng.uniform(spec.minimum, spec.maximum))  # PhysicsError on any warning
+        for v in ts.observation.values():
+            assert np.all(np.isfinite(v))
+        assert ts.first() or np.isfinite(ts.reward)
+    rate = n / (time.perf_counter() - t0)
+    assert not np.any(env.physics.data.warning.number)
+    return rate
+
+
+def test_10000_random_steps_without_nan_or_warnings():
+    """100 s of arm time (about 20 s of wall time here: fast enough for the default suite)."""
+    assert _random_steps(10_000) > 100.0
