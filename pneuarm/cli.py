@@ -5,7 +5,8 @@
     pneuarm bench {sim,mpc,arm,sweep} [--out DIR]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [...]
     pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR]
-    pneuarm plot RESULTS.parquet --x METRIC --y METRIC [--out PNG]
+    pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [--group-by P1,P2] [--controllers C1,C2]
+                 [--log-x] [--log-y] [--out PNG]
 
 Bad input (unknown scenario or key, bad value, unwritable directory) exits with code 2 and
 one line on stderr.
@@ -150,10 +151,15 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    from pneuarm.experiments.metrics import NRMSVE_BOUND
     from pneuarm.study.plots import plot
 
-    out = args.out or str(Path(args.results).with_suffix("")) + f"_{args.y}_vs_{args.x}.png"
-    path = plot(args.results, args.x, args.y, out)
+    out = args.out or str(Path(args.results[0]).with_suffix("")) + f"_{args.y}_vs_{args.x}.png"
+    group_by = tuple(g for g in (args.group_by or "").split(",") if g)
+    path = plot(list(args.results), args.x, args.y, out, log_y=args.log_y, log_x=args.log_x,
+                group_by=group_by, title=args.title,
+                controllers=tuple(g for g in (args.controllers or "").split(",") if g),
+                nrmsve_bound=None if args.all else NRMSVE_BOUND)
     print(f"wrote {path}")
     return 0
 
@@ -191,10 +197,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out")
     p.set_defaults(fn=cmd_sweep)
     p = sub.add_parser("plot", help="metric-vs-metric plot of sweep results")
-    p.add_argument("results")
+    p.add_argument("results", nargs="+", help="one or more results.parquet (rows pooled)")
     p.add_argument("--x", required=True)
     p.add_argument("--y", required=True)
     p.add_argument("--out")
+    p.add_argument("--group-by", help="comma-separated controller parameters splitting the groups")
+    p.add_argument("--controllers", help="comma-separated controllers to keep (default: all)")
+    p.add_argument("--log-x", action="store_true")
+    p.add_argument("--log-y", action="store_true")
+    p.add_argument("--title")
+    p.add_argument("--all", action="store_true", help="keep configurations with nRMSvE > 15.5")
     p.set_defaults(fn=cmd_plot)
     return ap
 

@@ -198,7 +198,7 @@ def plot_comparison(results: dict[float, dict[str, GenericResult]], out_png: str
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(results), 1, figsize=(7, 2.2 * len(results)), dpi=110,
+    fig, axes = plt.subplots(len(results), 1, figsize=(7, 2.2 * len(results)), dpi=80,
                              sharex=True)
     for ax, (beta0, runs) in zip(np.atleast_1d(axes), results.items()):
         for comp, res in runs.items():

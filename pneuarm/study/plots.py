@@ -17,8 +17,8 @@ import pyarrow.parquet as pq
 from pneuarm.experiments.metrics import NRMSVE_BOUND
 
 
-def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | None = NRMSVE_BOUND
-                       ) -> dict[str, dict[str, np.ndarray]]:
+def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | None = NRMSVE_BOUND,
+                       group_by: tuple[str, ...] = ()) -> dict[str, dict[str, np.ndarray]]:
     """Per controller: x, y and the dominant-parameter value of every valid configuration.
 
     Parameters
@@ -27,6 +27,9 @@ def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | N
     x, y : metric column names.
     nrmsve_bound : drop configurations whose ``nrmsve`` (from any of its runs) exceeds it;
         None keeps them all.
+    group_by : controller parameters that split a controller into groups (e.g.
+        ``("friction", "dual_mode")``): the group is named ``controller name=value ...`` over
+        the parameters the configuration has.
     """
     configs: dict[str, dict] = {}
     for r in rows:
@@ -51,7 +54,9 @@ def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | N
         xv, yv = c.get(x), c.get(y)
         if xv is None or yv is None or not (np.isfinite(xv) and np.isfinite(yv)):
             continue
-        d = out.setdefault(c["controller"], {"x": [], "y": [], "dominant": []})
+        label = " ".join([c["controller"]] + [f"{k}={c[f'param.{k}']}" for k in group_by
+                                               if c.get(f"param.{k}") is not None])
+        d = out.setdefault(label, {"x": [], "y": [], "dominant": []})
         d["x"].append(float(xv))
         d["y"].append(float(yv))
         d["dominant"].append(np.nan if c["dominant"] is None else float(c["dominant"]))
@@ -75,17 +80,25 @@ def hull_polygon(xs: np.ndarray, ys: np.ndarray, log_y: bool = False) -> np.ndar
     return poly
 
 
-def plot(results_path: str | Path, x: str, y: str, out_png: str | Path,
+def plot(results_path: str | Path | list[str | Path], x: str, y: str, out_png: str | Path,
          nrmsve_bound: float | None = NRMSVE_BOUND, log_y: bool = False,
-         title: str | None = None) -> Path:
-    """Write a combination plot of metric ``y`` against metric ``x`` (App. A.4.5) as a PNG."""
+         title: str | None = None, group_by: tuple[str, ...] = (), log_x: bool = False,
+         controllers: tuple[str, ...] = ()) -> Path:
+    """Write a combination plot of metric ``y`` against metric ``x`` (App. A.4.5) as a PNG.
+
+    ``results_path`` may list several results files (e.g. a benchmark sweep and an MPC sweep);
+    their rows are pooled. ``group_by`` splits controllers by parameters (see
+    :func:`combination_points`); ``controllers``, if given, keeps only those controllers.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = pq.read_table(results_path).to_pylist()
-    groups = combination_points(rows, x, y, nrmsve_bound)
+    paths = results_path if isinstance(results_path, list | tuple) else [results_path]
+    rows = [row for path in paths for row in pq.read_table(path).to_pylist()
+            if not controllers or row["controller"] in controllers]
+    groups = combination_points(rows, x, y, nrmsve_bound, tuple(group_by))
     if not groups:
         raise ValueError(f"no valid configurations with both {x!r} and {y!r} in {str(results_path)!r}")
     fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
@@ -101,12 +114,14 @@ def plot(results_path: str | Path, x: str, y: str, out_png: str | Path,
                    edgecolors="none")
     if log_y:
         ax.set_yscale("log")
+    if log_x:
+        ax.set_xscale("log")
     ax.set_xlabel(x)
     ax.set_ylabel(y)
     bound = "" if nrmsve_bound is None else f", nRMSvE <= {nrmsve_bound:g}"
     ax.set_title(title or f"{y} vs {x}{bound}")
     ax.grid(True, alpha=0.3)
-    ax.legend(title="controller")
+    ax.legend(title="controller", fontsize="small" if len(groups) > 6 else None)
     fig.tight_layout()
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
