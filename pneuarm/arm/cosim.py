@@ -172,6 +172,7 @@ class ArmTrace:
     diagnostics: list[list[dict[str, Any]]] = field(default_factory=lambda: [[], []])
     run_metrics: list[dict[str, Any]] = field(default_factory=lambda: [{}, {}])
     push_windows: list[tuple[float, float]] = field(default_factory=list)
+    """(start, end) of every push and every strike of the hand (the disturbance windows)."""
     frame_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     frames: np.ndarray = field(default_factory=lambda: np.zeros((0, len(FRAME_SITES), 3)))
     """World positions of ``FRAME_SITES`` at ``frame_t`` (for the 3-D view)."""
@@ -236,6 +237,8 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
     frame_div = max(int(round(fast_hz / frame_hz)), 1)
     frames = np.empty(((n + frame_div - 1) // frame_div, len(frame_ids), 3))
     push_norms = {push: float(np.linalg.norm(push.force_n)) for push in pushes}
+    push_vectors = {push: np.asarray(push.force_n, float) for push in pushes}
+    push_links = sorted({push.link for push in pushes})
     outputs = [ad.controller.output for ad in adapters]
     qpos, qvel, site_xpos = plant.data.qpos, plant.data.qvel, plant.data.site_xpos
     qj0, qj1 = plant._qj
@@ -254,10 +257,14 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
                 ad.controller.params = ad.controller.params.replace(**ch.params)
             k_max[JOINTS.index(ch.joint)] = getattr(ad.controller.params, "k_max_n_per_m", math.nan)
         push_mag = 0.0
-        for push in pushes:
-            s = push.magnitude(t)
-            plant.set_push(push.link, None if s == 0.0 else s * np.asarray(push.force_n))
-            push_mag += s * push_norms[push]
+        if pushes:
+            total = {link: np.zeros(3) for link in push_links}
+            for push in pushes:
+                s = push.magnitude(t)
+                total[push.link] += s * push_vectors[push]
+                push_mag += s * push_norms[push]
+            for link, f in total.items():
+                plant.set_push(link, f if f.any() else None)
         for k, imp in enumerate(impacts):
             if t >= imp.start_s and k not in impact_origin:
                 impact_origin[k] = plant.site_position(f"push_{imp.link}")
@@ -305,6 +312,8 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
     buf[:, 4] = references[1](buf[:, 0])
     data = {name: buf[:, k].copy() for k, name in enumerate(COLUMNS)}
     windows = [(p.start_s, p.start_s + p.duration_s) for p in pushes]
+    windows += [(imp.start_s, imp.start_s + 2 * (imp.approach_m + imp.overtravel_m) / imp.speed_m_per_s)
+                for imp in impacts]
     return ArmTrace(data=data, dt_s=1.0 / fast_hz, wall_s=wall, diagnostics=diags,
                     run_metrics=[ad.controller.run_metrics() for ad in adapters],
                     push_windows=windows, frame_t=(np.arange(len(frames)) * frame_div + 1) / fast_hz,

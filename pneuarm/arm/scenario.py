@@ -21,6 +21,7 @@ from pneuarm.params import ActuatorParams, SensorParams
 
 _JOINT_KEYS = {"controller", "feedforward", "model_update_s", "params", "reference"}
 SETTLE_S = 1.0  # metrics ignore the first second (start-up from rest)
+RECOVERY_S = 1.0  # deflection is measured over a disturbance and the second after it
 
 
 def _fields(kind: str, spec: dict[str, Any], allowed: set[str]) -> None:
@@ -85,7 +86,7 @@ def arm_metrics(name: str, trace: ArmTrace, plant: ArmPlant, adapters: list[Join
     steady = t >= SETTLE_S
     in_push = np.zeros_like(t, bool)
     for t0, t1 in trace.push_windows:
-        in_push |= (t >= t0) & (t < t1 + 0.5)  # the push and the half second after it
+        in_push |= (t >= t0) & (t < t1 + RECOVERY_S)  # the disturbance and its recovery
     free = steady & ~in_push
     e_piston = stroke_error_m(trace, plant)
     joints = {}

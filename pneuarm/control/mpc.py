@@ -72,6 +72,7 @@ class MPCParams(ParamSet):
     friction: str = param("none", "-", "§5.4: none | additive (eq. 94) | cascaded (eq. 77)", choices=("none", "additive", "cascaded"))
     friction_velocity: str = param("estimate", "-", "§5.4.2: velocity the additive model uses: 'estimate' (from the sensors) or 'reference' (the hardware choice)", choices=("estimate", "reference"))
     cascade_guess: str = param("solve", "-", "§5.4.1: first cascade stage: 'solve' (a full first QP, the thesis) or 'shifted' (the shifted previous plan)", choices=("solve", "shifted"))
+    disturbance_model: str = param("none", "-", "'none' (the thesis: the MPC predicts without the unmodelled force) or 'estimate': the Kalman filter's lumped force (friction, contact, the cross-joint terms f_e of eq. 105) is held constant over the horizon as a known disturbance D_k (offset-free MPC)", choices=("none", "estimate"))
     infeasible_tol_n: float = param(0.01, "N", "assumed: a soft step counts as infeasible when its slack exceeds this force", 0.0)
     soft_constraints: bool = param(True, "-", "assumed: exact-penalty slacks keep every QP feasible; false = hard constraints + fallback", choices=(False, True))
     slack_weight: float = param(1e4, "-", "assumed: l-inf exact-penalty weight in normalised cost units (the cost Hessian is scaled to unit max diagonal)", 0.0, lo_open=True)
@@ -300,6 +301,8 @@ class _ImpedanceBoundedMPC(Controller):
             d += np.outer(d_fric, mdl.e_dist[:, 0])  # eq. 77: D_k
         else:
             total_us = 0.0
+        if p.disturbance_model == "estimate":
+            d += np.outer(np.full(n, d_hat), mdl.e_dist[:, 0])
         self.qp.build(z0, d, self._y_ref, z_ref_n)
         res = self.qp.solve()
         total_us += res.solve_us
