@@ -200,6 +200,16 @@ def _rollout(seed: int, n: int, action: str = "voltage") -> np.ndarray:
     return np.array(out)
 
 
+def test_episode_has_time_limit_over_control_step_steps():
+    env = make_env(seed=0, params=ArmTaskParams(time_limit_s=0.3, control_timestep_s=0.02))
+    ts, n = env.reset(), 0
+    while not ts.last():
+        ts = env.step(np.array([c.u_off for c in env.task.consts]))
+        n += 1
+    assert n == 15
+    assert env.physics.data.time == pytest.approx(0.3, abs=1e-9)
+
+
 def test_deterministic_for_a_fixed_seed():
     a, b, c = _rollout(4, 30, "force"), _rollout(4, 30, "force"), _rollout(5, 30, "force")
     np.testing.assert_array_equal(a, b)

@@ -552,7 +552,10 @@ def make_env(task: str = "tracking", *, seed: int | np.random.RandomState | None
     t = TASKS[task](params, **kwargs)
     # legacy_step=False: physics.step() is a plain mj_step, as in the compiled kernel (the
     # legacy mj_step2/mj_step1 split would evaluate the friction damping one substep late).
-    return composer.Environment(t, time_limit=params.time_limit_s, random_state=seed,
+    # Half a substep off the time limit: the summed substep times fall short of it by
+    # round-off, which would otherwise add one control step to every episode.
+    limit_s = params.time_limit_s - 0.5 * t.physics_timestep
+    return composer.Environment(t, time_limit=limit_s, random_state=seed,
                                 strip_singleton_obs_buffer_dim=True, legacy_step=False)
 
 
