@@ -200,6 +200,23 @@ def _rollout(seed: int, n: int, action: str = "voltage") -> np.ndarray:
     return np.array(out)
 
 
+def test_sensor_noise_corrupts_observations_only():
+    """Pressure noise of 500 Pa shows in the observation (std ~500 Pa about the chamber state);
+    the dynamics under voltage actions stay those of the noiseless run."""
+    from pneuarm.params import SensorParams
+
+    clean, noisy = _fixed_env(), _fixed_env(sensors=SensorParams(pressure_noise_pa=500.0))
+    clean.reset()
+    noisy.reset()
+    dev = []
+    for _ in range(200):
+        u = np.array([5.3, 5.2])
+        a, b = clean.step(u), noisy.step(u)
+        np.testing.assert_array_equal(a.observation["theta_rad"], b.observation["theta_rad"])
+        dev.append(b.observation["pressure_pa"] - noisy.task.pressures())
+    assert np.std(dev) == pytest.approx(500.0, rel=0.1)
+
+
 def test_episode_has_time_limit_over_control_step_steps():
     env = make_env(seed=0, params=ArmTaskParams(time_limit_s=0.3, control_timestep_s=0.02))
     ts, n = env.reset(), 0
