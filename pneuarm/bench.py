@@ -30,11 +30,11 @@ def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: f
 def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
     """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping."""
     from pneuarm.control.base import make_controller
-    from pneuarm.scenarios import DEFAULT_SCENARIO, load_scenario, make_reference
+    from pneuarm.scenarios import TESTBED_SCENARIO, load_scenario, make_reference
     from pneuarm.sim.cosim import simulate
     from pneuarm.sim.testbed import Testbed
 
-    scn = load_scenario(DEFAULT_SCENARIO)
+    scn = load_scenario(TESTBED_SCENARIO)
     plant = Testbed()
     reference = make_reference(scn.reference)
     simulate(plant, make_controller(scn.controller), reference, 0.1)  # compile the kernel

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-DEFAULT_SCENARIO = "testbed-sine"
+DEFAULT_SCENARIO = "arm-track"  # the main job (§6.4.1, Fig. 55)
+TESTBED_SCENARIO = "testbed-sine"
 _TOP_KEYS = {"description", "plant", "duration_s", "seed", "controller", "reference",
              "controller_params", "plant_params", "sensors", "joints", "pushes", "impacts",
              "bound_changes"}

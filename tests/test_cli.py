@@ -9,7 +9,7 @@ from pneuarm.sim.record import rrd_entity_rows
 
 
 def test_run_writes_metrics_and_recording(tmp_path, capsys):
-    assert main(["run", "--duration", "2", "--out", str(tmp_path)]) == 0
+    assert main(["run", "--scenario", "testbed-sine", "--duration", "2", "--out", str(tmp_path)]) == 0
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     for key in ("scenario", "duration_s", "wall_s", "real_time_factor", "rmse_mm"):
         assert key in metrics
@@ -21,11 +21,10 @@ def test_run_writes_metrics_and_recording(tmp_path, capsys):
 
 
 def test_set_overrides_reach_the_controller(tmp_path):
-    assert main(["run", "--duration", "2", "--no-record", "--out", str(tmp_path),
-                 "--set", "controller.kp_n_per_m=1500", "--set", "reference.amplitude_m=0.01"]) == 0
+    base = ["run", "--scenario", "testbed-sine", "--duration", "2", "--no-record", "--out", str(tmp_path)]
+    assert main([*base, "--set", "controller.kp_n_per_m=1500", "--set", "reference.amplitude_m=0.01"]) == 0
     soft = json.loads((tmp_path / "metrics.json").read_text())
-    assert main(["run", "--duration", "2", "--no-record", "--out", str(tmp_path),
-                 "--set", "reference.amplitude_m=0.01"]) == 0
+    assert main([*base, "--set", "reference.amplitude_m=0.01"]) == 0
     stiff = json.loads((tmp_path / "metrics.json").read_text())
     assert soft["rmse_mm"] > stiff["rmse_mm"]  # a softer PID tracks worse
     assert not (tmp_path / "recording.rrd").exists()
@@ -35,9 +34,12 @@ def test_set_overrides_reach_the_controller(tmp_path):
     ("argv", "message"),
     [
         (["run", "--scenario", "nope"], "unknown scenario 'nope'"),
-        (["run", "--set", "controller.zz=1"], "unknown parameter 'controller.zz'"),
-        (["run", "--set", "controller.kp_n_per_m=-5"], "controller.kp_n_per_m = -5.0"),
-        (["run", "--set", "plant.actuator.cylinder.bore_m=0"], "plant.actuator.cylinder.bore_m"),
+        (["run", "--scenario", "testbed-sine", "--set", "controller.zz=1"], "unknown parameter 'controller.zz'"),
+        (["run", "--scenario", "testbed-sine", "--set", "controller.kp_n_per_m=-5"], "controller.kp_n_per_m = -5.0"),
+        (["run", "--scenario", "testbed-sine", "--set", "plant.actuator.cylinder.bore_m=0"], "plant.actuator.cylinder.bore_m"),
+        (["run", "--set", "joints.theta99.params.k_max_n_per_m=3"], "unknown joint 'theta99'"),
+        (["run", "--set", "joints.theta13.params.k_max_n_per_m=-3"], "controller.k_max_n_per_m = -3.0"),
+        (["run", "--set", "plant.arm.l_ab_m=-1"], "plant.arm.l_ab_m"),
         (["run", "--set", "duration_s=-1"], "duration_s = -1.0"),
         (["run", "--set", "bogus"], "expected key=value"),
         (["run", "--out", "/proc/pneuarm-cannot-write"], "cannot create directory"),

@@ -88,6 +88,8 @@ def arm_metrics(name: str, trace: ArmTrace, plant: ArmPlant, adapters: list[Join
     for t0, t1 in trace.push_windows:
         in_push |= (t >= t0) & (t < t1 + RECOVERY_S)  # the disturbance and its recovery
     free = steady & ~in_push
+    if not free.any():  # a run shorter than the start-up: measure what there is
+        free = ~in_push if (~in_push).any() else np.ones_like(t, bool)
     e_piston = stroke_error_m(trace, plant)
     joints = {}
     for j, joint in enumerate(JOINTS):

@@ -426,8 +426,10 @@ class CondensedMPC:
                 else:
                     self._h_u[up] = con.hi - g_aff[up]
                     self._h_l[dn] = con.lo - g_aff[dn]
-            np.nan_to_num(self._h_l, copy=False, nan=-np.inf)
-            np.nan_to_num(self._h_u, copy=False, nan=np.inf)
+            # inf - inf on unbounded rows gives NaN: those rows are unbounded (np.nan_to_num
+            # costs ~90 us here; a masked copy ~2 us)
+            np.copyto(self._h_l, -np.inf, where=np.isnan(self._h_l))
+            np.copyto(self._h_u, np.inf, where=np.isnan(self._h_u))
 
     def qp(self) -> dict[str, np.ndarray]:
         """The current QP ``min ½y'Py + c'y, h_l <= Gy <= h_u, x_l <= y <= x_u`` (copies)."""

@@ -74,6 +74,7 @@ def write_testbed_rerun(trace, path: Path, *, stride_3d: int = 10) -> Path:
                                              rrb.Grid(*views)), collapse_panels=True)
     rec.send_blueprint(blueprint)
     rec.flush()
+    rec.disconnect()
     return Path(path)
 
 

@@ -1,0 +1,50 @@
+"""``pneuarm bench arm``: the main job's speed with and without recording, against bare MuJoCo."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 2) -> dict[str, Any]:
+    """arm-track with both MPCs, with and without the Rerun recording, and bare ``mj_step``.
+
+    Recording costs the time to write the .rrd after the run (the trace is in memory either
+    way); the ratio ``recording_cost`` is that time over the simulation's.
+    """
+    from pneuarm.arm.record import write_arm_rerun
+    from pneuarm.arm.scenario import run_arm_scenario
+    from pneuarm.bench import _write, bare_stepping_rtf
+    from pneuarm.scenarios import apply_sets, load_scenario
+
+    scn = apply_sets(load_scenario("arm-track"), [f"duration_s={sim_seconds}"])
+    run_arm_scenario(apply_sets(scn, ["duration_s=0.2"]))  # compile the kernel
+    no_rec, with_rec, bare, write_s = [], [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeats):
+            metrics, run = run_arm_scenario(scn)
+            wall = metrics["wall_s"]
+            t0 = time.perf_counter()
+            write_arm_rerun(run, Path(tmp) / "recording.rrd")
+            w = time.perf_counter() - t0
+            no_rec.append(sim_seconds / wall)
+            with_rec.append(sim_seconds / (wall + w))
+            write_s.append(w)
+            _, plant = run
+            plant.reset((0.7, -2.0), np.random.default_rng(0))
+            bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
+                                          plant.model.actuator("piston1_force").id, 0.0))
+    best = int(np.argmax(no_rec))
+    result = {
+        "scenario": scn.name, "sim_seconds": sim_seconds,
+        "real_time_factor": max(with_rec), "real_time_factor_no_record": max(no_rec),
+        "bare_real_time_factor": max(bare), "recording_cost": write_s[best] * no_rec[best] / sim_seconds,
+        "mpc_solve_us_median": metrics["mpc"]["solve_us_median"],
+        "mpc_solve_us_p99": metrics["mpc"]["solve_us_p99"],
+    }
+    _write(out_dir, result)
+    return result
