@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from pneuarm.arm import geometry as geo
+from pneuarm.arm.params import default_arm_params
 from pneuarm.arm.plant import ArmPlant
 from pneuarm.arm.scenario import run_arm_scenario
-from pneuarm.arm.params import default_arm_params
 from pneuarm.params import ActuatorParams, ValveParams
 from pneuarm.scenarios import apply_sets, list_scenarios, load_scenario
 
