@@ -123,8 +123,12 @@ class JointAdapter:
     def _info(self, theta: np.ndarray) -> PlantInfo:
         lin = joint_linearisation(self.plant.dynamics, theta, self.j + 1)
         lo, hi = self.plant.ranges[self.j]
+        # Without feedforward the controller's model carries gravity as the constant stiffness
+        # of eq. 105 (θ̈ = (K(g) θ + τ)/I, the thesis's choice); the offset is left to the
+        # integral action. With feedforward, g(θ) is cancelled and the model has K = 0.
+        k_g = lin.k_gravity_nm_per_rad if self.feedforward == "none" else 0.0
         return PlantInfo(actuator=self.plant.actuators[self.j], moving_mass_kg=lin.inertia_kg_m2,
-                         x_min_m=lo, x_max_m=hi, dt_s=self.dt)
+                         x_min_m=lo, x_max_m=hi, dt_s=self.dt, stiffness_n_per_m=k_g)
 
     def step(self, t: float, y: Measurement, theta: np.ndarray, theta_dot: np.ndarray,
              ref: Reference, other_ref_acc: float) -> float:

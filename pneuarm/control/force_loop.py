@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from numba import njit
+
 from pneuarm.control.base import Measurement, PlantInfo
 from pneuarm.params import ParamSet, param
 from pneuarm.pneumatics.cylinder import actuator_const, force_rate_terms, pneumatic_force
@@ -66,16 +68,26 @@ class ForcePID(ForceLoop):
         return pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
 
     def step(self, f_ref_n: float, y: Measurement) -> float:
-        e = f_ref_n - self.force_of(y)
-        d = (e - self.prev_error) / self.dt
-        self.prev_error = e
-        a = self.kp * e + self.integral + self.kd * d
-        a_sat = min(max(a, -self.a_lim), self.a_lim)
-        # back-calculation: the integrator only accumulates what the valve can deliver
-        self.integral += self.ki * e * self.dt + (a_sat - a) * 0.5
-        self.area = a_sat
         c = self.c
-        return voltage_for_area(a_sat, c.u_off, c.u_min, c.u_max, c.a_max)
+        u, self.integral, self.prev_error, self.area = _force_pid_step(
+            f_ref_n, y.p_a_pa, y.p_b_pa, self.integral, self.prev_error, self.kp, self.ki,
+            self.kd, self.a_lim, self.dt, c.area_a, c.area_b, c.p_atm, c.u_off, c.u_min, c.u_max,
+            c.a_max)
+        return u
+
+
+@njit(cache=True)
+def _force_pid_step(f_ref, p_a, p_b, integral, prev_error, kp, ki, kd, a_lim, dt, area_a,
+                    area_b, p_atm, u_off, u_min, u_max, a_max):
+    """One PID step on force, compiled (it runs at 1 kHz per cylinder); scalar arguments
+    only, as numba's dispatch of a NamedTuple costs more than the step. Returns
+    (voltage, integral, error, area)."""
+    e = f_ref - (p_a * area_a - p_b * area_b - p_atm * (area_a - area_b))  # eq. 9
+    a = kp * e + integral + kd * (e - prev_error) / dt
+    a_sat = min(max(a, -a_lim), a_lim)
+    # back-calculation: the integrator only accumulates what the valve can deliver
+    integral += ki * e * dt + (a_sat - a) * 0.5
+    return voltage_for_area(a_sat, u_off, u_min, u_max, a_max), integral, e, a_sat
 
 
 def make_force_loop(kind: str, overrides: dict | None = None) -> ForceLoop:
