@@ -210,6 +210,10 @@ class ArmPlant:
     def measure(self) -> list[Measurement]:
         """Per joint: angle (as ``x_m``, rad) and that cylinder's two chamber pressures."""
         s, rng, out = self.sensors, self.rng, []
+        if not (s.position_noise_m or s.pressure_noise_pa):  # the 1 kHz fast path
+            q, st, t = self.data.qpos, self.states, self.data.time
+            return [Measurement(t, q[self._qj[0]], st[0, STATE_P_A], st[0, STATE_P_B]),
+                    Measurement(t, q[self._qj[1]], st[1, STATE_P_A], st[1, STATE_P_B])]
         for i in range(2):
             th = self.data.qpos[self._qj[i]]
             p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]

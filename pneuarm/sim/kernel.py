@@ -21,7 +21,12 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from pneuarm.pneumatics.cylinder import actuator_substep, friction_force, friction_slope
+from pneuarm.pneumatics.cylinder import (
+    ActuatorConst,
+    actuator_substep,
+    friction_force,
+    friction_slope,
+)
 
 
 def _load_mj_step():
@@ -40,18 +45,35 @@ def _load_mj_step():
 _mj_step = _load_mj_step()
 
 
+@njit(cache=True)
+def _const(row) -> ActuatorConst:
+    """An ``ActuatorConst`` from its row of floats (see ``const_rows``)."""
+    return ActuatorConst(row[0], row[1], row[2], row[3], row[4], row[5] != 0.0, row[6], row[7],
+                         row[8], row[9], row[10], row[11], row[12], row[13] != 0.0, row[14],
+                         row[15], row[16], row[17], row[18], row[19], row[20], row[21], row[22],
+                         row[23], row[24], row[25], row[26])
+
+
+def const_rows(consts: tuple) -> np.ndarray:
+    """Actuator constants as a float array, one row per actuator: numba dispatches an array
+    argument in well under a microsecond, a tuple of NamedTuples in several."""
+    if ActuatorConst._fields[5] != "isothermal" or ActuatorConst._fields[13] != "underlapped":
+        raise RuntimeError("ActuatorConst changed: update _const")
+    return np.array([[float(v) for v in c] for c in consts])
+
+
 @njit
-def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, consts, u_cmd,
+def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
             qadr, dadr, cadr):
     """Run ``n`` substeps of pneumatics + ``mj_step``; states are updated in place.
 
-    consts is a tuple of ``ActuatorConst`` (one per actuator); qadr/dadr/cadr give each
-    actuator's piston joint qpos address, dof address and motor ctrl index.
+    const_rows holds one actuator's constants per row (``const_rows``); qadr/dadr/cadr give
+    each actuator's piston joint qpos address, dof address and motor ctrl index.
     """
-    n_act = len(consts)
+    n_act = const_rows.shape[0]
     for _ in range(n):
         for i in range(n_act):
-            c = consts[i]
+            c = _const(const_rows[i])
             x = qpos[qadr[i]]
             v = qvel[dadr[i]]
             f = actuator_substep(states[i], x, v, u_cmd[i], c, dt)
@@ -71,9 +93,12 @@ def make_advance(model: mujoco.MjModel, data: mujoco.MjData, consts: tuple,
         raise ValueError("one ActuatorConst, piston joint and motor per actuator")
     m_addr, d_addr, dt = model._address, data._address, float(model.opt.timestep)
     qpos, qvel, ctrl, damping = data.qpos, data.qvel, data.ctrl, model.dof_damping
+    rows = const_rows(consts)
 
     def step(n: int, u_cmd: np.ndarray, states: np.ndarray) -> None:
-        advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, damping, states, consts, u_cmd,
+        advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, damping, states, rows, u_cmd,
                 qadr, dadr, cadr)
+
+    step.keep_alive = (model, data)  # the raw addresses above must outlive the closure
 
     return step
