@@ -81,7 +81,11 @@ def cmd_controllers(args) -> int:
 
 
 def cmd_params(args) -> int:
-    from pneuarm.params import all_param_sets
+    from pneuarm.params import all_param_sets, parameters_markdown
+
+    if args.markdown:
+        print(parameters_markdown())
+        return 0
 
     rows = []
     for set_name, ps in all_param_sets().items():
@@ -178,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("controllers", help="list controllers and parameters").set_defaults(fn=cmd_controllers)
     p = sub.add_parser("params", help="list physical parameters and their sources")
     p.add_argument("--assumed", action="store_true", help="only values the thesis does not give")
+    p.add_argument("--markdown", action="store_true", help="the full table as markdown (docs/parameters.md)")
     p.set_defaults(fn=cmd_params)
     p = sub.add_parser("bench", help="benchmarks (ratios against an in-process baseline)")
     p.add_argument("what", choices=("sim", "mpc", "arm", "sweep"))

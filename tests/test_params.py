@@ -65,3 +65,14 @@ def test_parameter_sets_are_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.cylinder.bore_m = 0.1  # type: ignore[misc]
     assert p.cylinder.area_cap_m2 > p.cylinder.area_rod_m2 > 0
+
+
+def test_docs_parameter_table_is_current():
+    """docs/parameters.md is generated from the parameter sets (one source of truth)."""
+    from pathlib import Path
+
+    from pneuarm.params import parameters_markdown
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
+    assert doc.read_text().strip() == parameters_markdown().strip(), \
+        "regenerate: pneuarm params --markdown > docs/parameters.md"
