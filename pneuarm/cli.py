@@ -1,6 +1,6 @@
 """The ``pneuarm`` command line.
 
-    pneuarm run [--scenario NAME] [--duration S] [--out DIR] [--no-record] [--set k=v ...]
+    pneuarm run [--scenario NAME] [--duration S] [--out DIR] [--no-record] [--trace] [--set k=v ...]
     pneuarm scenarios | controllers | params
     pneuarm bench {sim,mpc,arm,sweep} [--out DIR]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [...]
@@ -50,7 +50,7 @@ def cmd_run(args) -> int:
         sets.append(f"duration_s={args.duration}")
     scn = apply_sets(scn, sets)
     out = _out_dir(args.out, f"runs/{scn.name}")
-    metrics = run_scenario(scn, out, record=not args.no_record)
+    metrics = run_scenario(scn, out, record=not args.no_record, trace=args.trace)
     rows = [(k, f"{v:.4g}" if isinstance(v, float) else v) for k, v in metrics.items()
             if not isinstance(v, dict)]
     print(_table(rows, ("metric", "value")))
@@ -137,8 +137,12 @@ def cmd_experiment(args) -> int:
             raise ValueError(f"--set {item!r}: expected key=value")
         key, text = item.split("=", 1)
         overrides[key.strip()] = _parse_value(text.strip())
+    from pneuarm.experiments.operating_points import DEFAULT_OPERATING_POINT
+
+    op = args.operating_point
+    op = DEFAULT_OPERATING_POINT if op is None else int(op) if op.isdigit() else op
     out = _out_dir(args.out, f"runs/experiment-{args.name}-{args.controller}")
-    result = run_experiment(args.name, args.controller, overrides, args.operating_point, out)
+    result = run_experiment(args.name, args.controller, overrides, op, out)
     print(_table([(k, f"{v:.4g}" if isinstance(v, float) else v)
                   for k, v in result.metrics.items()], ("metric", "value")))
     print(f"wrote {out / 'metrics.json'}")
@@ -175,7 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario")
     p.add_argument("--duration", type=float)
     p.add_argument("--out")
-    p.add_argument("--no-record", action="store_true")
+    p.add_argument("--no-record", action="store_true", help="no Rerun recording")
+    p.add_argument("--trace", action="store_true", help="also write every signal at 1 kHz to trace.parquet")
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
     p.set_defaults(fn=cmd_run)
     sub.add_parser("scenarios", help="list scenarios").set_defaults(fn=cmd_scenarios)

@@ -143,16 +143,18 @@ def make_reference(spec: dict[str, Any]):
         raise ValueError(f"reference ({kind}): {exc}") from None
 
 
-def run_scenario(scn: Scenario, out_dir: Path | None, *, record: bool = True) -> dict[str, Any]:
-    """Run a scenario; write ``metrics.json`` (and ``recording.rrd``) to ``out_dir``."""
+def run_scenario(scn: Scenario, out_dir: Path | None, *, record: bool = True,
+                 trace: bool = False) -> dict[str, Any]:
+    """Run a scenario; write ``metrics.json`` (and ``recording.rrd``, and with ``trace`` every
+    signal at 1 kHz as ``trace.parquet``) to ``out_dir``."""
     if scn.plant == "testbed":
-        metrics, trace = _run_testbed(scn)
-        writer = "pneuarm.sim.record:write_testbed_rerun"
+        metrics, run = _run_testbed(scn)
+        writer, columns = "pneuarm.sim.record:write_testbed_rerun", run.data
     elif scn.plant == "arm":
         from pneuarm.arm.scenario import run_arm_scenario
 
-        metrics, trace = run_arm_scenario(scn)
-        writer = "pneuarm.arm.record:write_arm_rerun"
+        metrics, run = run_arm_scenario(scn)
+        writer, columns = "pneuarm.arm.record:write_arm_rerun", run[0].data
     else:
         raise ValueError(f"plant = {scn.plant!r}: unknown plant (testbed or arm)")
     if out_dir is not None:
@@ -162,7 +164,12 @@ def run_scenario(scn: Scenario, out_dir: Path | None, *, record: bool = True) ->
             import importlib
 
             module, fn = writer.split(":")
-            getattr(importlib.import_module(module), fn)(trace, out_dir / "recording.rrd")
+            getattr(importlib.import_module(module), fn)(run, out_dir / "recording.rrd")
+        if trace:
+            from pneuarm.sim.record import write_parquet
+
+            write_parquet(columns, out_dir / "trace.parquet",
+                          {"scenario": scn.name, "seed": scn.seed, "units": "SI (m, rad, Pa, N, V)"})
     return metrics
 
 

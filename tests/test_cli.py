@@ -20,6 +20,20 @@ def test_run_writes_metrics_and_recording(tmp_path, capsys):
     assert "rmse_mm" in capsys.readouterr().out
 
 
+def test_trace_parquet_holds_every_signal(tmp_path):
+    import pyarrow.parquet as pq
+
+    assert main(["run", "--scenario", "testbed-sine", "--duration", "1", "--no-record", "--trace",
+                 "--out", str(tmp_path)]) == 0
+    table = pq.read_table(tmp_path / "trace.parquet")
+    assert table.num_rows == 1000 and {"t", "x", "r", "p_a", "p_b", "u_cmd", "f_interaction"} <= set(table.column_names)
+    assert table.schema.metadata[b"scenario"] == b"testbed-sine"
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    x = table.column("x").to_numpy()[500:]
+    r = table.column("r").to_numpy()[500:]
+    assert 1e3 * float(((x - r) ** 2).mean() ** 0.5) == pytest.approx(metrics["rmse_mm"], rel=1e-9)
+
+
 def test_set_overrides_reach_the_controller(tmp_path):
     base = ["run", "--scenario", "testbed-sine", "--duration", "2", "--no-record", "--out", str(tmp_path)]
     assert main([*base, "--set", "controller.kp_n_per_m=1500", "--set", "reference.amplitude_m=0.01"]) == 0
@@ -60,3 +74,13 @@ def test_listings(capsys):
     assert main(["params", "--assumed"]) == 0
     out = capsys.readouterr().out
     assert "bore_m" in out and "assumed" in out
+
+
+def test_experiment_command(tmp_path, capsys):
+    assert main(["experiment", "sine", "--controller", "pid", "--operating-point", "0",
+                 "--set", "experiment.duration_s=2", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "metrics.json").read_text())
+    assert result["operating_point"] == 0 and result["experiment"] == "sine"
+    assert result["metrics"]["rmse_mm"] > 0 and result["metrics"]["valid"] is True
+    assert main(["experiment", "sine", "--controller", "nope"]) == 2
+    assert "unknown controller 'nope'" in capsys.readouterr().err
