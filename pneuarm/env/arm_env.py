@@ -42,7 +42,6 @@ import numpy as np
 from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
 from dm_env import specs
-from numba import njit
 
 from pneuarm.arm import geometry as geo
 from pneuarm.arm.cosim import Impact, Push
@@ -64,12 +63,10 @@ from pneuarm.pneumatics.cylinder import (
     STATE_P_B,
     STATE_SIZE,
     actuator_const,
-    actuator_substep,
     equilibrium_state,
-    friction_force,
-    friction_slope,
     pneumatic_force,
 )
+from pneuarm.sim.kernel import const_rows, pneumatics_substep
 
 ACTIONS = ("voltage", "force", "torque")
 
@@ -141,22 +138,6 @@ class ArmEntity(composer.Entity):
         return [self._mjcf_root.find("joint", p) for p in PISTONS]
 
 
-@njit(cache=True)
-def _pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, consts, u_volts, qadr, dadr, cadr,
-                        dt):
-    """One substep of both actuators, the body of ``pneuarm.sim.kernel.advance`` before its
-    ``mj_step``: chambers and valve (§3.1), pressure force into the motor, seal friction
-    (eq. 12) linearly implicit through the piston's ``dof_damping``."""
-    for i in range(len(consts)):
-        c = consts[i]
-        x = qpos[qadr[i]]
-        v = qvel[dadr[i]]
-        f = actuator_substep(states[i], x, v, u_volts[i], c, dt)
-        slope = max(friction_slope(v, c), 0.0)
-        dof_damping[dadr[i]] = slope
-        ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
-
-
 def _force_bounds(c) -> tuple[float, float]:
     """(min, max) pressure force of one cylinder, N: one chamber at supply, the other at exhaust."""
     return pneumatic_force(c.p_e, c.p_s, c), pneumatic_force(c.p_s, c.p_e, c)
@@ -177,6 +158,7 @@ class PneumaticArmTask(composer.Task):
         self.sensors = sensors or SensorParams()
         self.actuators = arm_actuators(self.arm, actuator or ActuatorParams())
         self.consts = tuple(actuator_const(a) for a in self.actuators)
+        self._const_rows = const_rows(self.consts)
         self.dynamics = FullArmDynamics(self.arm)
         self.ranges = (geo.theta13_range(self.arm), geo.theta35_range(self.arm))
         for link in [q.link for q in pushes] + [q.link for q in impacts]:
@@ -317,9 +299,9 @@ class PneumaticArmTask(composer.Task):
         if self._substep % self.substeps_per_tick == 0:
             self._fast_tick(self._substep // self.substeps_per_tick, random_state)
         self._substep += 1
-        _pneumatics_substep(self._qpos, self._qvel, self._ctrl_arr, self._damping, self.states,
-                            self.consts, self.u_volts, self._qadr, self._dadr, self._cadr,
-                            self.arm.timestep_s)
+        pneumatics_substep(self._qpos, self._qvel, self._ctrl_arr, self._damping, self.states,
+                           self._const_rows, self.u_volts, self._qadr, self._dadr, self._cadr,
+                           self.arm.timestep_s)
 
     def _fast_tick(self, tick: int, random_state) -> None:
         """Disturbances, measurement and the valve voltages, at the fast rate (as simulate_arm)."""

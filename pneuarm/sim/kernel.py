@@ -70,17 +70,26 @@ def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, const_
     const_rows holds one actuator's constants per row (``const_rows``); qadr/dadr/cadr give
     each actuator's piston joint qpos address, dof address and motor ctrl index.
     """
-    n_act = const_rows.shape[0]
     for _ in range(n):
-        for i in range(n_act):
-            c = _const(const_rows[i])
-            x = qpos[qadr[i]]
-            v = qvel[dadr[i]]
-            f = actuator_substep(states[i], x, v, u_cmd[i], c, dt)
-            slope = max(friction_slope(v, c), 0.0)
-            dof_damping[dadr[i]] = slope
-            ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
+        pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd, qadr, dadr,
+                           cadr, dt)
         _mj_step(m_addr, d_addr)
+
+
+@njit(cache=True)
+def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd, qadr, dadr,
+                       cadr, dt):
+    """The pneumatics of one substep, before its ``mj_step``: valve and chambers (§3.1), the
+    pressure force into each motor, seal friction (eq. 12) linearly implicit through the
+    piston's ``dof_damping``. Also the body of the dm-control environment's ``before_substep``."""
+    for i in range(const_rows.shape[0]):
+        c = _const(const_rows[i])
+        x = qpos[qadr[i]]
+        v = qvel[dadr[i]]
+        f = actuator_substep(states[i], x, v, u_cmd[i], c, dt)
+        slope = max(friction_slope(v, c), 0.0)
+        dof_damping[dadr[i]] = slope
+        ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
 
 
 def make_advance(model: mujoco.MjModel, data: mujoco.MjData, consts: tuple,
