@@ -6,7 +6,7 @@
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [...]
     pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR]
     pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [--group-by P1,P2] [--controllers C1,C2]
-                 [--log-x] [--log-y] [--out PNG]
+                 [--operating-points 1,3] [--log-x] [--log-y] [--out PNG]
 
 Bad input (unknown scenario or key, bad value, unwritable directory) exits with code 2 and
 one line on stderr.
@@ -167,6 +167,7 @@ def cmd_plot(args) -> int:
     path = plot(list(args.results), args.x, args.y, out, log_y=args.log_y, log_x=args.log_x,
                 group_by=group_by, title=args.title,
                 controllers=tuple(g for g in (args.controllers or "").split(",") if g),
+                operating_points=tuple(int(g) for g in (args.operating_points or "").split(",") if g),
                 nrmsve_bound=None if args.all else NRMSVE_BOUND)
     print(f"wrote {path}")
     return 0
@@ -213,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out")
     p.add_argument("--group-by", help="comma-separated controller parameters splitting the groups")
     p.add_argument("--controllers", help="comma-separated controllers to keep (default: all)")
+    p.add_argument("--operating-points", help="comma-separated operating-point indices to keep")
     p.add_argument("--log-x", action="store_true")
     p.add_argument("--log-y", action="store_true")
     p.add_argument("--title")

@@ -83,12 +83,13 @@ def hull_polygon(xs: np.ndarray, ys: np.ndarray, log_y: bool = False) -> np.ndar
 def plot(results_path: str | Path | list[str | Path], x: str, y: str, out_png: str | Path,
          nrmsve_bound: float | None = NRMSVE_BOUND, log_y: bool = False,
          title: str | None = None, group_by: tuple[str, ...] = (), log_x: bool = False,
-         controllers: tuple[str, ...] = ()) -> Path:
+         controllers: tuple[str, ...] = (), operating_points: tuple[int, ...] = ()) -> Path:
     """Write a combination plot of metric ``y`` against metric ``x`` (App. A.4.5) as a PNG.
 
     ``results_path`` may list several results files (e.g. a benchmark sweep and an MPC sweep);
     their rows are pooled. ``group_by`` splits controllers by parameters (see
-    :func:`combination_points`); ``controllers``, if given, keeps only those controllers.
+    :func:`combination_points`); ``controllers`` and ``operating_points``, if given, keep only
+    those controllers and operating-point indices.
     """
     import matplotlib
 
@@ -97,7 +98,8 @@ def plot(results_path: str | Path | list[str | Path], x: str, y: str, out_png: s
 
     paths = results_path if isinstance(results_path, list | tuple) else [results_path]
     rows = [row for path in paths for row in pq.read_table(path).to_pylist()
-            if not controllers or row["controller"] in controllers]
+            if (not controllers or row["controller"] in controllers)
+            and (not operating_points or row["operating_point"] in operating_points)]
     groups = combination_points(rows, x, y, nrmsve_bound, tuple(group_by))
     if not groups:
         raise ValueError(f"no valid configurations with both {x!r} and {y!r} in {str(results_path)!r}")
