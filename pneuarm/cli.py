@@ -51,12 +51,17 @@ def cmd_run(args) -> int:
     scn = apply_sets(scn, sets)
     out = _out_dir(args.out, f"runs/{scn.name}")
     metrics = run_scenario(scn, out, record=not args.no_record, trace=args.trace)
-    rows = [(k, f"{v:.4g}" if isinstance(v, float) else v) for k, v in metrics.items()
-            if not isinstance(v, dict)]
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    rows = [(k, fmt(v)) for k, v in metrics.items() if not isinstance(v, dict)]
     print(_table(rows, ("metric", "value")))
+    if "joints" in metrics:  # arm: one row per joint
+        cols = list(next(iter(metrics["joints"].values())))
+        print()
+        print(_table([(j, *(fmt(m[c]) for c in cols)) for j, m in metrics["joints"].items()],
+                     ("joint", *cols)))
     for k, v in metrics.items():
-        if isinstance(v, dict):
-            print(f"{k}: {json.dumps(v)}")
+        if isinstance(v, dict) and k != "joints":
+            print(f"{k}: " + ", ".join(f"{kk} {fmt(vv)}" for kk, vv in v.items()))
     print(f"wrote {out / 'metrics.json'}" + ("" if args.no_record else f" and {out / 'recording.rrd'}"
                                             f" (open with: rerun {out / 'recording.rrd'})"))
     return 0
