@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import piqp
 
 import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
 from pneuarm.control.base import Measurement, PlantInfo, make_controller
@@ -152,6 +153,49 @@ def peer_solve(qps: list[dict[str, np.ndarray]]) -> tuple[np.ndarray, np.ndarray
     return times, sols
 
 
+SETTINGS = {  # name -> (solver kind, eps_abs, preconditioner reuse)
+    "dense, eps 1e-7, reuse (default)": ("dense", 1e-7, True),
+    "dense, eps 1e-7, no reuse": ("dense", 1e-7, False),
+    "dense, eps 1e-5, reuse": ("dense", 1e-5, True),
+    "dense, eps 1e-9, reuse": ("dense", 1e-9, True),
+    "sparse, eps 1e-7, reuse": ("sparse", 1e-7, True),
+}
+
+
+def settings_study(qps: list[dict[str, np.ndarray]]) -> dict[str, dict[str, float]]:
+    """Re-solve a recorded closed-loop QP sequence under each PIQP setting of ``SETTINGS``.
+
+    The problem is set up once and ``update()``d for every QP, as in the controller; returns the
+    median/p99 time per update + solve and the largest deviation of the first input from the
+    default setting's solution (what the tolerance costs in accuracy).
+    """
+    import scipy.sparse as sp
+
+    out, ref = {}, None
+    for name, (kind, eps, reuse) in SETTINGS.items():
+        solver = piqp.DenseSolver() if kind == "dense" else piqp.SparseSolver()
+        st = solver.settings
+        st.eps_abs, st.eps_rel, st.max_iter = eps, min(1e-3, 0.1 * eps), 100
+        st.preconditioner_reuse_on_update = reuse
+        cvt = (lambda m: m) if kind == "dense" else (lambda m: sp.csc_matrix(m))
+        q0 = qps[0]
+        solver.setup(cvt(q0["P"]), q0["c"], None, None, cvt(q0["G"]), q0["h_l"], q0["h_u"],
+                     q0["x_l"], q0["x_u"])
+        times, first = np.zeros(len(qps)), np.zeros(len(qps))
+        for i, qp in enumerate(qps):
+            t0 = time.perf_counter_ns()
+            if i:
+                solver.update(c=qp["c"], G=cvt(qp["G"]), h_l=qp["h_l"], h_u=qp["h_u"])
+            solver.solve()
+            times[i] = (time.perf_counter_ns() - t0) * 1e-3
+            first[i] = solver.result.x[0]
+        ref = first if ref is None else ref
+        out[name] = dict(us_median=float(np.median(times[1:])),
+                         us_p99=float(np.percentile(times[1:], 99)),
+                         max_du_deviation_n=float(np.max(np.abs(first - ref))))
+    return out
+
+
 def bench_mpc(out_dir: str | Path, steps: int = 3000, peer_steps: int = 600) -> dict[str, Any]:
     """Median/p99 per-step MPC solve time for v1 and v2 (N_p = 15), and the cvxpy+OSQP peer.
 
@@ -179,7 +223,8 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, peer_steps: int = 600) -> 
             speedup=float(np.median(peer) / np.median(s)),
             n_var=int(ctrl.qp.nvar), n_ineq=int(ctrl.qp.n_ineq),
             rmse_m=float(np.sqrt(np.mean((run["x"] - run["r"])[len(s) // 2:] ** 2))),
-            **{k: v for k, v in run["metrics"].items() if k.startswith("mpc_")})
+            **{k: v for k, v in run["metrics"].items() if k.startswith("mpc_")},
+            piqp_settings=settings_study(run["qps"]))
     result["variants"] = variants
     worst = max(variants.values(), key=lambda v: v["solve_us_median"])
     result.update(solve_us_median=worst["solve_us_median"], solve_us_p99=max(
