@@ -119,10 +119,16 @@ def cmd_bench(args) -> int:
         r = bench_mpc(out)
         print(json.dumps(r, indent=2))
     elif args.what == "sweep":
+        from pneuarm.bench import _write
         from pneuarm.study.bench_sweep import bench_sweep
 
-        r = bench_sweep(out)
-        print(json.dumps(r, indent=2))
+        r = {"synthetic": bench_sweep(), "testbed_sine": bench_sweep(experiment="sine", n_runs=40)}
+        r["speedup"] = min(v["speedup"] for v in r.values())
+        _write(out, r)
+        for k in ("synthetic", "testbed_sine"):
+            v = r[k]
+            print(f"{k}: {v['runs_per_s_1']:.2f} runs/s on 1 worker, {v['runs_per_s_2']:.2f} on 2: "
+                  f"speed-up {v['speedup']:.2f}")
     elif args.what == "arm":
         from pneuarm.arm.bench import bench_arm
 

@@ -14,12 +14,12 @@ implicitly, and only the remainder F(v) - slope * v is applied explicitly.
 
 from __future__ import annotations
 
-import ctypes
 import os
 
+import llvmlite.binding as llvm
 import mujoco
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from pneuarm.pneumatics.cylinder import (
     ActuatorConst,
@@ -29,20 +29,22 @@ from pneuarm.pneumatics.cylinder import (
 )
 
 
-def _load_mj_step():
+def _load_mujoco_symbols() -> types.ExternalFunction:
+    """``mj_step`` of MuJoCo's C library as a numba external function.
+
+    The library is loaded into the process's symbol table, so compiled code calls it by name:
+    unlike a ctypes pointer, that lets numba cache the kernel on disk (no JIT at start-up).
+    """
     here = os.path.dirname(mujoco.__file__)
-    names = [n for n in os.listdir(here) if n.startswith("libmujoco.so")]
-    names += [n for n in os.listdir(here) if n.startswith("libmujoco") and n.endswith(".dylib")]
+    names = sorted(n for n in os.listdir(here)
+                   if n.startswith("libmujoco.so") or (n.startswith("libmujoco") and n.endswith(".dylib")))
     if not names:
         raise RuntimeError(f"cannot find MuJoCo's shared library in {here}")
-    lib = ctypes.CDLL(os.path.join(here, sorted(names)[0]))
-    fn = lib.mj_step
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    fn.restype = None
-    return fn
+    llvm.load_library_permanently(os.path.join(here, names[0]))
+    return types.ExternalFunction("mj_step", types.void(types.intp, types.intp))
 
 
-_mj_step = _load_mj_step()
+_mj_step = _load_mujoco_symbols()
 
 
 @njit(cache=True)
@@ -62,7 +64,7 @@ def const_rows(consts: tuple) -> np.ndarray:
     return np.array([[float(v) for v in c] for c in consts])
 
 
-@njit
+@njit(cache=True)
 def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
             qadr, dadr, cadr):
     """Run ``n`` substeps of pneumatics + ``mj_step``; states are updated in place.
