@@ -107,6 +107,9 @@ class JointAdapter:
                  model_update_s: float = 0.0) -> None:
         if feedforward not in ("none", "gravity", "full"):
             raise ValueError(f"feedforward = {feedforward!r}: must be none, gravity or full")
+        if model_update_s and not hasattr(controller, "update_plant"):
+            raise ValueError(f"model_update_s = {model_update_s}: controller {controller.name!r} "
+                             "has no model to update (only the MPCs do)")
         self.j, self.controller, self.feedforward = j, controller, feedforward
         self.model_update_s = model_update_s
 
@@ -152,17 +155,11 @@ class JointAdapter:
         return self.tau_ctrl + ff
 
     def _refresh(self, theta: np.ndarray) -> None:
-        """LTV: re-linearise the joint's inertia at the current configuration."""
+        """LTV: re-linearise the joint's inertia at the current configuration (controllers
+        with a model, i.e. the MPCs, set themselves up again keeping their state)."""
         info = self._info(theta)
         if abs(info.moving_mass_kg - self.info.moving_mass_kg) > 0.02 * self.info.moving_mass_kg:
-            ctrl = self.controller
-            keep = {k: getattr(ctrl, k) for k in ("e_int", "u_prev", "f_applied", "n_steps",
-                                                   "n_infeasible", "n_fallback", "n_solver_fail",
-                                                   "n_band_violation", "solve_us", "_started", "kf")
-                    if hasattr(ctrl, k)}
-            ctrl.reset(info)
-            for k, v in keep.items():
-                setattr(ctrl, k, v)
+            self.controller.update_plant(info)
             self.info = info
 
 

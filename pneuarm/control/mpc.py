@@ -403,13 +403,17 @@ class _ImpedanceBoundedMPC(Controller):
         if unknown:
             raise ValueError(f"set_bounds: unknown bounds {sorted(unknown)}; known: {sorted(allowed)}")
         self.params = self.params.replace(**bounds)
-        if not self.admittance and not self.params.dual_mode:
-            return
+        if self.admittance or self.params.dual_mode:
+            self.update_plant(self.plant)
+
+    def update_plant(self, plant: PlantInfo) -> None:
+        """Set the QP up again for a changed plant model (e.g. an arm joint's inertia from
+        Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
         keep = ("kf", "e_int", "u_prev", "f_applied", "prev_v", "prev_z", "plan_age", "n_steps",
                 "n_infeasible", "n_fallback", "n_solver_fail", "n_band_violation", "solve_us",
                 "_started")
         saved = {k: getattr(self, k) for k in keep}
-        self.reset(self.plant)
+        self.reset(plant)
         for k, v in saved.items():
             setattr(self, k, v)
 
