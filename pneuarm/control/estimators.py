@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import numpy as np
-from scipy.signal import butter
 
 from pneuarm.control.base import Measurement, PlantInfo, Reference
 from pneuarm.params import ParamSet, param
@@ -73,6 +72,7 @@ class Butterworth:
                              f"(Nyquist at rate_hz = {rate_hz})")
         if order < 1:
             raise ValueError(f"order = {order}: must be >= 1")
+        from scipy.signal import butter  # lazily: scipy.signal costs ~0.5 s to import
         self.sos = butter(order, cutoff_hz, fs=rate_hz, output="sos")
         self.z = np.zeros((self.sos.shape[0], 2))
         self.primed = False
