@@ -17,7 +17,7 @@ import rerun.blueprint as rrb
 
 from pneuarm.arm.cosim import FRAME_SITES, ArmTrace
 from pneuarm.arm.plant import JOINTS, ArmPlant
-from pneuarm.sim.record import TIMELINE, log_series, open_recording
+from pneuarm.sim.record import TIMELINE, log_series, log_series_table, open_recording
 
 SERIES = {  # entity -> (trace columns, names, scale)
     "joints/theta13_deg": (("theta13", "ref13"), ("θ13", "reference"), 180 / math.pi),
@@ -53,12 +53,7 @@ def write_arm_rerun(run: tuple[ArmTrace, ArmPlant], path: Path) -> Path:
     """Write an arm run (trace and plant) to ``path``."""
     trace, _plant = run
     rec = open_recording("pneuarm-arm", path)
-    t = trace["t"]
-    views = []
-    for entity, (cols, names, scale) in SERIES.items():
-        block = np.stack([trace[c] for c in cols], axis=1) * scale
-        log_series(rec, entity, t, block, names)
-        views.append(rrb.TimeSeriesView(origin=entity, name=entity.split("/")[-1]))
+    views = log_series_table(rec, trace, SERIES, name_from_path=True)
     _log_arm(rec, trace)
     plan_views = _log_plans(rec, trace)
     blueprint = rrb.Blueprint(

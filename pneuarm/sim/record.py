@@ -46,15 +46,22 @@ def log_series(rec: rr.RecordingStream, entity: str, t: np.ndarray, values: np.n
                      columns=rr.Scalars.columns(scalars=values))
 
 
+def log_series_table(rec: rr.RecordingStream, trace, table: dict, name_from_path: bool = False) -> list:
+    """Log every entity of ``table`` (entity -> (columns, series names, scale)) from ``trace``;
+    returns a time-series view per entity for the blueprint."""
+    views = []
+    for entity, (cols, names, scale) in table.items():
+        block = np.stack([trace[c] for c in cols], axis=1) * scale
+        log_series(rec, entity, trace["t"], block, names)
+        views.append(rrb.TimeSeriesView(origin=entity, name=entity.split("/")[-1] if name_from_path else entity))
+    return views
+
+
 def write_testbed_rerun(trace, path: Path, *, stride_3d: int = 10) -> Path:
     """Write the testbed trace: time series and a 3-D cart/shaker view (at fast/stride Hz)."""
     rec = open_recording("pneuarm-testbed", path)
     t = trace["t"]
-    views = []
-    for entity, (cols, names, scale) in TESTBED_PLOTS.items():
-        block = np.stack([trace[c] for c in cols], axis=1) * scale
-        log_series(rec, entity, t, block, names)
-        views.append(rrb.TimeSeriesView(origin=entity, name=entity))
+    views = log_series_table(rec, trace, TESTBED_PLOTS)
     # 3-D: the cart moves along x on its rail; the shaker beside it
     rec.log("world/rail", rr.Boxes3D(centers=[[0.15, 0, 0.02]], half_sizes=[[0.25, 0.03, 0.01]],
                                      colors=[[128, 128, 128]]), static=True)
