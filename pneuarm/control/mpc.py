@@ -41,7 +41,12 @@ from pneuarm.control.mpc_qp import (
     zoh_discretize,
 )
 from pneuarm.params import ParamSet, param
-from pneuarm.pneumatics.cylinder import actuator_const, friction_force, pneumatic_force
+from pneuarm.pneumatics.cylinder import (
+    actuator_const,
+    force_rate_terms,
+    friction_force,
+    pneumatic_force,
+)
 
 FORCE_LOOP_OMEGA_N_RAD_S = 2.0 * math.pi * 45.0  # App. B.2: wf = 2*pi*45
 FORCE_LOOP_ZETA = 0.5  # App. B.2: zf = 0.5
@@ -64,6 +69,7 @@ class MPCParams(ParamSet):
     b_max_ns_per_m: float = param(100.0, "N s/m", "§5.3.3, eq. 65: damping bound B_max (App. B.2 v2 script: Zb = 100)", 0.0)
     m_max_kg: float = param(0.0, "kg", "§5.3.3, eq. 65: inertia bound M_max (assumed: 0, the thesis's stiffness term dominates, §5.5)", 0.0)
     du_max_n: float = param(10.0, "N/step", "§5.3.2, App. B.1: |Δu| <= 10 N per step", 0.0, lo_open=True)
+    rate_limit: str = param("fixed", "-", "'fixed': |Δu| <= du_max_n on every step (what the thesis used, §5.3.2); 'model': the first step's Δu bounded by the force rate the valve can deliver from the current state (App. B.1, eqs. 123-128: the force row of eq. 123 with A_eq in the range of eqs. 127-128 around its current estimate), later steps fixed (testbed only: the bound is in piston units)", choices=("fixed", "model"))
     force_limit: str = param("fixed", "-", "§5.3.2: 'supply' = u_max = P_s A_cap - P_e A_rod, u_min = P_e A_cap - P_s A_rod; 'fixed' = +-f_max_n", choices=("fixed", "supply"))
     f_max_n: float = param(100.0, "N", "App. B.2: force (reference) limit 100 N", 0.0, lo_open=True)
     omega_n_rad_s: float = param(FORCE_LOOP_OMEGA_N_RAD_S, "rad/s", "App. B.2: force-loop model natural frequency 2 pi 45", 0.0, lo_open=True)
@@ -276,6 +282,9 @@ class _ImpedanceBoundedMPC(Controller):
             lo = hi = min(max(0.0, self.u_min), self.u_max)
         band = self.cons["band"]
         band.lo[:], band.hi[:] = lo, hi
+        if p.rate_limit == "model":
+            self.du_bounds = self._model_rate_bounds(y, v_hat, fd_hat)
+            self.qp.set_input_bounds(0, *self.du_bounds)
         # Offsets: reference into the integral row.
         d = self._d
         d[:] = 0.0
@@ -391,6 +400,27 @@ class _ImpedanceBoundedMPC(Controller):
         con.lo[:] += shift
         con.hi[:] += shift
         return z_ref
+
+    def _model_rate_bounds(self, y: Measurement, v_hat: float, fdot_hat: float) -> tuple[float, float]:
+        """(Δu_min, Δu_max) for the next step from the valve's reach (App. B.1, eqs. 123-128).
+
+        dF/dt = drift + gain * A_eq (eq. 123's force row, ``force_rate_terms``); the current
+        A_eq is estimated from the estimated force rate, and within one step it can move by
+        dt / (1 / f_crit) of its span (eqs. 127-128), saturating at +-A_max.
+        """
+        c, dt = self.act, self.dt
+        x = min(max(y.x_m, 0.0), c.stroke)
+        p_a, p_b = max(y.p_a_pa, 1.0), max(y.p_b_pa, 1.0)
+        g_ext, drift = force_rate_terms(x, v_hat, p_a, p_b, c, True)
+        g_ret, _ = force_rate_terms(x, v_hat, p_a, p_b, c, False)
+        rate = fdot_hat - drift
+        g_now = rate / g_ext if rate >= 0.0 else rate / g_ret
+        reach = dt * self.plant.actuator.valve.critical_frequency_hz * 2.0 * c.a_max
+        g_hi = min(g_now + reach, c.a_max)
+        g_lo = max(g_now - reach, -c.a_max)
+        fdot_hi = drift + (g_ext if g_hi >= 0.0 else g_ret) * g_hi
+        fdot_lo = drift + (g_ext if g_lo >= 0.0 else g_ret) * g_lo
+        return dt * min(fdot_lo, 0.0), dt * max(fdot_hi, 0.0)
 
     def set_bounds(self, **bounds: float) -> None:
         """Change k_max_n_per_m / b_max_ns_per_m / m_max_kg during a run (§6.4.3, Fig. 61).

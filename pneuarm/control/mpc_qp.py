@@ -392,6 +392,7 @@ class CondensedMPC:
         st.compute_timings = False
         st.verbose = False
         self._setup_done = False
+        self._x_dirty = False
         self.last_qp: dict[str, np.ndarray] | None = None
 
     # ----------------------------------------------------------------------------------------
@@ -431,6 +432,13 @@ class CondensedMPC:
             np.copyto(self._h_l, -np.inf, where=np.isnan(self._h_l))
             np.copyto(self._h_u, np.inf, where=np.isnan(self._h_u))
 
+    def set_input_bounds(self, step: int, lo: np.ndarray | float, hi: np.ndarray | float) -> None:
+        """Bounds of the decision variables (Δu) of one step of the horizon; the next
+        :meth:`solve` passes them to PIQP's ``update``."""
+        sl = slice(step * self.nv, (step + 1) * self.nv)
+        self.x_l[sl], self.x_u[sl] = lo, hi
+        self._x_dirty = True
+
     def qp(self) -> dict[str, np.ndarray]:
         """The current QP ``min ½y'Py + c'y, h_l <= Gy <= h_u, x_l <= y <= x_u`` (copies)."""
         out = dict(P=self.p.copy(), c=self._c.copy(), x_l=self.x_l.copy(), x_u=self.x_u.copy())
@@ -449,13 +457,16 @@ class CondensedMPC:
                 else:
                     self.solver.setup(self.p, self._c, x_l=self.x_l, x_u=self.x_u)
                 self._setup_done = True
-            elif self._g_dirty:
-                self.solver.update(c=self._c, G=self.g, h_l=self._h_l, h_u=self._h_u)
-            elif self.g is not None:
-                self.solver.update(c=self._c, h_l=self._h_l, h_u=self._h_u)
             else:
-                self.solver.update(c=self._c)
+                bounds = dict(x_l=self.x_l, x_u=self.x_u) if self._x_dirty else {}
+                if self._g_dirty:
+                    self.solver.update(c=self._c, G=self.g, h_l=self._h_l, h_u=self._h_u, **bounds)
+                elif self.g is not None:
+                    self.solver.update(c=self._c, h_l=self._h_l, h_u=self._h_u, **bounds)
+                else:
+                    self.solver.update(c=self._c, **bounds)
             self._g_dirty = False
+            self._x_dirty = False
             status = self.solver.solve()
             y = self.solver.result.x
             iters = int(self.solver.result.info.iter)
