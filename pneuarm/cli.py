@@ -150,6 +150,10 @@ def cmd_experiment(args) -> int:
         overrides[key.strip()] = _parse_value(text.strip())
     from pneuarm.experiments.operating_points import DEFAULT_OPERATING_POINT
 
+    from pneuarm.control.base import registry
+
+    if args.controller not in registry():  # before any directory is made
+        raise ValueError(f"unknown controller {args.controller!r}; known: {sorted(registry())}")
     op = args.operating_point
     op = DEFAULT_OPERATING_POINT if op is None else int(op) if op.isdigit() else op
     out = _out_dir(args.out, f"runs/experiment-{args.name}-{args.controller}")

@@ -82,5 +82,6 @@ def test_experiment_command(tmp_path, capsys):
     result = json.loads((tmp_path / "metrics.json").read_text())
     assert result["operating_point"] == 0 and result["experiment"] == "sine"
     assert result["metrics"]["rmse_mm"] > 0 and result["metrics"]["valid"] is True
-    assert main(["experiment", "sine", "--controller", "nope"]) == 2
+    assert main(["experiment", "sine", "--controller", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
     assert "unknown controller 'nope'" in capsys.readouterr().err
