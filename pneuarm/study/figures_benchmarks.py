@@ -31,8 +31,8 @@ COMBINATIONS = (
      "Fig. 36: interaction force (release hold) vs 1 Hz RMSE"),
     ("fig37", "overshoot_mm", "steady_state_error_mm", True,
      "Fig. 37: steady-state error vs overshoot after release"),
-    ("fig38", "stiffness_n_per_m", "bandwidth_hz", False,
-     "Fig. 38: bandwidth vs fitted stiffness"),
+    ("fig38", "bandwidth_hz", "stiffness_n_per_m", True,
+     "Fig. 38: fitted stiffness vs bandwidth (15 Hz: inside ±3 dB up to 15 Hz)"),
 )
 
 
@@ -45,7 +45,7 @@ def fig32(results: str | Path, out_png: str | Path) -> Path:
 
     rows = [r for r in pq.read_table(results).to_pylist()
             if r["experiment"] == "sine" and r["status"] == "ok"]
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8), dpi=100)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8), dpi=80)
     colours = plt.get_cmap("tab10").colors
     for ax, (controller, xlabel) in zip(axes.flat, FIG32_PANELS):
         for op in OPERATING_POINTS:
