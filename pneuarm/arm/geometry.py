@@ -150,22 +150,15 @@ def check_triangles(p: ArmParams) -> None:
     A triangle toggles where its three points become collinear (αA or αB = 0 or π): there the
     moment arm vanishes and θ(d) has two branches, so the stroke must stay strictly inside.
     """
-    lo1 = abs(p.l_pa_m - p.l_ar_m)
-    hi1 = p.l_pa_m + p.l_ar_m
-    for name, d in (("d1 (retracted)", p.d1_retracted_m),
-                    ("d1 (extended)", p.d1_retracted_m + p.cylinder1.stroke_m)):
-        l_pr = d + p.l_qr_m
-        if not lo1 < l_pr < hi1:
-            raise ValueError(f"arm: {name} = {d:.6g} m gives l_PR = {l_pr:.6g} m; triangle "
-                             f"P-A-R closes only for l_PR in ({lo1:.6g}, {hi1:.6g}) m")
-    lo2 = abs(p.l_sb_m - p.l_bu_m)
-    hi2 = p.l_sb_m + p.l_bu_m
-    for name, d in (("d2 (retracted)", p.d2_retracted_m),
-                    ("d2 (extended)", p.d2_retracted_m + p.cylinder2.stroke_m)):
-        l_su = d + p.l_tu_m
-        if not lo2 < l_su < hi2:
-            raise ValueError(f"arm: {name} = {d:.6g} m gives l_SU = {l_su:.6g} m; triangle "
-                             f"S-B-U closes only for l_SU in ({lo2:.6g}, {hi2:.6g}) m")
+    joints = (("d1", "P-A-R", "l_PR", p.l_pa_m, p.l_ar_m, p.d1_retracted_m, p.cylinder1.stroke_m, p.l_qr_m),
+              ("d2", "S-B-U", "l_SU", p.l_sb_m, p.l_bu_m, p.d2_retracted_m, p.cylinder2.stroke_m, p.l_tu_m))
+    for d_name, triangle, side, a, b, d_retracted, stroke, rod in joints:
+        lo, hi = abs(a - b), a + b
+        for end, d in (("retracted", d_retracted), ("extended", d_retracted + stroke)):
+            length = d + rod
+            if not lo < length < hi:
+                raise ValueError(f"arm: {d_name} ({end}) = {d:.6g} m gives {side} = {length:.6g} m; "
+                                 f"triangle {triangle} closes only for {side} in ({lo:.6g}, {hi:.6g}) m")
 
 
 def _check_range(name: str, x: np.ndarray, rng: tuple[float, float], unit: str,
