@@ -148,9 +148,8 @@ def cmd_experiment(args) -> int:
             raise ValueError(f"--set {item!r}: expected key=value")
         key, text = item.split("=", 1)
         overrides[key.strip()] = _parse_value(text.strip())
-    from pneuarm.experiments.operating_points import DEFAULT_OPERATING_POINT
-
     from pneuarm.control.base import registry
+    from pneuarm.experiments.operating_points import DEFAULT_OPERATING_POINT
 
     if args.controller not in registry():  # before any directory is made
         raise ValueError(f"unknown controller {args.controller!r}; known: {sorted(registry())}")
