@@ -75,7 +75,6 @@ class ArmPlant:
         self._qj = [m.joint(j).qposadr[0] for j in JOINTS]
         self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
         self._qp = [m.joint(p).qposadr[0] for p in PISTONS]
-        self._dp = [m.joint(p).dofadr[0] for p in PISTONS]
         self._hand_geom = m.geom("hand").id
         self._hand_mocap = m.body("hand").mocapid[0]
         self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
@@ -177,10 +176,6 @@ class ArmPlant:
     @property
     def strokes(self) -> np.ndarray:
         return np.array([self.data.qpos[a] for a in self._qp])
-
-    @property
-    def stroke_rates(self) -> np.ndarray:
-        return np.array([self.data.qvel[a] for a in self._dp])
 
     def moment_arms(self, theta: np.ndarray | None = None) -> np.ndarray:
         """Exact moment arms ds/dθ (m/rad) at θ (default: the measured angles).

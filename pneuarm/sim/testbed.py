@@ -14,7 +14,6 @@ from dm_control import mjcf
 from pneuarm.control.base import Measurement, PlantInfo
 from pneuarm.params import SensorParams, TestbedParams
 from pneuarm.pneumatics.cylinder import (
-    STATE_F,
     STATE_P_A,
     STATE_P_B,
     STATE_SIZE,
@@ -188,9 +187,6 @@ class Testbed:
         m, d, t = self.model, self.data, self._tendon
         stretch = d.ten_length[t] - m.tendon_lengthspring[t, 0]
         return m.tendon_stiffness[t] * stretch + m.tendon_damping[t] * d.ten_velocity[t]
-
-    def pneumatic_force_n(self) -> float:
-        return self.states[0, STATE_F]
 
     def measure(self) -> Measurement:
         """Sensor readings with the configured noise and quantisation."""
