@@ -109,11 +109,27 @@ def apply_sets(scn: Scenario, sets: list[str]) -> Scenario:
             if path[0] not in scn.joints:
                 raise ValueError(f"--set {key!r}: unknown joint {path[0]!r}; known: {sorted(scn.joints)}")
             scn = replace(scn, joints=_nested_set(scn.joints, path, value))
+            if path[1:] == ["controller"]:  # keep only the parameters the new controller has
+                scn = replace(scn, joints=_keep_known_params(scn.joints, path[0], str(value)))
         else:
             raise ValueError(f"--set {key!r}: unknown prefix {head!r}")
     if not (scn.duration_s > 0 and math.isfinite(scn.duration_s)):
         raise ValueError(f"duration_s = {scn.duration_s}: must be a positive number of seconds")
     return scn
+
+
+def _keep_known_params(joints: dict, joint: str, controller: str) -> dict:
+    import dataclasses
+
+    from pneuarm.control.base import registry
+
+    reg = registry()
+    if controller not in reg:
+        raise ValueError(f"joints.{joint}.controller = {controller!r}: unknown; known: {sorted(reg)}")
+    known = {f.name for f in dataclasses.fields(reg[controller].Params)}
+    spec = dict(joints[joint])
+    spec["params"] = {k: v for k, v in spec.get("params", {}).items() if k in known}
+    return {**joints, joint: spec}
 
 
 def _nested_set(tree: dict, path: list[str], value: Any) -> dict:

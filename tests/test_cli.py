@@ -54,6 +54,7 @@ def test_set_overrides_reach_the_controller(tmp_path):
         (["run", "--set", "joints.theta99.params.k_max_n_per_m=3"], "unknown joint 'theta99'"),
         (["run", "--set", "joints.theta13.params.k_max_n_per_m=-3"], "controller.k_max_n_per_m = -3.0"),
         (["run", "--set", "plant.arm.l_ab_m=-1"], "plant.arm.l_ab_m"),
+        (["run", "--set", "joints.theta13.controller=nope"], "joints.theta13.controller = 'nope'"),
         (["run", "--set", "duration_s=-1"], "duration_s = -1.0"),
         (["run", "--set", "bogus"], "expected key=value"),
         (["run", "--out", "/proc/pneuarm-cannot-write"], "cannot create directory"),
@@ -85,3 +86,14 @@ def test_experiment_command(tmp_path, capsys):
     assert main(["experiment", "sine", "--controller", "nope", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
     assert "unknown controller 'nope'" in capsys.readouterr().err
+
+
+def test_switching_a_joint_controller_keeps_only_its_parameters():
+    from pneuarm.scenarios import apply_sets, load_scenario
+
+    scn = apply_sets(load_scenario("arm-track"), ["joints.theta13.controller=pid",
+                                                  "joints.theta13.params.kp_n_per_m=40"])
+    assert scn.joints["theta13"]["controller"] == "pid"
+    assert scn.joints["theta13"]["params"] == {"kp_n_per_m": 40}
+    v2 = apply_sets(load_scenario("arm-track"), ["joints.theta35.controller=mpc-v2"])
+    assert v2.joints["theta35"]["params"]["k_max_n_per_m"] == 1000.0  # shared by v1 and v2
