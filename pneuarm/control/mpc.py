@@ -45,7 +45,6 @@ from pneuarm.pneumatics.cylinder import (
     actuator_const,
     force_rate_terms,
     friction_force,
-    pneumatic_force,
 )
 
 FORCE_LOOP_OMEGA_N_RAD_S = 2.0 * math.pi * 45.0  # App. B.2: wf = 2*pi*45
@@ -258,7 +257,11 @@ class _ImpedanceBoundedMPC(Controller):
         p: MPCParams = self.params
         mdl = self.model
         n = self.n
-        f_meas = y.f_n if math.isfinite(y.f_n) else pneumatic_force(y.p_a_pa, y.p_b_pa, self.act)
+        if math.isfinite(y.f_n):
+            f_meas = y.f_n
+        else:  # eq. 9 inline: numba's dispatch of the constants tuple costs more than this
+            c = self.act
+            f_meas = y.p_a_pa * c.area_a - y.p_b_pa * c.area_b - c.p_atm * (c.area_a - c.area_b)
         if not self._started:
             self.kf.reset(y.x_m, f_meas if p.use_pressure_force else 0.0)
             self._started = True
@@ -319,7 +322,7 @@ class _ImpedanceBoundedMPC(Controller):
         self.solve_us.append(total_us)
         fallback = ""
         infeasible = False
-        ok = is_solved(res.status) and np.all(np.isfinite(res.v))
+        ok = is_solved(res.status) and bool(np.isfinite(res.v).all())
         if ok:
             dv = float(res.v[0, 0])
             slack = max(res.slack.values(), default=0.0)

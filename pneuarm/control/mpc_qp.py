@@ -487,11 +487,11 @@ class CondensedMPC:
             if j is not None:
                 slack[con.name] = float(y[j])
             g_val = self.g[up, :n * nv] @ y[:n * nv]
-            tol = 1e-6 * (1.0 + np.abs(self._h_u[up]))
-            act = np.any(np.abs(g_val - self._h_u[up]) <= tol)
+            hi = self._h_u[up]
             lo = self._h_l[dn] if dn is not None else self._h_l[up]
-            act |= np.any(np.abs(g_val - lo) <= 1e-6 * (1.0 + np.abs(lo)))
-            active[con.name] = bool(act)
+            # (array methods: np.any's dispatch costs more than these 1-30 element tests)
+            active[con.name] = bool((np.abs(g_val - hi) <= 1e-6 * (1.0 + np.abs(hi))).any()
+                                    or (np.abs(g_val - lo) <= 1e-6 * (1.0 + np.abs(lo))).any())
         return SolveResult(status=status, v=v, z=z, slack=slack, active=active,
                            solve_us=solve_us, iterations=iters)
 
