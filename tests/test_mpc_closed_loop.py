@@ -124,3 +124,15 @@ def test_friction_params_used():
     f = FrictionParams()
     assert np.max(np.abs(comp)) <= f.f_static_n + f.c_viscous_kg_per_s * 0.07 + 1e-9
     assert np.max(np.abs(comp)) > 0.9 * f.f_coulomb_n
+
+
+@pytest.mark.parametrize("k_max", [1000.0, 3000.0])
+def test_cascaded_v2_holds_the_bound_under_the_release_push(k_max):
+    """With the cart held still, the cascade's predicted velocities are estimator noise; its
+    friction model must not turn them into +-F_C flipping each step (which made v2 push along
+    the shaker: -2850 N/m at 1 kN/m before ``cascade_smoothing_m_per_s``)."""
+    from pneuarm.experiments import run_experiment
+
+    m = run_experiment("release", "mpc-v2", {"controller.k_max_n_per_m": k_max,
+                                             "controller.friction": "cascaded"}).metrics
+    assert m["perturbation_stiffness_n_per_m"] == pytest.approx(k_max, rel=0.05)

@@ -76,6 +76,7 @@ class MPCParams(ParamSet):
     dual_mode: bool = param(False, "-", "§5.3.5: terminal cost (eq. 70) and terminal constraints over k_u, k_x (eqs. 71-72)", choices=(False, True))
     friction: str = param("none", "-", "§5.4: none | additive (eq. 94) | cascaded (eq. 77)", choices=("none", "additive", "cascaded"))
     friction_velocity: str = param("estimate", "-", "§5.4.2: velocity the additive model uses: 'estimate' (from the sensors) or 'reference' (the hardware choice)", choices=("estimate", "reference"))
+    cascade_smoothing_m_per_s: float = param(0.01, "m/s", "assumed: the cascade's friction model (eq. 77's D_k) uses tanh(v / this) in place of the plant's k_tanh = 1580 s/m: with the cart nearly still the first solve's predicted velocities are estimator noise, and the steep tanh turned them into +-5.3 N flipping from step to step (negative release stiffness under v2)", 0.0, lo_open=True)
     cascade_guess: str = param("solve", "-", "§5.4.1: first cascade stage: 'solve' (a full first QP, the thesis) or 'shifted' (the shifted previous plan)", choices=("solve", "shifted"))
     disturbance_model: str = param("none", "-", "'none' (the thesis: the MPC predicts without the unmodelled force) or 'estimate': the Kalman filter's lumped force (friction, contact, the cross-joint terms f_e of eq. 105) is held constant over the horizon as a known disturbance D_k (offset-free MPC)", choices=("none", "estimate"))
     infeasible_tol_n: float = param(0.01, "N", "assumed: a soft step counts as infeasible when its slack exceeds this force", 0.0)
@@ -152,6 +153,7 @@ class _ImpedanceBoundedMPC(Controller):
         self.dt = dt
         self.mass = plant.moving_mass_kg
         self.act = actuator_const(plant.actuator)
+        self._cascade_friction = self.act._replace(k_tanh=1.0 / p.cascade_smoothing_m_per_s)
         c = self.act
         if p.force_limit == "supply":  # §5.3.2
             ring = c.p_atm * (c.area_a - c.area_b)
@@ -250,8 +252,10 @@ class _ImpedanceBoundedMPC(Controller):
         return r[1:-1], rd, rdd
 
     def _friction_on_cart(self, v: np.ndarray) -> np.ndarray:
-        """Force of friction on the cart, N (opposes v; eq. 12)."""
-        return np.array([-friction_force(float(vi), self.act) for vi in v])
+        """Force of friction on the cart over the horizon, N (opposes v; eq. 12 with the
+        cascade's smoothing, ``cascade_smoothing_m_per_s``)."""
+        c = self._cascade_friction
+        return np.array([-friction_force(float(vi), c) for vi in v])
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p: MPCParams = self.params
