@@ -27,7 +27,7 @@ from pneuarm.arm.dynamics import joint_linearisation
 from pneuarm.arm.plant import JOINTS, ArmPlant
 from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference
 from pneuarm.control.force_loop import make_force_loop
-from pneuarm.pneumatics.cylinder import STATE_SPOOL, pneumatic_force
+from pneuarm.pneumatics.cylinder import STATE_SPOOL
 from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.sim.cosim import SimulationDiverged
 
@@ -134,21 +134,25 @@ class JointAdapter:
                          x_min_m=lo, x_max_m=hi, dt_s=self.dt, stiffness_n_per_m=k_g)
 
     def step(self, t: float, y: Measurement, theta: np.ndarray, theta_dot: np.ndarray,
-             ref: Reference, other_ref_acc: float) -> float:
-        """The joint torque to apply (controller output + feedforward), N m."""
+             ref: Reference, other_ref_acc: float, arms: np.ndarray, gravity: np.ndarray) -> float:
+        """The joint torque to apply (controller output + feedforward), N m.
+
+        ``arms`` and ``gravity`` are the plant's moment arms and g(θ) at ``theta``, computed
+        once per tick for both joints by the caller."""
         dyn, j = self.plant.dynamics, self.j
         if self.model_update_s and t - self.last_update >= self.model_update_s:
             self._refresh(theta)
             self.last_update = t
         ff = 0.0
         if self.feedforward != "none":
-            ff = float(self.plant.gravity_torque(theta)[j])
+            ff = float(gravity[j])
         if self.feedforward == "full":  # eq. 105's cross-joint terms as a known disturbance
             k = 1 - j
             ff += float(dyn.coriolis(theta, theta_dot)[j])
             ff += float(dyn.mass_matrix(theta)[j, k]) * other_ref_acc
-        arm = self.plant.moment_arms(theta)[j]
-        tau_meas = arm * pneumatic_force(y.p_a_pa, y.p_b_pa, self.plant.consts[j]) - ff
+        c = self.plant.consts[j]  # eq. 9 inline (numba's dispatch of c costs more than this)
+        f_piston = y.p_a_pa * c.area_a - y.p_b_pa * c.area_b - c.p_atm * (c.area_a - c.area_b)
+        tau_meas = arms[j] * f_piston - ff
         yj = y._replace(f_n=tau_meas)
         self.tau_ctrl = float(self.controller.step(t, yj, ref))
         self.tau_ff = ff
@@ -245,7 +249,7 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
     qj0, qj1 = plant._qj
     dj0, dj1 = plant._dj
     qp0, qp1 = plant._qp
-    theta = theta_dot = arms = None
+    theta = theta_dot = arms = gravity = None
     wall0 = time.perf_counter()
     for i in range(n):
         t = i / fast_hz
@@ -275,15 +279,17 @@ def simulate_arm(plant: ArmPlant, adapters: list[JointAdapter], references: list
                     hand = pos
                     plant.set_hand(pos)
         ys = plant.measure()
+        stepping = [i % div == 0 for div in divs]
+        if any(stepping):  # the state both joints' controllers see this tick
+            theta, theta_dot = plant.theta, plant.theta_dot
+            if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(plant.states))):
+                raise SimulationDiverged(f"non-finite arm state at t = {t:.4f} s")
+            arms = plant.moment_arms(theta)
+            gravity = plant.gravity_torque(theta)
         for j, ad in enumerate(adapters):
-            if i % divs[j] == 0:
-                if j == 0 or divs[0] != divs[1] or i % divs[0] != 0:
-                    theta, theta_dot = plant.theta, plant.theta_dot
-                    if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(plant.states))):
-                        raise SimulationDiverged(f"non-finite arm state at t = {t:.4f} s")
-                    arms = plant.moment_arms(theta)
+            if stepping[j]:
                 other = references[1 - j].derivatives(t)[2]
-                tau[j] = ad.step(t, ys[j], theta, theta_dot, references[j], other)
+                tau[j] = ad.step(t, ys[j], theta, theta_dot, references[j], other, arms, gravity)
                 if not math.isfinite(tau[j]):
                     raise SimulationDiverged(f"joint {JOINTS[j]} controller returned {tau[j]} at t = {t:.4f} s")
                 d = ad.controller.diagnostics()
