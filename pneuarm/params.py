@@ -88,14 +88,7 @@ class ParamSet:
     @classmethod
     def from_toml(cls, path: str | Path) -> Self:
         """Defaults overridden by the tables of a TOML file."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise ValueError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"parameter file {str(path)!r} is not valid TOML: {exc}") from exc
-        return cls().with_overrides(data)
+        return cls().with_overrides(read_toml(path, "parameter file"))
 
     def rows(self, prefix: str = "", owner: str = "") -> list[tuple[str, Any, str, str]]:
         """(name, value, unit, source) for every field, nested sets flattened.
@@ -116,6 +109,17 @@ class ParamSet:
                               f"set); field default {f.default!r}: {source}")
                 out.append((name, value, f.metadata["unit"], source))
         return out
+
+
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file as a dict; unreadable or invalid files raise ``ValueError`` naming it."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"cannot read {what} {str(path)!r}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{what} {str(path)!r} is not valid TOML: {exc}") from exc
 
 
 def _coerce(value: Any, current: Any, where: str) -> Any:

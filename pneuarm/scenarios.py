@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from pneuarm.params import read_toml
+
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 DEFAULT_SCENARIO = "arm-track"  # the main job (§6.4.1, Fig. 55)
 TESTBED_SCENARIO = "testbed-sine"
@@ -60,7 +62,7 @@ def load_scenario(name: str) -> Scenario:
     if not path.is_file():
         known = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
         raise ValueError(f"unknown scenario {name!r}; known: {known}")
-    data = tomllib.loads(path.read_text())
+    data = read_toml(path, "scenario file")
     unknown = set(data) - _TOP_KEYS
     if unknown:
         raise ValueError(f"scenario {name!r}: unknown keys {sorted(unknown)}")

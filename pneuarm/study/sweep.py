@@ -37,7 +37,6 @@ import json
 import math
 import os
 import time
-import tomllib
 import traceback
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -52,6 +51,7 @@ import pyarrow.parquet as pq
 
 from pneuarm.experiments.base import package_version
 from pneuarm.experiments.operating_points import OPERATING_POINTS, operating_point
+from pneuarm.params import read_toml
 
 RESULTS_FILE = "results.parquet"
 PARTS_DIR = "parts"
@@ -177,13 +177,7 @@ def parse_sweep(doc: Mapping[str, Any], default_name: str = "sweep") -> Sweep:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and expand a sweep TOML file."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ValueError(f"cannot read sweep file {str(path)!r}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"sweep file {str(path)!r} is not valid TOML: {exc}") from exc
-    return parse_sweep(doc, default_name=path.stem)
+    return parse_sweep(read_toml(path, "sweep file"), default_name=path.stem)
 
 
 # --------------------------------------------------------------------------------------------
