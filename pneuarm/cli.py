@@ -42,7 +42,7 @@ def _table(rows: list[tuple], header: tuple) -> str:
 
 
 def cmd_run(args) -> int:
-    from pneuarm.scenarios import DEFAULT_SCENARIO, apply_sets, load_scenario, run_scenario
+    from pneuarm.scenarios.run import DEFAULT_SCENARIO, apply_sets, load_scenario, run_scenario
 
     scn = load_scenario(args.scenario or DEFAULT_SCENARIO)
     sets = list(args.set or [])
@@ -68,7 +68,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_scenarios(args) -> int:
-    from pneuarm.scenarios import list_scenarios
+    from pneuarm.scenarios.run import list_scenarios
 
     print(_table(sorted(list_scenarios().items()), ("scenario", "description")))
     return 0
@@ -86,7 +86,7 @@ def cmd_controllers(args) -> int:
 
 
 def cmd_params(args) -> int:
-    from pneuarm.params import all_param_sets, parameters_markdown
+    from pneuarm.plants.catalog import all_param_sets, parameters_markdown
 
     if args.markdown:
         print(parameters_markdown())
@@ -105,7 +105,7 @@ def cmd_params(args) -> int:
 def cmd_bench(args) -> int:
     out = _out_dir(args.out, f"runs/bench-{args.what}")
     if args.what == "sim":
-        from pneuarm.bench import bench_sim
+        from pneuarm.bench.sim import bench_sim
 
         r = bench_sim(out)
         print(f"co-simulation (pneumatics + PID loops + trace): {r['real_time_factor']:.1f}x real time "
@@ -114,23 +114,23 @@ def cmd_bench(args) -> int:
               f"({r['bare_substep_us']:.2f} us per substep)")
         print(f"cost ratio co-simulation / bare: {r['cost_ratio']:.2f}")
     elif args.what == "mpc":
-        from pneuarm.bench_mpc import bench_mpc
+        from pneuarm.bench.mpc import bench_mpc
 
         r = bench_mpc(out)
         print(json.dumps(r, indent=2))
     elif args.what == "sweep":
-        from pneuarm.bench import _write
-        from pneuarm.study.bench_sweep import bench_sweep
+        from pneuarm.bench.sim import write_bench_json
+        from pneuarm.bench.sweep import bench_sweep
 
         r = {"synthetic": bench_sweep(), "testbed_sine": bench_sweep(experiment="sine", n_runs=40)}
         r["speedup"] = min(v["speedup"] for v in r.values())
-        _write(out, r)
+        write_bench_json(out, r)
         for k in ("synthetic", "testbed_sine"):
             v = r[k]
             print(f"{k}: {v['runs_per_s_1']:.2f} runs/s on 1 worker, {v['runs_per_s_2']:.2f} on 2: "
                   f"speed-up {v['speedup']:.2f}")
     elif args.what == "arm":
-        from pneuarm.arm.bench import bench_arm
+        from pneuarm.bench.arm import bench_arm
 
         r = bench_arm(out)
         print(json.dumps(r, indent=2))
@@ -140,7 +140,7 @@ def cmd_bench(args) -> int:
 
 def cmd_experiment(args) -> int:
     from pneuarm.experiments import run_experiment
-    from pneuarm.scenarios import _parse_value
+    from pneuarm.scenarios.run import _parse_value
 
     overrides = {}
     for item in args.set or []:

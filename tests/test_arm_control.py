@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.params import default_arm_params
-from pneuarm.arm.plant import ArmPlant
-from pneuarm.arm.scenario import run_arm_scenario
 from pneuarm.params import ActuatorParams, ValveParams
-from pneuarm.scenarios import apply_sets, list_scenarios, load_scenario
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.params import default_arm_params
+from pneuarm.plants.arm.plant import ArmPlant
+from pneuarm.scenarios.arm import run_arm_scenario
+from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario
 
 ARM_SCENARIOS = [name for name in list_scenarios() if name.startswith("arm-")]
 
@@ -142,7 +142,7 @@ def test_arm_control_options_track(sets):
 
 @pytest.mark.parametrize("name", ARM_SCENARIOS)
 def test_every_arm_scenario_loads_and_builds(name):
-    from pneuarm.arm.scenario import build_arm_run
+    from pneuarm.scenarios.arm import build_arm_run
 
     plant, adapters, refs, events = build_arm_run(load_scenario(name))
     for j, ref in enumerate(refs):

@@ -6,15 +6,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.dynamics import (
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.dynamics import (
     FullArmDynamics,
     SimplifiedArmDynamics,
     joint_linearisation,
     linearisation_grid,
 )
-from pneuarm.arm.model import arm_model, set_configuration
-from pneuarm.arm.params import default_arm_params
+from pneuarm.plants.arm.model import arm_model, set_configuration
+from pneuarm.plants.arm.params import default_arm_params
 
 P = default_arm_params()
 R13, R35 = geo.theta13_range(P), geo.theta35_range(P)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.params import DEG, ArmParams, default_arm_params
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.params import DEG, ArmParams, default_arm_params
 
 P = default_arm_params()
 TH13 = np.linspace(*geo.theta13_range(P), 201)

@@ -4,9 +4,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.dynamics import FullArmDynamics
-from pneuarm.arm.model import (
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.dynamics import FullArmDynamics
+from pneuarm.plants.arm.model import (
     ARM_XML,
     SCENE_XML,
     TREE_JOINTS,
@@ -17,7 +17,7 @@ from pneuarm.arm.model import (
     loop_residual_m,
     set_configuration,
 )
-from pneuarm.arm.params import default_arm_params
+from pneuarm.plants.arm.params import default_arm_params
 
 P = default_arm_params()
 R13, R35 = geo.theta13_range(P), geo.theta35_range(P)

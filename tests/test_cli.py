@@ -89,7 +89,7 @@ def test_experiment_command(tmp_path, capsys):
 
 
 def test_switching_a_joint_controller_keeps_only_its_parameters():
-    from pneuarm.scenarios import apply_sets, load_scenario
+    from pneuarm.scenarios.run import apply_sets, load_scenario
 
     scn = apply_sets(load_scenario("arm-track"), ["joints.theta13.controller=pid",
                                                   "joints.theta13.params.kp_n_per_m=40"])

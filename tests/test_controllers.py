@@ -18,9 +18,9 @@ from pneuarm.experiments.metrics import NRMSVE_BOUND
 from pneuarm.experiments.operating_points import OPERATING_POINTS
 from pneuarm.experiments.registry import run_experiment
 from pneuarm.params import SensorParams
+from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.sim.cosim import simulate
 from pneuarm.sim.references import Constant, Sine
-from pneuarm.sim.testbed import Testbed
 
 BENCHMARKS = ("pid", "lqt", "impedance", "smc")
 NOISE = {"sensors.position_noise_m": 2e-5, "sensors.pressure_noise_pa": 500.0}

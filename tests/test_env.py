@@ -9,10 +9,10 @@ import pytest
 from absl.testing import absltest
 from dm_env import test_utils
 
-from pneuarm.arm.cosim import Impact, Push
-from pneuarm.arm.plant import ArmPlant
 from pneuarm.env import ArmTaskParams, make_env
+from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.pneumatics.cylinder import pneumatic_force
+from pneuarm.sim.cosim_arm import Impact, Push
 from pneuarm.sim.references import Constant
 
 THETA0 = (0.7, -2.0)

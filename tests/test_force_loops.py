@@ -13,6 +13,7 @@ import pneuarm.control.force_loop as force_loop_module
 from pneuarm.control.base import Controller, Measurement, PlantInfo
 from pneuarm.control.iol import ForceIOL, ForceIOLParams
 from pneuarm.params import ParamSet, TestbedParams, param
+from pneuarm.plants.testbed.plant import Shaker, Testbed
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_SPOOL,
@@ -23,7 +24,6 @@ from pneuarm.pneumatics.cylinder import (
 )
 from pneuarm.sim.cosim import simulate
 from pneuarm.sim.references import Constant
-from pneuarm.sim.testbed import Shaker, Testbed
 
 X0_M = 0.0254
 T_STEP_S = 0.5

@@ -8,7 +8,7 @@ import scipy.linalg as sla
 from scipy.signal import cont2discrete
 
 import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
-from pneuarm.bench_mpc import ModelPlant, run_model_loop
+from pneuarm.bench.mpc import ModelPlant, run_model_loop
 from pneuarm.control.base import make_controller
 from pneuarm.control.mpc import B2_LP_BOX, FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA
 from pneuarm.control.mpc_qp import (

@@ -10,8 +10,8 @@ from pneuarm.params import (
     GasParams,
     TestbedParams,
     ValveParams,
-    all_param_sets,
 )
+from pneuarm.plants.catalog import all_param_sets
 
 
 @pytest.mark.parametrize(
@@ -71,7 +71,7 @@ def test_docs_parameter_table_is_current():
     """docs/parameters.md is generated from the parameter sets (one source of truth)."""
     from pathlib import Path
 
-    from pneuarm.params import parameters_markdown
+    from pneuarm.plants.catalog import parameters_markdown
 
     doc = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
     assert doc.read_text().strip() == parameters_markdown().strip(), \

@@ -10,10 +10,10 @@ import pytest
 from pneuarm.control import make_controller
 from pneuarm.experiments.metrics import nrmsve, rmse, second_half
 from pneuarm.params import FrictionParams, SensorParams, TestbedParams
+from pneuarm.plants.testbed.plant import TESTBED_XML, Shaker, Testbed
 from pneuarm.pneumatics.cylinder import actuator_substep, friction_force, friction_slope
 from pneuarm.sim.cosim import simulate
 from pneuarm.sim.references import Sine, Steps
-from pneuarm.sim.testbed import TESTBED_XML, Shaker, Testbed
 
 
 @pytest.fixture(scope="module")

@@ -1,18 +1,18 @@
 """The pneumatic CRR arm as a ``dm_control.composer`` environment (``dm_env`` interface).
 
-The arm's MJCF (``pneuarm.arm.model.build_arm_mjcf``) plus the mocap "hand" of
-``pneuarm.arm.plant`` is a composer :class:`ArmEntity`; a task steps the two valve/cylinder
+The arm's MJCF (``pneuarm.plants.arm.model.build_arm_mjcf``) plus the mocap "hand" of
+``pneuarm.plants.arm.plant`` is a composer :class:`ArmEntity`; a task steps the two valve/cylinder
 actuators inside every physics substep (``before_substep``) with the very per-substep
-functions of the compiled co-simulation kernel (``pneuarm.sim.kernel``): the valve spool,
+functions of the compiled co-simulation kernel (``pneuarm.plants.kernel``): the valve spool,
 orifices and chambers of ``actuator_substep`` (§3.1, eqs. 1-10), the pressure force written
 into the piston motor, and the seal friction (eq. 12) linearly implicit through the piston's
 ``dof_damping``. Composer then calls ``mj_step`` (``legacy_step=False``), so the environment's
-trajectory is the one of :class:`pneuarm.arm.plant.ArmPlant` (and of ``pneuarm run``) for the
+trajectory is the one of :class:`pneuarm.plants.arm.plant.ArmPlant` (and of ``pneuarm run``) for the
 same valve voltages, to round-off.
 
 Time scales: physics substeps at the arm's timestep (0.2 ms, 5 kHz); a fast tick (1 kHz, the
 rate of the inner force loops and of the disturbance profiles, as in
-``pneuarm.arm.cosim.simulate_arm``); the agent's control step (default 10 ms, 100 Hz, the
+``pneuarm.sim.cosim_arm.simulate_arm``); the agent's control step (default 10 ms, 100 Hz, the
 thesis's position-controller rate).
 
 Actions (``action`` of :class:`ArmTaskParams`):
@@ -26,7 +26,7 @@ Actions (``action`` of :class:`ArmTaskParams`):
 Tasks: :class:`JointTracking` (follow a joint-space reference; Gaussian reward on the
 tracking error, minus a compliance penalty on the interaction force) and :class:`Reaching`
 (bring the end effector to a target point in the arm plane). Both take optional prescribed
-pushes (``pneuarm.arm.cosim.Push``) and impacts of the rigid hand (``Impact``), and random
+pushes (``pneuarm.sim.cosim_arm.Push``) and impacts of the rigid hand (``Impact``), and random
 pushes drawn per episode. All randomness comes from the environment's random state.
 """
 
@@ -43,21 +43,21 @@ from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
 from dm_env import specs
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.cosim import Impact, Push
-from pneuarm.arm.dynamics import FullArmDynamics
-from pneuarm.arm.model import ARM_JOINTS, build_arm_mjcf, tree_qpos
-from pneuarm.arm.params import ArmParams, default_arm_params
-from pneuarm.arm.plant import (
+from pneuarm.control.base import Measurement, PlantInfo
+from pneuarm.control.force_loop import ForceLoop, make_force_loop
+from pneuarm.params import ActuatorParams, ParamSet, SensorParams, param
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.dynamics import FullArmDynamics
+from pneuarm.plants.arm.model import ARM_JOINTS, build_arm_mjcf, tree_qpos
+from pneuarm.plants.arm.params import ArmParams, default_arm_params
+from pneuarm.plants.arm.plant import (
     HAND_PARK,
     HAND_RADIUS_M,
     PISTONS,
     PUSH_SITES,
     arm_actuators,
 )
-from pneuarm.control.base import Measurement, PlantInfo
-from pneuarm.control.force_loop import ForceLoop, make_force_loop
-from pneuarm.params import ActuatorParams, ParamSet, SensorParams, param
+from pneuarm.plants.kernel import const_rows, pneumatics_substep
 from pneuarm.pneumatics.cylinder import (
     STATE_P_A,
     STATE_P_B,
@@ -66,7 +66,7 @@ from pneuarm.pneumatics.cylinder import (
     equilibrium_state,
     pneumatic_force,
 )
-from pneuarm.sim.kernel import const_rows, pneumatics_substep
+from pneuarm.sim.cosim_arm import Impact, Push
 
 ACTIONS = ("voltage", "force", "torque")
 

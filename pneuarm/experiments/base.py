@@ -80,13 +80,13 @@ class Setup:
 
     def plant(self):
         """A fresh 1-DoF testbed with this setup's parameters."""
-        from pneuarm.sim.testbed import Testbed
+        from pneuarm.plants.testbed.plant import Testbed
 
         return Testbed(self.testbed, self.sensors)
 
     def range_m(self) -> tuple[float, float]:
         """Usable position range of the plant (x_min, x_max)."""
-        from pneuarm.sim.testbed import RANGE_MARGIN_M
+        from pneuarm.plants.testbed.plant import RANGE_MARGIN_M
 
         stroke = self.testbed.actuator.cylinder.stroke_m
         return RANGE_MARGIN_M, stroke - RANGE_MARGIN_M

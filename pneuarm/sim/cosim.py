@@ -20,9 +20,9 @@ import numpy as np
 
 from pneuarm.control.base import Controller, Reference
 from pneuarm.control.force_loop import make_force_loop
+from pneuarm.plants.testbed.plant import Shaker, Testbed
 from pneuarm.pneumatics.cylinder import STATE_MDOT_A, STATE_MDOT_B, STATE_SPOOL
 from pneuarm.pneumatics.valve import voltage_for_area
-from pneuarm.sim.testbed import Shaker, Testbed
 
 COLUMNS = ("t", "x", "v", "r", "p_a", "p_b", "u_cmd", "u_spool", "f_pneu", "f_ref",
            "f_interaction", "shaker_x", "mdot_a", "mdot_b")

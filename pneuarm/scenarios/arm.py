@@ -7,7 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from pneuarm.arm.cosim import (
+from pneuarm.params import ActuatorParams, SensorParams
+from pneuarm.plants.arm.plant import JOINTS, ArmPlant
+from pneuarm.sim.cosim_arm import (
     ArmTrace,
     BoundChange,
     Impact,
@@ -16,8 +18,6 @@ from pneuarm.arm.cosim import (
     simulate_arm,
     stroke_error_m,
 )
-from pneuarm.arm.plant import JOINTS, ArmPlant
-from pneuarm.params import ActuatorParams, SensorParams
 
 _JOINT_KEYS = {"controller", "feedforward", "model_update_s", "params", "reference"}
 SETTLE_S = 1.0  # metrics ignore the first second (start-up from rest)
@@ -32,9 +32,9 @@ def _fields(kind: str, spec: dict[str, Any], allowed: set[str]) -> None:
 
 def build_arm_run(scn) -> tuple[ArmPlant, list[JointAdapter], list, dict[str, Any]]:
     """(plant, adapters, references, events) for an arm scenario."""
-    from pneuarm.arm.params import ArmParams
     from pneuarm.control.base import make_controller
-    from pneuarm.scenarios import make_reference
+    from pneuarm.plants.arm.params import ArmParams
+    from pneuarm.sim.references import make_reference
 
     missing = [j for j in JOINTS if j not in scn.joints]
     if missing or set(scn.joints) - set(JOINTS):

@@ -13,6 +13,7 @@ from dm_control import mjcf
 
 from pneuarm.control.base import Measurement, PlantInfo
 from pneuarm.params import SensorParams, TestbedParams
+from pneuarm.plants.kernel import make_advance
 from pneuarm.pneumatics.cylinder import (
     STATE_P_A,
     STATE_P_B,
@@ -20,9 +21,8 @@ from pneuarm.pneumatics.cylinder import (
     actuator_const,
     equilibrium_state,
 )
-from pneuarm.sim.kernel import make_advance
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+MODELS_DIR = Path(__file__).resolve().parent  # the MJCF lives beside its code
 TESTBED_XML = MODELS_DIR / "testbed_1dof.xml"
 # Usable position range, App. B.2: 0...0.044 m of the stroke, centred in our 2" cylinder.
 RANGE_MARGIN_M = 0.0034

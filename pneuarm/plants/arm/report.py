@@ -1,4 +1,4 @@
-"""Measured numbers of the arm model: ``python -m pneuarm.arm.report`` (Markdown to stdout).
+"""Measured numbers of the arm model: ``python -m pneuarm.plants.arm.report`` (Markdown to stdout).
 
 Loop closure in motion, map agreement, MuJoCo vs Pinocchio, simplified vs full model over the
 workspace, ranges and moment arms. ``docs/arm.md`` quotes this output.
@@ -9,10 +9,10 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.dynamics import FullArmDynamics, SimplifiedArmDynamics, joint_linearisation
-from pneuarm.arm.model import arm_model, arm_state, loop_residual_m, set_configuration
-from pneuarm.arm.params import ArmParams, default_arm_params
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.dynamics import FullArmDynamics, SimplifiedArmDynamics, joint_linearisation
+from pneuarm.plants.arm.model import arm_model, arm_state, loop_residual_m, set_configuration
+from pneuarm.plants.arm.params import ArmParams, default_arm_params
 
 
 def closure_run(p: ArmParams, seconds: float = 2.0) -> dict[str, float]:

@@ -30,9 +30,10 @@ def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: f
 def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
     """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping."""
     from pneuarm.control.base import make_controller
-    from pneuarm.scenarios import TESTBED_SCENARIO, load_scenario, make_reference
+    from pneuarm.plants.testbed.plant import Testbed
+    from pneuarm.scenarios.run import TESTBED_SCENARIO, load_scenario
     from pneuarm.sim.cosim import simulate
-    from pneuarm.sim.testbed import Testbed
+    from pneuarm.sim.references import make_reference
 
     scn = load_scenario(TESTBED_SCENARIO)
     plant = Testbed()
@@ -55,11 +56,11 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "substep_us": 1e6 / (max(rtf) * plant.substeps_per_s),
         "bare_substep_us": 1e6 / (max(bare) * plant.substeps_per_s),
     }
-    _write(out_dir, result)
+    write_bench_json(out_dir, result)
     return result
 
 
-def _write(out_dir: Path | None, result: dict[str, Any]) -> None:
+def write_bench_json(out_dir: Path | None, result: dict[str, Any]) -> None:
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)

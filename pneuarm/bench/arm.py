@@ -16,10 +16,10 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     Recording costs the time to write the .rrd after the run (the trace is in memory either
     way); the ratio ``recording_cost`` is that time over the simulation's.
     """
-    from pneuarm.arm.record import write_arm_rerun
-    from pneuarm.arm.scenario import run_arm_scenario
-    from pneuarm.bench import _write, bare_stepping_rtf
-    from pneuarm.scenarios import apply_sets, load_scenario
+    from pneuarm.bench.sim import bare_stepping_rtf, write_bench_json
+    from pneuarm.scenarios.arm import run_arm_scenario
+    from pneuarm.scenarios.run import apply_sets, load_scenario
+    from pneuarm.sim.record_arm import write_arm_rerun
 
     scn = apply_sets(load_scenario("arm-track"), [f"duration_s={sim_seconds}"])
     run_arm_scenario(apply_sets(scn, ["duration_s=0.2"]))  # compile the kernel
@@ -46,5 +46,5 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "mpc_solve_us_median": metrics["mpc"]["solve_us_median"],
         "mpc_solve_us_p99": metrics["mpc"]["solve_us_p99"],
     }
-    _write(out_dir, result)
+    write_bench_json(out_dir, result)
     return result

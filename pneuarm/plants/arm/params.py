@@ -1,12 +1,12 @@
 """Parameters of the CRR two-link arm (§6.2, App. D): one source of truth.
 
-The MJCF (``models/crr_arm.xml``), the kinematic maps (:mod:`pneuarm.arm.geometry`) and the
-Pinocchio models (:mod:`pneuarm.arm.dynamics`) are all built from :class:`ArmParams`.
+The MJCF (``pneuarm/plants/arm/crr_arm.xml``), the kinematic maps (:mod:`pneuarm.plants.arm.geometry`) and the
+Pinocchio models (:mod:`pneuarm.plants.arm.dynamics`) are all built from :class:`ArmParams`.
 
 Masses and inertias come from App. D.2 (eqs. 175-176) and the lumped link of App. D.4.1. The
 thesis gives no lengths, angles or centres of mass; every such value is marked
 ``assumed: <why>`` in its source. The design targets are those of §6.4.2: θ13 over about
-11°-72° across the stroke of cylinder 1 and moment arms of 5-50 mm (``models/README_crr_arm.md``
+11°-72° across the stroke of cylinder 1 and moment arms of 5-50 mm (``pneuarm/plants/arm/README.md``
 shows how the numbers were chosen).
 
 Frames and signs (App. D.1). Every body frame has its z axis normal to the arm plane, and
@@ -126,7 +126,7 @@ class ArmParams(ParamSet):
                              f"i3_lumped_g3_kg_m2 = {self.i3_lumped_g3_kg_m2} (parallel axes)")
         # The triangles must close and keep their orientation over the whole stroke (no toggle
         # through the collinear configuration): checked here so a bad set fails on construction.
-        from pneuarm.arm.geometry import check_triangles
+        from pneuarm.plants.arm.geometry import check_triangles
 
         check_triangles(self)
 

@@ -18,12 +18,13 @@ import math
 import mujoco
 import numpy as np
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.dynamics import FullArmDynamics
-from pneuarm.arm.model import build_arm_mjcf, set_configuration
-from pneuarm.arm.params import ArmParams, default_arm_params
 from pneuarm.control.base import Measurement
 from pneuarm.params import ActuatorParams, SensorParams
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.dynamics import FullArmDynamics
+from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
+from pneuarm.plants.arm.params import ArmParams, default_arm_params
+from pneuarm.plants.kernel import make_advance
 from pneuarm.pneumatics.cylinder import (
     STATE_P_A,
     STATE_P_B,
@@ -31,7 +32,6 @@ from pneuarm.pneumatics.cylinder import (
     actuator_const,
     equilibrium_state,
 )
-from pneuarm.sim.kernel import make_advance
 
 JOINTS = ("theta13", "theta35")
 PISTONS = ("piston1", "piston2")

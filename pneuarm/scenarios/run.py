@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from pneuarm.params import read_toml
+from pneuarm.sim.references import make_reference
 
-SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 DEFAULT_SCENARIO = "arm-track"  # the main job (§6.4.1, Fig. 55)
 TESTBED_SCENARIO = "testbed-sine"
 _TOP_KEYS = {"description", "plant", "duration_s", "seed", "controller", "reference",
@@ -143,24 +144,6 @@ def _nested_set(tree: dict, path: list[str], value: Any) -> dict:
     return out
 
 
-def make_reference(spec: dict[str, Any]):
-    """A reference object from a scenario's [reference] table."""
-    from pneuarm.sim import references
-
-    spec = dict(spec)
-    kind = spec.pop("kind", None)
-    for key in [k for k in spec if k.endswith("_deg")]:  # arm joints: degrees -> rad
-        spec[key[:-4] + "_m"] = math.radians(float(spec.pop(key)))
-    kinds = {"sine": references.Sine, "chirp": references.Chirp,
-             "constant": references.Constant, "steps": references.Steps}
-    if kind not in kinds:
-        raise ValueError(f"reference.kind = {kind!r}: must be one of {sorted(kinds)}")
-    try:
-        return kinds[kind](**spec)
-    except TypeError as exc:
-        raise ValueError(f"reference ({kind}): {exc}") from None
-
-
 def run_scenario(scn: Scenario, out_dir: Path | None, *, record: bool = True,
                  trace: bool = False) -> dict[str, Any]:
     """Run a scenario; write ``metrics.json`` (and ``recording.rrd``, and with ``trace`` every
@@ -169,10 +152,10 @@ def run_scenario(scn: Scenario, out_dir: Path | None, *, record: bool = True,
         metrics, run = _run_testbed(scn)
         writer, columns = "pneuarm.sim.record:write_testbed_rerun", run.data
     elif scn.plant == "arm":
-        from pneuarm.arm.scenario import run_arm_scenario
+        from pneuarm.scenarios.arm import run_arm_scenario
 
         metrics, run = run_arm_scenario(scn)
-        writer, columns = "pneuarm.arm.record:write_arm_rerun", run[0].data
+        writer, columns = "pneuarm.sim.record_arm:write_arm_rerun", run[0].data
     else:
         raise ValueError(f"plant = {scn.plant!r}: unknown plant (testbed or arm)")
     if out_dir is not None:
@@ -195,8 +178,8 @@ def _run_testbed(scn: Scenario):
     from pneuarm.control.base import make_controller
     from pneuarm.experiments.metrics import nrmsve, rmse, second_half
     from pneuarm.params import SensorParams, TestbedParams
+    from pneuarm.plants.testbed.plant import Testbed
     from pneuarm.sim.cosim import simulate
-    from pneuarm.sim.testbed import Testbed
 
     plant = Testbed(TestbedParams().with_overrides(scn.plant_params, prefix="plant"),
                     SensorParams().with_overrides(scn.sensors, prefix="sensors"))

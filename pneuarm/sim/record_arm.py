@@ -15,8 +15,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pneuarm.arm.cosim import FRAME_SITES, ArmTrace
-from pneuarm.arm.plant import JOINTS, ArmPlant
+from pneuarm.plants.arm.plant import JOINTS, ArmPlant
+from pneuarm.sim.cosim_arm import FRAME_SITES, ArmTrace
 from pneuarm.sim.record import TIMELINE, log_series, log_series_table, open_recording
 
 SERIES = {  # entity -> (trace columns, names, scale)

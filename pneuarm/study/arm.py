@@ -1,6 +1,6 @@
 """Measured results of the arm scenarios for docs/arm_control.md.
 
-    python -m pneuarm.arm.study > docs/arm_control_results.md
+    python -m pneuarm.study.arm > docs/arm_control_results.md
 
 Runs every arm scenario, the per-push / per-strike figures, and the control options (constant
 vs LTV model, gravity-only vs cross-joint feedforward, disturbance model), and prints markdown.
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pneuarm.arm.scenario import run_arm_scenario
-from pneuarm.scenarios import apply_sets, list_scenarios, load_scenario
+from pneuarm.scenarios.arm import run_arm_scenario
+from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario
 
 
 def _deg(x):

@@ -33,9 +33,9 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.model import ARM_JOINTS, TREE_JOINTS, base_quat, build_arm_mjcf
-from pneuarm.arm.params import ArmParams, default_arm_params
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.model import ARM_JOINTS, TREE_JOINTS, base_quat, build_arm_mjcf
+from pneuarm.plants.arm.params import ArmParams, default_arm_params
 
 __all__ = ["FullArmDynamics", "JointLinearisation", "SimplifiedArmDynamics",
            "joint_linearisation", "linearisation_grid"]

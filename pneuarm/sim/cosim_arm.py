@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from pneuarm.arm import geometry as geo
-from pneuarm.arm.dynamics import joint_linearisation
-from pneuarm.arm.plant import JOINTS, ArmPlant
 from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference
 from pneuarm.control.force_loop import make_force_loop
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.dynamics import joint_linearisation
+from pneuarm.plants.arm.plant import JOINTS, ArmPlant
 from pneuarm.pneumatics.cylinder import STATE_SPOOL
 from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.sim.cosim import SimulationDiverged

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 if TYPE_CHECKING:
-    from pneuarm.arm.params import ArmParams
+    from pneuarm.plants.arm.params import ArmParams
 
 _RANGE_TOL_RAD = 1e-9
 _STROKE_TOL_M = 1e-12

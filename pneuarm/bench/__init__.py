@@ -1,0 +1,1 @@
+"""Benchmarks: ``pneuarm bench sim|arm|mpc|sweep`` (sim, arm, mpc, sweep modules)."""

@@ -1,0 +1,1 @@
+"""Plants: one domain per folder (code, MJCF, README with the source of every number), the kernel."""

@@ -1,0 +1,1 @@
+"""Scenarios: named run configurations (``scenarios/*.toml``) and their runner."""
