@@ -104,7 +104,7 @@ def test_iol_area_realises_w_on_the_chamber_model():
         s[STATE_SPOOL] = u  # spool already at the command: the area is exactly loop.area
         dt = 1e-7
         f_before = pneumatic_force(s[3], s[4], c)
-        actuator_substep(s, X0_M, v, u, c, dt)
+        actuator_substep(s, X0_M + v * dt, u, c, dt)  # the piston moved by v dt
         rate = (s[STATE_F] - f_before) / dt
         assert rate == pytest.approx(loop.w, rel=0.02, abs=5.0)
         if v == 0.0:  # at rest the drift vanishes: the sign of A_eq is that of the force error

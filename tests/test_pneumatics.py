@@ -122,7 +122,7 @@ def test_chamber_mass_conservation_with_moving_piston():
     for i in range(5000):
         u = 5.25 + 2.0 * math.sin(2 * math.pi * 3 * i * DT) + 0.3 * rng.standard_normal()
         v = 0.05 * math.cos(2 * math.pi * 2 * i * DT)
-        actuator_substep(s, x, v, u, C, DT)
+        actuator_substep(s, x, u, C, DT)
         integrated += DT * s[[STATE_MDOT_A, STATE_MDOT_B]]
         x += v * DT
     assert s[[STATE_M_A, STATE_M_B]] - m0 == pytest.approx(integrated, rel=1e-10, abs=1e-15)
@@ -135,11 +135,11 @@ def test_closed_adiabatic_chamber_follows_pv_k():
     pv0 = [s[STATE_P_A] * chamber_volumes(x, C_OVER)[0] ** K, s[STATE_P_B] * chamber_volumes(x, C_OVER)[1] ** K]
     v = 0.1
     for _ in range(1000):  # compress b, expand a over 20 mm
-        actuator_substep(s, x, v, C_OVER.u_off, C_OVER, DT)
         x += v * DT
+        actuator_substep(s, x, C_OVER.u_off, C_OVER, DT)
     va, vb = chamber_volumes(x, C_OVER)
-    assert s[STATE_P_A] * va**K == pytest.approx(pv0[0], rel=1e-9)
-    assert s[STATE_P_B] * vb**K == pytest.approx(pv0[1], rel=1e-9)
+    assert s[STATE_P_A] * va**K == pytest.approx(pv0[0], rel=1e-12)
+    assert s[STATE_P_B] * vb**K == pytest.approx(pv0[1], rel=1e-12)
     assert s[STATE_P_B] > 1.5 * 0.5 * (C.p_s + C.p_e)  # really compressed
 
 
@@ -147,7 +147,7 @@ def test_closed_valve_held_piston_keeps_pressures():
     s = equilibrium_state(C_OVER, 0.03, p_b_pa=4e5)
     p0 = s[[STATE_P_A, STATE_P_B]].copy()
     for _ in range(5000):
-        actuator_substep(s, 0.03, 0.0, C_OVER.u_off, C_OVER, DT)
+        actuator_substep(s, 0.03, C_OVER.u_off, C_OVER, DT)
     assert s[[STATE_P_A, STATE_P_B]] == pytest.approx(p0, rel=1e-12)
 
 
@@ -209,8 +209,8 @@ def test_polynomial_mass_flow_fit_error():
 
 def test_nearly_empty_chamber_and_end_stop_stay_physical():
     s = equilibrium_state(C, 0.0)
-    for _ in range(20000):  # vent the cap chamber at the end stop, piston pushed into it
-        actuator_substep(s, 0.0, -0.01, C.u_min, C, DT)
+    for _ in range(20000):  # vent the cap chamber, piston pushed 10 um into the end stop
+        actuator_substep(s, -1e-5, C.u_min, C, DT)
     assert np.all(np.isfinite(s))
     assert s[STATE_P_A] >= C.p_e * 0.99 and s[STATE_M_A] > 0
     assert s[STATE_P_B] <= C.p_s * 1.01

@@ -11,7 +11,7 @@ from pneuarm.control import make_controller
 from pneuarm.experiments.metrics import nrmsve, rmse, second_half
 from pneuarm.params import FrictionParams, SensorParams, TestbedParams
 from pneuarm.plants.testbed.plant import TESTBED_XML, Shaker, Testbed
-from pneuarm.pneumatics.cylinder import actuator_substep, friction_force, friction_slope
+from pneuarm.pneumatics.cylinder import actuator_substep, compress, friction_force, friction_slope
 from pneuarm.sim.cosim import simulate
 from pneuarm.sim.references import Sine, Steps
 
@@ -54,11 +54,12 @@ def test_compiled_kernel_equals_python_reference_loop():
     for u in volts:
         for _ in range(5):
             x, v = d.qpos[q], d.qvel[dof]
-            f = actuator_substep(ref.states[0], x, v, u, c, m.opt.timestep)
+            f = actuator_substep(ref.states[0], x, u, c, m.opt.timestep)
             slope = max(friction_slope(v, c), 0.0)
             m.dof_damping[dof] = slope
             d.ctrl[act] = f - (friction_force(v, c) - slope * v)
             mujoco.mj_step(m, d)
+        compress(ref.states[0], d.qpos[q], c)  # advance ends on MuJoCo's final position
     assert x_kernel == pytest.approx(d.qpos[q], abs=1e-12)
     assert s_kernel == pytest.approx(ref.states[0], rel=1e-12)
 

@@ -28,7 +28,7 @@ def force_step(area_m2: float, step_n: float) -> tuple[float, float, float]:
     for i in range(1500):  # 1 kHz force loop, 5 kHz chambers, piston held at mid-stroke
         u = loop.step(0.0 if i < 500 else step_n, Measurement(i * 1e-3, x, s[3], s[4]))
         for _ in range(5):
-            actuator_substep(s, x, 0.0, u, c, 2e-4)
+            actuator_substep(s, x, u, c, 2e-4)
         force.append(s[7])
     y = (np.array(force[500:]) - force[499]) / step_n
     t = np.arange(len(y)) * 1e-3

@@ -24,6 +24,7 @@ from numba import njit, types
 from pneuarm.pneumatics.cylinder import (
     ActuatorConst,
     actuator_substep,
+    compress,
     friction_force,
     friction_slope,
 )
@@ -76,6 +77,8 @@ def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, const_
         pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd, qadr, dadr,
                            cadr, dt)
         _mj_step(m_addr, d_addr)
+    for i in range(const_rows.shape[0]):  # chambers at the position MuJoCo ended on
+        compress(states[i], qpos[qadr[i]], _const(const_rows[i]))
 
 
 @njit(cache=True)
@@ -88,7 +91,7 @@ def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
         c = _const(const_rows[i])
         x = qpos[qadr[i]]
         v = qvel[dadr[i]]
-        f = actuator_substep(states[i], x, v, u_cmd[i], c, dt)
+        f = actuator_substep(states[i], x, u_cmd[i], c, dt)
         slope = max(friction_slope(v, c), 0.0)
         dof_damping[dadr[i]] = slope
         ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)

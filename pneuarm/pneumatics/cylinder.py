@@ -5,8 +5,8 @@ chamber a (cap) has volume V_a = V_dead,a + A_a x, chamber b (rod) V_b = V_dead,
 A positive pneumatic force extends the piston.
 
 The substep state of one actuator is a float64 array (see ``STATE_*`` indices): the spool
-position (in volts), the two chamber air masses and pressures, and the last step's mass flows
-and force for logging.
+position (in volts), the two chamber air masses and pressures, the last step's mass flows
+and force for logging, and the piston position the chamber state belongs to.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from pneuarm.pneumatics.orifice import flow_function, orifice_mass_flow
 from pneuarm.pneumatics.valve import equivalent_area, port_pressures, spool_step
 
 STATE_SPOOL, STATE_M_A, STATE_M_B, STATE_P_A, STATE_P_B, STATE_MDOT_A, STATE_MDOT_B, \
-    STATE_F = range(8)
-STATE_SIZE = 8
+    STATE_F, STATE_X = range(9)
+STATE_SIZE = 9
 P_FLOOR_PA = 100.0  # numerical floor; a chamber never reaches vacuum through an orifice flow
 
 
@@ -128,26 +128,24 @@ def pneumatic_stiffness(x: float, p_a: float, p_b: float, c: ActuatorConst,
 
 
 @njit(cache=True)
-def _chamber_update(m: float, p: float, v_old: float, v_new: float, mdot: float,
-                    p_port: float, c: ActuatorConst, dt: float) -> tuple[float, float, float]:
-    """One step of a chamber's mass and energy balance; returns (m, p, mdot actually used).
+def _chamber_update(m: float, p: float, v: float, mdot: float, p_port: float,
+                    c: ActuatorConst, dt: float) -> tuple[float, float, float]:
+    """One step of a chamber's mass and energy balance at fixed volume v; returns (m, p, mdot
+    actually used).
 
-    eq. 8 (adiabatic): dP = k R T_in mdot dt / V  plus compression P (V_old/V_new)^k, the exact
-    solution of dP/dt = -k P Vdot / V over the step. Inflow enters at the supply temperature,
-    outflow leaves at the chamber temperature T = P V / (m R) (eq. 6). Isothermal: R T_s mdot /
-    V and P (V_old/V_new). The flow term may not carry the pressure past the port's pressure
-    within one step (it cannot physically), which keeps the update stable when the chamber is
-    small or the orifice large; the mass balance uses the same limited flow, so mass is
-    conserved exactly.
+    The flow term of eq. 8 (adiabatic): dP = k R T_in mdot dt / V. Inflow enters at the supply
+    temperature, outflow leaves at the chamber temperature T = P V / (m R) (eq. 6).
+    Isothermal: P = m R T_s / V. The volume-change term is applied separately and exactly by
+    ``compress``. The flow term may not carry the pressure past the port's pressure within
+    one step (it cannot physically), which keeps the update stable when the chamber is small or
+    the orifice large; the mass balance uses the same limited flow, so mass is conserved
+    exactly.
     """
     if c.isothermal:
-        t_flow = c.t_supply
-        gain = c.r_gas * t_flow / v_old
-        expo = 1.0
+        gain = c.r_gas * c.t_supply / v
     else:
-        t_flow = c.t_supply if mdot > 0.0 else p * v_old / (m * c.r_gas)
-        gain = c.k * c.r_gas * t_flow / v_old
-        expo = c.k
+        t_flow = c.t_supply if mdot > 0.0 else p * v / (m * c.r_gas)
+        gain = c.k * c.r_gas * t_flow / v
     dp = gain * mdot * dt
     if dp > 0.0 and p + dp > p_port and p < p_port:
         scale = (p_port - p) / dp
@@ -161,21 +159,48 @@ def _chamber_update(m: float, p: float, v_old: float, v_new: float, mdot: float,
     if m_new < 1e-12:  # cannot empty below a trace of air
         m_new = 1e-12
         mdot = (m_new - m) / dt
-    p_new = (p + dp) * (v_old / v_new) ** expo
+    p_new = p + dp
     if c.isothermal:
-        p_new = m_new * c.r_gas * c.t_supply / v_new
+        p_new = m_new * c.r_gas * c.t_supply / v
     return m_new, max(p_new, P_FLOOR_PA), mdot
 
 
 @njit(cache=True)
-def actuator_substep(s: np.ndarray, x: float, v: float, u_cmd: float, c: ActuatorConst,
-                     dt: float) -> float:
-    """Advance one actuator by dt with the piston moving at v from x; return the force, N.
+def compress(s: np.ndarray, x: float, c: ActuatorConst) -> None:
+    """Move both chambers, at fixed mass, from the piston position they hold (``STATE_X``) to x.
 
-    Valve spool (first order), port pressures (eq. 10 or overlapped), orifice flows (eqs.
-    1-7) and chamber balances (eq. 8). The returned force is the pressure force of eq. 9 at
-    the new state (friction is applied by the caller, implicitly).
+    The volume term of eq. 8, -k P Vdot / V, integrated exactly: P V^k = const (isothermal:
+    P V = const). Its factor k is eq. 8's kR/c_p + 1 for an ideal gas (c_p = kR/(k-1)). The
+    volumes are the true ones, V = V_dead + A x, also past the stroke (a piston in a soft end
+    stop), so a closed chamber is isentropic to round-off whatever path the piston takes.
+    Updates the force ``STATE_F`` to the new pressures.
     """
+    x_old = s[STATE_X]
+    if x == x_old:
+        return
+    va0, vb0 = chamber_volumes(x_old, c)
+    va1, vb1 = chamber_volumes(x, c)
+    expo = 1.0 if c.isothermal else c.k
+    s[STATE_P_A] *= (va0 / va1) ** expo
+    s[STATE_P_B] *= (vb0 / vb1) ** expo
+    s[STATE_X] = x
+    s[STATE_F] = pneumatic_force(s[STATE_P_A], s[STATE_P_B], c)
+
+
+@njit(cache=True)
+def actuator_substep(s: np.ndarray, x: float, u_cmd: float, c: ActuatorConst,
+                     dt: float) -> float:
+    """Advance one actuator by dt with the piston at x (where the physics engine has put it);
+    return the force, N.
+
+    First the chambers follow the piston from the position of the last substep to x
+    (``compress``: the piston's real motion, whatever the integrator did); then, at the volume
+    of x, the valve spool (first order), port pressures (eq. 10 or overlapped), orifice flows
+    (eqs. 1-7) and the flow terms of the chamber balances (eq. 8) over dt. The returned force
+    is the pressure force of eq. 9 at the new state (friction is applied by the caller,
+    implicitly); it acts while the engine moves the piston on to the next x.
+    """
+    compress(s, x, c)
     u = spool_step(s[STATE_SPOOL], u_cmd, c.spool_hz, dt)
     s[STATE_SPOOL] = u
     a_eq = equivalent_area(u, c.u_off, c.u_min, c.u_max, c.a_max)
@@ -185,15 +210,13 @@ def actuator_substep(s: np.ndarray, x: float, v: float, u_cmd: float, c: Actuato
     else:
         area = abs(a_eq)
     m_a, m_b, p_a, p_b = s[STATE_M_A], s[STATE_M_B], s[STATE_P_A], s[STATE_P_B]
-    t_a = p_a * (c.v_dead_a + c.area_a * x) / (m_a * c.r_gas)
-    t_b = p_b * (c.v_dead_b + c.area_b * (c.stroke - x)) / (m_b * c.r_gas)
+    va, vb = chamber_volumes(x, c)
+    t_a = p_a * va / (m_a * c.r_gas)
+    t_b = p_b * vb / (m_b * c.r_gas)
     mdot_a = orifice_mass_flow(area, p_in_a, c.t_supply, p_a, t_a, c.k, c.r_gas, c.r_cr)
     mdot_b = orifice_mass_flow(area, p_in_b, c.t_supply, p_b, t_b, c.k, c.r_gas, c.r_cr)
-    x_new = min(max(x + v * dt, 0.0), c.stroke)
-    va0, vb0 = chamber_volumes(x, c)
-    va1, vb1 = chamber_volumes(x_new, c)
-    m_a, p_a, mdot_a = _chamber_update(m_a, p_a, va0, va1, mdot_a, p_in_a, c, dt)
-    m_b, p_b, mdot_b = _chamber_update(m_b, p_b, vb0, vb1, mdot_b, p_in_b, c, dt)
+    m_a, p_a, mdot_a = _chamber_update(m_a, p_a, va, mdot_a, p_in_a, c, dt)
+    m_b, p_b, mdot_b = _chamber_update(m_b, p_b, vb, mdot_b, p_in_b, c, dt)
     s[STATE_M_A], s[STATE_M_B], s[STATE_P_A], s[STATE_P_B] = m_a, m_b, p_a, p_b
     s[STATE_MDOT_A], s[STATE_MDOT_B] = mdot_a, mdot_b
     f = pneumatic_force(p_a, p_b, c)
@@ -221,6 +244,7 @@ def equilibrium_state(c: ActuatorConst, x: float, p_b_pa: float | None = None,
     s[STATE_M_A] = p_a * v_a / (c.r_gas * c.t_supply)
     s[STATE_M_B] = p_b * v_b / (c.r_gas * c.t_supply)
     s[STATE_F] = pneumatic_force(p_a, p_b, c)
+    s[STATE_X] = x
     return s
 
 

@@ -1,0 +1,106 @@
+"""The plants at and past their end stops (issue 12): chambers, stops, convergence.
+
+Numbers in the docstrings were measured on f949f03 (before) and on this code (after).
+"""
+
+
+import numpy as np
+import pytest
+
+from pneuarm.params import ActuatorParams, GasParams, TestbedParams, ValveParams
+from pneuarm.pneumatics.cylinder import (
+    STATE_M_A,
+    STATE_M_B,
+    STATE_P_A,
+    STATE_P_B,
+    actuator_const,
+    actuator_substep,
+    chamber_volumes,
+    equilibrium_state,
+)
+from pneuarm.plants.testbed.plant import Testbed
+
+C_OVER = actuator_const(ActuatorParams(valve=ValveParams(model="overlapped")))
+C_ISO = actuator_const(ActuatorParams(gas=GasParams(thermo="isothermal"),
+                                      valve=ValveParams(model="overlapped")))
+DT = 2e-4
+
+
+def test_closed_valve_piston_held_past_the_stroke_stays_isentropic():
+    """Piston 10 um past the extended stop for 1 s, valve closed.
+
+    f949f03: the cap went 3.52 -> 11.8 bar and the rod to the 100 Pa floor (masses unchanged):
+    the start-of-step volume was the true one, the end-of-step one clamped to the stroke. Now
+    P V^k holds to round-off with V = V_dead + A x, the real volume past the stroke.
+    """
+    c = C_OVER
+    s = equilibrium_state(c, c.stroke)
+    p0, m0 = s[[STATE_P_A, STATE_P_B]].copy(), s[[STATE_M_A, STATE_M_B]].copy()
+    v0 = np.array(chamber_volumes(c.stroke, c))
+    x = c.stroke + 1e-5
+    v1 = np.array(chamber_volumes(x, c))
+    for _ in range(5000):
+        actuator_substep(s, x, c.u_off, c, DT)
+    assert np.array_equal(s[[STATE_M_A, STATE_M_B]], m0)
+    assert s[[STATE_P_A, STATE_P_B]] * v1**c.k == pytest.approx(p0 * v0**c.k, rel=1e-13)
+    assert s[STATE_P_A] == pytest.approx(3.5184e5, rel=1e-4)  # was 11.8e5
+
+
+@pytest.mark.parametrize("c", [C_OVER, C_ISO], ids=["adiabatic", "isothermal"])
+def test_closed_valve_isentropic_along_any_piston_path(c):
+    """A random piston path in and out of both stops (up to 0.5 mm past them): after every
+    substep P V^k (isothermal: P V) equals its initial value to round-off."""
+    rng = np.random.default_rng(3)
+    s = equilibrium_state(c, 0.02)
+    expo = 1.0 if c.isothermal else c.k
+    inv0 = s[[STATE_P_A, STATE_P_B]] * np.array(chamber_volumes(0.02, c)) ** expo
+    path = np.concatenate([np.linspace(0.02, c.stroke + 5e-4, 400),
+                           c.stroke + 5e-4 * rng.random(300),
+                           np.linspace(c.stroke, -5e-4, 800), -5e-4 * rng.random(300),
+                           rng.uniform(-5e-4, c.stroke + 5e-4, 500)])
+    worst = 0.0
+    for x in path:
+        actuator_substep(s, x, c.u_off, c, DT)
+        inv = s[[STATE_P_A, STATE_P_B]] * np.array(chamber_volumes(x, c)) ** expo
+        worst = max(worst, float(np.max(np.abs(inv / inv0 - 1.0))))
+    assert worst < 1e-12
+
+
+def _testbed_pressures(hz: float, ticks: int = 1500):
+    """Open loop on the testbed at 1 kHz ticks: 7 V for 0.2 s, then the centre 5.25 V."""
+    tb = Testbed(TestbedParams(timestep_s=1.0 / hz))
+    tb.reset(0.0254, np.random.default_rng(0))
+    n = int(round(hz / 1000))
+    out = np.empty((ticks, 5))
+    for i in range(ticks):
+        tb.advance(n, 7.0 if i < 200 else 5.25)
+        s, x = tb.states[0], tb.x_m
+        va, vb = chamber_volumes(x, tb.const)
+        r = tb.const.r_gas
+        out[i] = (x, s[STATE_P_A], s[STATE_P_B], s[STATE_P_A] * va / (s[STATE_M_A] * r),
+                  s[STATE_P_B] * vb / (s[STATE_M_B] * r))
+    return tb, out
+
+
+def test_testbed_open_loop_into_the_stop_stays_physical():
+    """7 V for 0.2 s then 5.25 V: the cart runs into the extended stop at 1.8 m/s and stays.
+
+    f949f03: the cap chamber reached 2.2e4 bar (1e8 K) at 5 kHz, the rod chamber 0.02 bar.
+    Now the cap (on supply) never passes supply and the rod (on exhaust) falls at most 0.2 %
+    below exhaust, where the piston expands it faster than the orifice refills it. Temperatures
+    stay between isentropic expansion from supply to exhaust and k T_s (charging an empty
+    chamber).
+    """
+    tb, out = _testbed_pressures(5000.0)
+    c = tb.const
+    p_a, p_b, t_a, t_b = out[:, 1], out[:, 2], out[:, 3], out[:, 4]
+    assert np.all(np.isfinite(out))
+    assert p_a.max() <= c.p_s * (1 + 1e-5)  # measured 6.500002 bar (supply 6.5)
+    assert p_b.min() >= 0.995 * c.p_e  # measured 1.0115 bar (exhaust 1.01325)
+    t_cold = c.t_supply * (c.p_e / c.p_s) ** ((c.k - 1) / c.k)
+    temps = np.concatenate([t_a, t_b])
+    assert t_cold < temps.min() and temps.max() < c.k * c.t_supply  # measured 330 K max
+    # held at the stop by the cap chamber at supply: the cap settles near supply and the
+    # chambers near the centred valve's balance, not at the floor or a runaway value
+    assert out[-1, 0] == pytest.approx(c.stroke, abs=2e-5)
+    assert 5.0e5 < p_a[-1] < c.p_s
