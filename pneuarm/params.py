@@ -145,12 +145,17 @@ def _coerce(value: Any, current: Any, where: str) -> Any:
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class GasParams(ParamSet):
-    """Air as an ideal gas, and the atmosphere around the cylinder."""
+    """Air as an ideal gas, and the atmosphere around the cylinder.
+
+    No c_p: eq. 8's volume factor kR/c_p + 1 equals k for an ideal gas (c_p = kR/(k-1) =
+    1004.5 J/(kg K) for k = 1.4, R = 287), which the chamber model uses (cylinder.compress).
+    The thesis's c_p = 1012 J/(kg K) would give 1.397 and a gas with c_p - c_v != R, whose
+    closed chamber does not conserve P V/(k-1) + work; measured dry air at 20 °C has 1005.
+    """
 
     _name: ClassVar[str] = "gas"
     k: float = param(1.4, "-", "§3.1: ratio of specific heats of air", 1.0, 2.0, lo_open=True)
     r_j_per_kg_k: float = param(287.0, "J/(kg K)", "§3.1: gas constant of air", 0.0, lo_open=True)
-    cp_j_per_kg_k: float = param(1012.0, "J/(kg K)", "§3.1, eq. 8: c_p of room-temperature air", 0.0, lo_open=True)
     critical_ratio: float = param(0.528, "-", "§3.1: critical pressure ratio (P_d/P_u)_cr for air", 0.0, 1.0, lo_open=True)
     t_supply_k: float = param(293.15, "K", "assumed: room-temperature supply air (20 °C); the thesis gives no temperature", 200.0, 400.0)
     p_atm_pa: float = param(101325.0, "Pa", "standard atmosphere (absolute)", 50e3, 120e3)

@@ -104,3 +104,49 @@ def test_testbed_open_loop_into_the_stop_stays_physical():
     # chambers near the centred valve's balance, not at the floor or a runaway value
     assert out[-1, 0] == pytest.approx(c.stroke, abs=2e-5)
     assert 5.0e5 < p_a[-1] < c.p_s
+
+
+@pytest.mark.parametrize("hz", [5000.0, 10000.0])
+def test_cosimulation_closed_valve_conserves_pv_k_and_energy(hz):
+    """The testbed (frictionless, valve closed) oscillating on its air springs for 1 s.
+
+    The chamber state follows the position MuJoCo integrates, so P V(x)^k holds to round-off
+    (f949f03 compressed to x + v_old dt while MuJoCo moved by v_new dt: drift 4.2e-2 at 5 kHz).
+    Energy (kinetic + P V / (k - 1) per chamber + atmosphere on the rod) oscillates by O(dt)
+    without drift (semi-implicit Euler on a conservative force): 2.6e-3 J of 26.6 J at 5 kHz,
+    1.3e-3 J at 10 kHz (f949f03: 0.93 J, 0.46 J, growing).
+    """
+    import mujoco
+
+    from pneuarm.params import FrictionParams
+
+    p = TestbedParams(timestep_s=1.0 / hz, actuator=ActuatorParams(
+        valve=ValveParams(model="overlapped"),
+        friction=FrictionParams(f_static_n=0.0, f_coulomb_n=0.0, c_viscous_kg_per_s=0.0)))
+    tb = Testbed(p)
+    c = tb.const
+    tb.reset(0.0254, np.random.default_rng(0), p_b_pa=3e5)
+    tb.data.qvel[tb._v_cart] = 0.5
+    mujoco.mj_forward(tb.model, tb.data)
+
+    def invariants():
+        s, x = tb.states[0], tb.x_m
+        va, vb = chamber_volumes(x, c)
+        energy = (0.5 * p.moving_mass_kg * tb.v_m_per_s**2
+                  + (s[STATE_P_A] * va + s[STATE_P_B] * vb) / (c.k - 1)
+                  + c.p_atm * (c.area_a - c.area_b) * x)
+        return np.array([s[STATE_P_A] * va**c.k, s[STATE_P_B] * vb**c.k]), energy
+
+    pv0, e0 = invariants()
+    n = int(round(hz / 1000))
+    err = np.empty(1000)
+    xs = np.empty(1000)
+    for i in range(1000):
+        tb.advance(n, c.u_off)
+        pv, e = invariants()
+        assert pv == pytest.approx(pv0, rel=1e-13)
+        err[i], xs[i] = e - e0, tb.x_m
+    assert np.ptp(xs) > 0.01  # it really oscillated (14.6 mm peak to peak)
+    assert np.abs(err).max() < 2.7e-3 * 5000.0 / hz
+    # no drift: the last quarter's error is no larger than the first quarter's
+    assert np.abs(err[750:]).max() < 1.05 * np.abs(err[:250]).max()
