@@ -14,6 +14,7 @@ implicitly, and only the remainder F(v) - slope * v is applied explicitly.
 
 from __future__ import annotations
 
+import math
 import os
 
 import llvmlite.binding as llvm
@@ -21,10 +22,13 @@ import mujoco
 import numpy as np
 from numba import njit, types
 
+from pneuarm import invariants as inv
 from pneuarm.pneumatics.cylinder import (
     ActuatorConst,
     actuator_substep,
+    check_actuator,
     compress,
+    describe_violation,
     friction_force,
     friction_slope,
 )
@@ -54,31 +58,98 @@ def _const(row) -> ActuatorConst:
     return ActuatorConst(row[0], row[1], row[2], row[3], row[4], row[5] != 0.0, row[6], row[7],
                          row[8], row[9], row[10], row[11], row[12], row[13] != 0.0, row[14],
                          row[15], row[16], row[17], row[18], row[19], row[20], row[21], row[22],
-                         row[23], row[24], row[25], row[26])
+                         row[23], row[24], row[25], row[26], row[27], row[28], row[29],
+                         row[30], row[31])
 
 
 def const_rows(consts: tuple) -> np.ndarray:
     """Actuator constants as a float array, one row per actuator: numba dispatches an array
     argument in well under a microsecond, a tuple of NamedTuples in several."""
-    if ActuatorConst._fields[5] != "isothermal" or ActuatorConst._fields[13] != "underlapped":
+    if (ActuatorConst._fields[5] != "isothermal" or ActuatorConst._fields[13] != "underlapped"
+            or len(ActuatorConst._fields) != 32):
         raise RuntimeError("ActuatorConst changed: update _const")
     return np.array([[float(v) for v in c] for c in consts])
 
 
 @njit(cache=True)
 def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
-            qadr, dadr, cadr):
+            qadr, dadr, cadr, site_xpos, loops, loop_tol_m, branches, branch_sign, normal,
+            report):
     """Run ``n`` substeps of pneumatics + ``mj_step``; states are updated in place.
 
     const_rows holds one actuator's constants per row (``const_rows``); qadr/dadr/cadr give
-    each actuator's piston joint qpos address, dof address and motor ctrl index.
+    each actuator's piston joint qpos address, dof address and motor ctrl index. After every
+    substep the invariants are checked (``check_invariants``); on the first broken one the
+    run stops there and its code is returned (0: all held), with ``report`` = (code, index of
+    the actuator/loop/branch, value, chamber or -1).
     """
+    code = 0
     for _ in range(n):
         pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd, qadr, dadr,
                            cadr, dt)
         _mj_step(m_addr, d_addr)
+        code = check_invariants(qpos, qvel, states, const_rows, qadr, site_xpos, loops,
+                                loop_tol_m, branches, branch_sign, normal, report)
+        if code != 0:
+            return code
     for i in range(const_rows.shape[0]):  # chambers at the position MuJoCo ended on
         compress(states[i], qpos[qadr[i]], _const(const_rows[i]))
+    return code
+
+
+@njit(cache=True)
+def check_invariants(qpos, qvel, states, const_rows, qadr, site_xpos, loops, loop_tol_m,
+                     branches, branch_sign, normal, report) -> int:
+    """The invariants of one substep; returns the first broken one's code (0 if none).
+
+    Finite qpos/qvel; per actuator: its piston within the stops' allowance and its chambers
+    physical (``check_actuator``); per loop (a pair of sites that an equality connects): the
+    residual distance below ``loop_tol_m``; per branch (sites a, b, c of a triangle whose
+    orientation is the linkage's assembly mode): the sign of ((b - a) x (c - a)) . normal
+    unchanged (value: the signed angle at a, rad; it passes 0 at the toggle).
+    """
+    for j in range(qpos.shape[0]):
+        if not math.isfinite(qpos[j]):
+            return _report(report, inv.FINITE, j, qpos[j], -1)
+    for j in range(qvel.shape[0]):
+        if not math.isfinite(qvel[j]):
+            return _report(report, inv.FINITE, j, qvel[j], -1)
+    for i in range(const_rows.shape[0]):
+        c = _const(const_rows[i])
+        x = qpos[qadr[i]]
+        if x < c.x_lo or x > c.x_hi:
+            return _report(report, inv.PISTON_POSITION, i, x, -1)
+        code, value, chamber = check_actuator(states[i], c)
+        if code != 0:
+            return _report(report, code, i, value, chamber)
+    for k in range(loops.shape[0]):
+        a, b = loops[k, 0], loops[k, 1]
+        d2 = 0.0
+        for j in range(3):
+            d2 += (site_xpos[a, j] - site_xpos[b, j]) ** 2
+        if math.sqrt(d2) > loop_tol_m:
+            return _report(report, inv.LOOP_RESIDUAL, k, math.sqrt(d2), -1)
+    for k in range(branches.shape[0]):
+        a, b, c3 = branches[k, 0], branches[k, 1], branches[k, 2]
+        u0 = site_xpos[b, 0] - site_xpos[a, 0]
+        u1 = site_xpos[b, 1] - site_xpos[a, 1]
+        u2 = site_xpos[b, 2] - site_xpos[a, 2]
+        w0 = site_xpos[c3, 0] - site_xpos[a, 0]
+        w1 = site_xpos[c3, 1] - site_xpos[a, 1]
+        w2 = site_xpos[c3, 2] - site_xpos[a, 2]
+        cross_n = ((u1 * w2 - u2 * w1) * normal[0] + (u2 * w0 - u0 * w2) * normal[1]
+                   + (u0 * w1 - u1 * w0) * normal[2])
+        sine = branch_sign[k] * cross_n / math.sqrt((u0 * u0 + u1 * u1 + u2 * u2)
+                                                    * (w0 * w0 + w1 * w1 + w2 * w2))
+        if not sine > 0.0:
+            return _report(report, inv.ASSEMBLY_BRANCH, k, math.asin(min(max(sine, -1.0), 1.0)), -1)
+    return 0
+
+
+@njit(cache=True)
+def _report(report, code, index, value, chamber) -> int:
+    report[0], report[1], report[2], report[3] = code, index, value, chamber
+    return code
 
 
 @njit(cache=True)
@@ -97,22 +168,84 @@ def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
         ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
 
 
+class Stepper:
+    """``advance`` bound to a model/data pair: ``stepper(n, u_cmd, states)`` runs n substeps.
+
+    Parameters
+    ----------
+    consts, piston_joints, piston_motors : one ActuatorConst, piston slide joint and motor per
+        actuator (the joint names label the actuators in errors).
+    loops : (label, (site1, site2)) per closed loop: the sites an equality connects.
+    loop_tol_m : largest loop residual allowed.
+    branches : (label, (site_a, site_b, site_c)) per triangle whose orientation is the
+        assembly mode; the orientation at the last ``reference_branches`` call is the one kept.
+
+    Raises ``InvariantViolation`` (time, invariant, value, where) when the kernel stops on one.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, consts: tuple,
+                 piston_joints: list[str], piston_motors: list[str], *,
+                 loops: tuple = (), loop_tol_m: float = math.inf, branches: tuple = ()) -> None:
+        qadr = np.array([model.jnt_qposadr[model.joint(j).id] for j in piston_joints], np.int64)
+        dadr = np.array([model.jnt_dofadr[model.joint(j).id] for j in piston_joints], np.int64)
+        cadr = np.array([model.actuator(a).id for a in piston_motors], np.int64)
+        if not (len(consts) == len(qadr) == len(cadr)):
+            raise ValueError("one ActuatorConst, piston joint and motor per actuator")
+        self.consts, self.piston_joints = consts, list(piston_joints)
+        self.loop_labels = [label for label, _ in loops]
+        self.branch_labels = [label for label, _ in branches]
+        loop_ids = np.array([[model.site(n).id for n in pair] for _, pair in loops],
+                            np.int64).reshape(-1, 2)
+        branch_ids = np.array([[model.site(n).id for n in tri] for _, tri in branches],
+                              np.int64).reshape(-1, 3)
+        self.branch_sign = np.ones(len(branches))
+        self.loop_tol_m = float(loop_tol_m)
+        self.report = np.zeros(4)
+        self._normal = np.zeros(3)
+        self.model, self.data = model, data  # the raw addresses below must outlive self
+        self._args = (model._address, data._address, float(model.opt.timestep), data.qpos,
+                      data.qvel, data.ctrl, model.dof_damping)
+        self._tail = (const_rows(consts), qadr, dadr, cadr, data.site_xpos, loop_ids,
+                      self.loop_tol_m, branch_ids, self.branch_sign, self._normal, self.report)
+        self._branch_ids = branch_ids
+
+    def reference_branches(self, normal: np.ndarray) -> None:
+        """Take the current configuration's triangle orientations (about ``normal``, world
+        frame) as the assembly mode to keep; call after setting a configuration."""
+        self._normal[:] = normal
+        x = self.data.site_xpos
+        for k, (a, b, c) in enumerate(self._branch_ids):
+            cross = float(np.dot(np.cross(x[b] - x[a], x[c] - x[a]), self._normal))
+            if cross == 0.0:
+                raise ValueError(f"branch {self.branch_labels[k]!r}: the configuration is at its toggle")
+            self.branch_sign[k] = math.copysign(1.0, cross)
+
+    def __call__(self, n: int, u_cmd: np.ndarray, states: np.ndarray) -> None:
+        m_addr, d_addr, dt, qpos, qvel, ctrl, damping = self._args
+        rows, qadr, dadr, cadr, sites, loops, tol, branches, sign, normal, report = self._tail
+        code = advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, damping, states, rows, u_cmd,
+                       qadr, dadr, cadr, sites, loops, tol, branches, sign, normal, report)
+        if code:
+            raise self._violation(code)
+
+    def _violation(self, code: int) -> inv.InvariantViolation:
+        _, index, value, chamber = self.report
+        index, chamber = int(index), int(chamber)
+        if code == inv.LOOP_RESIDUAL:
+            where = f"loop {self.loop_labels[index]}; allowed <= {self.loop_tol_m:g} m"
+        elif code == inv.ASSEMBLY_BRANCH:
+            where = (f"joint {self.branch_labels[index]} passed its toggle onto the mirror "
+                     f"assembly branch (signed triangle angle, > 0 on the assembled branch)")
+        elif code == inv.FINITE and chamber < 0:
+            where = f"qpos/qvel[{index}]"
+        else:
+            where = (f"actuator {self.piston_joints[index]}, "
+                     f"{describe_violation(code, chamber, self.consts[index])}")
+        return inv.violation(code, float(self.data.time), float(value), where)
+
+
 def make_advance(model: mujoco.MjModel, data: mujoco.MjData, consts: tuple,
-                 piston_joints: list[str], piston_motors: list[str]):
-    """Bind ``advance`` to a model/data pair; returns ``step(n, u_cmd, states)``."""
-    qadr = np.array([model.jnt_qposadr[model.joint(j).id] for j in piston_joints], np.int64)
-    dadr = np.array([model.jnt_dofadr[model.joint(j).id] for j in piston_joints], np.int64)
-    cadr = np.array([model.actuator(a).id for a in piston_motors], np.int64)
-    if not (len(consts) == len(qadr) == len(cadr)):
-        raise ValueError("one ActuatorConst, piston joint and motor per actuator")
-    m_addr, d_addr, dt = model._address, data._address, float(model.opt.timestep)
-    qpos, qvel, ctrl, damping = data.qpos, data.qvel, data.ctrl, model.dof_damping
-    rows = const_rows(consts)
-
-    def step(n: int, u_cmd: np.ndarray, states: np.ndarray) -> None:
-        advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, damping, states, rows, u_cmd,
-                qadr, dadr, cadr)
-
-    step.keep_alive = (model, data)  # the raw addresses above must outlive the closure
-
-    return step
+                 piston_joints: list[str], piston_motors: list[str], **checks) -> Stepper:
+    """Bind ``advance`` to a model/data pair; returns ``step(n, u_cmd, states)`` (a
+    ``Stepper``; ``checks``: its loops, loop_tol_m and branches)."""
+    return Stepper(model, data, consts, piston_joints, piston_motors, **checks)

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from pneuarm import invariants as inv
 from pneuarm.params import ActuatorParams
 from pneuarm.pneumatics.orifice import flow_function, orifice_mass_flow
 from pneuarm.pneumatics.valve import equivalent_area, port_pressures, spool_step
@@ -57,11 +58,32 @@ class ActuatorConst(NamedTuple):
     fric_i: float
     v_s: float
     k_tanh: float
+    x_lo: float  # invariant bounds (``check_actuator``)
+    x_hi: float
+    p_max: float
+    t_min: float
+    t_max: float
 
 
 def actuator_const(p: ActuatorParams) -> ActuatorConst:
-    """Flatten a validated parameter set for the numba kernels."""
+    """Flatten a validated parameter set for the numba kernels.
+
+    Also the physically reachable bounds that ``check_actuator`` enforces. The piston may pass
+    a stop by at most half that chamber's dead length (a stop that lets it go further has
+    failed). No gas enters above supply pressure or below supply entropy, and a closed chamber
+    compressed from its largest to its smallest volume V_max/V_min reaches at most
+    p_s (V_max/V_min)^k and k T_s (V_max/V_min)^(k-1) (k T_s: charging an empty chamber);
+    the coldest gas is supply air expanded isentropically to the pressure floor.
+    """
     g, v, c, f = p.gas, p.valve, p.cylinder, p.friction
+    a_a = c.area_cap_m2
+    x_lo = -0.5 * c.dead_volume_cap_m3 / a_a
+    x_hi = c.stroke_m + 0.5 * c.dead_volume_rod_m3 / c.area_rod_m2
+    ratio = max((c.dead_volume_cap_m3 + a_a * x_hi) / (c.dead_volume_cap_m3 + a_a * x_lo),
+                (c.dead_volume_rod_m3 + c.area_rod_m2 * (c.stroke_m - x_lo))
+                / (c.dead_volume_rod_m3 + c.area_rod_m2 * (c.stroke_m - x_hi)))
+    p_top = max(c.p_supply_pa, g.p_atm_pa)
+    k = 1.0 if g.thermo == "isothermal" else g.k
     return ActuatorConst(
         k=g.k, r_gas=g.r_j_per_kg_k, r_cr=g.critical_ratio, t_supply=g.t_supply_k,
         p_atm=g.p_atm_pa, isothermal=g.thermo == "isothermal",
@@ -73,6 +95,9 @@ def actuator_const(p: ActuatorParams) -> ActuatorConst:
         p_s=c.p_supply_pa, p_e=c.p_exhaust_pa,
         f_s=f.f_static_n, f_c=f.f_coulomb_n, c_v=f.c_viscous_kg_per_s, fric_i=f.exponent,
         v_s=f.v_stribeck_m_per_s, k_tanh=f.k_tanh_s_per_m,
+        x_lo=x_lo, x_hi=x_hi, p_max=p_top * ratio**k,
+        t_min=g.t_supply_k * (P_FLOOR_PA / p_top) ** ((k - 1.0) / g.k),
+        t_max=g.t_supply_k * g.k * ratio ** (k - 1.0),
     )
 
 
@@ -222,6 +247,45 @@ def actuator_substep(s: np.ndarray, x: float, u_cmd: float, c: ActuatorConst,
     f = pneumatic_force(p_a, p_b, c)
     s[STATE_F] = f
     return f
+
+
+@njit(cache=True)
+def check_actuator(s: np.ndarray, c: ActuatorConst) -> tuple[int, float, int]:
+    """The first broken invariant of one actuator's state: (code, value, chamber 0 = cap,
+    1 = rod, -1 = none/both); code 0 (``invariants.OK``) if all hold.
+
+    Finite state, piston within [x_lo, x_hi] (``actuator_const``), masses above the 1e-12 kg
+    trace, pressures in (floor, p_max], temperatures (eq. 6) in [t_min, t_max].
+    """
+    for j in range(STATE_SIZE):
+        if not math.isfinite(s[j]):
+            return inv.FINITE, s[j], -1
+    x = s[STATE_X]
+    if x < c.x_lo or x > c.x_hi:
+        return inv.PISTON_POSITION, x, -1
+    va, vb = chamber_volumes(x, c)
+    for j in range(2):
+        m = s[STATE_M_A + j]
+        p = s[STATE_P_A + j]
+        if m <= 1e-12:
+            return inv.MASS, m, j
+        if p <= P_FLOOR_PA or p > c.p_max:
+            return inv.PRESSURE, p, j
+        t = p * (va if j == 0 else vb) / (m * c.r_gas)
+        if t < c.t_min or t > c.t_max:
+            return inv.TEMPERATURE, t, j
+    return inv.OK, 0.0, -1
+
+
+def describe_violation(code: int, chamber: int, c: ActuatorConst) -> str:
+    """Where an actuator invariant broke and its bound, for the message of the error."""
+    where = {0: "cap chamber", 1: "rod chamber"}.get(chamber, "piston")
+    bound = {inv.FINITE: "must be finite",
+             inv.PISTON_POSITION: f"allowed [{c.x_lo:.6g}, {c.x_hi:.6g}] m (stroke {c.stroke:.6g} m)",
+             inv.MASS: "must stay above 1e-12 kg",
+             inv.PRESSURE: f"allowed ({P_FLOOR_PA:g}, {c.p_max:.6g}] Pa",
+             inv.TEMPERATURE: f"allowed [{c.t_min:.4g}, {c.t_max:.4g}] K"}.get(code, "")
+    return f"{where}: {bound}"
 
 
 def equilibrium_state(c: ActuatorConst, x: float, p_b_pa: float | None = None,

@@ -20,16 +20,13 @@ import numpy as np
 
 from pneuarm.control.base import Controller, Reference
 from pneuarm.control.force_loop import make_force_loop
+from pneuarm.invariants import SimulationDiverged
 from pneuarm.plants.testbed.plant import Shaker, Testbed
 from pneuarm.pneumatics.cylinder import STATE_MDOT_A, STATE_MDOT_B, STATE_SPOOL
 from pneuarm.pneumatics.valve import voltage_for_area
 
 COLUMNS = ("t", "x", "v", "r", "p_a", "p_b", "u_cmd", "u_spool", "f_pneu", "f_ref",
            "f_interaction", "shaker_x", "mdot_a", "mdot_b")
-
-
-class SimulationDiverged(RuntimeError):
-    """The state left the physical domain (NaN/inf); carries the time it happened."""
 
 
 @dataclass
