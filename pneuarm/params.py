@@ -215,6 +215,26 @@ class FrictionParams(ParamSet):
 # Cylinder (§3.1, eq. 9) -- the thesis gives no bore, stroke or dead volumes
 # --------------------------------------------------------------------------------------------
 INCH = 0.0254
+END_STOP_IMPEDANCE = 0.9999
+END_STOP_DAMPRATIO = 2.0
+"""assumed: the end caps are metal, rigid as far as the time step resolves them, and impacts on
+them inelastic (no cushion model). Every end stop is a MuJoCo limit at its stiffest stable
+setting: solref time constant 2 timesteps, impedance 0.9999 (MuJoCo's maximum) at any depth,
+damping ratio 2: critically damped (1) the position correction of a step's penetration throws
+the mass back at up to 1/4 of its impact speed, which depends on where in the step it hit and
+spoils convergence; at 2 the rebound is below 4 % (tests/test_end_stops.py). A stop halts the
+mass behind it within about one substep of travel at the impact speed (v dt); a held load F
+sinks in by (1-d)/d (2 dt)^2 ratio^2 F / m_eff (d = impedance), < 10 nm."""
+
+
+def end_stop_solref(timestep_s: float) -> list[float]:
+    """MuJoCo ``solreflimit`` of an end stop (see ``END_STOP_DAMPRATIO``)."""
+    return [2.0 * timestep_s, END_STOP_DAMPRATIO]
+
+
+def end_stop_solimp() -> list[float]:
+    """MuJoCo ``solimplimit`` of an end stop: the impedance flat at ``END_STOP_IMPEDANCE``."""
+    return [END_STOP_IMPEDANCE, END_STOP_IMPEDANCE, 1e-4, 0.5, 2.0]
 
 
 @dataclass(frozen=True)
@@ -229,7 +249,6 @@ class CylinderParams(ParamSet):
     dead_volume_rod_m3: float = param(4.0e-6, "m^3", "assumed: as the cap side (same tubing)", 0.0, lo_open=True)
     p_supply_pa: float = param(6.5e5, "Pa", "assumed: 6.5 bar absolute (~80 psig) regulated supply (SPEC: 6-7 bar)", 0.0, 2e6, lo_open=True)
     p_exhaust_pa: float = param(101325.0, "Pa", "exhaust to atmosphere (absolute)", 0.0, 2e6, lo_open=True)
-    end_stop_stiffness_n_per_m: float = param(2.0e6, "N/m", "assumed: bumper stiffness of the end caps (MuJoCo joint-limit solref is derived from it)", 0.0, lo_open=True)
 
     def _check(self) -> None:
         if self.rod_m >= self.bore_m:

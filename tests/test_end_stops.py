@@ -7,7 +7,13 @@ Numbers in the docstrings were measured on f949f03 (before) and on this code (af
 import numpy as np
 import pytest
 
-from pneuarm.params import ActuatorParams, GasParams, TestbedParams, ValveParams
+from pneuarm.params import (
+    END_STOP_DAMPRATIO,
+    ActuatorParams,
+    GasParams,
+    TestbedParams,
+    ValveParams,
+)
 from pneuarm.pneumatics.cylinder import (
     STATE_M_A,
     STATE_M_B,
@@ -150,3 +156,63 @@ def test_cosimulation_closed_valve_conserves_pv_k_and_energy(hz):
     assert np.abs(err).max() < 2.7e-3 * 5000.0 / hz
     # no drift: the last quarter's error is no larger than the first quarter's
     assert np.abs(err[750:]).max() < 1.05 * np.abs(err[:250]).max()
+
+
+def _rms_differences(rates):
+    runs = [_testbed_pressures(hz)[1] for hz in rates]
+    return np.array([np.sqrt(np.mean((a - b)[:, :3] ** 2, axis=0)) for a, b in zip(runs, runs[1:])])
+
+
+def test_testbed_run_through_end_stop_contact_converges_first_order():
+    """The 1.5 s open-loop run above (impact at 1.8 m/s, 1.4 s held on the stop) at 5, 10 and
+    20 kHz: RMS differences of x, p_cap, p_rod between successive rates halve (first order).
+
+    Measured (x m, p_a Pa, p_b Pa): 5-10 kHz 2.64e-5, 230, 376; 10-20 kHz 1.29e-5, 124, 216;
+    20-40 kHz (slow test) 6.4e-6, 61, 104. f949f03: the peak pressure did not converge
+    (6.55 / 6.73 / 7.47 / 246 bar).
+    """
+    d = _rms_differences([5000.0, 10000.0, 20000.0])
+    ratio = d[0] / d[1]
+    assert np.all(ratio > 1.6), ratio  # measured 2.05, 1.85, 1.74
+    assert d[1, 0] < 2e-5 and d[1, 1] < 200 and d[1, 2] < 300
+
+
+@pytest.mark.slow
+def test_testbed_convergence_to_40_khz():
+    """As above, on to 40 kHz: ``pytest -m slow tests/test_end_stops.py -k 40_khz``."""
+    d = _rms_differences([5000.0, 10000.0, 20000.0, 40000.0])
+    ratio = d[:-1] / d[1:]
+    assert np.all(ratio > 1.6), ratio  # measured 2.05/2.0, 1.85/2.0, 1.74/2.1
+
+
+@pytest.mark.parametrize("hz", [5000.0, 10000.0])
+def test_testbed_end_stops_hold_within_one_step_of_travel(hz):
+    """Impacts at both ends (7 V, then 3 V), then held by full supply pressure.
+
+    Penetration stays below the impact speed times one substep (5 kHz: 200 um at 1.81 m/s into
+    the extended stop, 374 um at 1.97 m/s into the retracted one; 10 kHz: 34 / 33 um; f949f03:
+    739 / 810 um), the rebound below 1/16 of the impact speed (measured 3.4 % / 5.9 % at 5 kHz)
+    and the held cart sits within 10 nm of the stop (6.7 / 6.1 nm; f949f03: 9.8 / 16 um).
+    """
+    tb = Testbed(TestbedParams(timestep_s=1.0 / hz))
+    tb.reset(0.0254, np.random.default_rng(0))
+    c, dt = tb.const, 1.0 / hz
+    n = int(round(hz / 1000))
+    x = np.empty(600 * n)
+    v = np.empty(600 * n)
+    for i in range(600 * n):
+        tb.advance(1, 7.0 if i < 300 * n else 3.0)
+        x[i], v[i] = tb.x_m, tb.v_m_per_s
+    for sl, beyond, held in ((slice(0, 300 * n), x - c.stroke, -1), (slice(300 * n, None), -x, 1)):
+        b, vv = beyond[sl], v[sl]
+        hit = int(np.argmax(b > 0.0))
+        v_impact = abs(vv[hit - 1])
+        assert v_impact > 1.0  # a real impact
+        assert b.max() < v_impact * dt
+        after = vv[hit:hit + 20 * n]
+        rebound = after.max() if held == 1 else -after.min()  # motion away from the stop
+        print(f"{hz:g} Hz: impact {v_impact:.3f} m/s, penetration {b.max() * 1e6:.1f} um, "
+              f"rebound {rebound:.4f} m/s, held {b[-1] * 1e9:.2f} nm")
+        # one step of the correction spring k = 1/(2 dt zeta)^2 on r <= v dt: <= v / (4 zeta^2)
+        assert rebound <= v_impact / (4 * END_STOP_DAMPRATIO**2)
+        assert abs(b[-1]) < 1e-8

@@ -12,7 +12,7 @@ import numpy as np
 from dm_control import mjcf
 
 from pneuarm.control.base import Measurement, PlantInfo
-from pneuarm.params import SensorParams, TestbedParams
+from pneuarm.params import SensorParams, TestbedParams, end_stop_solimp, end_stop_solref
 from pneuarm.plants.kernel import make_advance
 from pneuarm.pneumatics.cylinder import (
     STATE_P_A,
@@ -37,10 +37,9 @@ def build_testbed_mjcf(p: TestbedParams) -> mjcf.RootElement:
     cart.inertial.mass = p.moving_mass_kg
     joint = root.find("joint", "cart_x")
     joint.range = [0.0, cyl.stroke_m]
-    # End stops: a joint-limit time constant from the bumper stiffness, at least 2 timesteps
-    # (MuJoCo needs timeconst >= 2 dt to stay stable).
-    timeconst = max(math.sqrt(p.moving_mass_kg / cyl.end_stop_stiffness_n_per_m), 2 * p.timestep_s)
-    joint.solreflimit = [timeconst, 1.0]
+    # End stops at the cart's joint, where its mass is (params.END_STOP_IMPEDANCE)
+    joint.solreflimit = end_stop_solref(p.timestep_s)
+    joint.solimplimit = end_stop_solimp()
     root.find("body", "shaker").inertial.mass = p.shaker_mass_kg
     stinger = root.find("tendon", "stinger")
     stinger.stiffness = p.stinger_stiffness_n_per_m
