@@ -14,6 +14,7 @@ from pneuarm.params import (
     TestbedParams,
     ValveParams,
 )
+from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.pneumatics.cylinder import (
     STATE_M_A,
     STATE_M_B,
@@ -24,7 +25,6 @@ from pneuarm.pneumatics.cylinder import (
     chamber_volumes,
     equilibrium_state,
 )
-from pneuarm.plants.testbed.plant import Testbed
 
 C_OVER = actuator_const(ActuatorParams(valve=ValveParams(model="overlapped")))
 C_ISO = actuator_const(ActuatorParams(gas=GasParams(thermo="isothermal"),
