@@ -57,7 +57,7 @@ from pneuarm.plants.arm.plant import (
     PUSH_SITES,
     arm_actuators,
 )
-from pneuarm.plants.kernel import const_rows, pneumatics_substep
+from pneuarm.plants.kernel import const_rows, pneumatics_substep, sync_chambers
 from pneuarm.pneumatics.cylinder import (
     STATE_P_A,
     STATE_P_B,
@@ -297,11 +297,18 @@ class PneumaticArmTask(composer.Task):
 
     def before_substep(self, physics, action, random_state) -> None:
         if self._substep % self.substeps_per_tick == 0:
+            self._sync_chambers()  # measure the chambers at the current piston positions
             self._fast_tick(self._substep // self.substeps_per_tick, random_state)
         self._substep += 1
         pneumatics_substep(self._qpos, self._qvel, self._ctrl_arr, self._damping, self.states,
                            self._const_rows, self.u_volts, self._qadr, self._dadr, self._cadr,
                            self.arm.timestep_s)
+
+    def after_step(self, physics, random_state) -> None:
+        self._sync_chambers()
+
+    def _sync_chambers(self) -> None:
+        sync_chambers(self._qpos, self.states, self._const_rows, self._qadr)
 
     def _fast_tick(self, tick: int, random_state) -> None:
         """Disturbances, measurement and the valve voltages, at the fast rate (as simulate_arm)."""

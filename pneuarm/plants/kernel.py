@@ -92,9 +92,16 @@ def advance(m_addr, d_addr, n, dt, qpos, qvel, ctrl, dof_damping, states, const_
                                 loop_tol_m, branches, branch_sign, normal, report)
         if code != 0:
             return code
-    for i in range(const_rows.shape[0]):  # chambers at the position MuJoCo ended on
-        compress(states[i], qpos[qadr[i]], _const(const_rows[i]))
+    sync_chambers(qpos, states, const_rows, qadr)
     return code
+
+
+@njit(cache=True)
+def sync_chambers(qpos, states, const_rows, qadr) -> None:
+    """Bring every actuator's chambers to the piston position MuJoCo is at now (``compress``),
+    so that pressures and forces read between substeps belong to the current qpos."""
+    for i in range(const_rows.shape[0]):
+        compress(states[i], qpos[qadr[i]], _const(const_rows[i]))
 
 
 @njit(cache=True)
