@@ -30,19 +30,28 @@ cluster when ``scheduler`` is the address of its scheduler (see docs/experiments
 
 from __future__ import annotations
 
+import ctypes
+import fcntl
 import hashlib
 import importlib
 import itertools
 import json
+import logging
 import math
 import os
+import signal
+import socket
+import sys
+import threading
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Iterable, Iterator, Mapping
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import closing, suppress
 from dataclasses import dataclass
 from multiprocessing import get_context
+from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +71,7 @@ COLUMNS = ("run_id", "config_id", "sweep", "controller", "dominant", "dominant_v
 _TOP_KEYS = {"name", "seed", "repeats", "experiments", "operating_points", "experiment",
              "controllers"}
 _CONTROLLER_KEYS = {"name", "grid", "fixed", "dominant"}
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -294,8 +304,21 @@ def read_results(out_dir: str | Path) -> pa.Table:
     return table.take(keep) if len(keep) != len(ids) else table
 
 
+LOCK_FILE = ".sweep.lock"
+
+
+class SweepBusyError(OSError):
+    """The results directory is in use: another running sweep holds its lock."""
+
+
 class ResultStore:
-    """Incremental, atomic Parquet output of a sweep (one part file per flush)."""
+    """Incremental, atomic Parquet output of a sweep (one part file per flush).
+
+    As a context manager it holds an exclusive lock on the directory (``.sweep.lock``,
+    ``fcntl.flock``), so a second sweep into the same directory is refused with
+    ``SweepBusyError`` instead of running every row again. The kernel releases the lock when
+    its process ends, however it ends: the lock file of a killed sweep never blocks the next.
+    """
 
     def __init__(self, out_dir: str | Path, flush_s: float = 1.0, flush_rows: int = 64) -> None:
         self.out_dir = Path(out_dir)
@@ -303,6 +326,37 @@ class ResultStore:
         self.flush_s, self.flush_rows = flush_s, flush_rows
         self.buffer: list[dict[str, Any]] = []
         self.last_flush = time.monotonic()
+        self._lock_file: Any = None
+
+    def __enter__(self) -> ResultStore:
+        self.lock()
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        self.unlock()
+
+    def lock(self) -> None:
+        """Take the directory's lock, or raise ``SweepBusyError`` naming the holder."""
+        f = open(self.out_dir / LOCK_FILE, "a+")  # held open until unlock: the lock lives on it
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "a process that has not written its pid yet"
+            f.close()
+            raise SweepBusyError(f"{self.out_dir}: another sweep is writing to this directory "
+                                 f"({holder}); wait for it or stop it") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()} on {socket.gethostname()}, "
+                f"since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        f.flush()
+        self._lock_file = f
+
+    def unlock(self) -> None:
+        if self._lock_file is not None:
+            self._lock_file.close()  # closing the descriptor releases the flock
+            self._lock_file = None
 
     def recorded(self) -> dict[str, str]:
         """run_id -> status of every recorded run."""
@@ -332,45 +386,198 @@ class ResultStore:
         _write_atomic(table.take(order), path)
         for p in parts:
             p.unlink()
+        if self._lock_file is not None:  # nobody else writes here: temporaries are from a kill
+            for p in (*self.out_dir.glob(".*.tmp"), *(self.out_dir / PARTS_DIR).glob(".*.tmp")):
+                p.unlink()
         return path
 
 
 # --------------------------------------------------------------------------------------------
-# running a sweep
+# worker processes on this machine
 # --------------------------------------------------------------------------------------------
-def _local(specs: list[RunSpec], workers: int) -> Iterator[dict[str, Any]]:
+WORKER_DEATHS = 3  # a run whose worker process died this many times is recorded as failed
+_PARENT_POLL_S = 0.5  # how often a worker checks that the sweep process is still there
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_STARTUP_FAILURES = 3  # workers that die before they are ready, in a row: give up
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker process when the sweep process that started it ends (kill -9 included)."""
+    if sys.platform.startswith("linux"):
+        # the kernel kills us with the parent, even while C code holds the GIL; it fires when
+        # the parent *thread* that spawned us exits: the one iterating the sweep, which outlives us
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch() -> None:  # the portable fallback (macOS): reparenting changes our ppid
+        while os.getppid() == parent_pid:
+            time.sleep(_PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="sweep-parent-watchdog", daemon=True).start()
+
+
+def _worker_main(conn: Any, parent_pid: int) -> None:
+    """A sweep worker: announce the pid, then run each spec received and send back its row."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it stops us itself
+    _exit_with_parent(parent_pid)
+    conn.send(os.getpid())
+    while True:
+        try:
+            spec = conn.recv()
+        except EOFError:  # the parent closed its end
+            return
+        if spec is None:
+            return
+        conn.send(execute(spec))
+
+
+class _Worker:
+    """One spawned worker process, its pipe, and the run it is executing."""
+
+    def __init__(self, ctx: Any) -> None:
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_worker_main, args=(child, os.getpid()),
+                                   name="pneuarm-sweep-worker")
+        self.process.start()
+        child.close()
+        self.ready = False  # sent its pid: it reached the loop, so a death is its run's doing
+        self.spec: RunSpec | None = None
+
+    def exit_reason(self) -> str:
+        code = self.process.exitcode
+        if code is not None and code < 0:
+            return f"killed by {signal.Signals(-code).name}"
+        return f"exit code {code}"
+
+
+def _stop(pool: list[_Worker], timeout_s: float = 5.0) -> None:
+    """End every worker: idle ones are asked to exit; starting and busy ones are terminated."""
+    for w in pool:
+        if w.ready and w.spec is None and w.process.is_alive():
+            with suppress(OSError):
+                w.conn.send(None)
+        else:
+            w.process.terminate()
+    deadline = time.monotonic() + timeout_s
+    for w in pool:
+        w.process.join(max(0.0, deadline - time.monotonic()))
+        if w.process.is_alive():
+            w.process.kill()
+            w.process.join()
+        w.conn.close()
+
+
+def _local(specs: list[RunSpec], workers: int, max_worker_deaths: int = WORKER_DEATHS,
+           on_retry: Callable[[RunSpec, int, str], None] | None = None
+           ) -> Iterator[dict[str, Any]]:
+    """The rows of ``specs``, run by ``workers`` spawned processes (0: in this process).
+
+    Each worker runs one spec at a time over its own pipe, so when a worker dies (a signal, the
+    OOM killer, a crash in C code) exactly its run is known: the worker is replaced and the run
+    resubmitted, while the other workers carry on. Runs go only to workers that have started
+    (imports take seconds), so a replacement being started delays nobody. A run whose worker died ``max_worker_deaths``
+    times becomes a failed row. ``on_retry(spec, deaths, reason)`` is told of each resubmission.
+    """
     if workers == 0:  # in this process (debugging)
         for s in specs:
             yield execute(s)
         return
-    # spawn: fresh interpreters, no forked MuJoCo/numba/thread state
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(execute, s): s for s in specs}
-        for fut in as_completed(futures):
-            yield _collect(fut, futures[fut])
+    ctx = get_context("spawn")  # fresh interpreters, no forked MuJoCo/numba/thread state
+    queue = deque(specs)
+    deaths: dict[str, int] = {}
+    startup_failures = 0
+    pool: list[_Worker] = []
+    try:
+        while queue or any(w.spec is not None for w in pool):
+            while len(pool) < min(workers, len(queue) + sum(w.spec is not None for w in pool)):
+                pool.append(_Worker(ctx))
+            for w in pool:
+                if w.ready and w.spec is None and queue:
+                    w.spec = queue.popleft()
+                    with suppress(OSError):  # a worker that just died: handled below
+                        w.conn.send(w.spec)
+            wait([w.conn for w in pool] + [w.process.sentinel for w in pool])
+            for w in list(pool):
+                dead = not w.process.is_alive()  # before reading: what it sent is in the pipe
+                while w.conn.poll():
+                    try:
+                        msg = w.conn.recv()
+                    except (EOFError, OSError):
+                        dead = True
+                        break
+                    if isinstance(msg, int):
+                        w.ready, startup_failures = True, 0
+                    else:
+                        w.spec = None
+                        yield msg
+                if not dead:
+                    continue
+                w.process.join()
+                w.conn.close()
+                pool.remove(w)
+                if not w.ready:  # died while starting (it had no run yet)
+                    startup_failures += 1
+                    if startup_failures >= _STARTUP_FAILURES:
+                        raise RuntimeError(f"sweep worker processes die while starting "
+                                           f"({w.exit_reason()}); see their output above")
+                    continue
+                spec, w.spec = w.spec, None
+                if spec is None:  # died idle
+                    continue
+                n = deaths[spec.run_id] = deaths.get(spec.run_id, 0) + 1
+                if n >= max_worker_deaths:
+                    yield _failed_row(spec, f"worker died {n} times running it "
+                                            f"(last: {w.exit_reason()})")
+                else:
+                    queue.appendleft(spec)
+                    if on_retry is not None:
+                        on_retry(spec, n, w.exit_reason())
+    finally:
+        _stop(pool)
 
 
+# --------------------------------------------------------------------------------------------
+# a Dask cluster
+# --------------------------------------------------------------------------------------------
 def _dask(specs: list[RunSpec], scheduler: str) -> Iterator[dict[str, Any]]:
-    from distributed import Client
+    """The rows of ``specs``, run on the Dask cluster whose scheduler is at ``scheduler``.
+
+    Lost workers are handled by Dask's scheduler: it reschedules the tasks of a worker that
+    dies and, after ``distributed.scheduler.allowed-failures`` deaths (default 3, a setting of
+    the scheduler process), fails the task with ``KilledWorker``, recorded here as a failed row.
+    Dask's ``retries=`` is not used: it repeats tasks that raise, and ``execute`` never raises
+    (a run's exception is data, not a reason to run it again).
+    """
+    from distributed import Client, KilledWorker
     from distributed import as_completed as dask_completed
 
     with Client(scheduler) as client:
         futures = client.map(execute, specs, pure=False)
         spec_of = {f.key: s for f, s in zip(futures, specs)}
         for fut in dask_completed(futures):
-            yield _collect(fut, spec_of[fut.key])
+            spec = spec_of[fut.key]
+            try:
+                row = fut.result()
+            except KilledWorker as exc:
+                row = _failed_row(spec, f"worker died {exc.allowed_failures + 1} times running "
+                                        f"it (Dask KilledWorker)")
+            except Exception as exc:  # noqa: BLE001  (the task could not run: record, keep going)
+                row = _failed_row(spec, f"worker failed: {type(exc).__name__}: {exc}")
+            fut.release()  # the cluster can drop the result
+            yield row
 
 
-def _collect(fut: Any, spec: RunSpec) -> dict[str, Any]:
-    """The row of a finished future; a worker that died becomes a failed row."""
-    try:
-        return fut.result()
-    except Exception as exc:  # noqa: BLE001  (worker died: record it, keep sweeping)
-        row = _base_row(spec)
-        row.update(status="failed", error=f"worker failed: {type(exc).__name__}: {exc}")
-        return row
+def _failed_row(spec: RunSpec, error: str) -> dict[str, Any]:
+    row = _base_row(spec)
+    row.update(status="failed", error=error)
+    return row
 
 
+# --------------------------------------------------------------------------------------------
+# running a sweep
+# --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SweepSummary:
     """What ``run_sweep`` did."""
@@ -381,11 +588,13 @@ class SweepSummary:
     ran: int
     failed: int  # among the runs of this call
     wall_s: float
+    retried: int | None = None  # resubmitted after their worker died (None: Dask did it)
 
 
 def run_sweep(path: str | Path | Sweep, workers: int | None = None, scheduler: str | None = None,
               out_dir: str | Path | None = None, progress: bool = True,
-              retry_failed: bool = False, flush_s: float = 1.0) -> SweepSummary:
+              retry_failed: bool = False, flush_s: float = 1.0,
+              max_worker_deaths: int = WORKER_DEATHS) -> SweepSummary:
     """Run every combination of a sweep file and tabulate it in ``<out_dir>/results.parquet``.
 
     Parameters
@@ -393,41 +602,61 @@ def run_sweep(path: str | Path | Sweep, workers: int | None = None, scheduler: s
     path : sweep TOML file (or a parsed ``Sweep``).
     workers : local worker processes (default: the CPU count; 0 runs in this process).
     scheduler : address of a Dask scheduler (``tcp://host:8786``); overrides ``workers``.
-    out_dir : output directory (default ``results/<sweep name>``); resuming reads it.
-    progress : show a progress bar (runs done, failed, ETA) on stderr.
+    out_dir : output directory (default ``results/<sweep name>``); resuming reads it. It is
+        locked while the sweep runs: a second sweep into it raises ``SweepBusyError``.
+    progress : show a progress bar (runs done, failed, retried, ETA) on stderr.
     retry_failed : re-run runs recorded as failed (default: keep them).
     flush_s : write a part file at least this often while runs complete.
+    max_worker_deaths : a run whose worker process died this many times is recorded as failed
+        (local workers; on Dask the scheduler's ``allowed-failures`` decides).
+
+    An interruption (Ctrl-C, an exception) writes the rows finished so far; calling again
+    runs the rest.
     """
     sweep = path if isinstance(path, Sweep) else load_sweep(path)
     out = Path(out_dir) if out_dir is not None else Path("results") / sweep.name
-    store = ResultStore(out, flush_s=flush_s)
-    recorded = store.recorded()
-    todo = [s for s in sweep.runs
-            if s.run_id not in recorded or (retry_failed and recorded[s.run_id] != "ok")]
     if workers is None:
         workers = os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ValueError(f"workers = {workers!r}: must be an integer >= 0")
+    if (isinstance(max_worker_deaths, bool) or not isinstance(max_worker_deaths, int)
+            or max_worker_deaths < 1):
+        raise ValueError(f"max_worker_deaths = {max_worker_deaths!r}: must be an integer >= 1")
     t0 = time.perf_counter()
-    rows: Iterable[dict[str, Any]] = _dask(todo, scheduler) if scheduler else _local(todo, workers)
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    with ResultStore(out, flush_s=flush_s) as store:
+        recorded = store.recorded()
+        todo = [s for s in sweep.runs
+                if s.run_id not in recorded or (retry_failed and recorded[s.run_id] != "ok")]
+        bar = None
+        if progress:
+            from tqdm import tqdm
 
-        bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run",
-                   desc=sweep.name, dynamic_ncols=True)
-    failed = 0
-    try:
-        for row in rows:
-            store.add(row)
-            failed += row["status"] != "ok"
+            bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run",
+                       desc=sweep.name, dynamic_ncols=True)
+        failed = retried = 0
+
+        def on_retry(spec: RunSpec, deaths: int, reason: str) -> None:
+            nonlocal retried
+            retried += 1
+            _log.warning("sweep %s: worker %s running %s (%s, %s, operating point %d); "
+                         "running it again (%d/%d)", sweep.name, reason, spec.run_id,
+                         spec.controller, dict(spec.params), spec.operating_point, deaths + 1,
+                         max_worker_deaths)
+
+        rows = (_dask(todo, scheduler) if scheduler
+                else _local(todo, workers, max_worker_deaths, on_retry))
+        try:
+            with closing(rows):  # stops the workers before the exception leaves
+                for row in rows:
+                    store.add(row)
+                    failed += row["status"] != "ok"
+                    if bar is not None:
+                        bar.set_postfix(failed=failed, retried=retried, refresh=False)
+                        bar.update(1)
+        finally:
+            store.flush()  # the rows finished before an interruption are kept
             if bar is not None:
-                bar.set_postfix(failed=failed, refresh=False)
-                bar.update(1)
-    finally:
-        store.flush()
-        if bar is not None:
-            bar.close()
-    results = store.consolidate()
+                bar.close()
+        results = store.consolidate()
     return SweepSummary(results, len(sweep.runs), len(sweep.runs) - len(todo), len(todo), failed,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, None if scheduler else retried)
