@@ -4,7 +4,7 @@
     pneuarm scenarios | controllers | params
     pneuarm bench {sim,mpc,arm,sweep} [--out DIR]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [...]
-    pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR]
+    pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR] [--retry-failed]
     pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [--group-by P1,P2] [--controllers C1,C2]
                  [--operating-points 1,3] [--log-x] [--log-y] [--out PNG]
 
@@ -167,7 +167,8 @@ def cmd_sweep(args) -> int:
     from pneuarm.study.sweep import run_sweep
 
     out = _out_dir(args.out, f"runs/sweep-{Path(args.file).stem}")
-    path = run_sweep(args.file, workers=args.workers, scheduler=args.scheduler, out_dir=out)
+    path = run_sweep(args.file, workers=args.workers, scheduler=args.scheduler, out_dir=out,
+                     retry_failed=args.retry_failed)
     print(f"wrote {path}")
     return 0
 
@@ -220,6 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--scheduler", default=None)
     p.add_argument("--out")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run again the runs recorded as failed (default: keep them)")
     p.set_defaults(fn=cmd_sweep)
     p = sub.add_parser("plot", help="metric-vs-metric plot of sweep results")
     p.add_argument("results", nargs="+", help="one or more results.parquet (rows pooled)")
