@@ -25,7 +25,9 @@ temporary name and renamed), so an interrupted sweep resumes without re-running 
 A run that raises or returns a non-finite metric is recorded as failed with its reason.
 
 Runs execute in worker processes on this machine (``workers``), or on a Dask distributed
-cluster when ``scheduler`` is the address of its scheduler (see docs/experiments.md).
+cluster when ``scheduler`` is the address of its scheduler (see docs/experiments.md). A run
+whose worker process dies is run again (a bounded number of times) on a fresh worker; workers
+exit when the sweep process dies; the output directory is locked against a second sweep.
 """
 
 from __future__ import annotations
