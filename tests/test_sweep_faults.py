@@ -4,6 +4,7 @@ The experiment is ``tests/faulty_experiment.py``: the synthetic PD loop that rec
 attempt as a file and, on request, raises or SIGKILLs its own worker process.
 """
 
+import contextlib
 import json
 import os
 import signal
@@ -293,25 +294,33 @@ def free_port():
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def dask_cluster(tmp_path):
-    """``dask scheduler`` and two ``dask worker --no-nanny`` processes on loopback."""
+@contextlib.contextmanager
+def dask_processes(tmp_path, n_workers, worker_args=(), scheduler_config=()):
+    """A ``dask scheduler`` and ``n_workers`` ``dask worker`` processes on 127.0.0.1.
+
+    ``scheduler_config``: (key, value) pairs of ``distributed.scheduler`` settings. Yields the
+    scheduler address and the worker processes; on exit every process started here (and any
+    child of theirs, found by the environment marker) is gone.
+    """
     distributed = pytest.importorskip("distributed")
     address = f"tcp://127.0.0.1:{free_port()}"
-    env = env_with_marker(uuid.uuid4().hex)
+    marker = uuid.uuid4().hex
+    env = env_with_marker(marker)
+    for key, value in scheduler_config:
+        env[f"DASK_DISTRIBUTED__SCHEDULER__{key.upper().replace('-', '_')}"] = str(value)
     dask = [sys.executable, "-m", "dask"]
     procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1",
                                "--port", address.rsplit(":", 1)[1], "--no-dashboard"],
                               cwd=tmp_path, env=env, stderr=subprocess.DEVNULL)]
     try:
-        workers = [subprocess.Popen([*dask, "worker", address, "--nthreads", "1", "--no-nanny",
+        workers = [subprocess.Popen([*dask, "worker", address, "--nthreads", "1", *worker_args,
                                      "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{i}",
                                      "--local-directory", str(tmp_path / f"w{i}")],
                                     cwd=tmp_path, env=env, stderr=subprocess.DEVNULL)
-                   for i in range(2)]
+                   for i in range(n_workers)]
         procs += workers
         with distributed.Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=90)
+            client.wait_for_workers(n_workers, timeout=90)
         yield address, workers
     finally:
         for p in reversed(procs):
@@ -322,21 +331,43 @@ def dask_cluster(tmp_path):
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        if Path("/proc/self/environ").exists():
+            for pid in marked_processes(marker):
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
 
 
-def test_dask_worker_killed_mid_sweep_loses_no_row(tmp_path, dask_cluster):
-    address, workers = dask_cluster
+def test_dask_worker_killed_mid_sweep_loses_no_row(tmp_path):
     path, log = write_sweep(tmp_path, [("none", [100.0 * k for k in range(1, 7)]),
                                        ("die_once", [650.0]),
                                        ("none", [100.0 * k for k in range(7, 12)])], sleep_s=0.2)
     assert len(load_sweep(path).runs) == 12
-    s = run_sweep(path, scheduler=address, out_dir=tmp_path / "out", progress=False)
-    rows = pq.read_table(s.results_path).to_pylist()
-    assert (len(rows), s.failed) == (12, 0)
-    assert all(r["status"] == "ok" and r["rmse_mm"] == expected_rmse_mm(r) for r in rows)
-    # the worker that ran the faulty run first is dead (SIGKILL); the survivor re-ran it
-    died = next(r for r in rows if fault_of(r) == "die_once")
-    tries = attempts(log)[died["seed"]]
-    assert len(tries) == 2 and tries[0] != tries[1]
-    assert sorted(w.poll() or 0 for w in workers) == [-signal.SIGKILL, 0]  # 0: alive
-    assert next(w for w in workers if w.poll() is None).pid == tries[1]
+    with dask_processes(tmp_path, 2, ["--no-nanny"]) as (address, workers):
+        s = run_sweep(path, scheduler=address, out_dir=tmp_path / "out", progress=False)
+        rows = pq.read_table(s.results_path).to_pylist()
+        assert (len(rows), s.failed) == (12, 0)
+        assert all(r["status"] == "ok" and r["rmse_mm"] == expected_rmse_mm(r) for r in rows)
+        # the worker that ran the faulty run first is dead (SIGKILL); the survivor re-ran it
+        died = next(r for r in rows if fault_of(r) == "die_once")
+        tries = attempts(log)[died["seed"]]
+        assert len(tries) == 2 and tries[0] != tries[1]
+        assert sorted(w.poll() or 0 for w in workers) == [-signal.SIGKILL, 0]  # 0: alive
+        assert next(w for w in workers if w.poll() is None).pid == tries[1]
+
+
+@pytest.mark.slow  # three worker restarts by the nanny: 25-100 s on the shared 2-core machine
+def test_dask_gives_up_on_a_run_after_allowed_failures(tmp_path):
+    # one worker whose nanny restarts it; one death allowed per task. Dask charges a death to
+    # every task it has placed on the worker: saturation 1.0 places only the running one
+    path, log = write_sweep(tmp_path, [("die_always", [700.0]), ("die_once", [300.0]),
+                                       ("none", [250.0])])
+    config = (("allowed-failures", 1), ("worker-saturation", 1.0))
+    with dask_processes(tmp_path, 1, scheduler_config=config) as (address, _):
+        s = run_sweep(path, scheduler=address, out_dir=tmp_path / "out", progress=False)
+    rows = {fault_of(r): r for r in pq.read_table(s.results_path).to_pylist()}
+    assert (len(rows), s.failed, s.retried) == (3, 1, None)
+    assert rows["die_always"]["status"] == "failed"
+    assert rows["die_always"]["error"] == "worker died 2 times running it (Dask KilledWorker)"
+    assert rows["die_once"]["status"] == rows["none"]["status"] == "ok"
+    tries = attempts(log)
+    assert [len(tries[rows[f]["seed"]]) for f in ("die_always", "die_once", "none")] == [2, 2, 1]
