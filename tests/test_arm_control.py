@@ -11,18 +11,18 @@ from pneuarm.params import ActuatorParams, ValveParams
 from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.params import default_arm_params
 from pneuarm.plants.arm.plant import ArmPlant
-from pneuarm.scenarios.arm import run_arm_scenario
-from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario
+from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario, simulate_scenario
 
 ARM_SCENARIOS = [name for name in list_scenarios() if name.startswith("arm-")]
 
 
 def _run(name, *sets):
-    return run_arm_scenario(apply_sets(load_scenario(name), list(sets)))
+    metrics, trace, plant = simulate_scenario(apply_sets(load_scenario(name), list(sets)))
+    return metrics, (trace, plant)
 
 
 def _errors_deg(trace):
-    return (np.degrees(trace["theta13"] - trace["ref13"]), np.degrees(trace["theta35"] - trace["ref35"]))
+    return (np.degrees(trace["theta13"] - trace["theta13_ref"]), np.degrees(trace["theta35"] - trace["theta35_ref"]))
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_mpc_lowers_impact_forces_compared_with_stiff_pid(impacts):
 
 def test_impacts_and_min_moment_arm_excursion_recover(impacts):
     (m_mpc, (tr, plant)), _ = impacts
-    assert np.all(np.isfinite(tr["theta13"])) and np.all(np.isfinite(tr["p1a"]))
+    assert np.all(np.isfinite(tr["theta13"])) and np.all(np.isfinite(tr["theta13_p_a"]))
     # the last strike drives θ13 towards its minimum-moment-arm end (11 deg, 7 mm)
     late = tr["t"] > 13.0
     assert np.degrees(tr["theta13"][late].min()) < 30.0
@@ -101,7 +101,7 @@ def test_lower_theta35_bound_raises_its_deflection_and_spares_theta13():
     e13, e35 = _errors_deg(trace)
     t = trace["t"]
     defl35, defl13 = [], []
-    for t0, t1 in trace.push_windows:
+    for t0, t1 in trace.disturbance_windows:
         w = (t >= t0) & (t < t1 + 0.5)
         defl35.append(np.abs(e35[w]).max())
         defl13.append(np.abs(e13[w]).max())
@@ -109,7 +109,7 @@ def test_lower_theta35_bound_raises_its_deflection_and_spares_theta13():
     assert defl35[2] > 1.8 * defl35[0]
     rmse13 = [np.sqrt(np.mean(e13[(t > a) & (t < b)] ** 2)) for a, b in ((2, 5), (12, 15), (22, 25))]
     assert max(rmse13) < 1.5 * min(rmse13) + 0.05  # θ13 hardly notices
-    assert trace["k_max35"][0] == 15.0 and trace["k_max35"][-1] == 5.0
+    assert trace["theta35_k_max"][0] == 15.0 and trace["theta35_k_max"][-1] == 5.0
 
 
 def test_mpc_joint_takes_the_compliance_beside_a_stiff_pid():
@@ -142,10 +142,10 @@ def test_arm_control_options_track(sets):
 
 @pytest.mark.parametrize("name", ARM_SCENARIOS)
 def test_every_arm_scenario_loads_and_builds(name):
-    from pneuarm.scenarios.arm import build_arm_run
+    from pneuarm.scenarios.run import build_arm_run
 
-    plant, adapters, refs, events = build_arm_run(load_scenario(name))
-    for j, ref in enumerate(refs):
+    plant, axes, events, _ = build_arm_run(load_scenario(name))
+    for j, ref in enumerate(ax.reference for ax in axes):
         lo, hi = plant.ranges[j]
         th = ref(np.linspace(0, load_scenario(name).duration_s, 200))
         assert lo <= th.min() and th.max() <= hi, name
@@ -154,7 +154,7 @@ def test_every_arm_scenario_loads_and_builds(name):
 def test_same_seed_same_arm_run():
     a, (ta, _) = _run("arm-push-link5", "duration_s=2", "sensors.position_noise_m=1e-5")
     b, (tb, _) = _run("arm-push-link5", "duration_s=2", "sensors.position_noise_m=1e-5")
-    assert np.array_equal(ta["theta13"], tb["theta13"]) and np.array_equal(ta["p2b"], tb["p2b"])
+    assert np.array_equal(ta["theta13"], tb["theta13"]) and np.array_equal(ta["theta35_p_b"], tb["theta35_p_b"])
 
 
 def test_tabulated_moment_arms_and_gravity_match_the_exact_models():

@@ -26,11 +26,11 @@ def test_trace_parquet_holds_every_signal(tmp_path):
     assert main(["run", "--scenario", "testbed-sine", "--duration", "1", "--no-record", "--trace",
                  "--out", str(tmp_path)]) == 0
     table = pq.read_table(tmp_path / "trace.parquet")
-    assert table.num_rows == 1000 and {"t", "x", "r", "p_a", "p_b", "u_cmd", "f_interaction"} <= set(table.column_names)
+    assert table.num_rows == 1000 and {"t", "x", "x_ref", "x_p_a", "x_p_b", "x_u", "f_interaction"} <= set(table.column_names)
     assert table.schema.metadata[b"scenario"] == b"testbed-sine"
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     x = table.column("x").to_numpy()[500:]
-    r = table.column("r").to_numpy()[500:]
+    r = table.column("x_ref").to_numpy()[500:]
     assert 1e3 * float(((x - r) ** 2).mean() ** 0.5) == pytest.approx(metrics["rmse_mm"], rel=1e-9)
 
 

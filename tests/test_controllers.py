@@ -19,7 +19,7 @@ from pneuarm.experiments.operating_points import OPERATING_POINTS
 from pneuarm.experiments.registry import run_experiment
 from pneuarm.params import SensorParams
 from pneuarm.plants.testbed.plant import Testbed
-from pneuarm.sim.cosim import simulate
+from pneuarm.sim.loop import simulate
 from pneuarm.sim.references import Constant, Sine
 
 BENCHMARKS = ("pid", "lqt", "impedance", "smc")
@@ -42,7 +42,7 @@ def test_solve_dare_matches_scipy_on_random_systems():
 @pytest.mark.parametrize("q_position", [1e6, 3e7, 1e9])
 def test_lqt_gain_equals_scipy_dare_and_closed_loop_is_stable(q_position):
     ctrl = make_controller("lqt", {"q_position": q_position, "q_integral": 10 * q_position})
-    info = Testbed().info(0.01)
+    info = Testbed().info(0, 0.01)
     a, b, k = ctrl.design(info)
     p = ctrl.params
     q = np.diag([p.q_position, p.q_velocity, 0.0, 0.0, p.q_integral])
@@ -79,19 +79,19 @@ def test_estimators_recover_velocity_and_acceleration_from_noisy_sensors(kind):
     tr = simulate(Testbed(sensors=sensors), make_controller("pid"), Sine(0.0254, amp, 1.0), 3.0,
                   seed=3)
     rng = np.random.default_rng(5)
-    info = Testbed().info(0.01)
+    info = Testbed().info(0, 0.01)
     est = make_estimator(kind, info, 20.0)
     idx = np.arange(0, len(tr["t"]), 10)
     v_est, a_est = [], []
     for i in idx:
         y = Measurement(t=tr["t"][i], x_m=tr["x"][i] + 2e-5 * rng.standard_normal(),
-                        p_a_pa=tr["p_a"][i] + 500 * rng.standard_normal(),
-                        p_b_pa=tr["p_b"][i] + 500 * rng.standard_normal())
+                        p_a_pa=tr["x_p_a"][i] + 500 * rng.standard_normal(),
+                        p_b_pa=tr["x_p_b"][i] + 500 * rng.standard_normal())
         e = est.update(y)
         v_est.append(e.v)
         a_est.append(e.a)
-    v_true = tr["v"][idx]
-    a_true = np.gradient(tr["v"], tr["t"])[idx]
+    v_true = tr["x_dot"][idx]
+    a_true = np.gradient(tr["x_dot"], tr["t"])[idx]
     keep = tr["t"][idx] > 1.0
     v_err = np.sqrt(np.mean((np.array(v_est) - v_true)[keep] ** 2))
     a_err = np.sqrt(np.mean((np.array(a_est) - a_true)[keep] ** 2))
@@ -107,7 +107,7 @@ def test_estimators_recover_velocity_and_acceleration_from_noisy_sensors(kind):
 
 def test_kalman_velocity_unbiased_under_a_steady_push():
     """The lumped-disturbance state absorbs a constant unmeasured force (contact)."""
-    info = Testbed().info(0.01)
+    info = Testbed().info(0, 0.01)
     est = make_estimator("kalman", info, 20.0)
     tb = Testbed()
     c = tb.const
@@ -155,11 +155,11 @@ def test_saturation_never_produces_nan(name):
     """A reference far outside what the loop can follow drives every output into its limits."""
     tb = Testbed()
     ctrl = make_controller(name)
-    tr = simulate(tb, ctrl, Constant(tb.x_max_m), 1.0, x0_m=tb.x_min_m)
-    assert np.all(np.isfinite(tr["u_cmd"]))
-    assert np.all((tr["u_cmd"] >= tb.const.u_min) & (tr["u_cmd"] <= tb.const.u_max))
+    tr = simulate(tb, ctrl, Constant(tb.x_max_m), 1.0, x0=[tb.x_min_m])
+    assert np.all(np.isfinite(tr["x_u"]))
+    assert np.all((tr["x_u"] >= tb.const.u_min) & (tr["x_u"] <= tb.const.u_max))
     if ctrl.output == "force":
-        assert np.max(np.abs(tr["f_ref"])) <= ctrl.params.force_limit_n
+        assert np.max(np.abs(tr["x_f_ref"])) <= ctrl.params.force_limit_n
     assert abs(tr["x"][-1] - tb.x_max_m) < 2e-3  # and it still gets there
 
 
@@ -172,7 +172,7 @@ def test_bad_settings_name_the_field():
         make_controller("impedance", {"stiffness_n_per_m": -5.0})
     with pytest.raises(ValueError, match="derivative_cutoff_hz"):
         make_controller("lqt", {"estimator": "fd", "derivative_cutoff_hz": 80.0}).reset(
-            Testbed().info(0.01))
+            Testbed().info(0, 0.01))
 
 
 # -- compliance ---------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from dm_env import test_utils
 from pneuarm.env import ArmTaskParams, make_env
 from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.pneumatics.cylinder import pneumatic_force
-from pneuarm.sim.cosim_arm import Impact, Push
+from pneuarm.sim.events import Impact, Push
 from pneuarm.sim.references import Constant
 
 THETA0 = (0.7, -2.0)

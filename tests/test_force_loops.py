@@ -13,7 +13,7 @@ import pneuarm.control.force_loop as force_loop_module
 from pneuarm.control.base import Controller, Measurement, PlantInfo
 from pneuarm.control.iol import ForceIOL, ForceIOLParams
 from pneuarm.params import ParamSet, TestbedParams, param
-from pneuarm.plants.testbed.plant import Shaker, Testbed
+from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_SPOOL,
@@ -22,7 +22,8 @@ from pneuarm.pneumatics.cylinder import (
     equilibrium_state,
     pneumatic_force,
 )
-from pneuarm.sim.cosim import simulate
+from pneuarm.sim.events import Shaker
+from pneuarm.sim.loop import simulate
 from pneuarm.sim.references import Constant
 
 X0_M = 0.0254
@@ -55,8 +56,8 @@ def _decay_rate(valve_model: str, beta0: float, step_n: float,
     tp = TestbedParams().with_overrides({"actuator": {"valve": {"model": valve_model}}})
     shaker = Shaker("position", lambda t: X0_M, engage_s=0.2)  # holds the cart
     tr = simulate(Testbed(tp), ForceStep(ForceStepParams(step_n=step_n)), Constant(X0_M), 0.8,
-                  shaker=shaker)
-    t, e = tr["t"], tr["f_pneu"] - step_n
+                  events=[shaker])
+    t, e = tr["t"], tr["x_f"] - step_n
     i0 = int(np.searchsorted(t, T_STEP_S))
     e0 = abs(e[i0 - 1])
     seg = np.arange(i0, i0 + 300)

@@ -9,7 +9,7 @@ from pneuarm.control.base import make_controller
 from pneuarm.experiments.registry import run_experiment
 from pneuarm.params import FrictionParams
 from pneuarm.plants.testbed.plant import Testbed
-from pneuarm.sim.cosim import simulate
+from pneuarm.sim.loop import simulate
 from pneuarm.sim.references import Sine
 
 # Stated tolerance of the stiffness bound: the perturbation stiffness is F_interaction / e in the
@@ -22,7 +22,7 @@ def _sine_rmse_mm(name, overrides, duration_s=4.0):
     ctrl = make_controller(name, overrides)
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), duration_s)
     w = trace.window(duration_s / 2)
-    return 1e3 * float(np.sqrt(np.mean((w["x"] - w["r"]) ** 2))), trace
+    return 1e3 * float(np.sqrt(np.mean((w["x"] - w["x_ref"]) ** 2))), trace
 
 
 @pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
@@ -32,9 +32,9 @@ def test_sine_tracking_1hz(name):
     rmse_add, _ = _sine_rmse_mm(name, {"friction": "additive"})
     assert rmse_none < 2.5
     assert rmse_add < 0.8 * rmse_none
-    m = trace.run_metrics
+    m = trace.run_metrics[0]
     assert m["mpc_fallback_steps"] == 0 and m["mpc_solver_failures"] == 0
-    d = trace.diagnostics[-1]
+    d = trace.diagnostics[0][-1]
     assert d["plan_x_m"].shape == (16,) and d["plan_u_n"].shape == (15,)
     assert "active_band" in d and d["solve_us"] > 0.0
 
@@ -44,10 +44,10 @@ def test_force_band_respected(name):
     """The applied force reference never leaves the eq. 65 band (soft slacks stay tiny)."""
     ctrl = make_controller(name, {"k_max_n_per_m": 1500.0})
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 3.0)
-    band = np.array([d["f_band_n"] for d in trace.diagnostics])
-    u = np.array([d["u_mpc_n"] for d in trace.diagnostics])
+    band = np.array([d["f_band_n"] for d in trace.diagnostics[0]])
+    u = np.array([d["u_mpc_n"] for d in trace.diagnostics[0]])
     assert np.all(np.abs(u) <= band + 0.05)
-    assert trace.run_metrics["mpc_band_violation_steps"] == 0
+    assert trace.run_metrics[0]["mpc_band_violation_steps"] == 0
 
 
 @pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
@@ -80,9 +80,9 @@ def test_zero_stiffness_bound_completes(name, soft):
     ctrl = make_controller(name, ov)
     # start away from rest force: the rate limit cannot reach F = 0 in one step
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 1.0)
-    m = trace.run_metrics
+    m = trace.run_metrics[0]
     assert m["mpc_steps"] == 100
-    u = np.array([d["u_mpc_n"] for d in trace.diagnostics])
+    u = np.array([d["u_mpc_n"] for d in trace.diagnostics[0]])
     assert np.max(np.abs(u)) <= 10.0  # never more than one rate step away from zero
 
 
@@ -91,11 +91,11 @@ def test_conflicting_limits_fall_back_when_hard():
     |Δu| <= 10 N allows): infeasible QPs, fallback counted, no exception."""
     ctrl = make_controller("mpc-v2", {"soft_constraints": False})
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 2.0)
-    m = trace.run_metrics
+    m = trace.run_metrics[0]
     assert m["mpc_fallback_steps"] > 0
     assert m["mpc_infeasible_steps"] > 0
     assert m["mpc_steps"] == 200
-    fb = {d["fallback"] for d in trace.diagnostics}
+    fb = {d["fallback"] for d in trace.diagnostics[0]}
     assert fb & {"shifted_plan", "lqr"}
 
 
@@ -103,7 +103,7 @@ def test_soft_infeasible_counted():
     """The same conflict with soft constraints: every QP solves, slack steps counted."""
     ctrl = make_controller("mpc-v2", {})
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 2.0)
-    m = trace.run_metrics
+    m = trace.run_metrics[0]
     assert m["mpc_fallback_steps"] == 0 and m["mpc_infeasible_steps"] > 0
 
 
@@ -113,14 +113,14 @@ def test_cascaded_and_dual_mode_run():
                                                                "friction_velocity": "reference"}):
         rmse, trace = _sine_rmse_mm("mpc-v2", ov, 3.0)
         assert rmse < 2.5, (ov, rmse)
-        assert trace.run_metrics["mpc_solver_failures"] == 0
+        assert trace.run_metrics[0]["mpc_solver_failures"] == 0
 
 
 def test_friction_params_used():
     """The additive term is the shared eq. 12 model: at 0.1 m/s it equals F_C + ... (eq. 12)."""
     ctrl = make_controller("mpc-v1", {"friction": "additive", "friction_velocity": "reference"})
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 1.0)
-    comp = np.array([d["f_friction_comp_n"] for d in trace.diagnostics])
+    comp = np.array([d["f_friction_comp_n"] for d in trace.diagnostics[0]])
     f = FrictionParams()
     assert np.max(np.abs(comp)) <= f.f_static_n + f.c_viscous_kg_per_s * 0.07 + 1e-9
     assert np.max(np.abs(comp)) > 0.9 * f.f_coulomb_n

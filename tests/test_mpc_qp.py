@@ -8,7 +8,7 @@ import scipy.linalg as sla
 from scipy.signal import cont2discrete
 
 import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
-from pneuarm.bench.mpc import ModelPlant, run_model_loop
+from pneuarm.bench.mpc import run_model_loop
 from pneuarm.control.base import make_controller
 from pneuarm.control.mpc import B2_LP_BOX, FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA
 from pneuarm.control.mpc_qp import (
@@ -21,6 +21,7 @@ from pneuarm.control.mpc_qp import (
     zoh_discretize,
 )
 from pneuarm.params import TestbedParams
+from pneuarm.plants.model import ModelPlant
 
 
 def test_zoh_matches_scipy_cont2discrete():
@@ -225,7 +226,7 @@ def test_controller_dual_mode_horizons_and_terminal_rows():
     """The controller computes its own k_u, k_x (our velocity-form model) and adds the rows."""
     ctrl = make_controller("mpc-v1", {"dual_mode": True})
     plant = ModelPlant()
-    ctrl.reset(plant.info(0.01))
+    ctrl.reset(plant.info(0, 0.01))
     assert 1 <= ctrl.k_u <= 10 and 1 <= ctrl.k_x <= 10
     assert {"terminal_du", "terminal_x"} <= set(ctrl.cons)
     assert ctrl.qp.q_terminal is not None

@@ -8,7 +8,7 @@ from pneuarm.control.base import Measurement
 from pneuarm.experiments.metrics import rmse, second_half
 from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.pneumatics.cylinder import equilibrium_state, force_rate_terms
-from pneuarm.sim.cosim import simulate
+from pneuarm.sim.loop import simulate
 from pneuarm.sim.references import Sine
 
 
@@ -17,7 +17,7 @@ def test_bounds_at_rest_are_the_valves_full_reach():
     full span takes 1/125 s < 10 ms), so dt * (dF/dt at +-A_max) bounds Δu."""
     tb = Testbed()
     ctrl = make_controller("mpc-v1", {"rate_limit": "model"})
-    ctrl.reset(tb.info(0.01))
+    ctrl.reset(tb.info(0, 0.01))
     c = tb.const
     s = equilibrium_state(c, 0.0254)
     y = Measurement(0.0, 0.0254, s[3], s[4])
@@ -37,7 +37,7 @@ def test_model_rate_limit_tracks_like_the_fixed_one():
         ctrl = make_controller("mpc-v1", {"rate_limit": mode})
         tr = simulate(Testbed(), ctrl, ref, 4.0)
         m = second_half(tr["t"])
-        results[mode] = rmse(tr["x"][m], tr["r"][m])
+        results[mode] = rmse(tr["x"][m], tr["x_ref"][m])
         assert ctrl.run_metrics()["mpc_fallback_steps"] == 0
     # with the valve's reach as the only rate bound the force reference may move faster
     assert results["model"] < 2.5e-3 and results["fixed"] < 2.5e-3

@@ -10,9 +10,10 @@ import pytest
 from pneuarm.control import make_controller
 from pneuarm.experiments.metrics import nrmsve, rmse, second_half
 from pneuarm.params import FrictionParams, SensorParams, TestbedParams
-from pneuarm.plants.testbed.plant import TESTBED_XML, Shaker, Testbed
+from pneuarm.plants.testbed.plant import TESTBED_XML, Testbed
 from pneuarm.pneumatics.cylinder import actuator_substep, compress, friction_force, friction_slope
-from pneuarm.sim.cosim import simulate
+from pneuarm.sim.events import Shaker
+from pneuarm.sim.loop import simulate
 from pneuarm.sim.references import Sine, Steps
 
 
@@ -31,7 +32,7 @@ def test_mjcf_file_agrees_with_parameter_set_and_steps_without_warnings():
     assert float(root.find(".//fixed[@name='stinger']").get("stiffness")) == p.stinger_stiffness_n_per_m
     assert float(root.find("option").get("timestep")) == p.timestep_s
     tb = Testbed()
-    tb.reset(0.0254, np.random.default_rng(0))
+    tb.reset([0.0254], np.random.default_rng(0))
     tb.advance(5000, 6.0)  # one second at full-ish opening, into the end stop
     assert all(w.number == 0 for w in tb.data.warning)
     assert tb.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -41,14 +42,14 @@ def test_compiled_kernel_equals_python_reference_loop():
     """The numba kernel is the same physics as a plain Python loop of mj_step."""
     tb = Testbed()
     rng = np.random.default_rng(0)
-    tb.reset(0.02, rng)
+    tb.reset([0.02], rng)
     volts = 5.25 + 1.2 * np.sin(np.linspace(0, 6, 200))
     for u in volts:
         tb.advance(5, u)
     x_kernel, s_kernel = tb.x_m, tb.states[0].copy()
 
     ref = Testbed()
-    ref.reset(0.02, rng)
+    ref.reset([0.02], rng)
     m, d, c = ref.model, ref.data, ref.const
     q, dof, act = ref._q_cart, ref._v_cart, ref.model.actuator("piston_force").id
     for u in volts:
@@ -87,11 +88,11 @@ def test_cart_breaks_away_at_stiction_under_a_slow_voltage_ramp(friction):
     u0 = _balance_voltage(tb.const)
     # a slow ramp from the force balance: the pressure force grows at ~50 N/s
     trace = simulate(tb, make_controller("open-loop"), _Ramp(u0, u0 + 0.15, 3.0), 3.0,
-                     x0_m=0.0254)
-    moving = np.flatnonzero(np.abs(trace["v"]) > 2e-3)
+                     x0=[0.0254])
+    moving = np.flatnonzero(np.abs(trace["x_dot"]) > 2e-3)
     assert moving.size, "the cart never moved"
     onset = moving[0]
-    f_onset = trace["f_pneu"][onset]
+    f_onset = trace["x_f"][onset]
     # the force at break-away is the static friction (plus a little inertia and viscosity)
     assert 0.95 * friction.f_static_n < f_onset < 1.3 * friction.f_static_n + 1.0
     # before break-away the cart stood: the Stribeck-tanh model creeps at
@@ -113,29 +114,29 @@ class _Ramp:
 
 def test_open_loop_steps_hit_end_stops_without_nan(testbed):
     steps = Steps([6.0, 4.0, 7.5, 2.0], 0.6)
-    trace = simulate(testbed, make_controller("open-loop"), steps, 2.4, x0_m=0.0254)
+    trace = simulate(testbed, make_controller("open-loop"), steps, 2.4, x0=[0.0254])
     x = trace["x"]
     stroke = testbed.params.actuator.cylinder.stroke_m
-    assert np.all(np.isfinite(x)) and np.all(np.isfinite(trace["p_a"]))
+    assert np.all(np.isfinite(x)) and np.all(np.isfinite(trace["x_p_a"]))
     assert x.max() == pytest.approx(stroke, abs=1.5e-3)  # end stop holds (soft limit)
     assert x.min() == pytest.approx(0.0, abs=1.5e-3)
     assert x.max() <= stroke + 1.5e-3 and x.min() >= -1.5e-3
     # held at the retracted stop, the rod side charges to supply and the cap vents to exhaust
     c = testbed.const
-    assert trace["p_a"][-1] == pytest.approx(c.p_e, rel=0.02)
-    assert trace["p_b"][-1] == pytest.approx(c.p_s, rel=0.02)
+    assert trace["x_p_a"][-1] == pytest.approx(c.p_e, rel=0.02)
+    assert trace["x_p_b"][-1] == pytest.approx(c.p_s, rel=0.02)
 
 
 def test_pid_loops_track_1hz_sine(testbed):
     ref = Sine(0.0254, 0.015, 1.0)
     trace = simulate(testbed, make_controller("pid"), ref, 6.0)
     m = second_half(trace["t"])
-    err = rmse(trace["x"][m], trace["r"][m])
-    r_dot = np.gradient(trace["r"], trace.dt_s)
-    nv = nrmsve(trace["v"][m], r_dot[m], 0.015)
+    err = rmse(trace["x"][m], trace["x_ref"][m])
+    r_dot = np.gradient(trace["x_ref"], trace.dt_s)
+    nv = nrmsve(trace["x_dot"][m], r_dot[m], 0.015)
     assert err < 1.5e-3  # measured 0.91 mm
     assert nv < 15.5  # valid (§4.3.2); measured 0.86
-    assert np.abs(trace["f_pneu"] - trace["f_ref"])[1000:].mean() < 15.0  # force loop tracks
+    assert np.abs(trace["x_f"] - trace["x_f_ref"])[1000:].mean() < 15.0  # force loop tracks
 
 
 def test_same_seed_same_trace_and_noise_changes_with_seed():
@@ -145,7 +146,7 @@ def test_same_seed_same_trace_and_noise_changes_with_seed():
         tb = Testbed(sensors=sensors)
         runs.append(simulate(tb, make_controller("pid"), Sine(0.0254, 0.01, 1.0), 1.0, seed=seed))
     assert np.array_equal(runs[0]["x"], runs[1]["x"])
-    assert np.array_equal(runs[0]["p_a"], runs[1]["p_a"])
+    assert np.array_equal(runs[0]["x_p_a"], runs[1]["x_p_a"])
     assert not np.array_equal(runs[0]["x"], runs[2]["x"])
 
 
@@ -153,7 +154,7 @@ def test_shaker_pushes_through_stinger_and_release_frees_the_cart(testbed):
     """Position-mode shaker: the force sensor reads the push; after release it reads zero."""
     push = lambda t: 0.0254 + 0.004 * min(max((t - 0.5) / 0.5, 0.0), 1.0)  # noqa: E731
     shaker = Shaker(mode="position", signal=push, engage_s=0.2, release_s=2.0)
-    trace = simulate(testbed, make_controller("pid"), Sine(0.0254, 0.0, 1.0), 3.0, shaker=shaker)
+    trace = simulate(testbed, make_controller("pid"), Sine(0.0254, 0.0, 1.0), 3.0, events=[shaker])
     held = (trace["t"] > 1.5) & (trace["t"] < 1.95)
     f = trace["f_interaction"][held]
     disp = trace["x"][held] - 0.0254
@@ -166,7 +167,7 @@ def test_shaker_pushes_through_stinger_and_release_frees_the_cart(testbed):
 
 def test_force_mode_shaker_applies_the_commanded_force(testbed):
     shaker = Shaker(mode="force", signal=lambda t: 20.0, engage_s=0.1)
-    trace = simulate(testbed, make_controller("pid"), Sine(0.0254, 0.0, 1.0), 2.0, shaker=shaker)
+    trace = simulate(testbed, make_controller("pid"), Sine(0.0254, 0.0, 1.0), 2.0, events=[shaker])
     late = trace["t"] > 1.5
     assert np.mean(trace["f_interaction"][late]) == pytest.approx(20.0, rel=0.05)
 
@@ -175,7 +176,7 @@ def test_bad_inputs_raise_named_errors(testbed):
     with pytest.raises(ValueError, match="duration_s"):
         simulate(testbed, make_controller("pid"), Sine(0.02, 0.01, 1.0), -1.0)
     with pytest.raises(ValueError, match="x0_m"):
-        testbed.reset(1.0, np.random.default_rng(0))
+        testbed.reset([1.0], np.random.default_rng(0))
     with pytest.raises(ValueError, match="shaker.mode"):
         Shaker(mode="vibrate")
     with pytest.raises(ValueError, match="rate_hz"):

@@ -17,24 +17,22 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     way); the ratio ``recording_cost`` is that time over the simulation's.
     """
     from pneuarm.bench.sim import bare_stepping_rtf, write_bench_json
-    from pneuarm.scenarios.arm import run_arm_scenario
-    from pneuarm.scenarios.run import apply_sets, load_scenario
-    from pneuarm.sim.record_arm import write_arm_rerun
+    from pneuarm.scenarios.run import apply_sets, load_scenario, simulate_scenario
+    from pneuarm.sim.record import write_rerun
 
     scn = apply_sets(load_scenario("arm-track"), [f"duration_s={sim_seconds}"])
-    run_arm_scenario(apply_sets(scn, ["duration_s=0.2"]))  # compile the kernel
+    simulate_scenario(apply_sets(scn, ["duration_s=0.2"]))  # compile the kernel
     no_rec, with_rec, bare, write_s = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
-            metrics, run = run_arm_scenario(scn)
+            metrics, trace, plant = simulate_scenario(scn)
             wall = metrics["wall_s"]
             t0 = time.perf_counter()
-            write_arm_rerun(run, Path(tmp) / "recording.rrd")
+            write_rerun(trace, plant, Path(tmp) / "recording.rrd")
             w = time.perf_counter() - t0
             no_rec.append(sim_seconds / wall)
             with_rec.append(sim_seconds / (wall + w))
             write_s.append(w)
-            _, plant = run
             plant.reset((0.7, -2.0), np.random.default_rng(0))
             bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
                                           plant.model.actuator("piston1_force").id, 0.0))

@@ -21,61 +21,9 @@ import numpy as np
 import piqp
 
 import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
-from pneuarm.control.base import Measurement, PlantInfo, make_controller
-from pneuarm.control.mpc_qp import force_loop_model
-from pneuarm.params import TestbedParams
-from pneuarm.pneumatics.cylinder import actuator_const, friction_force
-
-
-class ModelPlant:
-    """The MPC's own design model as a plant, with friction: the loop without MuJoCo.
-
-    State ``[x, v, F, Fdot]`` of eq. 60 (F = F_pneu, the force loop's output), friction of eq. 12
-    on the cart, semi-implicit Euler at ``dt_sim_s``. Pressures are synthesised so that eq. 9
-    returns F with the rod side at ``p_b_pa``.
-    """
-
-    def __init__(self, params: TestbedParams | None = None, dt_sim_s: float = 2e-4,
-                 p_b_pa: float = 3.0e5, friction: bool = True) -> None:
-        self.params = params or TestbedParams()
-        self.c = actuator_const(self.params.actuator)
-        self.dt = dt_sim_s
-        self.p_b = p_b_pa
-        self.friction = friction
-        from pneuarm.control.mpc import FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA
-
-        self.a, self.b, self.e = force_loop_model(self.params.moving_mass_kg,
-                                                  FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA)
-        self.s = np.zeros(4)
-        self.t = 0.0
-        self.f_ext = 0.0
-
-    def info(self, controller_dt_s: float) -> PlantInfo:
-        return PlantInfo(actuator=self.params.actuator, moving_mass_kg=self.params.moving_mass_kg,
-                         x_min_m=0.0, x_max_m=self.params.actuator.cylinder.stroke_m,
-                         dt_s=controller_dt_s)
-
-    def reset(self, x0_m: float) -> None:
-        self.s = np.array([x0_m, 0.0, 0.0, 0.0])
-        self.t = 0.0
-
-    def advance(self, duration_s: float, f_ref_n: float) -> None:
-        for _ in range(max(1, round(duration_s / self.dt))):
-            x, v, f, fd = self.s
-            fr = -friction_force(v, self.c) if self.friction else 0.0
-            acc = (f + fr + self.f_ext) / self.params.moving_mass_kg
-            fdd = self.a[3, 2] * f + self.a[3, 3] * fd + self.b[3, 0] * f_ref_n
-            fd += self.dt * fdd
-            f += self.dt * fd
-            v += self.dt * acc
-            x += self.dt * v
-            self.s = np.array([x, v, f, fd])
-            self.t += self.dt
-
-    def measure(self) -> Measurement:
-        c = self.c
-        p_a = (self.s[2] + self.p_b * c.area_b + c.p_atm * (c.area_a - c.area_b)) / c.area_a
-        return Measurement(t=self.t, x_m=float(self.s[0]), p_a_pa=p_a, p_b_pa=self.p_b)
+from pneuarm.control.base import make_controller
+from pneuarm.plants.model import ModelPlant
+from pneuarm.sim.loop import AxisLoop, run_loop
 
 
 class BenchReference:
@@ -94,25 +42,19 @@ class BenchReference:
 def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
                    plant: ModelPlant | None = None, ref=None, record_qp: bool = False,
                    x0_m: float = 0.022) -> dict[str, Any]:
-    """Closed loop of ``controller`` on the model plant; returns traces (and the QPs)."""
+    """Closed loop of ``controller`` on the model plant (``run_loop`` ticking at the controller
+    period ``dt_s``); returns the measured positions at the controller ticks (and the QPs)."""
     plant = plant or ModelPlant()
     ref = ref or BenchReference()
-    plant.reset(x0_m)
-    controller.reset(plant.info(dt_s))
-    n = int(round(duration_s / dt_s))
-    t = np.arange(n) * dt_s
-    x = np.zeros(n)
-    f = np.zeros(n)
     qps = []
-    for i in range(n):
-        y = plant.measure()
-        f[i] = controller.step(t[i], y, ref)
-        x[i] = y.x_m
-        if record_qp:
-            qps.append(controller.qp.qp())
-        plant.advance(dt_s, f[i])
-    return dict(t=t, x=x, f_ref=f, r=np.asarray(ref(t)), qps=qps,
-                metrics=controller.run_metrics())
+    on_control = (lambda j, t: qps.append(controller.qp.qp())) if record_qp else None
+    fast_hz = 1.0 / dt_s
+    trace = run_loop(plant, [AxisLoop(controller, ref)], duration_s, x0=[x0_m], fast_hz=fast_hz,
+                     on_control=on_control)
+    t = np.arange(len(trace["t"])) / fast_hz  # the controller's tick times
+    x = np.concatenate([[x0_m], trace["x"][:-1]])  # the position each step measured
+    return dict(t=t, x=x, f_ref=trace["x_f_ref"], r=np.asarray(ref(t)), qps=qps,
+                metrics=trace.run_metrics[0])
 
 
 def _cvxpy_peer(qp0: dict[str, np.ndarray]):

@@ -32,7 +32,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     from pneuarm.control.base import make_controller
     from pneuarm.plants.testbed.plant import Testbed
     from pneuarm.scenarios.run import TESTBED_SCENARIO, load_scenario
-    from pneuarm.sim.cosim import simulate
+    from pneuarm.sim.loop import simulate
     from pneuarm.sim.references import make_reference
 
     scn = load_scenario(TESTBED_SCENARIO)
@@ -44,7 +44,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     for _ in range(repeats):  # interleaved, best of n: robust to other load on the machine
         trace = simulate(plant, make_controller(scn.controller), reference, sim_seconds)
         rtf.append(trace.real_time_factor)
-        plant.reset(0.0254, np.random.default_rng(0))
+        plant.reset([0.0254], np.random.default_rng(0))
         bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
                                       plant.model.actuator("piston_force").id, 0.0))
     result = {

@@ -11,54 +11,10 @@ A new controller is one file: a frozen ``ParamSet`` of its tunables and a class 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple, Protocol
+from typing import Any, ClassVar
 
-import numpy as np
-
-from pneuarm.params import ActuatorParams, ParamSet
-
-
-@dataclass(frozen=True)
-class PlantInfo:
-    """What a controller may know about the plant it is connected to (its design model)."""
-
-    actuator: ActuatorParams
-    moving_mass_kg: float
-    x_min_m: float  # usable position range (piston/cart coordinate)
-    x_max_m: float
-    dt_s: float  # controller period
-    gravity_n: float = 0.0  # constant load on the axis (0 on the horizontal testbed)
-    # Position-dependent load stiffness K of x_ddot = (K x + F)/m (eq. 105's gravity stiffness
-    # K(g, x) for an arm joint; > 0 destabilises). 0 on the testbed.
-    stiffness_n_per_m: float = 0.0
-
-
-class Measurement(NamedTuple):
-    """Sensor readings at a tick (possibly noisy/quantised); a NamedTuple: cheap at 1 kHz."""
-
-    t: float
-    x_m: float  # position (m; rad for an arm joint)
-    p_a_pa: float  # cap-side chamber pressure (absolute)
-    p_b_pa: float  # rod-side chamber pressure (absolute)
-    f_interaction_n: float = 0.0  # force sensor (testbed stinger), 0 where there is none
-    v_m_per_s: float = float("nan")  # only set where a velocity sensor exists (not on the testbed)
-    # Actuator effort in the controller's own units where it is not the piston force of the
-    # two pressures (an arm joint: torque from the pressures through the moment arm, less the
-    # gravity torque the joint adapter feeds forward); NaN = use eq. 9 on p_a, p_b.
-    f_n: float = float("nan")
-
-
-class Reference(Protocol):
-    """A position reference known in advance (the MPC sees it over its horizon)."""
-
-    def __call__(self, t: np.ndarray | float) -> np.ndarray | float:
-        """Position (m) at time(s) t."""
-        ...
-
-    def derivatives(self, t: float) -> tuple[float, float, float]:
-        """(r, r_dot, r_ddot) at t."""
-        ...
+from pneuarm.params import ParamSet
+from pneuarm.signals import Measurement, PlantInfo, Reference
 
 
 class Controller:

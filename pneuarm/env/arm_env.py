@@ -12,7 +12,7 @@ same valve voltages, to round-off.
 
 Time scales: physics substeps at the arm's timestep (0.2 ms, 5 kHz); a fast tick (1 kHz, the
 rate of the inner force loops and of the disturbance profiles, as in
-``pneuarm.sim.cosim_arm.simulate_arm``); the agent's control step (default 10 ms, 100 Hz, the
+``pneuarm.sim.loop.run_loop``); the agent's control step (default 10 ms, 100 Hz, the
 thesis's position-controller rate).
 
 Actions (``action`` of :class:`ArmTaskParams`):
@@ -26,7 +26,7 @@ Actions (``action`` of :class:`ArmTaskParams`):
 Tasks: :class:`JointTracking` (follow a joint-space reference; Gaussian reward on the
 tracking error, minus a compliance penalty on the interaction force) and :class:`Reaching`
 (bring the end effector to a target point in the arm plane). Both take optional prescribed
-pushes (``pneuarm.sim.cosim_arm.Push``) and impacts of the rigid hand (``Impact``), and random
+pushes (``pneuarm.sim.events.Push``) and impacts of the rigid hand (``Impact``), and random
 pushes drawn per episode. All randomness comes from the environment's random state.
 """
 
@@ -66,7 +66,7 @@ from pneuarm.pneumatics.cylinder import (
     equilibrium_state,
     pneumatic_force,
 )
-from pneuarm.sim.cosim_arm import Impact, Push
+from pneuarm.sim.events import Impact, Push
 
 ACTIONS = ("voltage", "force", "torque")
 

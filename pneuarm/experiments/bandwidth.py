@@ -43,7 +43,7 @@ class BandwidthParams(ParamSet):
 @register_experiment("bandwidth", BandwidthParams, ("bandwidth_hz",))
 def run(setup: Setup, p: BandwidthParams) -> Result:
     """Position chirps as references; bandwidth of the averaged Y/R (App. A.1-A.2.2)."""
-    from pneuarm.sim.cosim import simulate
+    from pneuarm.sim.loop import simulate
     from pneuarm.sim.references import Chirp
 
     bias, amp = setup.bias_amplitude_m(p.amplitude_scale)
@@ -55,9 +55,9 @@ def run(setup: Setup, p: BandwidthParams) -> Result:
                          seed=setup.seed + k)
         w = trace.window(p.settle_s)
         fs = 1.0 / trace.dt_s
-        responses.append(frequency_response(w["r"], w["x"], fs, int(round(p.segment_s * fs)),
+        responses.append(frequency_response(w["x_ref"], w["x"], fs, int(round(p.segment_s * fs)),
                                             f_excited_hz=(p.f_start_hz, p.f_end_hz)))
-        errors.append(rmse(w["x"], w["r"]))
+        errors.append(rmse(w["x"], w["x_ref"]))
         traces.append(trace)
     avg = average_responses(responses)
     bw = bandwidth(avg.f_hz, avg.h, (p.f_start_hz, p.f_end_hz), p.band_db)

@@ -151,7 +151,7 @@ def make_result(name: str, setup: Setup, params: ParamSet, metrics: dict[str, An
     traces = traces or []
     metrics = dict(metrics)
     if traces:
-        for k, v in traces[-1].run_metrics.items():
+        for k, v in traces[-1].run_metrics[0].items():
             if isinstance(v, int | float) and k not in metrics:
                 metrics[k] = v
     return Result(experiment=name, controller=setup.controller_name,

@@ -62,8 +62,8 @@ class ImpedanceParams(ParamSet):
 @register_experiment("impedance", ImpedanceParams, IMPEDANCE_KEYS)
 def run(setup: Setup, p: ImpedanceParams) -> Result:
     """Hold a set point under a chirp disturbance; fit Z = F_l/X_l (eqs. 25-26, App. A.2.3)."""
-    from pneuarm.plants.testbed.plant import Shaker
-    from pneuarm.sim.cosim import simulate
+    from pneuarm.sim.events import Shaker
+    from pneuarm.sim.loop import simulate
     from pneuarm.sim.references import Chirp, Constant
 
     bias, amp = setup.bias_amplitude_m(p.amplitude_scale)
@@ -78,11 +78,11 @@ def run(setup: Setup, p: ImpedanceParams) -> Result:
             signal = Chirp(0.0, scale * p.force_amplitude_n, p.f_start_hz, p.f_end_hz,
                            p.chirp_duration_s, t0_s=p.settle_s)
         shaker = Shaker(mode=p.method, signal=signal, engage_s=p.settle_s - p.engage_lead_s)
-        trace = simulate(setup.plant(), setup.controller(), Constant(bias), t_end, shaker=shaker,
+        trace = simulate(setup.plant(), setup.controller(), Constant(bias), t_end, events=[shaker],
                          seed=setup.seed + k)
         w = trace.window(p.settle_s)
         fs = 1.0 / trace.dt_s
-        x_l, f_l = w["x"] - w["r"], w["f_interaction"]
+        x_l, f_l = w["x"] - w["x_ref"], w["f_interaction"]
         nperseg = int(round(p.segment_s * fs))
         band = (p.f_start_hz, p.f_end_hz)
         if p.method == "position":

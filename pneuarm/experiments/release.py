@@ -45,8 +45,8 @@ class ReleaseParams(ParamSet):
 @register_experiment("release", ReleaseParams, RELEASE_KEYS)
 def run(setup: Setup, p: ReleaseParams) -> Result:
     """Push the held cart with the shaker, hold, release; force and return metrics (§4.1.4)."""
-    from pneuarm.plants.testbed.plant import Shaker
-    from pneuarm.sim.cosim import simulate
+    from pneuarm.sim.events import Shaker
+    from pneuarm.sim.loop import simulate
     from pneuarm.sim.references import Constant, smooth_step
 
     bias, _ = setup.bias_amplitude_m(1.0)
@@ -60,8 +60,8 @@ def run(setup: Setup, p: ReleaseParams) -> Result:
 
     shaker = Shaker(mode="position", signal=disturbance, engage_s=t_push, release_s=t_release)
     trace = simulate(setup.plant(), setup.controller(), Constant(bias), t_release + p.post_s,
-                     shaker=shaker, seed=setup.seed)
-    t, x, r, f = trace["t"], trace["x"], trace["r"], trace["f_interaction"]
+                     events=[shaker], seed=setup.seed)
+    t, x, r, f = trace["t"], trace["x"], trace["x_ref"], trace["f_interaction"]
     e = x - r
     t_hold = t_push + p.push_s + p.hold_average_from * p.hold_s
     hold = (t >= t_hold) & (t < t_release)

@@ -27,13 +27,13 @@ class SineParams(ParamSet):
 @register_experiment("sine", SineParams, ("rmse_mm", "nrmsve", "valid"))
 def run(setup: Setup, p: SineParams) -> Result:
     """Track bias + A sin(2 pi f t); RMSE and nRMSvE (eq. 22) over the second half."""
-    from pneuarm.sim.cosim import simulate
+    from pneuarm.sim.loop import simulate
     from pneuarm.sim.references import Sine
 
     bias, amp = setup.bias_amplitude_m(p.amplitude_scale)
     ref = Sine(bias, amp, p.freq_hz)
     trace = simulate(setup.plant(), setup.controller(), ref, p.duration_s, seed=setup.seed)
-    t, x, v, r = trace["t"], trace["x"], trace["v"], trace["r"]
+    t, x, v, r = trace["t"], trace["x"], trace["x_dot"], trace["x_ref"]
     w = 2.0 * np.pi * p.freq_hz
     r_dot = amp * w * np.cos(w * t)
     keep = second_half(t)

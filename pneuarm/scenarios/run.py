@@ -1,4 +1,4 @@
-"""Scenarios: named run configurations, one TOML file each in ``scenarios/``.
+"""Scenarios: named run configurations, one TOML file each in ``scenarios/``, and the runner.
 
 A scenario names the plant, the controller and its parameters, the reference, the sensors,
 the duration and the seed. ``pneuarm run --scenario NAME --set key=value`` overrides any of
@@ -17,7 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from pneuarm.params import read_toml
+from pneuarm.params import ActuatorParams, SensorParams, TestbedParams, read_toml
+from pneuarm.signals import Trace
+from pneuarm.sim.events import BoundChange, Impact, Push
+from pneuarm.sim.loop import AxisLoop, run_loop
 from pneuarm.sim.references import make_reference
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
@@ -144,42 +147,39 @@ def _nested_set(tree: dict, path: list[str], value: Any) -> dict:
     return out
 
 
-def run_scenario(scn: Scenario, out_dir: Path | None, *, record: bool = True,
+def run_scenario(scn: Scenario, out_dir: Path | None = None, *, record: bool = True,
                  trace: bool = False) -> dict[str, Any]:
     """Run a scenario; write ``metrics.json`` (and ``recording.rrd``, and with ``trace`` every
     signal at 1 kHz as ``trace.parquet``) to ``out_dir``."""
-    if scn.plant == "testbed":
-        metrics, run = _run_testbed(scn)
-        writer, columns = "pneuarm.sim.record:write_testbed_rerun", run.data
-    elif scn.plant == "arm":
-        from pneuarm.scenarios.arm import run_arm_scenario
-
-        metrics, run = run_arm_scenario(scn)
-        writer, columns = "pneuarm.sim.record_arm:write_arm_rerun", run[0].data
-    else:
-        raise ValueError(f"plant = {scn.plant!r}: unknown plant (testbed or arm)")
+    metrics, run, plant = simulate_scenario(scn)
     if out_dir is not None:
+        from pneuarm.sim.record import write_parquet, write_rerun
+
         out_dir = Path(out_dir)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         if record:
-            import importlib
-
-            module, fn = writer.split(":")
-            getattr(importlib.import_module(module), fn)(run, out_dir / "recording.rrd")
+            write_rerun(run, plant, out_dir / "recording.rrd")
         if trace:
-            from pneuarm.sim.record import write_parquet
-
-            write_parquet(columns, out_dir / "trace.parquet",
+            write_parquet(run.data, out_dir / "trace.parquet",
                           {"scenario": scn.name, "seed": scn.seed, "units": "SI (m, rad, Pa, N, V)"})
     return metrics
 
 
-def _run_testbed(scn: Scenario):
+def simulate_scenario(scn: Scenario) -> tuple[dict[str, Any], Trace, Any]:
+    """(metrics, trace, plant) of one run of the scenario through the one loop."""
+    if scn.plant not in PLANTS:
+        raise ValueError(f"plant = {scn.plant!r}: unknown plant ({' or '.join(PLANTS)})")
+    build, metrics_of = PLANTS[scn.plant]
+    plant, axes, events, x0 = build(scn)
+    run = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
+    return metrics_of(scn, run, plant, axes), run, plant
+
+
+# -- the testbed ----------------------------------------------------------------------------
+def build_testbed_run(scn: Scenario):
+    """(plant, axis loops, events, x0) of a testbed scenario."""
     from pneuarm.control.base import make_controller
-    from pneuarm.experiments.metrics import nrmsve, rmse, second_half
-    from pneuarm.params import SensorParams, TestbedParams
     from pneuarm.plants.testbed.plant import Testbed
-    from pneuarm.sim.cosim import simulate
 
     plant = Testbed(TestbedParams().with_overrides(scn.plant_params, prefix="plant"),
                     SensorParams().with_overrides(scn.sensors, prefix="sensors"))
@@ -187,17 +187,135 @@ def _run_testbed(scn: Scenario):
     ref_spec = dict(scn.reference)
     x0 = ref_spec.pop("x0_m", None) if ref_spec.get("kind") == "steps" else None
     reference = make_reference(ref_spec)
-    trace = simulate(plant, controller, reference, scn.duration_s, seed=scn.seed, x0_m=x0)
+    return plant, [AxisLoop(controller, reference)], (), None if x0 is None else [x0]
+
+
+def testbed_metrics(scn: Scenario, trace: Trace, plant, axes: list[AxisLoop]) -> dict[str, Any]:
+    """Tracking over the second half of a sine (RMSE, NRMSVE of eq. 64), the controller's counters."""
+    from pneuarm.experiments.metrics import nrmsve, rmse, second_half
+
     metrics: dict[str, Any] = {
         "scenario": scn.name, "controller": scn.controller, "duration_s": trace.duration_s,
         "wall_s": trace.wall_s, "real_time_factor": trace.real_time_factor, "seed": scn.seed,
     }
-    if scn.reference.get("kind") == "sine" and controller.output != "voltage":
+    if scn.reference.get("kind") == "sine" and axes[0].controller.output != "voltage":
         mask = second_half(trace["t"])
         amp = float(scn.reference["amplitude_m"])
-        r_dot = np.gradient(trace["r"], trace.dt_s)
-        metrics["rmse_mm"] = 1e3 * rmse(trace["x"][mask], trace["r"][mask])
-        metrics["nrmsve"] = nrmsve(trace["v"][mask], r_dot[mask], amp)
-        metrics["max_abs_error_mm"] = 1e3 * float(np.max(np.abs(trace["x"][mask] - trace["r"][mask])))
-    metrics.update(trace.run_metrics)
-    return metrics, trace
+        r_dot = np.gradient(trace["x_ref"], trace.dt_s)
+        metrics["rmse_mm"] = 1e3 * rmse(trace["x"][mask], trace["x_ref"][mask])
+        metrics["nrmsve"] = nrmsve(trace["x_dot"][mask], r_dot[mask], amp)
+        metrics["max_abs_error_mm"] = 1e3 * float(np.max(np.abs(trace["x"][mask] - trace["x_ref"][mask])))
+    metrics.update(trace.run_metrics[0])
+    return metrics
+
+
+# -- the arm --------------------------------------------------------------------------------
+_JOINT_KEYS = {"controller", "feedforward", "model_update_s", "params", "reference"}
+SETTLE_S = 1.0  # arm metrics ignore the first second (start-up from rest)
+RECOVERY_S = 1.0  # deflection is measured over a disturbance and the second after it
+
+
+def _fields(kind: str, spec: dict[str, Any], allowed: set[str]) -> None:
+    unknown = set(spec) - allowed
+    if unknown:
+        raise ValueError(f"{kind}: unknown keys {sorted(unknown)}; known: {sorted(allowed)}")
+
+
+def build_arm_run(scn: Scenario):
+    """(plant, axis loops, events, x0) of an arm scenario."""
+    from pneuarm.control.base import make_controller
+    from pneuarm.plants.arm.params import ArmParams
+    from pneuarm.plants.arm.plant import JOINTS, ArmPlant
+    from pneuarm.sim.adapters import JointAdapter
+
+    missing = [j for j in JOINTS if j not in scn.joints]
+    if missing or set(scn.joints) - set(JOINTS):
+        raise ValueError(f"arm scenario {scn.name!r}: needs [joints.theta13] and [joints.theta35], "
+                         f"got {sorted(scn.joints)}")
+    plant_params = dict(scn.plant_params)
+    arm = ArmParams().with_overrides(plant_params.pop("arm", {}), prefix="plant.arm")
+    actuator = ActuatorParams().with_overrides(plant_params.pop("actuator", {}), prefix="plant.actuator")
+    if plant_params:
+        raise ValueError(f"plant: unknown keys {sorted(plant_params)}; known: ['actuator', 'arm']")
+    plant = ArmPlant(arm, actuator, SensorParams().with_overrides(scn.sensors, prefix="sensors"))
+    axes = []
+    for name in JOINTS:
+        spec = scn.joints[name]
+        _fields(f"joints.{name}", spec, _JOINT_KEYS)
+        ctrl = make_controller(spec.get("controller", "mpc-v1"), spec.get("params", {}))
+        adapter = JointAdapter(ctrl, spec.get("feedforward", "gravity"), float(spec.get("model_update_s", 0.0)))
+        ref = make_reference(spec.get("reference", {"kind": "constant", "value_deg": 40.0}))
+        axes.append(AxisLoop(ctrl, ref, adapter))
+    events = ([Push(**_checked("pushes", p, Push)) for p in scn.pushes]
+              + [Impact(**_checked("impacts", p, Impact)) for p in scn.impacts]
+              + [BoundChange(**_checked("bound_changes", p, BoundChange)) for p in scn.bound_changes])
+    return plant, axes, events, None
+
+
+def _checked(kind: str, spec: dict[str, Any], cls) -> dict[str, Any]:
+    import dataclasses
+
+    _fields(kind, spec, {f.name for f in dataclasses.fields(cls)})
+    out = dict(spec)
+    for key in ("force_n", "direction"):
+        if key in out:
+            out[key] = tuple(float(v) for v in out[key])
+    return out
+
+
+def stroke_error_m(trace: Trace, plant) -> tuple[np.ndarray, np.ndarray]:
+    """Tracking error at the pistons: stroke(θ) - stroke(θ_ref), m, per joint."""
+    from pneuarm.plants.arm import geometry as geo
+
+    p = plant.arm
+    (lo13, hi13), (lo35, hi35) = plant.ranges
+    e1 = (geo.stroke_from_theta13(np.clip(trace["theta13"], lo13, hi13), p)
+          - geo.stroke_from_theta13(np.clip(trace["theta13_ref"], lo13, hi13), p))
+    e2 = (geo.stroke_from_theta35(np.clip(trace["theta35"], lo35, hi35), p)
+          - geo.stroke_from_theta35(np.clip(trace["theta35_ref"], lo35, hi35), p))
+    return np.asarray(e1, float), np.asarray(e2, float)
+
+
+def arm_metrics(scn: Scenario, trace: Trace, plant, axes: list[AxisLoop]) -> dict[str, Any]:
+    """The §6.4 metrics: tracking per joint (deg and at the piston), deflections, forces, MPC."""
+    t = trace["t"]
+    steady = t >= SETTLE_S
+    in_push = np.zeros_like(t, bool)
+    for t0, t1 in trace.disturbance_windows:
+        in_push |= (t >= t0) & (t < t1 + RECOVERY_S)  # the disturbance and its recovery
+    free = steady & ~in_push
+    if not free.any():  # a run shorter than the start-up: measure what there is
+        free = ~in_push if (~in_push).any() else np.ones_like(t, bool)
+    e_piston = stroke_error_m(trace, plant)
+    joints = {}
+    for j, joint in enumerate(trace.axes):
+        err_deg = np.degrees(trace[joint] - trace[joint + "_ref"])
+        joints[joint] = dict(
+            rmse_deg=float(np.sqrt(np.mean(err_deg[free] ** 2))),
+            rmse_piston_mm=1e3 * float(np.sqrt(np.mean(e_piston[j][free] ** 2))),
+            max_abs_error_deg=float(np.max(np.abs(err_deg[free]))),
+            max_deflection_deg=float(np.max(np.abs(err_deg[in_push]))) if in_push.any() else 0.0,
+            controller=trace.controllers[j],
+        )
+    mpc = [m for m in trace.run_metrics if "mpc_steps" in m]
+    solve = np.concatenate([np.asarray(ax.controller.solve_us) for ax in axes
+                            if getattr(ax.controller, "solve_us", None)] or [np.zeros(1)])
+    metrics: dict[str, Any] = {
+        "scenario": scn.name, "duration_s": trace.duration_s, "wall_s": trace.wall_s,
+        "real_time_factor": trace.real_time_factor, "joints": joints,
+        "max_interaction_force_n": float(max(np.max(trace["push_n"]), np.max(trace["contact_n"]))),
+        "max_contact_force_n": float(np.max(trace["contact_n"])),
+        "mpc": dict(solve_us_median=float(np.median(solve)), solve_us_p99=float(np.percentile(solve, 99)),
+                    infeasible_steps=int(sum(m["mpc_infeasible_steps"] for m in mpc)),
+                    fallback_steps=int(sum(m["mpc_fallback_steps"] for m in mpc)),
+                    band_violation_steps=int(sum(m.get("mpc_band_violation_steps", 0) for m in mpc))),
+        "min_moment_arm_mm": 1e3 * float(np.min(np.abs(plant.moment_arms(
+            np.array([np.min(trace["theta13"]), np.mean(trace["theta35"])]))))),
+    }
+    if not all(math.isfinite(v["rmse_deg"]) for v in joints.values()):
+        raise ValueError(f"scenario {scn.name!r}: non-finite tracking error")
+    return metrics
+
+
+PLANTS = {"testbed": (build_testbed_run, testbed_metrics), "arm": (build_arm_run, arm_metrics)}
+"""Plant name -> (build the run from a scenario, its metrics)."""

@@ -10,8 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from pneuarm.scenarios.arm import run_arm_scenario
-from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario
+from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario, simulate_scenario
+
+
+def run_arm_scenario(scn):
+    """(metrics, trace) of one scenario run."""
+    metrics, trace, _ = simulate_scenario(scn)
+    return metrics, trace
 
 
 def _deg(x):
@@ -32,7 +37,7 @@ def scenario_table() -> list[str]:
 
 def strikes() -> list[str]:
     rows = ["| strike (start s) | peak contact, MPC N | peak contact, stiff PID N |", "|---|---|---|"]
-    (_, (mpc, _)), (_, (pid, _)) = (run_arm_scenario(load_scenario("arm-impacts")),
+    (_, mpc), (_, pid) = (run_arm_scenario(load_scenario("arm-impacts")),
                                     run_arm_scenario(load_scenario("arm-impacts-pid")))
     t = mpc["t"]
     for start in (4.0, 7.0, 10.0, 13.0):
@@ -40,8 +45,8 @@ def strikes() -> list[str]:
         rows.append(f"| {start:.0f} | {mpc['contact_n'][w].max():.1f} | {pid['contact_n'][w].max():.1f} |")
     end = t > 15.0
     for label, tr in (("MPC", mpc), ("PID", pid)):
-        e13 = _deg(tr["theta13"] - tr["ref13"])[end]
-        e35 = _deg(tr["theta35"] - tr["ref35"])[end]
+        e13 = _deg(tr["theta13"] - tr["theta13_ref"])[end]
+        e35 = _deg(tr["theta35"] - tr["theta35_ref"])[end]
         rows.append(f"| RMSE over the last second, {label} | θ13 {np.sqrt(np.mean(e13**2)):.2f} deg | θ35 {np.sqrt(np.mean(e35**2)):.2f} deg |")
     rows.append(f"| min θ13 after the last strike (MPC) | {_deg(mpc['theta13'][t > 13].min()):.1f} deg | |")
     return rows
@@ -51,13 +56,13 @@ def stiffness_steps() -> list[str]:
     rows = ["| θ35 model | push at (s) | θ35 bound N m/rad | θ35 deflection deg | θ13 deflection deg |", "|---|---|---|---|---|"]
     for label, sets in (("disturbance estimate (scenario)", []),
                         ("no disturbance model (thesis)", ['joints.theta35.params.disturbance_model="none"'])):
-        _, (tr, _) = run_arm_scenario(apply_sets(load_scenario("arm-stiffness-steps"), sets))
+        _, tr = run_arm_scenario(apply_sets(load_scenario("arm-stiffness-steps"), sets))
         t = tr["t"]
-        for t0, t1 in tr.push_windows:
+        for t0, t1 in tr.disturbance_windows:
             w = (t >= t0) & (t < t1 + 0.5)
-            k = tr["k_max35"][w][0]
-            rows.append(f"| {label} | {t0:.0f} | {k:.0f} | {np.abs(_deg(tr['theta35'] - tr['ref35'])[w]).max():.1f} | "
-                        f"{np.abs(_deg(tr['theta13'] - tr['ref13'])[w]).max():.1f} |")
+            k = tr["theta35_k_max"][w][0]
+            rows.append(f"| {label} | {t0:.0f} | {k:.0f} | {np.abs(_deg(tr['theta35'] - tr['theta35_ref'])[w]).max():.1f} | "
+                        f"{np.abs(_deg(tr['theta13'] - tr['theta13_ref'])[w]).max():.1f} |")
     return rows
 
 

@@ -7,31 +7,40 @@ substep and writes its force into the piston motor.
 
 Disturbances: prescribed pushes at the link sites (the thesis's spring scale, §6.4.2) through
 ``qfrc_applied``, and a rigid mocap "hand" that strikes the links through contact, so that the
-impact force depends on the arm's impedance (``contact_force_n`` measures it).
+impact force depends on the arm's impedance (``contact_force_n`` measures it). The events of
+``pneuarm.sim.events`` (``Push``, ``Impact``) drive them. A ``pneuarm.plants.base.Plant`` with
+the axes ``theta13`` and ``theta35`` (rad).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 
-from pneuarm.control.base import Measurement
 from pneuarm.params import ActuatorParams, SensorParams
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.arm.dynamics import FullArmDynamics
+from pneuarm.plants.arm.dynamics import FullArmDynamics, joint_linearisation
 from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
+from pneuarm.plants.base import Axis, ControlState
 from pneuarm.plants.kernel import make_advance
 from pneuarm.pneumatics.cylinder import (
+    STATE_F,
+    STATE_MDOT_A,
+    STATE_MDOT_B,
     STATE_P_A,
     STATE_P_B,
     STATE_SIZE,
+    STATE_SPOOL,
     actuator_const,
     equilibrium_state,
 )
+from pneuarm.signals import Measurement, PlantInfo, axis_columns
+from pneuarm.sim.record import EntityTable
 
 JOINTS = ("theta13", "theta35")
 PISTONS = ("piston1", "piston2")
@@ -40,6 +49,39 @@ HAND_RADIUS_M = 0.02  # assumed: a fist-sized rigid striker
 HAND_PARK = np.array([0.6, 0.0, 0.05])  # out of reach of the arm
 MOMENT_ARM_TABLE_POINTS = 4001
 GRAVITY_TABLE_POINTS = 41
+FRAME_SITES = ("A", "B", "end_effector", "P", "R", "S", "U", "piston1_site", "piston2_site",
+               "push_link3", "push_link5")
+_LOOP_SUFFIXES = ("_ref", "_u", "_f_ref", "_cmd", "_k_max")
+EXTRA_COLUMNS = ("push_n", "contact_n", "hand_x", "hand_y", "hand_z", "ee_x", "ee_y", "ee_z")
+_BAR, _ROD, _STEEL = (190, 190, 200), (230, 140, 40), (90, 90, 90)
+RECORDING = EntityTable(
+    app_id="pneuarm-arm", view="arm", view_name="CRR arm",
+    series={  # entity -> (trace columns, names, scale)
+        "joints/theta13_deg": (("theta13", "theta13_ref"), ("θ13", "reference"), 180 / math.pi),
+        "joints/theta35_deg": (("theta35", "theta35_ref"), ("θ35", "reference"), 180 / math.pi),
+        "pistons/stroke_mm": (("theta13_stroke", "theta35_stroke"), ("piston 1", "piston 2"), 1e3),
+        "pressures/cylinder1_bar": (("theta13_p_a", "theta13_p_b"), ("cap (a)", "rod (b)"), 1e-5),
+        "pressures/cylinder2_bar": (("theta35_p_a", "theta35_p_b"), ("cap (a)", "rod (b)"), 1e-5),
+        "valves/voltage_v": (("theta13_u", "theta35_u"), ("valve 1", "valve 2"), 1.0),
+        "forces/piston1_n": (("theta13_f", "theta13_f_ref"), ("pressure force", "reference"), 1.0),
+        "forces/piston2_n": (("theta35_f", "theta35_f_ref"), ("pressure force", "reference"), 1.0),
+        "forces/joint_torque_nm": (("theta13_cmd", "theta35_cmd"), ("τ13", "τ35"), 1.0),
+        "forces/interaction_n": (("push_n", "contact_n"), ("push", "hand contact"), 1.0),
+        "bounds/k_max": (("theta13_k_max", "theta35_k_max"), ("θ13 K_max", "θ35 K_max"), 1.0),
+    },
+    tabs={"motion": 5, "valves & forces": 6},
+    strips={  # 3-D strips through the frame sites
+        "arm/link3": (("A", "B"), (60, 110, 200)),
+        "arm/link5": (("B", "end_effector"), (60, 110, 200)),
+        "arm/crank3": (("A", "R", "S"), _STEEL),
+        "arm/lever5": (("B", "U"), _STEEL),
+        "arm/cylinder1/barrel": (("P", "piston1_site"), _BAR),
+        "arm/cylinder1/rod": (("piston1_site", "R"), _ROD),
+        "arm/cylinder2/barrel": (("S", "piston2_site"), _BAR),
+        "arm/cylinder2/rod": (("piston2_site", "U"), _ROD),
+    },
+    points={"arm/hand": (("hand_x", "hand_y", "hand_z"), 0.02, (230, 160, 110))},
+    pushes="arm/pushes", side_by_side=False)
 
 
 def arm_actuators(arm: ArmParams, actuator: ActuatorParams) -> tuple[ActuatorParams, ActuatorParams]:
@@ -50,6 +92,13 @@ def arm_actuators(arm: ArmParams, actuator: ActuatorParams) -> tuple[ActuatorPar
 
 class ArmPlant:
     """Step the arm with two valve voltages; read joint angles, strokes, pressures, forces."""
+
+    name = "arm"
+    input = "voltage"
+    state_columns = tuple(c for j in JOINTS for c in axis_columns(j)
+                          if not any(c == j + suf for suf in _LOOP_SUFFIXES)) + EXTRA_COLUMNS
+    frame_sites = FRAME_SITES
+    recording = RECORDING
 
     def __init__(self, arm: ArmParams | None = None, actuator: ActuatorParams | None = None,
                  sensors: SensorParams | None = None) -> None:
@@ -94,15 +143,40 @@ class ArmPlant:
                                   for a in self._g_axes[0]])
         self.pushes: dict[str, np.ndarray] = {}
         self._force6 = np.zeros(6)
+        self.axes = tuple(Axis(j, "rad", lo, hi, act)
+                          for j, (lo, hi), act in zip(JOINTS, self.ranges, self.actuators))
+        self._ee_site = m.site("end_effector").id
+        self._frame_ids = [m.site(name).id for name in FRAME_SITES]
+        self.hand_m = HAND_PARK.copy()
+        self.push_force_n = 0.0
+        self.track_contact = False
+
+    def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
+        """A joint controller's design model at configuration ``at`` (rad; default the middle
+        of the ranges): the joint's inertia and gravity stiffness of eq. 105 (App. D.3)."""
+        q = np.array([0.5 * (lo + hi) for lo, hi in self.ranges]) if at is None else np.asarray(at, float)
+        lin = joint_linearisation(self.dynamics, q, axis + 1)
+        lo, hi = self.ranges[axis]
+        return PlantInfo(actuator=self.actuators[axis], moving_mass_kg=lin.inertia_kg_m2,
+                         x_min_m=lo, x_max_m=hi, dt_s=dt_s, stiffness_n_per_m=lin.k_gravity_nm_per_rad)
+
+    def cross_coupling(self, j: int, q: np.ndarray, q_dot: np.ndarray) -> tuple[float, float]:
+        """Eq. 105's cross-joint terms on joint j: (Coriolis torque, inertia coupling M_jk)."""
+        return (float(self.dynamics.coriolis(q, q_dot)[j]),
+                float(self.dynamics.mass_matrix(q)[j, 1 - j]))
 
     @property
     def substeps_per_s(self) -> float:
         return 1.0 / self.model.opt.timestep
 
-    def reset(self, theta: tuple[float, float], rng: np.random.Generator,
+    def reset(self, theta: Sequence[float], rng: np.random.Generator,
               pressurised: bool = True) -> None:
         """Arm at rest at θ = (θ13, θ35), chambers holding it against gravity (or at
         atmosphere with ``pressurised=False``), hand parked, no pushes."""
+        for j, (lo, hi) in enumerate(self.ranges):
+            if not lo <= theta[j] <= hi:
+                raise ValueError(f"{JOINTS[j]} starts at {math.degrees(theta[j]):.2f} deg, outside the "
+                                 f"joint range [{math.degrees(lo):.2f}, {math.degrees(hi):.2f}] deg")
         mujoco.mj_resetData(self.model, self.data)
         set_configuration(self.model, self.data, theta[0], theta[1], self.arm)
         hold = self.dynamics.holding_forces(np.asarray(theta, float))
@@ -116,16 +190,23 @@ class ArmPlant:
                 self.states[i, 1] = c.p_atm * (c.v_dead_a + c.area_a * stroke) / (c.r_gas * c.t_supply)
             self.u_cmd[i] = c.u_off
         self.data.mocap_pos[self._hand_mocap] = HAND_PARK
+        self.hand_m = HAND_PARK.copy()
         self.pushes = {}
         self._pushed = False
+        self.push_force_n = 0.0
+        self.track_contact = False
         self.rng = rng
         mujoco.mj_forward(self.model, self.data)
 
     # -- disturbances --------------------------------------------------------------------
+    def check_link(self, link: str) -> None:
+        """A link that pushes and strikes can act on."""
+        if link not in PUSH_SITES:
+            raise ValueError(f"perturbation link {link!r}: must be one of {sorted(PUSH_SITES)}")
+
     def set_push(self, link: str, force_world_n: np.ndarray | None) -> None:
         """A force (world frame, N) at the push site of ``link`` ("link3"/"link5"); None ends it."""
-        if link not in PUSH_SITES:
-            raise ValueError(f"push link {link!r}: must be one of {sorted(PUSH_SITES)}")
+        self.check_link(link)
         if force_world_n is None:
             self.pushes.pop(link, None)
         else:
@@ -144,6 +225,8 @@ class ArmPlant:
     def set_hand(self, pos_world_m: np.ndarray) -> None:
         """Move the mocap hand (it moves kinematically; contact pushes the arm)."""
         self.data.mocap_pos[self._hand_mocap] = pos_world_m
+        self.hand_m = pos_world_m
+        self.track_contact = True
 
     def contact_force_n(self) -> float:
         """Magnitude of the hand's contact force on the arm (0 when not touching)."""
@@ -164,6 +247,30 @@ class ArmPlant:
         self._apply_pushes()
         self.u_cmd[:] = u_volts
         self._advance(n_substeps, self.u_cmd, self.states)
+
+    def control_state(self) -> ControlState:
+        """Angles, rates, tabulated moment arms and gravity torques, once per controller tick."""
+        theta = self.theta
+        return ControlState(theta, self.theta_dot, self.moment_arms(theta), self.gravity_torque(theta))
+
+    def trace_row(self) -> tuple[float, ...]:
+        """The values of ``state_columns`` now."""
+        q, qd, st = self.data.qpos, self.data.qvel, self.states
+        qj0, qj1 = self._qj
+        qp0, qp1 = self._qp
+        dj0, dj1 = self._dj
+        s0, s1 = st[0], st[1]
+        ee, hand = self.data.site_xpos[self._ee_site], self.hand_m
+        return (q[qj0], qd[dj0], s0[STATE_P_A], s0[STATE_P_B], s0[STATE_SPOOL], s0[STATE_F],
+                s0[STATE_MDOT_A], s0[STATE_MDOT_B], q[qp0],
+                q[qj1], qd[dj1], s1[STATE_P_A], s1[STATE_P_B], s1[STATE_SPOOL], s1[STATE_F],
+                s1[STATE_MDOT_A], s1[STATE_MDOT_B], q[qp1],
+                self.push_force_n, self.contact_force_n() if self.track_contact else 0.0,
+                hand[0], hand[1], hand[2], ee[0], ee[1], ee[2])
+
+    def site_positions(self) -> np.ndarray:
+        """World positions of ``FRAME_SITES`` now, (k, 3)."""
+        return self.data.site_xpos[self._frame_ids]
 
     @property
     def theta(self) -> np.ndarray:

@@ -1,31 +1,55 @@
-"""The 1-DoF testbed plant: MuJoCo cart + pneumatic cylinder + shaker on a stinger (§3.3)."""
+"""The 1-DoF testbed plant: MuJoCo cart + pneumatic cylinder + shaker on a stinger (§3.3).
+
+One axis, ``x`` (the cart, m); a ``pneuarm.plants.base.Plant``. The shaker program of a run is
+the ``pneuarm.sim.events.Shaker`` event, which drives the shaker API below.
+"""
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from pneuarm.control.base import Measurement, PlantInfo
 from pneuarm.params import SensorParams, TestbedParams, end_stop_solimp, end_stop_solref
+from pneuarm.plants.base import Axis, ControlState
 from pneuarm.plants.kernel import make_advance
 from pneuarm.pneumatics.cylinder import (
+    STATE_F,
+    STATE_MDOT_A,
+    STATE_MDOT_B,
     STATE_P_A,
     STATE_P_B,
     STATE_SIZE,
+    STATE_SPOOL,
     actuator_const,
     equilibrium_state,
 )
+from pneuarm.signals import Measurement, PlantInfo, axis_columns
+from pneuarm.sim.record import EntityTable
 
 MODELS_DIR = Path(__file__).resolve().parent  # the MJCF lives beside its code
 TESTBED_XML = MODELS_DIR / "testbed_1dof.xml"
 # Usable position range, App. B.2: 0...0.044 m of the stroke, centred in our 2" cylinder.
 RANGE_MARGIN_M = 0.0034
+
+RECORDING = EntityTable(
+    app_id="pneuarm-testbed", view="world", view_name="testbed",
+    series={  # entity -> (trace columns, series names, scale to display units)
+        "position/piston_mm": (("x", "x_ref"), ("x", "reference"), 1e3),
+        "pressure/chambers_bar": (("x_p_a", "x_p_b"), ("cap (a)", "rod (b)"), 1e-5),
+        "valve/voltage_v": (("x_u", "x_spool"), ("command", "spool"), 1.0),
+        "force/piston_n": (("x_f", "x_f_ref"), ("pressure force", "force reference"), 1.0),
+        "force/interaction_n": (("f_interaction",), ("stinger",), 1.0),
+        "flow/mass_flow_g_per_s": (("x_mdot_a", "x_mdot_b"), ("into a", "into b"), 1e3),
+    },
+    # 3-D: the cart moves along x on its rail; the shaker beside it
+    static_boxes={"world/rail": ((0.15, 0, 0.02), (0.25, 0.03, 0.01), (128, 128, 128))},
+    boxes={"world/cart": ((("x", 0.0), (None, 0.0), (None, 0.08)), (0.04, 0.04, 0.03), (50, 100, 200)),
+           "world/shaker": ((("shaker_x", 0.2), (None, 0.0), (None, 0.08)), (0.03, 0.03, 0.03), (70, 70, 70))},
+    box_stride=10)
 
 
 def build_testbed_mjcf(p: TestbedParams) -> mjcf.RootElement:
@@ -53,35 +77,17 @@ def build_testbed_mjcf(p: TestbedParams) -> mjcf.RootElement:
     return root
 
 
-@dataclass
-class Shaker:
-    """What the shaker does during a run (§4.1.3-4.1.4, App. A.4.3).
-
-    mode "off": stinger disengaged throughout. "position": PD servo to ``signal(t)`` (a cart
-    coordinate, m) with the stinger engaged over [engage_s, release_s). "force": ideal force
-    source ``signal(t)`` (N, positive pushes the cart towards +x) over the same window.
-    Before engagement the servo shadows the cart so that engaging is force-free.
-    """
-
-    mode: str = "off"
-    signal: Callable[[float], float] | None = None
-    engage_s: float = 0.0
-    release_s: float = math.inf
-
-    def __post_init__(self) -> None:
-        if self.mode not in ("off", "position", "force"):
-            raise ValueError(f"shaker.mode = {self.mode!r}: must be off, position or force")
-        if self.mode != "off" and self.signal is None:
-            raise ValueError(f"shaker.mode = {self.mode!r} needs a signal")
-        if self.release_s < self.engage_s:
-            raise ValueError(f"shaker.release_s = {self.release_s}: before engage_s = {self.engage_s}")
-
-
 class Testbed:
     """The simulated testbed: step it with valve voltages, read its sensors."""
 
     __test__ = False  # not a pytest class
+    name = "testbed"
     piston_joint = "cart_x"
+    input = "voltage"
+    state_columns = tuple(c for c in axis_columns("x") if c not in
+                          ("x_ref", "x_u", "x_f_ref", "x_cmd", "x_k_max")) + ("f_interaction", "shaker_x")
+    frame_sites: tuple[str, ...] = ()
+    recording = RECORDING
 
     def __init__(self, params: TestbedParams | None = None,
                  sensors: SensorParams | None = None) -> None:
@@ -107,18 +113,22 @@ class Testbed:
         self.u_cmd = np.zeros(1)
         cyl = self.params.actuator.cylinder
         self.x_min_m, self.x_max_m = RANGE_MARGIN_M, cyl.stroke_m - RANGE_MARGIN_M
+        self.axes = (Axis("x", "m", self.x_min_m, self.x_max_m, self.params.actuator),)
+        self.consts = (self.const,)
+        self._unit = np.ones(1)
 
-    def info(self, controller_dt_s: float) -> PlantInfo:
-        """The controller's view of this plant."""
+    def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
+        """The controller's view of the cart (one axis; the same everywhere in the stroke)."""
         return PlantInfo(actuator=self.params.actuator, moving_mass_kg=self.params.moving_mass_kg,
-                         x_min_m=self.x_min_m, x_max_m=self.x_max_m, dt_s=controller_dt_s)
+                         x_min_m=self.x_min_m, x_max_m=self.x_max_m, dt_s=dt_s)
 
     @property
     def substeps_per_s(self) -> float:
         return 1.0 / self.model.opt.timestep
 
-    def reset(self, x0_m: float, rng: np.random.Generator, p_b_pa: float | None = None) -> None:
-        """Cart at rest at x0 with balanced chambers (centred spool), stinger disengaged."""
+    def reset(self, x0: Sequence[float], rng: np.random.Generator, p_b_pa: float | None = None) -> None:
+        """Cart at rest at x0 = (x0_m,) with balanced chambers (centred spool), stinger disengaged."""
+        (x0_m,) = (float(v) for v in x0)
         if not 0.0 <= x0_m <= self.params.actuator.cylinder.stroke_m:
             raise ValueError(f"x0_m = {x0_m}: must lie in [0, {self.params.actuator.cylinder.stroke_m}] m")
         mujoco.mj_resetData(self.model, self.data)
@@ -128,6 +138,7 @@ class Testbed:
         self.states[0] = equilibrium_state(self.const, x0_m, p_b_pa)
         self.u_cmd[0] = self.const.u_off
         self.rng = rng
+        self.track_contact = False
         self.set_stinger(False)
         self.set_shaker_servo(True)
         mujoco.mj_forward(self.model, self.data)
@@ -158,10 +169,26 @@ class Testbed:
         self.data.ctrl[self._shaker_motor] = force_n
 
     # -- stepping and sensing -------------------------------------------------------------
-    def advance(self, n_substeps: int, u_volts: float) -> None:
-        """Hold the valve voltage for n physics substeps."""
-        self.u_cmd[0] = u_volts
+    def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:
+        """Hold the valve voltage (one per axis: ``[u]``) for n physics substeps."""
+        self.u_cmd[:] = u_volts
         self._advance(n_substeps, self.u_cmd, self.states)
+
+    def control_state(self) -> ControlState:
+        """Cart position and velocity; unit moment arm, no gravity along the rail."""
+        return ControlState(np.array([self.x_m]), np.array([self.v_m_per_s]), self._unit, self._unit * 0.0)
+
+    def trace_row(self) -> tuple[float, ...]:
+        """The values of ``state_columns`` now."""
+        s, x = self.states[0], self.data.qpos[self._q_cart]
+        return (x, self.data.qvel[self._v_cart], s[STATE_P_A], s[STATE_P_B], s[STATE_SPOOL], s[STATE_F],
+                s[STATE_MDOT_A], s[STATE_MDOT_B], x, self.interaction_force_n(), self.shaker_x_m)
+
+    def site_positions(self) -> np.ndarray:
+        return np.zeros((0, 3))
+
+    def check_link(self, link: str) -> None:
+        raise ValueError(f"push/impact link {link!r}: the testbed has no links (use a Shaker)")
 
     @property
     def time_s(self) -> float:
@@ -187,8 +214,8 @@ class Testbed:
         stretch = d.ten_length[t] - m.tendon_lengthspring[t, 0]
         return m.tendon_stiffness[t] * stretch + m.tendon_damping[t] * d.ten_velocity[t]
 
-    def measure(self) -> Measurement:
-        """Sensor readings with the configured noise and quantisation."""
+    def measure(self) -> list[Measurement]:
+        """Sensor readings (one axis) with the configured noise and quantisation."""
         s, rng = self.sensors, self.rng
         x = self.x_m
         p_a, p_b = self.states[0, STATE_P_A], self.states[0, STATE_P_B]
@@ -205,4 +232,4 @@ class Testbed:
         if s.pressure_quantum_pa:
             q = s.pressure_quantum_pa
             p_a, p_b = q * round(p_a / q), q * round(p_b / q)
-        return Measurement(t=self.data.time, x_m=x, p_a_pa=p_a, p_b_pa=p_b, f_interaction_n=f)
+        return [Measurement(t=self.data.time, x_m=x, p_a_pa=p_a, p_b_pa=p_b, f_interaction_n=f)]

@@ -1,0 +1,82 @@
+"""The plant interface every pneuarm plant implements (testbed, arm, the MPC's model plant).
+
+A plant has axes, each driven by one pneumatic actuator; ``pneuarm.sim.loop.run_loop`` drives
+any plant the same way:
+
+    plant.reset(x0, rng)                   at rest at the axis positions x0
+    ys = plant.measure()                   one Measurement per axis (sensor noise applied)
+    ctx = plant.control_state()            positions, velocities, moment arms, gravity
+    plant.advance(n, u)                    hold per-axis inputs for n physics substeps
+    row = plant.trace_row()                the plant's Trace columns after the substeps
+
+Events act through the plant's own API (``set_push``, ``set_hand``, the testbed's shaker);
+see ``pneuarm.sim.events``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from pneuarm.params import ActuatorParams
+from pneuarm.signals import Measurement, PlantInfo
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One actuated axis: its name (the Trace's column prefix), unit, range and actuator."""
+
+    name: str
+    unit: str  # "m" (a piston or cart) or "rad" (an arm joint)
+    lo: float  # usable range, in ``unit``
+    hi: float
+    actuator: ActuatorParams
+
+
+class ControlState(NamedTuple):
+    """The plant's state as the axis adapters see it at a controller tick (all per axis)."""
+
+    q: np.ndarray  # positions (m or rad)
+    q_dot: np.ndarray  # velocities
+    moment_arms: np.ndarray  # d(stroke)/d(q): 1 on a linear axis, m/rad on a joint
+    gravity: np.ndarray  # generalised gravity load g(q) the feedforward can cancel (N or N m)
+
+
+class Plant(Protocol):
+    """What ``run_loop``, the recorder and the environment need of a plant."""
+
+    name: str
+    axes: tuple[Axis, ...]
+    consts: tuple  # per axis: the actuator's compiled constants (valve limits, areas)
+    states: np.ndarray  # per axis: the chamber state (pneuarm.pneumatics.cylinder layout)
+    input: str  # "voltage": advance takes valve voltages; "force": force references
+    state_columns: tuple[str, ...]  # names of trace_row()'s entries
+    frame_sites: tuple[str, ...]  # sites whose world positions a 3-D recording shows
+    substeps_per_s: float
+
+    def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
+        """What a controller of ``axis`` may know (design model at configuration ``at``)."""
+        ...
+
+    def reset(self, x0: Sequence[float], rng: np.random.Generator) -> None:
+        """At rest at axis positions ``x0``; ``rng`` drives the sensor noise."""
+        ...
+
+    def measure(self) -> list[Measurement]:
+        ...
+
+    def control_state(self) -> ControlState:
+        ...
+
+    def advance(self, n_substeps: int, u: np.ndarray) -> None:
+        ...
+
+    def trace_row(self) -> tuple[float, ...]:
+        ...
+
+    def site_positions(self) -> np.ndarray:
+        """World positions of ``frame_sites`` now, (k, 3)."""
+        ...

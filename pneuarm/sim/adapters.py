@@ -1,0 +1,101 @@
+"""Axis adapters: how a 1-DoF controller's units meet a plant axis (the loop's middle layer).
+
+``AxisAdapter`` is the identity (the testbed: the controller sees the cart in m and commands
+the piston force in N). ``JointAdapter`` runs the controller in joint units (§6.3): position =
+angle (rad), force = torque (N m), mass = the joint's inertia (eq. 105); it feeds the gravity
+torque g(θ) forward (and with ``"full"`` the cross-joint terms of eq. 105), and can refresh the
+controller's model while running (LTV). The loop turns the returned effort into a piston force
+through the plant's moment arm (eq. 106).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from pneuarm.control.base import Controller
+from pneuarm.plants.base import ControlState
+from pneuarm.signals import Measurement, PlantInfo, Reference
+
+FEEDFORWARD = ("none", "gravity", "full")
+
+
+class AxisAdapter:
+    """Identity: the controller's units are the axis's."""
+
+    feedforward = "none"
+
+    def __init__(self, controller: Controller) -> None:
+        self.controller = controller
+        self.tau_ff = 0.0
+
+    def reset(self, plant, j: int, x0: np.ndarray, dt_s: float) -> PlantInfo:
+        """Set the controller up for axis ``j`` of ``plant`` (at rest at ``x0``)."""
+        self.plant, self.j, self.dt = plant, j, dt_s
+        self.info = plant.info(j, dt_s)
+        self.controller.reset(self.info)
+        return self.info
+
+    def step(self, t: float, y: Measurement, ref: Reference, ctx: ControlState,
+             other_ref_acc: float = 0.0) -> float:
+        """The controller's command for this period."""
+        return self.controller.step(t, y, ref)
+
+
+class JointAdapter(AxisAdapter):
+    """A 1-DoF controller on an arm joint (angles in rad, torques in N m)."""
+
+    def __init__(self, controller: Controller, feedforward: str = "gravity",
+                 model_update_s: float = 0.0) -> None:
+        if feedforward not in FEEDFORWARD:
+            raise ValueError(f"feedforward = {feedforward!r}: must be none, gravity or full")
+        if model_update_s and not hasattr(controller, "update_plant"):
+            raise ValueError(f"model_update_s = {model_update_s}: controller {controller.name!r} "
+                             "has no model to update (only the MPCs do)")
+        super().__init__(controller)
+        self.feedforward = feedforward
+        self.model_update_s = model_update_s
+
+    def reset(self, plant, j: int, x0: np.ndarray, dt_s: float) -> PlantInfo:
+        self.plant, self.j, self.dt = plant, j, dt_s
+        self.info = self._info(x0)
+        self.controller.reset(self.info)
+        self.last_update = 0.0
+        self.tau_ff = 0.0
+        return self.info
+
+    def _info(self, q: np.ndarray) -> PlantInfo:
+        # Without feedforward the controller's model carries gravity as the constant stiffness
+        # of eq. 105 (θ̈ = (K(g) θ + τ)/I, the thesis's choice); the offset is left to the
+        # integral action. With feedforward, g(θ) is cancelled and the model has K = 0.
+        info = self.plant.info(self.j, self.dt, at=q)
+        return info if self.feedforward == "none" else dataclasses.replace(info, stiffness_n_per_m=0.0)
+
+    def step(self, t: float, y: Measurement, ref: Reference, ctx: ControlState,
+             other_ref_acc: float = 0.0) -> float:
+        """The joint torque to apply (controller output + feedforward), N m."""
+        j = self.j
+        if self.model_update_s and t - self.last_update >= self.model_update_s:
+            self._refresh(ctx.q)
+            self.last_update = t
+        ff = 0.0
+        if self.feedforward != "none":
+            ff = float(ctx.gravity[j])
+        if self.feedforward == "full":  # eq. 105's cross-joint terms as a known disturbance
+            coriolis, m_jk = self.plant.cross_coupling(j, ctx.q, ctx.q_dot)
+            ff += coriolis
+            ff += m_jk * other_ref_acc
+        c = self.plant.consts[j]  # eq. 9 inline (numba's dispatch of c costs more than this)
+        f_piston = y.p_a_pa * c.area_a - y.p_b_pa * c.area_b - c.p_atm * (c.area_a - c.area_b)
+        yj = y._replace(f_n=ctx.moment_arms[j] * f_piston - ff)
+        self.tau_ff = ff
+        return float(self.controller.step(t, yj, ref)) + ff
+
+    def _refresh(self, q: np.ndarray) -> None:
+        """LTV: re-linearise the joint's inertia at the current configuration (controllers
+        with a model, i.e. the MPCs, set themselves up again keeping their state)."""
+        info = self._info(q)
+        if abs(info.moving_mass_kg - self.info.moving_mass_kg) > 0.02 * self.info.moving_mass_kg:
+            self.controller.update_plant(info)
+            self.info = info

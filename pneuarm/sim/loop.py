@@ -1,0 +1,201 @@
+"""THE closed loop, for every plant: controllers at their rates, inner force loops at the fast
+rate, the plant's physics at its substep rate.
+
+    every fast tick (1 kHz):          measure; events (pushes, strikes, shaker, bound changes)
+        every controller tick:        effort_j = adapter_j.step(...)   (controller + feedforward)
+                                      F_ref_j = effort_j / (ds_j/dq_j)  (eq. 106; 1 on the testbed)
+        per axis                      force loop F_ref -> valve voltage (or area/voltage outputs)
+        plant.advance(substeps)       pneumatics + MuJoCo at 5 kHz (plants/kernel.py)
+        record the tick
+
+Signals are kept in memory at the fast tick as a ``pneuarm.signals.Trace``; ``sim/record.py``
+writes it to Rerun (.rrd) and Parquet.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pneuarm.control.base import Controller
+from pneuarm.control.force_loop import make_force_loop
+from pneuarm.invariants import SimulationDiverged
+from pneuarm.pneumatics.valve import voltage_for_area
+from pneuarm.signals import AXIS_COLUMNS, Reference, Trace
+from pneuarm.sim.adapters import AxisAdapter
+from pneuarm.sim.events import schedules
+
+LOOP_COLUMNS = ("_u", "_f_ref", "_cmd", "_k_max")  # per axis, written by the loop (and "_ref")
+
+
+@dataclass
+class AxisLoop:
+    """What drives one axis: a controller tracking a reference, through an adapter."""
+
+    controller: Controller
+    reference: Reference
+    adapter: AxisAdapter | None = None  # default: the identity
+
+    def __post_init__(self) -> None:
+        if self.adapter is None:
+            self.adapter = AxisAdapter(self.controller)
+        elif self.adapter.controller is not self.controller:
+            raise ValueError("AxisLoop: the adapter must wrap the axis's controller")
+
+
+@dataclass
+class _LoopState:
+    """What the event schedules may touch: the axes' controllers and recorded bounds."""
+
+    axes: Sequence[AxisLoop]
+    k_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def rate_divisor(slow_hz: float, fast_hz: float, what: str) -> int:
+    """fast_hz / slow_hz as an integer >= 1, or a ValueError naming ``what``."""
+    div = fast_hz / slow_hz
+    if not (math.isfinite(div) and abs(div - round(div)) <= 1e-9 and round(div) >= 1):
+        raise ValueError(f"{what}: must divide {fast_hz:g} Hz")
+    return int(round(div))
+
+
+def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequence = (),
+             seed: int = 0, x0: Sequence[float] | None = None, fast_hz: float = 1000.0,
+             keep_diagnostics: bool = True, frame_hz: float = 50.0,
+             on_control: Callable[[int, float], Any] | None = None) -> Trace:
+    """Run one controller per plant axis for ``duration_s`` seconds.
+
+    Parameters
+    ----------
+    plant : any ``pneuarm.plants.base.Plant`` (reset here, at rest at ``x0``).
+    axes : one ``AxisLoop`` per plant axis, in the plant's axis order.
+    events : ``pneuarm.sim.events`` objects (pushes, impacts, shaker, bound changes).
+    seed : seeds the sensor noise; same seed and config give identical traces.
+    x0 : initial axis positions (default: each reference at t = 0).
+    fast_hz : rate of the force loops, events and recording; must divide the physics rate,
+        and every controller's ``rate_hz`` must divide it.
+    keep_diagnostics : keep each controller's per-step diagnostics (MPC plans).
+    frame_hz : rate of the 3-D frames of ``plant.frame_sites`` (if any).
+    on_control : called as ``on_control(axis, t)`` after every controller step.
+    """
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration_s = {duration_s}: must be a positive finite number")
+    names = [ax.name for ax in plant.axes]
+    if len(axes) != len(names):
+        raise ValueError(f"{len(axes)} axis loops for the {len(names)} axes {names} of {plant.name}")
+    sub = rate_divisor(fast_hz, plant.substeps_per_s,
+                       f"fast_hz = {fast_hz:g} (the physics rate of {plant.name})")
+    rates = [getattr(ax.controller.params, "rate_hz", 100.0) for ax in axes]
+    divs = [rate_divisor(r, fast_hz, f"{names[j]} controller rate_hz = {r:g} (fast_hz)")
+            for j, r in enumerate(rates)]
+    outputs = [ax.controller.output for ax in axes]
+    if plant.input == "force" and any(o != "force" for o in outputs):
+        raise ValueError(f"plant {plant.name!r} takes force references: controllers must output force")
+    rng = np.random.default_rng(seed)
+    q0 = np.array([float(ax.reference(0.0)) for ax in axes] if x0 is None else x0, float)
+    plant.reset(q0, rng)
+    loops: list = []
+    for j, ax in enumerate(axes):
+        info = ax.adapter.reset(plant, j, q0, 1.0 / rates[j])
+        fl = None
+        if outputs[j] == "force" and plant.input == "voltage":
+            fl = make_force_loop(getattr(ax.controller.params, "force_loop", "pid"))
+            fl.reset(info, 1.0 / fast_hz)
+        loops.append(fl)
+    state = _LoopState(axes, np.array([getattr(ax.controller.params, "k_max_n_per_m", math.nan)
+                                       for ax in axes], float))
+    ticks = schedules(events, plant, state)
+    k_max = state.k_max
+    n_ax = len(axes)
+    n = int(round(duration_s * fast_hz))
+    n_state = len(plant.state_columns)
+    buf = np.empty((n, n_state))
+    loop_buf = np.empty((len(LOOP_COLUMNS), n, n_ax))
+    u_buf, f_ref_buf, cmd_buf, k_max_buf = loop_buf
+    frame_div = max(int(round(fast_hz / frame_hz)), 1)
+    frames = np.empty(((n + frame_div - 1) // frame_div if plant.frame_sites else 0,
+                       len(plant.frame_sites), 3))
+    diags: list[list[dict[str, Any]]] = [[] for _ in axes]
+    cmd, f_ref, u = np.zeros(n_ax), np.full(n_ax, math.nan), np.zeros(n_ax)
+    refs = [ax.reference for ax in axes]
+    adapters = [ax.adapter for ax in axes]
+    controllers = [ax.controller for ax in axes]
+    needs_other_acc = [ad.feedforward == "full" for ad in adapters]
+    consts = plant.consts
+    voltage_in = plant.input == "voltage"
+    ctx = None
+    wall0 = time.perf_counter()
+    for i in range(n):
+        t = i / fast_hz  # exact tick times (MuJoCo's clock accumulates rounding)
+        ys = plant.measure()
+        for tick in ticks:
+            tick(t)
+        stepping = [i % d == 0 for d in divs]
+        if any(stepping):  # the state every controller stepping now sees
+            ctx = plant.control_state()
+            if not (np.all(np.isfinite(ctx.q)) and np.all(np.isfinite(plant.states))):
+                raise SimulationDiverged(f"non-finite state of {plant.name} at t = {t:.4f} s")
+        for j in range(n_ax):
+            if stepping[j]:
+                other = refs[1 - j].derivatives(t)[2] if needs_other_acc[j] else 0.0
+                cmd[j] = adapters[j].step(t, ys[j], refs[j], ctx, other)
+                if not math.isfinite(cmd[j]):
+                    raise SimulationDiverged(f"{names[j]} controller {controllers[j].name!r} "
+                                             f"returned {cmd[j]} at t = {t:.4f} s")
+                if keep_diagnostics:
+                    d = controllers[j].diagnostics()
+                    if d:
+                        diags[j].append({"t": t, "tau_ff": adapters[j].tau_ff, **d})
+                if outputs[j] == "force":
+                    f_ref[j] = cmd[j] / ctx.moment_arms[j]  # effort -> piston force (eq. 106)
+                if on_control is not None:
+                    on_control(j, t)
+            if outputs[j] == "force":
+                u[j] = loops[j].step(f_ref[j], ys[j]) if voltage_in else f_ref[j]
+            elif outputs[j] == "area":
+                c = consts[j]
+                u[j] = voltage_for_area(cmd[j], c.u_off, c.u_min, c.u_max, c.a_max)
+            else:  # "voltage"
+                c = consts[j]
+                u[j] = min(max(cmd[j], c.u_min), c.u_max)
+        plant.advance(sub, u)
+        buf[i] = plant.trace_row()
+        u_buf[i] = u
+        f_ref_buf[i] = f_ref
+        cmd_buf[i] = cmd
+        k_max_buf[i] = k_max
+        if frame_div and i % frame_div == 0 and len(frames):
+            frames[i // frame_div] = plant.site_positions()
+    wall = time.perf_counter() - wall0
+    # the row at tick i holds the time at its start and the state at its end: shift the time so
+    # that every row is one instant (t, state at t + dt) -> (t + dt, ...)
+    t_end = np.arange(1, n + 1) / fast_hz
+    data: dict[str, np.ndarray] = {"t": t_end}
+    state_cols = {name: buf[:, k] for k, name in enumerate(plant.state_columns)}
+    for j, name in enumerate(names):
+        loop_cols = {name + suf: loop_buf[m, :, j] for m, suf in enumerate(LOOP_COLUMNS)}
+        loop_cols[name + "_ref"] = np.asarray(refs[j](t_end), float)
+        for suf in AXIS_COLUMNS:
+            col = name + suf
+            data[col] = (loop_cols[col] if col in loop_cols else state_cols.pop(col)).copy()
+        if not np.all(np.isfinite(data[name])):
+            raise SimulationDiverged(f"non-finite {name} in the trace of {plant.name}")
+    data.update({k: v.copy() for k, v in state_cols.items()})
+    return Trace(data=data, dt_s=1.0 / fast_hz, axes=tuple(names),
+                 controllers=tuple(c.name for c in controllers), wall_s=wall, diagnostics=diags,
+                 run_metrics=[c.run_metrics() for c in controllers], events=tuple(events),
+                 frame_sites=tuple(plant.frame_sites),
+                 frame_t=(np.arange(len(frames)) * frame_div + 1) / fast_hz, frames=frames)
+
+
+def simulate(plant, controller: Controller, reference: Reference, duration_s: float, *,
+             events: Sequence = (), seed: int = 0, x0: Sequence[float] | None = None,
+             fast_hz: float = 1000.0) -> Trace:
+    """``run_loop`` on a one-axis plant (the testbed): one controller, one reference."""
+    return run_loop(plant, [AxisLoop(controller, reference)], duration_s, events=events, seed=seed,
+                    x0=x0, fast_hz=fast_hz)

@@ -1,0 +1,121 @@
+"""The one closed loop over the Plant protocol: the same run_loop drives the testbed, the arm
+and the MPC's model plant; its rate checks; events go through the plant API."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pneuarm.control import make_controller
+from pneuarm.plants.arm.plant import ArmPlant
+from pneuarm.plants.model import ModelPlant
+from pneuarm.plants.testbed.plant import Testbed
+from pneuarm.pneumatics.cylinder import pneumatic_force
+from pneuarm.signals import axis_columns
+from pneuarm.sim.adapters import JointAdapter
+from pneuarm.sim.events import BoundChange, Impact, Push, Shaker
+from pneuarm.sim.loop import AxisLoop, run_loop
+from pneuarm.sim.references import Constant
+
+THETA0 = (0.7, -2.0)
+
+
+def _axes(plant):
+    """PID on every axis holding its start (joint units and gravity feedforward on the arm)."""
+    if isinstance(plant, ArmPlant):
+        out = []
+        for q in THETA0:
+            ctrl = make_controller("pid", {"kp_n_per_m": 60.0, "ki_n_per_m_s": 0.0, "kd_ns_per_m": 2.0})
+            out.append(AxisLoop(ctrl, Constant(q), JointAdapter(ctrl, "gravity")))
+        return out
+    return [AxisLoop(make_controller("pid"), Constant(0.0254))]
+
+
+@pytest.fixture(scope="module", params=["testbed", "arm", "model"])
+def run(request):
+    plant = {"testbed": Testbed, "arm": ArmPlant, "model": ModelPlant}[request.param]()
+    fast = 100.0 if request.param == "model" else 1000.0
+    return plant, run_loop(plant, _axes(plant), 0.5, fast_hz=fast)
+
+
+def test_every_plant_gets_the_same_trace_layout(run):
+    plant, tr = run
+    assert tr.axes == tuple(ax.name for ax in plant.axes)
+    for name in tr.axes:
+        assert set(axis_columns(name)) <= set(tr.data)
+    n = len(tr["t"])
+    assert all(len(v) == n for v in tr.data.values())
+    np.testing.assert_allclose(np.diff(tr["t"]), tr.dt_s, rtol=1e-9)
+    assert tr.duration_s == pytest.approx(0.5) and tr["t"][-1] == pytest.approx(0.5)
+
+
+def test_recorded_force_is_eq9_of_the_recorded_pressures(run):
+    """Two computations of the piston force: the plant's state vs eq. 9 on its pressures."""
+    plant, tr = run
+    for j, name in enumerate(tr.axes):
+        f9 = pneumatic_force(tr[name + "_p_a"], tr[name + "_p_b"], plant.consts[j])
+        np.testing.assert_allclose(tr[name + "_f"], f9, rtol=1e-9, atol=1e-6)
+
+
+def test_every_plant_holds_its_set_point(run):
+    """A held set point: the axes stay near the start, and the force loop tracks its reference."""
+    plant, tr = run
+    for name in tr.axes:
+        err = np.abs(tr[name] - tr[name + "_ref"])
+        tol = 0.02 if plant.axes[0].unit == "rad" else 1e-3
+        assert err.max() < tol, (plant.name, name, err.max())
+        assert np.all(np.isfinite(tr[name + "_f_ref"]))
+
+
+def test_fast_rate_must_divide_the_physics_rate_on_every_plant():
+    for plant in (Testbed(), ArmPlant()):
+        with pytest.raises(ValueError, match="fast_hz = 3000"):
+            run_loop(plant, _axes(plant), 0.1, fast_hz=3000.0)
+    with pytest.raises(ValueError, match="fast_hz = 300"):
+        run_loop(ModelPlant(), _axes(ModelPlant()), 0.1, fast_hz=300.0)
+
+
+def test_controller_rate_must_divide_the_fast_rate_on_every_plant():
+    tb = Testbed()
+    with pytest.raises(ValueError, match="x controller rate_hz = 333"):
+        run_loop(tb, [AxisLoop(make_controller("pid", {"rate_hz": 333.0}), Constant(0.02))], 0.1)
+    arm = ArmPlant()
+    axes = _axes(arm)
+    slow = make_controller("pid", {"rate_hz": 300.0})
+    axes[1] = AxisLoop(slow, Constant(THETA0[1]), JointAdapter(slow))
+    with pytest.raises(ValueError, match="theta35 controller rate_hz = 300"):
+        run_loop(arm, axes, 0.1)
+
+
+def test_bad_runs_name_what_is_wrong():
+    tb = Testbed()
+    with pytest.raises(ValueError, match="duration_s = -1"):
+        run_loop(tb, _axes(tb), -1.0)
+    with pytest.raises(ValueError, match="1 axis loops for the 2 axes"):
+        run_loop(ArmPlant(), _axes(tb), 0.1)
+    with pytest.raises(ValueError, match="testbed has no links"):
+        run_loop(tb, _axes(tb), 0.1, events=[Push("link3", 0.0, 0.1, (1.0, 0.0, 0.0))])
+    with pytest.raises(ValueError, match="bound change joint = 'theta99'"):
+        run_loop(ArmPlant(), _axes(ArmPlant()), 0.1, events=[BoundChange(0.0, "theta99", {})])
+    with pytest.raises(ValueError, match="perturbation link 'link4'"):
+        run_loop(ArmPlant(), _axes(ArmPlant()), 0.1, events=[Impact("link4", 0.0, 0.3, (0, 0, 1))])
+    with pytest.raises(ValueError, match="a shaker needs the testbed"):
+        run_loop(ModelPlant(), _axes(ModelPlant()), 0.1, fast_hz=100.0,
+                 events=[Shaker("force", lambda t: 1.0)])
+
+
+def test_push_acts_through_the_plant_and_shows_in_the_trace():
+    """A held 12 N push on link 3: the trace's push force reads 12 N while it acts, the joint
+    gives way under it (the PID is soft), and the arm returns afterwards."""
+    arm = ArmPlant()
+    push = Push("link3", 0.2, 0.4, (0.0, 0.0, -12.0), ramp_s=0.0)
+    tr = run_loop(arm, _axes(arm), 1.0, events=[push])
+    t = tr["t"]
+    during = (t > 0.25) & (t < 0.55)
+    np.testing.assert_allclose(tr["push_n"][during], 12.0)
+    assert np.all(tr["push_n"][(t < 0.19) | (t > 0.62)] == 0.0)
+    quiet = np.abs(tr["theta13"] - THETA0[0])[t < 0.2].max()
+    assert np.abs(tr["theta13"] - THETA0[0])[during].max() > 5 * max(quiet, 1e-4)
+    assert len(tr.disturbance_windows) == 1
+    assert tr.disturbance_windows[0] == pytest.approx((0.2, 0.6))
+    assert math.isnan(tr["theta13_k_max"][0])  # PID has no stiffness bound
