@@ -10,9 +10,13 @@ from absl.testing import absltest
 from dm_env import test_utils
 
 from pneuarm.env import ArmTaskParams, make_env
+from pneuarm.env.arm_env import HeldAction, HeldActionParams
+from pneuarm.params import SensorParams
 from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.pneumatics.cylinder import pneumatic_force
+from pneuarm.sim.adapters import AxisAdapter, PistonAdapter
 from pneuarm.sim.events import Impact, Push
+from pneuarm.sim.loop import AxisLoop, run_loop
 from pneuarm.sim.references import Constant
 
 THETA0 = (0.7, -2.0)
@@ -42,44 +46,6 @@ class TrackingForcePushConformance(test_utils.EnvironmentTestMixin, absltest.Tes
     def make_object_under_test(self):
         return make_env("tracking", seed=3, params=ArmTaskParams(
             action="force", time_limit_s=0.1, random_push_n=15.0, random_push_s=0.05))
-
-
-# -- the environment's dynamics are ArmPlant's (the kernel of `pneuarm run`) -----------------
-def test_trajectory_equals_arm_plant_under_push_and_impact():
-    """Same voltages, push and hand impact: the env and ArmPlant.advance agree to round-off."""
-    env = _fixed_env(pushes=PUSHES, impacts=IMPACTS)
-    task = env.task
-    env.reset()
-    plant = ArmPlant()
-    plant.reset(THETA0, np.random.default_rng(0))
-    rng = np.random.default_rng(3)
-    origin: dict[int, np.ndarray] = {}
-    worst_theta = worst_state = 0.0
-    peak_contact = 0.0
-    for k in range(40):  # 0.4 s: the push (0.05-0.15 s) and the impact (from 0.15 s)
-        u = rng.uniform(3.5, 6.5, 2)
-        ts = env.step(u)
-        for tick in range(10):
-            t = (k * 10 + tick) / 1000.0
-            for p in PUSHES:
-                s = p.magnitude(t)
-                plant.set_push(p.link, None if s == 0.0 else s * np.asarray(p.force_n))
-            for i, imp in enumerate(IMPACTS):
-                if t >= imp.start_s and i not in origin:
-                    origin[i] = plant.site_position(f"push_{imp.link}")
-                if i in origin and (pos := imp.position(t, origin[i])) is not None:
-                    plant.set_hand(pos)
-            plant.advance(5, u)
-        worst_theta = max(worst_theta, np.max(np.abs(ts.observation["theta_rad"] - plant.theta)))
-        scale = np.maximum(np.abs(plant.states), 1.0)
-        worst_state = max(worst_state, np.max(np.abs(task.states - plant.states) / scale))
-        peak_contact = max(peak_contact, plant.contact_force_n())
-        assert abs(task.contact_force_n() - plant.contact_force_n()) <= 1e-9 * (1 + plant.contact_force_n())
-    assert peak_contact > 1.0  # the impact did happen and was compared
-    assert worst_theta < 1e-9
-    assert worst_state < 1e-9
-    assert np.max(np.abs(env.physics.data.qpos - plant.data.qpos)) < 1e-9
-    assert env.physics.data.time == pytest.approx(plant.data.time, abs=1e-12)
 
 
 def test_voltage_actions_are_clipped_to_the_valve_range():
@@ -203,8 +169,6 @@ def _rollout(seed: int, n: int, action: str = "voltage") -> np.ndarray:
 def test_sensor_noise_corrupts_observations_only():
     """Pressure noise of 500 Pa shows in the observation (std ~500 Pa about the chamber state);
     the dynamics under voltage actions stay those of the noiseless run."""
-    from pneuarm.params import SensorParams
-
     clean, noisy = _fixed_env(), _fixed_env(sensors=SensorParams(pressure_noise_pa=500.0))
     clean.reset()
     noisy.reset()
@@ -253,3 +217,72 @@ def _random_steps(n: int) -> float:
 def test_10000_random_steps_without_nan_or_warnings():
     """100 s of arm time (about 20 s of wall time here: fast enough for the default suite)."""
     assert _random_steps(10_000) > 100.0
+
+
+# -- the environment is the loop: run_loop on ArmPlant, every action mode, noise on and off --
+class _Replay(HeldAction):
+    """The env's actions replayed as a loop controller (one value per control step)."""
+
+    def __init__(self, output: str, values: np.ndarray) -> None:
+        super().__init__(output, HeldActionParams(rate_hz=100.0))
+        self.values = values
+
+    def step(self, t, y, ref):
+        return float(self.values[int(round(t * 100.0))])
+
+
+NOISE = SensorParams(position_noise_m=2e-5, pressure_noise_pa=500.0)
+
+
+def _actions(mode: str, n: int) -> np.ndarray:
+    """Random actions about holding the arm (volts about the null, forces/torques about gravity)."""
+    rng = np.random.default_rng(3)
+    if mode == "voltage":
+        return rng.uniform(4.6, 5.9, (n, 2))
+    plant = ArmPlant()
+    hold = (plant.dynamics.holding_forces(np.asarray(THETA0)) if mode == "force"
+            else plant.dynamics.gravity(np.asarray(THETA0)))
+    scale = np.array([20.0, 8.0]) if mode == "force" else np.array([1.0, 0.3])
+    return hold + scale * rng.uniform(-1.0, 1.0, (n, 2))
+
+
+def _loop_trace(mode: str, sensors: SensorParams, seed: int, actions: np.ndarray):
+    plant = ArmPlant(sensors=sensors)
+    axes = []
+    for j in range(2):
+        ctrl = _Replay("voltage" if mode == "voltage" else "force", actions[:, j])
+        adapter = PistonAdapter(ctrl) if mode == "force" else AxisAdapter(ctrl)
+        axes.append(AxisLoop(ctrl, Constant(THETA0[j]), adapter))
+    trace = run_loop(plant, axes, len(actions) / 100.0, events=PUSHES + IMPACTS, seed=seed)
+    return trace, plant
+
+
+@pytest.mark.parametrize("noisy", [False, True], ids=["ideal-sensors", "sensor-noise"])
+@pytest.mark.parametrize("mode", ["voltage", "force", "torque"])
+def test_env_trajectory_equals_the_loop(mode, noisy):
+    """Same actions, push and hand strike, same sensor noise: every control step of the
+    environment equals the loop's state at that instant (angles, strokes, chamber states),
+    bit for bit (the same plant code, composer's mj_step vs the kernel's)."""
+    sensors = NOISE if noisy else SensorParams()
+    env = _fixed_env(mode, pushes=PUSHES, impacts=IMPACTS, sensors=sensors)
+    env.reset()
+    task = env.task
+    actions = _actions(mode, 40)  # 0.4 s: the push (0.05-0.15 s) and the strike (from 0.15 s)
+    trace, plant = _loop_trace(mode, sensors, task.noise_seed, actions)
+    worst = 0.0
+    for k, a in enumerate(actions):
+        ts = env.step(a)
+        i = 10 * (k + 1) - 1  # the trace row at the end of this control step
+        for j, name in enumerate(("theta13", "theta35")):
+            worst = max(worst, abs(ts.observation["theta_rad"][j] - trace[name][i]),
+                        abs(task.strokes()[j] - trace[name + "_stroke"][i]),
+                        abs(task.states[j, 3] - trace[name + "_p_a"][i]) / 1e5,
+                        abs(task.states[j, 4] - trace[name + "_p_b"][i]) / 1e5)
+    assert worst == 0.0, worst
+    np.testing.assert_array_equal(task.states, plant.states)
+    np.testing.assert_array_equal(env.physics.data.qpos, plant.data.qpos)
+    assert trace["contact_n"].max() > 1.0  # the strike happened and was compared
+    if mode != "voltage":  # the force loops saw the noise: it changes the trajectory
+        clean, _ = _loop_trace(mode, SensorParams(), task.noise_seed, actions)
+        moved = np.max(np.abs(clean["theta13_p_a"] - trace["theta13_p_a"]))
+        assert (moved > 10.0) == noisy, moved

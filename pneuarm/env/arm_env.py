@@ -1,72 +1,63 @@
 """The pneumatic CRR arm as a ``dm_control.composer`` environment (``dm_env`` interface).
 
-The arm's MJCF (``pneuarm.plants.arm.model.build_arm_mjcf``) plus the mocap "hand" of
-``pneuarm.plants.arm.plant`` is a composer :class:`ArmEntity`; a task steps the two valve/cylinder
-actuators inside every physics substep (``before_substep``) with the very per-substep
-functions of the compiled co-simulation kernel (``pneuarm.plants.kernel``): the valve spool,
-orifices and chambers of ``actuator_substep`` (§3.1, eqs. 1-10), the pressure force written
-into the piston motor, and the seal friction (eq. 12) linearly implicit through the piston's
-``dof_damping``. Composer then calls ``mj_step`` (``legacy_step=False``), so the environment's
-trajectory is the one of :class:`pneuarm.plants.arm.plant.ArmPlant` (and of ``pneuarm run``) for the
-same valve voltages, to round-off.
+The environment composes the pieces of ``pneuarm run``: the arm's MJCF
+(``pneuarm.plants.arm.model.build_arm_mjcf`` plus the mocap "hand") is a composer
+:class:`ArmEntity`, and an :class:`pneuarm.plants.arm.plant.ArmPlant` is bound to the
+environment's own MuJoCo model and data. Its ``reset``, ``measure`` (angle and pressure noise),
+tabulated moment arms, pushes, hand and contact force are the plant's; the fast tick (events,
+measurement, the action as a controller, the inner force loops) is
+:class:`pneuarm.sim.loop.ClosedLoop`'s; every physics substep runs the plant's
+``pneumatics_substep`` (the compiled kernel's per-substep pneumatics) before composer's
+``mj_step`` (``legacy_step=False``). So an episode equals ``run_loop`` on ``ArmPlant`` with the
+same inputs, in every action mode, with or without sensor noise (tests/test_env.py).
 
 Time scales: physics substeps at the arm's timestep (0.2 ms, 5 kHz); a fast tick (1 kHz, the
-rate of the inner force loops and of the disturbance profiles, as in
-``pneuarm.sim.loop.run_loop``); the agent's control step (default 10 ms, 100 Hz, the
-thesis's position-controller rate).
+rate of the inner force loops and of the disturbance profiles, as in ``run_loop``); the agent's
+control step (default 10 ms, 100 Hz, the thesis's position-controller rate). The action is a
+controller of the loop that runs at the control step.
 
 Actions (``action`` of :class:`ArmTaskParams`):
 
 - ``"voltage"``: the two valve voltages (V), bounded by the valve's range [u_min, u_max];
 - ``"force"``: the two piston force references (N), tracked by the inner force PID loops
   (§4.2.1) at the fast tick, bounded by the pressure force the chambers can deliver;
-- ``"torque"``: the two joint torque references (N m), divided by the exact moment arms
-  ds/dθ (§6.3.2, eq. 106) at every fast tick and then tracked by the force loops.
+- ``"torque"``: the two joint torque references (N m), divided by the moment arms ds/dθ
+  (§6.3.2, eq. 106) at the control step (as ``run_loop`` does for a joint controller) and then
+  tracked by the force loops.
 
 Tasks: :class:`JointTracking` (follow a joint-space reference; Gaussian reward on the
 tracking error, minus a compliance penalty on the interaction force) and :class:`Reaching`
 (bring the end effector to a target point in the arm plane). Both take optional prescribed
 pushes (``pneuarm.sim.events.Push``) and impacts of the rigid hand (``Impact``), and random
-pushes drawn per episode. All randomness comes from the environment's random state.
+pushes drawn per episode. All randomness comes from the environment's random state: the
+sensor noise of an episode from ``numpy.random.default_rng(task.noise_seed)``, a seed drawn
+from it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
-import mujoco
 import numpy as np
 from dm_control import composer, mjcf
 from dm_control.composer.observation import observable
 from dm_env import specs
 
-from pneuarm.control.base import Measurement, PlantInfo
-from pneuarm.control.force_loop import ForceLoop, make_force_loop
+from pneuarm.control.base import Controller
 from pneuarm.params import ActuatorParams, ParamSet, SensorParams, param
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.arm.dynamics import FullArmDynamics
-from pneuarm.plants.arm.model import ARM_JOINTS, build_arm_mjcf, tree_qpos
+from pneuarm.plants.arm.model import ARM_JOINTS, build_arm_mjcf
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
-from pneuarm.plants.arm.plant import (
-    HAND_PARK,
-    HAND_RADIUS_M,
-    PISTONS,
-    PUSH_SITES,
-    arm_actuators,
-)
-from pneuarm.plants.kernel import const_rows, pneumatics_substep, sync_chambers
-from pneuarm.pneumatics.cylinder import (
-    STATE_P_A,
-    STATE_P_B,
-    STATE_SIZE,
-    actuator_const,
-    equilibrium_state,
-    pneumatic_force,
-)
+from pneuarm.plants.arm.plant import HAND_PARK, HAND_RADIUS_M, PISTONS, PUSH_SITES, ArmPlant
+from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B, actuator_const, pneumatic_force
+from pneuarm.signals import Measurement, Reference
+from pneuarm.sim.adapters import AxisAdapter, PistonAdapter
 from pneuarm.sim.events import Impact, Push
+from pneuarm.sim.loop import AxisLoop, ClosedLoop
 
 ACTIONS = ("voltage", "force", "torque")
 
@@ -110,6 +101,30 @@ class ReachingParams(ParamSet):
 
     _name: ClassVar[str] = "reaching"
     distance_scale_m: float = param(0.02, "m", "assumed: a 2 cm miss costs the reward term exp(-1/2)", 0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class HeldActionParams(ParamSet):
+    """The agent's action as a controller of the loop: held over each control step."""
+
+    _name: ClassVar[str] = "action"
+    rate_hz: float = param(100.0, "Hz", "1 / the environment's control step", 1.0, 5000.0)
+    force_loop: str = param("pid", "-", "§4.2.1: the inner force loop of force/torque actions", choices=("pid",))
+
+
+class HeldAction(Controller):
+    """Returns the latest action of its axis (V, N or N m by ``output``) at every step."""
+
+    name = "action"
+    Params = HeldActionParams
+
+    def __init__(self, output: str, params: HeldActionParams) -> None:
+        super().__init__(params)
+        self.output = output
+        self.value = 0.0
+
+    def step(self, t: float, y: Measurement, ref: Reference) -> float:
+        return self.value
 
 
 class ArmEntity(composer.Entity):
@@ -156,15 +171,16 @@ class PneumaticArmTask(composer.Task):
         self._arm = ArmEntity(arm)
         self.arm = self._arm.arm
         self.sensors = sensors or SensorParams()
-        self.actuators = arm_actuators(self.arm, actuator or ActuatorParams())
-        self.consts = tuple(actuator_const(a) for a in self.actuators)
-        self._const_rows = const_rows(self.consts)
-        self.dynamics = FullArmDynamics(self.arm)
+        self.actuator = actuator or ActuatorParams()
+        self.consts = tuple(actuator_const(a) for a in (
+            dataclasses.replace(self.actuator, cylinder=self.arm.cylinder1),
+            dataclasses.replace(self.actuator, cylinder=self.arm.cylinder2)))
         self.ranges = (geo.theta13_range(self.arm), geo.theta35_range(self.arm))
         for link in [q.link for q in pushes] + [q.link for q in impacts]:
             if link not in PUSH_SITES:
                 raise ValueError(f"perturbation link {link!r}: must be one of {sorted(PUSH_SITES)}")
         self.fixed_pushes, self.impacts = tuple(pushes), tuple(impacts)
+        self.plant: ArmPlant | None = None
         dt = self.arm.timestep_s
         self.substeps_per_tick = int(round(1.0 / (p.fast_hz * dt)))
         if self.substeps_per_tick < 1 or abs(self.substeps_per_tick * p.fast_hz * dt - 1.0) > 1e-9:
@@ -173,14 +189,8 @@ class PneumaticArmTask(composer.Task):
         if abs(ticks - round(ticks)) > 1e-9:
             raise ValueError(f"env.control_timestep_s = {p.control_timestep_s}: must be a multiple of 1/fast_hz = {1 / p.fast_hz:g} s")
         self.set_timesteps(control_timestep=p.control_timestep_s, physics_timestep=dt)
-        self.states = np.zeros((2, STATE_SIZE))
-        self.u_volts = np.zeros(2)
-        self.f_ref_n = np.zeros(2)
-        self.loops: list[ForceLoop] = []
         self.pushes: tuple[Push, ...] = self.fixed_pushes
-        self.push_force_n = 0.0
-        self._force6 = np.zeros(6)
-        self._zero3 = np.zeros(3)
+        self.noise_seed = 0
         self._build_observables()
 
     # -- composer plumbing --------------------------------------------------------------
@@ -193,22 +203,17 @@ class PneumaticArmTask(composer.Task):
         return self._observables
 
     def after_compile(self, physics, random_state) -> None:
-        m, d = physics.model.ptr, physics.data.ptr
-        self._m, self._d = m, d
-        self._qj = [m.joint(j).qposadr[0] for j in ARM_JOINTS]
-        self._dj = [m.joint(j).dofadr[0] for j in ARM_JOINTS]
-        self._qp = [m.joint(q).qposadr[0] for q in PISTONS]
-        self._dp = [m.joint(q).dofadr[0] for q in PISTONS]
-        self._ctrl = [m.actuator(f"{q}_force").id for q in PISTONS]
-        self._hand_geom = m.geom("hand").id
-        self._hand_mocap = m.body("hand").mocapid[0]
-        self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
-        self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
-        self._ee_site = m.site("end_effector").id
-        self._qpos, self._qvel, self._ctrl_arr, self._damping = d.qpos, d.qvel, d.ctrl, m.dof_damping
-        self._qadr = np.array(self._qp, np.int64)
-        self._dadr = np.array(self._dp, np.int64)
-        self._cadr = np.array(self._ctrl, np.int64)
+        """Bind the arm plant to this environment's model and data."""
+        self.plant = ArmPlant(self.arm, self.actuator, self.sensors,
+                              model=physics.model.ptr, data=physics.data.ptr)
+        self.dynamics = self.plant.dynamics
+        self._d = physics.data.ptr
+        self._ee_site = physics.model.ptr.site("end_effector").id
+
+    @property
+    def states(self) -> np.ndarray:
+        """The chamber states of the two cylinders (the plant's)."""
+        return self.plant.states
 
     def action_spec(self, physics) -> specs.BoundedArray:
         mode = self.params.action
@@ -236,7 +241,7 @@ class PneumaticArmTask(composer.Task):
     def initialize_episode(self, physics, random_state) -> None:
         p = self.params
         theta0 = self._initial_theta(random_state)
-        self.reset_state(physics, theta0)
+        self.noise_seed = int(random_state.randint(2**31))
         pushes = list(self.fixed_pushes)
         if p.random_push_n > 0:
             t_start = random_state.uniform(0.0, max(p.time_limit_s - p.random_push_s, 0.0))
@@ -246,6 +251,7 @@ class PneumaticArmTask(composer.Task):
             pushes.append(Push(link, t_start, p.random_push_s,
                                (mag * math.cos(ang), 0.0, mag * math.sin(ang))))
         self.pushes = tuple(pushes)
+        self.reset_state(physics, theta0)
         self._sample_goal(physics, random_state, theta0)
 
     def _initial_theta(self, random_state) -> np.ndarray:
@@ -264,129 +270,77 @@ class PneumaticArmTask(composer.Task):
         return out
 
     def reset_state(self, physics, theta0: np.ndarray) -> None:
-        """Arm at rest at θ0, chambers holding it against gravity (as ``ArmPlant.reset``)."""
-        m, d = self._m, self._d
-        qpos = tree_qpos(float(theta0[0]), float(theta0[1]), self.arm)
-        for name, value in qpos.items():
-            d.qpos[m.joint(name).qposadr[0]] = value
-        d.qvel[:] = 0.0
-        d.qfrc_applied[:] = 0.0
-        d.mocap_pos[self._hand_mocap] = HAND_PARK
-        mujoco.mj_forward(m, d)
-        hold = self.dynamics.holding_forces(np.asarray(theta0, float))
-        for i, c in enumerate(self.consts):
-            self.states[i] = equilibrium_state(c, float(d.qpos[self._qp[i]]), force_n=float(hold[i]))
-            self.u_volts[i] = c.u_off
-        self.loops = []
-        for act in self.actuators:
-            fl = make_force_loop("pid")
-            fl.reset(PlantInfo(actuator=act, moving_mass_kg=1.0, x_min_m=0.0,
-                               x_max_m=act.cylinder.stroke_m, dt_s=1.0 / self.params.fast_hz),
-                     1.0 / self.params.fast_hz)
-            self.loops.append(fl)
-        self.f_ref_n[:] = 0.0
-        self.push_force_n = 0.0
+        """Arm at rest at θ0, chambers holding it against gravity (``ArmPlant.reset``), and the
+        loop of the action mode started (force loops, events, the episode's sensor noise)."""
+        p = self.params
+        output = "voltage" if p.action == "voltage" else "force"
+        hold = HeldActionParams(rate_hz=1.0 / p.control_timestep_s)
+        axes = []
+        for q in theta0:
+            ctrl = HeldAction(output, hold)
+            adapter = PistonAdapter(ctrl) if p.action == "force" else AxisAdapter(ctrl)
+            axes.append(AxisLoop(ctrl, _Hold(float(q)), adapter))
+        self.actions = [ax.controller for ax in axes]
+        self.loop = ClosedLoop(self.plant, axes, events=self.pushes + self.impacts,
+                               fast_hz=p.fast_hz, keep_diagnostics=False)
+        self._tick = self.loop.start(np.random.default_rng(self.noise_seed), theta0)
         self._substep = 0
-        self._impact_origin: dict[int, np.ndarray] = {}
 
     # -- stepping -----------------------------------------------------------------------
     def before_step(self, physics, action, random_state) -> None:
-        self._action = np.asarray(action, float)
-        if self._action.shape != (2,) or not np.all(np.isfinite(self._action)):
+        action = np.asarray(action, float)
+        if action.shape != (2,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action = {action!r}: must be two finite numbers")
+        for ctrl, value in zip(self.actions, action):
+            ctrl.value = float(value)
 
     def before_substep(self, physics, action, random_state) -> None:
-        if self._substep % self.substeps_per_tick == 0:
-            self._sync_chambers()  # measure the chambers at the current piston positions
-            self._fast_tick(self._substep // self.substeps_per_tick, random_state)
+        if self._substep % self.substeps_per_tick == 0:  # the loop's fast tick
+            self.plant.sync_chambers()  # the chambers at the current piston positions (as advance)
+            self._tick(self._substep // self.substeps_per_tick)
+            self.plant.apply_pushes()
         self._substep += 1
-        pneumatics_substep(self._qpos, self._qvel, self._ctrl_arr, self._damping, self.states,
-                           self._const_rows, self.u_volts, self._qadr, self._dadr, self._cadr,
-                           self.arm.timestep_s)
+        self.plant.pneumatics_substep(self.loop.u)
 
     def after_step(self, physics, random_state) -> None:
-        self._sync_chambers()
+        self.plant.sync_chambers()  # the observation sees what advance would leave
 
-    def _sync_chambers(self) -> None:
-        sync_chambers(self._qpos, self.states, self._const_rows, self._qadr)
+    @property
+    def u_volts(self) -> np.ndarray:
+        return self.loop.u
 
-    def _fast_tick(self, tick: int, random_state) -> None:
-        """Disturbances, measurement and the valve voltages, at the fast rate (as simulate_arm)."""
-        t = tick / self.params.fast_hz
-        m, d = self._m, self._d
-        d.qfrc_applied[:] = 0.0
-        self.push_force_n = 0.0
-        for push in self.pushes:
-            s = push.magnitude(t)
-            if s > 0.0:
-                f = s * np.asarray(push.force_n, float)
-                mujoco.mj_applyFT(m, d, f, self._zero3, d.site_xpos[self._push_site[push.link]],
-                                  self._push_body[push.link], d.qfrc_applied)
-                self.push_force_n += float(np.linalg.norm(f))
-        for k, imp in enumerate(self.impacts):
-            if t >= imp.start_s and k not in self._impact_origin:
-                self._impact_origin[k] = d.site_xpos[self._push_site[imp.link]].copy()
-            if k in self._impact_origin:
-                pos = imp.position(t, self._impact_origin[k])
-                if pos is not None:
-                    d.mocap_pos[self._hand_mocap] = pos
-        mode = self.params.action
-        if mode == "voltage":
-            for i, c in enumerate(self.consts):
-                self.u_volts[i] = min(max(self._action[i], c.u_min), c.u_max)
-            return
-        f_ref = self._action
-        if mode == "torque":  # eq. 106: F_ref = tau / (ds/dθ) at the measured angles
-            f_ref = self._action / self.moment_arms()
-        self.f_ref_n[:] = f_ref
-        for i in range(2):
-            self.u_volts[i] = self.loops[i].step(float(f_ref[i]), self._measure(i, t, random_state))
+    @property
+    def f_ref_n(self) -> np.ndarray:
+        return self.loop.f_ref
 
-    def _measure(self, i: int, t: float, random_state) -> Measurement:
-        s = self.sensors
-        p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]
-        if s.pressure_noise_pa:
-            p_a += s.pressure_noise_pa * random_state.standard_normal()
-            p_b += s.pressure_noise_pa * random_state.standard_normal()
-        return Measurement(t=t, x_m=float(self._d.qpos[self._qj[i]]), p_a_pa=p_a, p_b_pa=p_b)
-
-    # -- state --------------------------------------------------------------------------
+    # -- state ---------------------------------------------------------------------------
     def theta(self) -> np.ndarray:
-        return np.array([self._d.qpos[a] for a in self._qj])
+        return self.plant.theta
 
     def theta_dot(self) -> np.ndarray:
-        return np.array([self._d.qvel[a] for a in self._dj])
+        return self.plant.theta_dot
 
     def strokes(self) -> np.ndarray:
-        return np.array([self._d.qpos[a] for a in self._qp])
+        return self.plant.strokes
 
     def pressures(self) -> np.ndarray:
         """[p1a, p1b, p2a, p2b], Pa (absolute)."""
-        return self.states[:, [STATE_P_A, STATE_P_B]].ravel().copy()
+        return self.plant.states[:, [STATE_P_A, STATE_P_B]].ravel().copy()
 
     def moment_arms(self) -> np.ndarray:
-        """Exact moment arms ds/dθ at the current angles (clipped to the ranges), m/rad."""
-        th = self.theta()
-        th = [min(max(th[j], self.ranges[j][0]), self.ranges[j][1]) for j in range(2)]
-        return np.array([float(geo.moment_arm_1(th[0], self.arm)),
-                         float(geo.moment_arm_2(th[1], self.arm))])
+        """Moment arms ds/dθ at the current angles (the plant's table), m/rad."""
+        return self.plant.moment_arms()
 
     def end_effector(self) -> np.ndarray:
         return self._d.site_xpos[self._ee_site].copy()
 
     def contact_force_n(self) -> float:
         """Magnitude of the hand's contact force on the arm (0 when not touching)."""
-        total = 0.0
-        for i in range(self._d.ncon):
-            con = self._d.contact[i]
-            if self._hand_geom in (con.geom1, con.geom2):
-                mujoco.mj_contactForce(self._m, self._d, i, self._force6)
-                total += math.hypot(*self._force6[:3])
-        return total
+        return self.plant.contact_force_n()
 
     def interaction_force_n(self) -> float:
         """Pushes plus hand contact on the arm, N (the force the compliance term penalises)."""
-        return self.push_force_n + self.contact_force_n()
+        return self.plant.push_force_n + self.plant.contact_force_n()
 
     # -- observations and reward ---------------------------------------------------------
     def _build_observables(self) -> None:
@@ -483,6 +437,19 @@ class JointTracking(PneumaticArmTask):
     def _goal_reward(self) -> float:
         e = (self.theta() - self.reference()) / self.tracking.error_scale_rad
         return float(np.mean(np.exp(-0.5 * e**2)))
+
+
+@dataclass(frozen=True)
+class _Hold:
+    """The reference of a held action: the start pose (it only sets x0 and the design range)."""
+
+    value: float
+
+    def __call__(self, t):
+        return self.value + 0.0 * np.asarray(t, float) if np.ndim(t) else self.value
+
+    def derivatives(self, t: float) -> tuple[float, float, float]:
+        return self.value, 0.0, 0.0
 
 
 @dataclass(frozen=True)

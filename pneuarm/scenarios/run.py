@@ -178,8 +178,15 @@ def simulate_scenario(scn: Scenario) -> tuple[dict[str, Any], Trace, Any]:
 # -- the testbed ----------------------------------------------------------------------------
 def build_testbed_run(scn: Scenario):
     """(plant, axis loops, events, x0) of a testbed scenario."""
-    from pneuarm.control.base import make_controller
+    from pneuarm.control.base import make_controller, registry
     from pneuarm.plants.testbed.plant import Testbed
+
+    if hasattr(scn, "axes"):  # a validated ScenarioSpec (pneuarm.scenarios.schema)
+        axis = scn.axes["x"]
+        controller = registry()[axis.controller](axis.controller_params)
+        x0 = scn.x0.get("x")
+        return (Testbed(scn.plant_params, scn.sensors), [AxisLoop(controller, axis.reference)],
+                tuple(scn.events), None if x0 is None else [x0])
 
     plant = Testbed(TestbedParams().with_overrides(scn.plant_params, prefix="plant"),
                     SensorParams().with_overrides(scn.sensors, prefix="sensors"))
@@ -195,12 +202,13 @@ def testbed_metrics(scn: Scenario, trace: Trace, plant, axes: list[AxisLoop]) ->
     from pneuarm.experiments.metrics import nrmsve, rmse, second_half
 
     metrics: dict[str, Any] = {
-        "scenario": scn.name, "controller": scn.controller, "duration_s": trace.duration_s,
+        "scenario": scn.name, "controller": trace.controllers[0], "duration_s": trace.duration_s,
         "wall_s": trace.wall_s, "real_time_factor": trace.real_time_factor, "seed": scn.seed,
     }
-    if scn.reference.get("kind") == "sine" and axes[0].controller.output != "voltage":
+    ref_spec = scn.axes["x"].reference_spec if hasattr(scn, "axes") else scn.reference
+    if ref_spec.get("kind") == "sine" and axes[0].controller.output != "voltage":
         mask = second_half(trace["t"])
-        amp = float(scn.reference["amplitude_m"])
+        amp = float(axes[0].reference.amplitude_m)
         r_dot = np.gradient(trace["x_ref"], trace.dt_s)
         metrics["rmse_mm"] = 1e3 * rmse(trace["x"][mask], trace["x_ref"][mask])
         metrics["nrmsve"] = nrmsve(trace["x_dot"][mask], r_dot[mask], amp)
@@ -223,10 +231,21 @@ def _fields(kind: str, spec: dict[str, Any], allowed: set[str]) -> None:
 
 def build_arm_run(scn: Scenario):
     """(plant, axis loops, events, x0) of an arm scenario."""
-    from pneuarm.control.base import make_controller
+    from pneuarm.control.base import make_controller, registry
     from pneuarm.plants.arm.params import ArmParams
     from pneuarm.plants.arm.plant import JOINTS, ArmPlant
     from pneuarm.sim.adapters import JointAdapter
+
+    if hasattr(scn, "axes"):  # a validated ScenarioSpec (pneuarm.scenarios.schema)
+        plant = ArmPlant(scn.plant_params.arm, scn.plant_params.actuator, scn.sensors)
+        axes = []
+        for name in JOINTS:
+            axis = scn.axes[name]
+            ctrl = registry()[axis.controller](axis.controller_params)
+            axes.append(AxisLoop(ctrl, axis.reference,
+                                 JointAdapter(ctrl, axis.feedforward, axis.model_update_s)))
+        x0 = [scn.x0[j] for j in JOINTS] if all(j in scn.x0 for j in JOINTS) else None
+        return plant, axes, list(scn.events), x0
 
     missing = [j for j in JOINTS if j not in scn.joints]
     if missing or set(scn.joints) - set(JOINTS):

@@ -1,7 +1,8 @@
 """Axis adapters: how a 1-DoF controller's units meet a plant axis (the loop's middle layer).
 
 ``AxisAdapter`` is the identity (the testbed: the controller sees the cart in m and commands
-the piston force in N). ``JointAdapter`` runs the controller in joint units (§6.3): position =
+the piston force in N; on a joint its effort is a torque, turned into the piston force by the
+moment arm). ``PistonAdapter`` lets a controller command the piston force directly. ``JointAdapter`` runs the controller in joint units (§6.3): position =
 angle (rad), force = torque (N m), mass = the joint's inertia (eq. 105); it feeds the gravity
 torque g(θ) forward (and with ``"full"`` the cross-joint terms of eq. 105), and can refresh the
 controller's model while running (LTV). The loop turns the returned effort into a piston force
@@ -41,6 +42,17 @@ class AxisAdapter:
              other_ref_acc: float = 0.0) -> float:
         """The controller's command for this period."""
         return self.controller.step(t, y, ref)
+
+    def piston_force(self, effort: float, ctx: ControlState) -> float:
+        """The piston force reference for the command ``effort`` (eq. 106 on a joint)."""
+        return effort / ctx.moment_arms[self.j]
+
+
+class PistonAdapter(AxisAdapter):
+    """The controller commands the piston force itself (N), whatever the axis's units."""
+
+    def piston_force(self, effort: float, ctx: ControlState) -> float:
+        return effort
 
 
 class JointAdapter(AxisAdapter):

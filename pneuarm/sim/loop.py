@@ -64,6 +64,107 @@ def rate_divisor(slow_hz: float, fast_hz: float, what: str) -> int:
     return int(round(div))
 
 
+class ClosedLoop:
+    """The per-tick logic of the loop on one plant, shared by ``run_loop`` and the environment.
+
+    ``start(rng, x0)`` resets the plant, the adapters, the force loops and the event schedules
+    and returns ``tick(i) -> u``: measure, run the events of fast tick ``i``, step the controllers
+    due, and return the per-axis plant inputs (valve voltages, or force references on a plant
+    with ``input == "force"``) to hold over the tick's substeps. The latest per-axis command,
+    piston force reference and stiffness bound are kept in ``cmd``, ``f_ref``, ``k_max``.
+    """
+
+    def __init__(self, plant, axes: Sequence[AxisLoop], *, events: Sequence = (),
+                 fast_hz: float = 1000.0, keep_diagnostics: bool = True,
+                 on_control: Callable[[int, float], Any] | None = None) -> None:
+        names = [ax.name for ax in plant.axes]
+        if len(axes) != len(names):
+            raise ValueError(f"{len(axes)} axis loops for the {len(names)} axes {names} of {plant.name}")
+        self.substeps = rate_divisor(fast_hz, plant.substeps_per_s,
+                                     f"fast_hz = {fast_hz:g} (the physics rate of {plant.name})")
+        self.rates = [getattr(ax.controller.params, "rate_hz", 100.0) for ax in axes]
+        self.divs = [rate_divisor(r, fast_hz, f"{names[j]} controller rate_hz = {r:g} (fast_hz)")
+                     for j, r in enumerate(self.rates)]
+        self.outputs = [ax.controller.output for ax in axes]
+        if plant.input == "force" and any(o != "force" for o in self.outputs):
+            raise ValueError(f"plant {plant.name!r} takes force references: controllers must output force")
+        self.plant, self.axes, self.names, self.events = plant, list(axes), names, tuple(events)
+        self.fast_hz, self.keep_diagnostics, self.on_control = fast_hz, keep_diagnostics, on_control
+        n_ax = len(axes)
+        self.cmd, self.f_ref, self.u = np.zeros(n_ax), np.full(n_ax, math.nan), np.zeros(n_ax)
+        self.k_max = np.full(n_ax, math.nan)
+        self.diagnostics: list[list[dict[str, Any]]] = [[] for _ in axes]
+
+    def start(self, rng: np.random.Generator, x0: Sequence[float] | None = None) -> Callable[[int], np.ndarray]:
+        """Reset everything at rest at ``x0`` (default: the references at t = 0); the tick function."""
+        plant, axes, fast_hz = self.plant, self.axes, self.fast_hz
+        q0 = np.array([float(ax.reference(0.0)) for ax in axes] if x0 is None else x0, float)
+        plant.reset(q0, rng)
+        loops: list = []
+        for j, ax in enumerate(axes):
+            info = ax.adapter.reset(plant, j, q0, 1.0 / self.rates[j])
+            fl = None
+            if self.outputs[j] == "force" and plant.input == "voltage":
+                fl = make_force_loop(getattr(ax.controller.params, "force_loop", "pid"))
+                fl.reset(info, 1.0 / fast_hz)
+            loops.append(fl)
+        self.k_max[:] = [getattr(ax.controller.params, "k_max_n_per_m", math.nan) for ax in axes]
+        self.f_ref[:] = math.nan
+        self.cmd[:] = 0.0
+        self.diagnostics = diags = [[] for _ in axes]
+        ticks = schedules(self.events, plant, _LoopState(axes, self.k_max))
+        cmd, f_ref, u = self.cmd, self.f_ref, self.u
+        divs, outputs, names = self.divs, self.outputs, self.names
+        refs = [ax.reference for ax in axes]
+        adapters = [ax.adapter for ax in axes]
+        controllers = [ax.controller for ax in axes]
+        needs_other_acc = [ad.feedforward == "full" for ad in adapters]
+        consts = plant.consts
+        voltage_in = plant.input == "voltage"
+        keep_diagnostics, on_control = self.keep_diagnostics, self.on_control
+        measure, control_state = plant.measure, plant.control_state
+        n_ax = range(len(axes))
+        ctx = None
+
+        def tick(i: int) -> np.ndarray:
+            nonlocal ctx
+            t = i / fast_hz  # exact tick times (MuJoCo's clock accumulates rounding)
+            ys = measure()
+            for event_tick in ticks:
+                event_tick(t)
+            stepping = [i % d == 0 for d in divs]
+            if any(stepping):  # the state every controller stepping now sees
+                ctx = control_state()
+                if not (np.all(np.isfinite(ctx.q)) and np.all(np.isfinite(plant.states))):
+                    raise SimulationDiverged(f"non-finite state of {plant.name} at t = {t:.4f} s")
+            for j in n_ax:
+                if stepping[j]:
+                    other = refs[1 - j].derivatives(t)[2] if needs_other_acc[j] else 0.0
+                    cmd[j] = adapters[j].step(t, ys[j], refs[j], ctx, other)
+                    if not math.isfinite(cmd[j]):
+                        raise SimulationDiverged(f"{names[j]} controller {controllers[j].name!r} "
+                                                 f"returned {cmd[j]} at t = {t:.4f} s")
+                    if keep_diagnostics:
+                        d = controllers[j].diagnostics()
+                        if d:
+                            diags[j].append({"t": t, "tau_ff": adapters[j].tau_ff, **d})
+                    if outputs[j] == "force":  # effort -> piston force (eq. 106)
+                        f_ref[j] = adapters[j].piston_force(cmd[j], ctx)
+                    if on_control is not None:
+                        on_control(j, t)
+                if outputs[j] == "force":
+                    u[j] = loops[j].step(f_ref[j], ys[j]) if voltage_in else f_ref[j]
+                elif outputs[j] == "area":
+                    c = consts[j]
+                    u[j] = voltage_for_area(cmd[j], c.u_off, c.u_min, c.u_max, c.a_max)
+                else:  # "voltage"
+                    c = consts[j]
+                    u[j] = min(max(cmd[j], c.u_min), c.u_max)
+            return u
+
+        return tick
+
+
 def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequence = (),
              seed: int = 0, x0: Sequence[float] | None = None, fast_hz: float = 1000.0,
              keep_diagnostics: bool = True, frame_hz: float = 50.0,
@@ -85,33 +186,11 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s = {duration_s}: must be a positive finite number")
-    names = [ax.name for ax in plant.axes]
-    if len(axes) != len(names):
-        raise ValueError(f"{len(axes)} axis loops for the {len(names)} axes {names} of {plant.name}")
-    sub = rate_divisor(fast_hz, plant.substeps_per_s,
-                       f"fast_hz = {fast_hz:g} (the physics rate of {plant.name})")
-    rates = [getattr(ax.controller.params, "rate_hz", 100.0) for ax in axes]
-    divs = [rate_divisor(r, fast_hz, f"{names[j]} controller rate_hz = {r:g} (fast_hz)")
-            for j, r in enumerate(rates)]
-    outputs = [ax.controller.output for ax in axes]
-    if plant.input == "force" and any(o != "force" for o in outputs):
-        raise ValueError(f"plant {plant.name!r} takes force references: controllers must output force")
-    rng = np.random.default_rng(seed)
-    q0 = np.array([float(ax.reference(0.0)) for ax in axes] if x0 is None else x0, float)
-    plant.reset(q0, rng)
-    loops: list = []
-    for j, ax in enumerate(axes):
-        info = ax.adapter.reset(plant, j, q0, 1.0 / rates[j])
-        fl = None
-        if outputs[j] == "force" and plant.input == "voltage":
-            fl = make_force_loop(getattr(ax.controller.params, "force_loop", "pid"))
-            fl.reset(info, 1.0 / fast_hz)
-        loops.append(fl)
-    state = _LoopState(axes, np.array([getattr(ax.controller.params, "k_max_n_per_m", math.nan)
-                                       for ax in axes], float))
-    ticks = schedules(events, plant, state)
-    k_max = state.k_max
-    n_ax = len(axes)
+    loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz,
+                      keep_diagnostics=keep_diagnostics, on_control=on_control)
+    tick = loop.start(np.random.default_rng(seed), x0)
+    sub, names, n_ax = loop.substeps, loop.names, len(axes)
+    u, f_ref, cmd, k_max = loop.u, loop.f_ref, loop.cmd, loop.k_max
     n = int(round(duration_s * fast_hz))
     n_state = len(plant.state_columns)
     buf = np.empty((n, n_state))
@@ -120,56 +199,17 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
     frame_div = max(int(round(fast_hz / frame_hz)), 1)
     frames = np.empty(((n + frame_div - 1) // frame_div if plant.frame_sites else 0,
                        len(plant.frame_sites), 3))
-    diags: list[list[dict[str, Any]]] = [[] for _ in axes]
-    cmd, f_ref, u = np.zeros(n_ax), np.full(n_ax, math.nan), np.zeros(n_ax)
-    refs = [ax.reference for ax in axes]
-    adapters = [ax.adapter for ax in axes]
-    controllers = [ax.controller for ax in axes]
-    needs_other_acc = [ad.feedforward == "full" for ad in adapters]
-    consts = plant.consts
-    voltage_in = plant.input == "voltage"
-    ctx = None
+    advance, trace_row = plant.advance, plant.trace_row
     wall0 = time.perf_counter()
     for i in range(n):
-        t = i / fast_hz  # exact tick times (MuJoCo's clock accumulates rounding)
-        ys = plant.measure()
-        for tick in ticks:
-            tick(t)
-        stepping = [i % d == 0 for d in divs]
-        if any(stepping):  # the state every controller stepping now sees
-            ctx = plant.control_state()
-            if not (np.all(np.isfinite(ctx.q)) and np.all(np.isfinite(plant.states))):
-                raise SimulationDiverged(f"non-finite state of {plant.name} at t = {t:.4f} s")
-        for j in range(n_ax):
-            if stepping[j]:
-                other = refs[1 - j].derivatives(t)[2] if needs_other_acc[j] else 0.0
-                cmd[j] = adapters[j].step(t, ys[j], refs[j], ctx, other)
-                if not math.isfinite(cmd[j]):
-                    raise SimulationDiverged(f"{names[j]} controller {controllers[j].name!r} "
-                                             f"returned {cmd[j]} at t = {t:.4f} s")
-                if keep_diagnostics:
-                    d = controllers[j].diagnostics()
-                    if d:
-                        diags[j].append({"t": t, "tau_ff": adapters[j].tau_ff, **d})
-                if outputs[j] == "force":
-                    f_ref[j] = cmd[j] / ctx.moment_arms[j]  # effort -> piston force (eq. 106)
-                if on_control is not None:
-                    on_control(j, t)
-            if outputs[j] == "force":
-                u[j] = loops[j].step(f_ref[j], ys[j]) if voltage_in else f_ref[j]
-            elif outputs[j] == "area":
-                c = consts[j]
-                u[j] = voltage_for_area(cmd[j], c.u_off, c.u_min, c.u_max, c.a_max)
-            else:  # "voltage"
-                c = consts[j]
-                u[j] = min(max(cmd[j], c.u_min), c.u_max)
-        plant.advance(sub, u)
-        buf[i] = plant.trace_row()
+        tick(i)
+        advance(sub, u)
+        buf[i] = trace_row()
         u_buf[i] = u
         f_ref_buf[i] = f_ref
         cmd_buf[i] = cmd
         k_max_buf[i] = k_max
-        if frame_div and i % frame_div == 0 and len(frames):
+        if i % frame_div == 0 and len(frames):
             frames[i // frame_div] = plant.site_positions()
     wall = time.perf_counter() - wall0
     # the row at tick i holds the time at its start and the state at its end: shift the time so
@@ -179,7 +219,7 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
     state_cols = {name: buf[:, k] for k, name in enumerate(plant.state_columns)}
     for j, name in enumerate(names):
         loop_cols = {name + suf: loop_buf[m, :, j] for m, suf in enumerate(LOOP_COLUMNS)}
-        loop_cols[name + "_ref"] = np.asarray(refs[j](t_end), float)
+        loop_cols[name + "_ref"] = np.asarray(axes[j].reference(t_end), float)
         for suf in AXIS_COLUMNS:
             col = name + suf
             data[col] = (loop_cols[col] if col in loop_cols else state_cols.pop(col)).copy()
@@ -187,8 +227,8 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
             raise SimulationDiverged(f"non-finite {name} in the trace of {plant.name}")
     data.update({k: v.copy() for k, v in state_cols.items()})
     return Trace(data=data, dt_s=1.0 / fast_hz, axes=tuple(names),
-                 controllers=tuple(c.name for c in controllers), wall_s=wall, diagnostics=diags,
-                 run_metrics=[c.run_metrics() for c in controllers], events=tuple(events),
+                 controllers=tuple(ax.controller.name for ax in axes), wall_s=wall,
+                 diagnostics=loop.diagnostics, run_metrics=[ax.controller.run_metrics() for ax in axes], events=tuple(events),
                  frame_sites=tuple(plant.frame_sites),
                  frame_t=(np.arange(len(frames)) * frame_div + 1) / fast_hz, frames=frames)
 

@@ -27,7 +27,7 @@ from pneuarm.plants.arm.dynamics import FullArmDynamics, joint_linearisation
 from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
 from pneuarm.plants.base import Axis, ControlState
-from pneuarm.plants.kernel import make_advance
+from pneuarm.plants.kernel import const_rows, make_advance, pneumatics_substep, sync_chambers
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_MDOT_A,
@@ -101,26 +101,35 @@ class ArmPlant:
     recording = RECORDING
 
     def __init__(self, arm: ArmParams | None = None, actuator: ActuatorParams | None = None,
-                 sensors: SensorParams | None = None) -> None:
+                 sensors: SensorParams | None = None, *, model: mujoco.MjModel | None = None,
+                 data: mujoco.MjData | None = None) -> None:
+        """The plant on its own MuJoCo model, or bound to ``model``/``data`` compiled elsewhere
+        from the same MJCF (the dm-control environment's physics)."""
         self.arm = arm or default_arm_params()
         self.actuator = actuator or ActuatorParams()
         self.sensors = sensors or SensorParams()
         self.actuators = arm_actuators(self.arm, self.actuator)
         self.consts = tuple(actuator_const(a) for a in self.actuators)
-        spec = mujoco.MjSpec.from_string(build_arm_mjcf(self.arm))
-        hand = spec.worldbody.add_body(name="hand", mocap=True, pos=HAND_PARK.tolist())
-        hand.add_geom(name="hand", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                      size=[HAND_RADIUS_M, 0, 0], contype=2, conaffinity=0, rgba=[0.9, 0.6, 0.4, 1])
-        for link in ("link3", "link5"):  # only the hand collides, and only with the links
-            spec.geom(link).conaffinity = 2
-        self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
+        if model is None:
+            spec = mujoco.MjSpec.from_string(build_arm_mjcf(self.arm))
+            hand = spec.worldbody.add_body(name="hand", mocap=True, pos=HAND_PARK.tolist())
+            hand.add_geom(name="hand", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                          size=[HAND_RADIUS_M, 0, 0], contype=2, conaffinity=0, rgba=[0.9, 0.6, 0.4, 1])
+            for link in ("link3", "link5"):  # only the hand collides, and only with the links
+                spec.geom(link).conaffinity = 2
+            model = spec.compile()
+            data = mujoco.MjData(model)
+        self.model, self.data = model, data
         self.dynamics = FullArmDynamics(self.arm)
         self.states = np.zeros((2, STATE_SIZE))
         self.u_cmd = np.zeros(2)
         self._advance = make_advance(self.model, self.data, self.consts, list(PISTONS),
                                      [f"{p}_force" for p in PISTONS])
         m = self.model
+        self._const_rows = const_rows(self.consts)
+        self._qadr = np.array([m.joint(p).qposadr[0] for p in PISTONS], np.int64)
+        self._dadr = np.array([m.joint(p).dofadr[0] for p in PISTONS], np.int64)
+        self._cadr = np.array([m.actuator(f"{p}_force").id for p in PISTONS], np.int64)
         self._qj = [m.joint(j).qposadr[0] for j in JOINTS]
         self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
         self._qp = [m.joint(p).qposadr[0] for p in PISTONS]
@@ -212,7 +221,8 @@ class ArmPlant:
         else:
             self.pushes[link] = np.asarray(force_world_n, float)
 
-    def _apply_pushes(self) -> None:
+    def apply_pushes(self) -> None:
+        """Write the pushes into ``qfrc_applied`` (``advance`` does it before its substeps)."""
         d = self.data
         if not self.pushes and not self._pushed:
             return
@@ -244,9 +254,20 @@ class ArmPlant:
     # -- stepping and sensing --------------------------------------------------------------
     def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:
         """Hold the two valve voltages for n physics substeps."""
-        self._apply_pushes()
+        self.apply_pushes()
         self.u_cmd[:] = u_volts
         self._advance(n_substeps, self.u_cmd, self.states)
+
+    def sync_chambers(self) -> None:
+        """Bring the chambers to the piston positions MuJoCo is at now (``advance`` ends so)."""
+        sync_chambers(self.data.qpos, self.states, self._const_rows, self._qadr)
+
+    def pneumatics_substep(self, u_volts: np.ndarray) -> None:
+        """The pneumatics of one substep before an ``mj_step`` made elsewhere (the environment's
+        ``before_substep``): what ``advance`` does in each of its substeps."""
+        pneumatics_substep(self.data.qpos, self.data.qvel, self.data.ctrl, self.model.dof_damping,
+                           self.states, self._const_rows, u_volts, self._qadr, self._dadr,
+                           self._cadr, self.model.opt.timestep)
 
     def control_state(self) -> ControlState:
         """Angles, rates, tabulated moment arms and gravity torques, once per controller tick."""
