@@ -75,7 +75,7 @@ def test_closed_valve_isentropic_along_any_piston_path(c):
 def _testbed_pressures(hz: float, ticks: int = 1500):
     """Open loop on the testbed at 1 kHz ticks: 7 V for 0.2 s, then the centre 5.25 V."""
     tb = Testbed(TestbedParams(timestep_s=1.0 / hz))
-    tb.reset(0.0254, np.random.default_rng(0))
+    tb.reset([0.0254], np.random.default_rng(0))
     n = int(round(hz / 1000))
     out = np.empty((ticks, 5))
     for i in range(ticks):
@@ -131,7 +131,7 @@ def test_cosimulation_closed_valve_conserves_pv_k_and_energy(hz):
         friction=FrictionParams(f_static_n=0.0, f_coulomb_n=0.0, c_viscous_kg_per_s=0.0)))
     tb = Testbed(p)
     c = tb.const
-    tb.reset(0.0254, np.random.default_rng(0), p_b_pa=3e5)
+    tb.reset([0.0254], np.random.default_rng(0), p_b_pa=3e5)
     tb.data.qvel[tb._v_cart] = 0.5
     mujoco.mj_forward(tb.model, tb.data)
 
@@ -195,7 +195,7 @@ def test_testbed_end_stops_hold_within_one_step_of_travel(hz):
     and the held cart sits within 10 nm of the stop (6.7 / 6.1 nm; f949f03: 9.8 / 16 um).
     """
     tb = Testbed(TestbedParams(timestep_s=1.0 / hz))
-    tb.reset(0.0254, np.random.default_rng(0))
+    tb.reset([0.0254], np.random.default_rng(0))
     c, dt = tb.const, 1.0 / hz
     n = int(round(hz / 1000))
     x = np.empty(600 * n)

@@ -51,16 +51,21 @@ class Push:
         vectors = [np.asarray(p.force_n, float) for p in pushes]
         links = sorted({p.link for p in pushes})
 
+        active = [False]  # whether any push acted at the previous tick
+
         def tick(t: float) -> None:
+            scales = [push.magnitude(t) for push in pushes]
+            if not (active[0] or any(scales)):  # nothing acts now or did: nothing to change
+                return
             total = {link: np.zeros(3) for link in links}
             mag = 0.0
-            for push, vec, norm in zip(pushes, vectors, norms):
-                s = push.magnitude(t)
+            for push, vec, norm, s in zip(pushes, vectors, norms, scales):
                 total[push.link] += s * vec
                 mag += s * norm
             for link, f in total.items():
                 plant.set_push(link, f if f.any() else None)
             plant.push_force_n = mag
+            active[0] = any(scales)
 
         return tick
 
