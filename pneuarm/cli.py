@@ -1,15 +1,18 @@
 """The ``pneuarm`` command line.
 
-    pneuarm run [--scenario NAME] [--duration S] [--out DIR] [--no-record] [--trace] [--set k=v ...]
-    pneuarm scenarios | controllers | params
+    pneuarm run [--scenario NAME|FILE.toml] [--duration S] [--out DIR] [--no-record] [--trace] [--set k=v ...]
+    pneuarm scenarios
+    pneuarm controllers [NAME] [--plant testbed|arm]
+    pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
     pneuarm bench {sim,mpc,arm,sweep} [--out DIR]
-    pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [...]
-    pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR] [--retry-failed]
-    pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [--group-by P1,P2] [--controllers C1,C2]
-                 [--operating-points 1,3] [--log-x] [--log-y] [--out PNG]
+    pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [--set k=v ...] [...]
+    pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR]
+    pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [...]
 
-Bad input (unknown scenario or key, bad value, unwritable directory) exits with code 2 and
-one line on stderr.
+Every input is checked before anything runs or any file or folder is written. Bad input exits
+with code 2 and one line on stderr naming the file, the field and the value; Ctrl-C exits with
+130 (a sweep resumes where it stopped); a closed pipe (``pneuarm scenarios | head -1``) ends
+quietly.
 """
 
 from __future__ import annotations
@@ -20,37 +23,92 @@ import os
 import sys
 from pathlib import Path
 
+DEBUG_ENV = "PNEUARM_DEBUG"  # set to 1 for the Python traceback of an unexpected error
+_CREATED: list[Path] = []  # output folders this command made (removed again if left empty)
 
-def _out_dir(path: str | None, default: str) -> Path:
-    out = Path(path or default)
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2) instead of the usage block."""
+
+    def error(self, message: str):  # noqa: D102
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Help(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keep the descriptions' line breaks and show every default."""
+
+
+# --------------------------------------------------------------------------------------------
+# output folders: checked first, created last
+# --------------------------------------------------------------------------------------------
+def _check_out(path: str | Path, flag: str = "--out") -> Path:
+    """The output folder, checked to be creatable and writable (nothing is created)."""
+    out = Path(path)
+    if str(path).strip() == "":
+        raise ValueError(f"{flag} {str(path)!r}: empty path")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{flag} {str(out)!r}: exists and is not a directory")
+    anc = out
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ValueError(f"{flag} {str(out)!r}: {str(anc)!r} is a file, not a directory")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {str(out)!r}: cannot create directory ({str(anc)!r} is not writable)")
+    return out
+
+
+def _make_out(out: Path, flag: str = "--out") -> Path:
+    """Create a checked output folder (remembering what was made, to undo it on failure)."""
+    missing = []
+    p = out
+    while not p.exists():
+        missing.append(p)
+        p = p.parent
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"--out {str(out)!r}: cannot create directory ({exc.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise ValueError(f"--out {str(out)!r}: directory is not writable")
+        raise ValueError(f"{flag} {str(out)!r}: cannot create directory ({exc.strerror})") from None
+    _CREATED.extend(missing)
     return out
+
+
+def _remove_empty_created() -> None:
+    """Remove the output folders this command made if they are still empty."""
+    for p in _CREATED:  # deepest first: _make_out appended from the leaf up
+        try:
+            p.rmdir()
+        except OSError:
+            break
+    _CREATED.clear()
 
 
 def _table(rows: list[tuple], header: tuple) -> str:
     rows = [tuple(str(c) for c in r) for r in rows]
     widths = [max(len(str(h)), *(len(r[i]) for r in rows)) if rows else len(str(h))
               for i, h in enumerate(header)]
-    lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths))]
-    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths)).rstrip()]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------------------------
+# commands
+# --------------------------------------------------------------------------------------------
 def cmd_run(args) -> int:
-    from pneuarm.scenarios.run import DEFAULT_SCENARIO, apply_sets, load_scenario, run_scenario
+    from pneuarm.scenarios.run import run_scenario
+    from pneuarm.scenarios.schema import DEFAULT_SCENARIO, load_scenario
 
-    scn = load_scenario(args.scenario or DEFAULT_SCENARIO)
     sets = list(args.set or [])
     if args.duration is not None:
-        sets.append(f"duration_s={args.duration}")
-    scn = apply_sets(scn, sets)
-    out = _out_dir(args.out, f"runs/{scn.name}")
-    metrics = run_scenario(scn, out, record=not args.no_record, trace=args.trace)
+        from pneuarm.scenarios.schema import MAX_DURATION_S
+
+        if not 0.0 < args.duration <= MAX_DURATION_S:
+            raise ValueError(f"--duration {args.duration!r}: must be > 0 and <= {MAX_DURATION_S:g} s")
+        sets.append(f"duration_s={args.duration!r}")
+    spec = load_scenario(args.scenario or DEFAULT_SCENARIO, sets)
+    out = _make_out(_check_out(f"runs/{spec.name}" if args.out is None else args.out))
+    metrics = run_scenario(spec, out, record=not args.no_record, trace=args.trace)
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     rows = [(k, fmt(v)) for k, v in metrics.items() if not isinstance(v, dict)]
     print(_table(rows, ("metric", "value")))
@@ -68,42 +126,46 @@ def cmd_run(args) -> int:
 
 
 def cmd_scenarios(args) -> int:
-    from pneuarm.scenarios.run import list_scenarios
+    from pneuarm.scenarios.schema import list_scenarios
 
     print(_table(sorted(list_scenarios().items()), ("scenario", "description")))
     return 0
 
 
 def cmd_controllers(args) -> int:
-    from pneuarm.control.base import describe_params, registry
+    from pneuarm.scenarios import overrides as ov
 
-    for name, cls in sorted(registry().items()):
-        dom = f" (dominant: {cls.dominant})" if cls.dominant else ""
-        print(f"{name}: {(cls.__doc__ or '').strip().splitlines()[0]}{dom}  [output: {cls.output}]")
-        for pname, default, unit, doc in describe_params(cls.Params()):
-            print(f"    controller.{pname} = {default!r} [{unit}]  {doc}")
+    reg = ov.controller_registry()
+    names = sorted(reg)
+    if args.name is not None:
+        ov.controller_class(args.name, "controller")
+        names = [args.name]
+    for name in names:
+        print(ov.describe_controller(name, args.plant, full=args.name is not None))
+        if len(names) > 1:
+            print()
     return 0
 
 
 def cmd_params(args) -> int:
-    from pneuarm.plants.catalog import all_param_sets, parameters_markdown
+    from pneuarm.scenarios import overrides as ov
 
     if args.markdown:
-        print(parameters_markdown())
+        print(ov.parameters_markdown())
         return 0
-
-    rows = []
-    for set_name, ps in all_param_sets().items():
-        for name, value, unit, source in ps.rows(set_name + "."):
-            if args.assumed and "assumed" not in source:
-                continue
-            rows.append((name, value, unit, source))
-    print(_table(rows, ("parameter", "value", "unit", "source")))
+    for i, plant in enumerate([args.plant] if args.plant else list(ov.PLANTS)):
+        rows = [(k, ov.toml_literal(key.default), key.unit, key.doc)
+                for k, key in ov.plant_keys(plant).items()
+                if not args.assumed or "assumed" in key.doc]
+        if i:
+            print()
+        print(f"# {plant}: pneuarm run --scenario {ov.EXAMPLE_SCENARIO[plant]} --set KEY=VALUE")
+        print(_table(rows, ("key", "value", "unit", "source")))
     return 0
 
 
 def cmd_bench(args) -> int:
-    out = _out_dir(args.out, f"runs/bench-{args.what}")
+    out = _make_out(_check_out(f"runs/bench-{args.what}" if args.out is None else args.out))
     if args.what == "sim":
         from pneuarm.bench.sim import bench_sim
 
@@ -139,24 +201,19 @@ def cmd_bench(args) -> int:
 
 
 def cmd_experiment(args) -> int:
-    from pneuarm.experiments import run_experiment
-    from pneuarm.scenarios.run import _parse_value
+    from pneuarm.experiments.registry import prepare_experiment
+    from pneuarm.scenarios.overrides import parse_assignment
 
     overrides = {}
     for item in args.set or []:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected key=value")
-        key, text = item.split("=", 1)
-        overrides[key.strip()] = _parse_value(text.strip())
-    from pneuarm.control.base import registry
-    from pneuarm.experiments.operating_points import DEFAULT_OPERATING_POINT
-
-    if args.controller not in registry():  # before any directory is made
-        raise ValueError(f"unknown controller {args.controller!r}; known: {sorted(registry())}")
+        key, value = parse_assignment(item)
+        overrides[key] = value
     op = args.operating_point
-    op = DEFAULT_OPERATING_POINT if op is None else int(op) if op.isdigit() else op
-    out = _out_dir(args.out, f"runs/experiment-{args.name}-{args.controller}")
-    result = run_experiment(args.name, args.controller, overrides, op, out)
+    if op is not None and op.lstrip("-").isdigit():
+        op = int(op)
+    run = prepare_experiment(args.name, args.controller, overrides, op, seed=args.seed)
+    out = _make_out(_check_out(f"runs/experiment-{args.name}-{args.controller}" if args.out is None else args.out))
+    result = run(out)
     print(_table([(k, f"{v:.4g}" if isinstance(v, float) else v)
                   for k, v in result.metrics.items()], ("metric", "value")))
     print(f"wrote {out / 'metrics.json'}")
@@ -164,89 +221,184 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from pneuarm.study.sweep import run_sweep
+    from pneuarm.study.sweep import load_sweep, run_sweep
 
-    out = _out_dir(args.out, f"runs/sweep-{Path(args.file).stem}")
-    path = run_sweep(args.file, workers=args.workers, scheduler=args.scheduler, out_dir=out,
-                     retry_failed=args.retry_failed)
-    print(f"wrote {path}")
+    sweep = load_sweep(args.file)
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f"--workers {args.workers}: must be >= 0 (0 runs in this process)")
+    out = _check_out(f"runs/sweep-{Path(args.file).stem}" if args.out is None else args.out)
+    args.resume_hint = out
+    path = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, out_dir=_make_out(out))
+    print(f"wrote {getattr(path, 'results_path', path)}")
     return 0
+
+
+def _int_list(text: str | None, flag: str) -> tuple[int, ...]:
+    out = []
+    for g in (text or "").split(","):
+        if g.strip():
+            try:
+                out.append(int(g))
+            except ValueError:
+                raise ValueError(f"{flag} {text!r}: {g!r} is not an integer index") from None
+    return tuple(out)
 
 
 def cmd_plot(args) -> int:
     from pneuarm.experiments.metrics import NRMSVE_BOUND
     from pneuarm.study.plots import plot
 
-    out = args.out or str(Path(args.results[0]).with_suffix("")) + f"_{args.y}_vs_{args.x}.png"
+    out = Path(args.out or str(Path(args.results[0]).with_suffix("")) + f"_{args.y}_vs_{args.x}.png")
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise ValueError(f"--out {str(out)!r}: must end in .png, .pdf or .svg")
+    _check_out(out.parent if str(out.parent) else ".")
     group_by = tuple(g for g in (args.group_by or "").split(",") if g)
     path = plot(list(args.results), args.x, args.y, out, log_y=args.log_y, log_x=args.log_x,
                 group_by=group_by, title=args.title,
                 controllers=tuple(g for g in (args.controllers or "").split(",") if g),
-                operating_points=tuple(int(g) for g in (args.operating_points or "").split(",") if g),
+                operating_points=_int_list(args.operating_points, "--operating-points"),
                 nrmsve_bound=None if args.all else NRMSVE_BOUND)
     print(f"wrote {path}")
     return 0
 
 
+# --------------------------------------------------------------------------------------------
+# the parser
+# --------------------------------------------------------------------------------------------
+def _sub(sub, name: str, summary: str, description: str, examples: str):
+    return sub.add_parser(name, help=summary, description=f"{summary}.\n\n{description}".rstrip(),
+                          epilog="examples:\n" + "\n".join(f"  {e}" for e in examples.strip().splitlines()),
+                          formatter_class=_Help)
+
+
+SET_HELP = ("override one key (repeatable): plant.<path>, sensors.<p>, controller=NAME, "
+            "controller.<p>, reference.<p>; on the arm joints.<j>.controller=NAME, "
+            "joints.<j>.controller.<p>, joints.<j>.reference.<p>, joints.<j>.feedforward; "
+            "duration_s, seed (pneuarm params / pneuarm controllers list them)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="pneuarm", description="Compliant control of pneumatic robots in MuJoCo")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("run", help="run a scenario (default: the main job)")
-    p.add_argument("--scenario")
-    p.add_argument("--duration", type=float)
-    p.add_argument("--out")
+    ap = _Parser(prog="pneuarm", formatter_class=_Help,
+                 description="Compliant control of pneumatic robots in MuJoCo: scenarios, "
+                             "benchmark experiments, sweeps and plots.",
+                 epilog="examples:\n  pneuarm run --duration 2\n  pneuarm run --scenario testbed-sine "
+                        "--set controller.kp_n_per_m=9000\n  pneuarm COMMAND --help")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    p = _sub(sub, "run", "run a scenario (default: the main job, arm-track)",
+             "Runs scenarios/NAME.toml (or a TOML file) and writes metrics.json, a Rerun recording\n"
+             "and, with --trace, every signal at 1 kHz to trace.parquet.",
+             """pneuarm run --duration 2
+pneuarm run --scenario testbed-sine --set controller.kp_n_per_m=9000 --set reference.freq_hz=2
+pneuarm run --set joints.theta13.controller.k_max_n_per_m=40 --set joints.theta35.controller=pid
+pneuarm run --scenario my-scenario.toml --out runs/mine""")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE",
+                   help="a scenario name (pneuarm scenarios) or a .toml file; default arm-track")
+    p.add_argument("--duration", type=float, metavar="S", default=None,
+                   help="simulated seconds (= --set duration_s=S); default: the scenario's")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/<scenario>")
     p.add_argument("--no-record", action="store_true", help="no Rerun recording")
     p.add_argument("--trace", action="store_true", help="also write every signal at 1 kHz to trace.parquet")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None, help=SET_HELP)
     p.set_defaults(fn=cmd_run)
-    sub.add_parser("scenarios", help="list scenarios").set_defaults(fn=cmd_scenarios)
-    sub.add_parser("controllers", help="list controllers and parameters").set_defaults(fn=cmd_controllers)
-    p = sub.add_parser("params", help="list physical parameters and their sources")
+    _sub(sub, "scenarios", "list the scenarios", "One line per scenarios/*.toml file.",
+         "pneuarm scenarios").set_defaults(fn=cmd_scenarios)
+    p = _sub(sub, "controllers", "list controllers and the keys of their parameters",
+             "Every key printed is accepted by --set (run, experiment) and in sweep grids.",
+             "pneuarm controllers\npneuarm controllers mpc-v1 --plant arm")
+    p.add_argument("name", nargs="?", default=None, help="one controller (default: all)")
+    p.add_argument("--plant", choices=("testbed", "arm"), default="testbed",
+                   help="the key form: controller.<p> (testbed) or joints.<j>.controller.<p> (arm)")
+    p.set_defaults(fn=cmd_controllers)
+    p = _sub(sub, "params", "list the physical parameter keys of a plant with values and sources",
+             "Every key printed is accepted by --set; 'assumed' marks values the thesis does not give.",
+             "pneuarm params --plant arm\npneuarm params --assumed\npneuarm params --markdown > docs/parameters.md")
+    p.add_argument("--plant", choices=("testbed", "arm"), default=None, help="one plant (default: both)")
     p.add_argument("--assumed", action="store_true", help="only values the thesis does not give")
     p.add_argument("--markdown", action="store_true", help="the full table as markdown (docs/parameters.md)")
     p.set_defaults(fn=cmd_params)
-    p = sub.add_parser("bench", help="benchmarks (ratios against an in-process baseline)")
-    p.add_argument("what", choices=("sim", "mpc", "arm", "sweep"))
-    p.add_argument("--out")
+    p = _sub(sub, "bench", "benchmarks (ratios against an in-process baseline)",
+             "Writes bench.json; timings are noisy on a loaded machine.", "pneuarm bench sim")
+    p.add_argument("what", choices=("sim", "mpc", "arm", "sweep"), help="which benchmark")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/bench-<what>")
     p.set_defaults(fn=cmd_bench)
-    p = sub.add_parser("experiment", help="one benchmark test (§4.1)")
-    p.add_argument("name", choices=("bandwidth", "sine", "impedance", "release"))
-    p.add_argument("--controller", required=True)
-    p.add_argument("--set", action="append", metavar="KEY=VALUE")
-    p.add_argument("--operating-point", default=None)
-    p.add_argument("--out")
+    p = _sub(sub, "experiment", "one benchmark test of one controller on the testbed (§4.1)",
+             "Keys: controller.<p>, experiment.<p>, plant.<path>, sensors.<p>.",
+             """pneuarm experiment sine --controller pid --set experiment.duration_s=4
+pneuarm experiment sine --controller pid --set plant.actuator.valve.area_max_m2=1.8e-6
+pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=3000 --operating-point 3""")
+    p.add_argument("name", choices=("bandwidth", "sine", "impedance", "release"), help="the test")
+    p.add_argument("--controller", required=True, help="a controller (pneuarm controllers)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
+                   help="override one key (repeatable): controller.<p>, experiment.<p>, plant.<path>, sensors.<p>")
+    p.add_argument("--operating-point", default=None, metavar="I|NAME",
+                   help="index 0-9 or name of an operating point (§4.3.2); default: the reference point")
+    p.add_argument("--seed", type=int, default=0, help="seeds the sensor noise")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/experiment-<name>-<controller>")
     p.set_defaults(fn=cmd_experiment)
-    p = sub.add_parser("sweep", help="run a parameter sweep file")
-    p.add_argument("file")
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--scheduler", default=None)
-    p.add_argument("--out")
-    p.add_argument("--retry-failed", action="store_true",
-                   help="run again the runs recorded as failed (default: keep them)")
+    p = _sub(sub, "sweep", "run a parameter sweep file (every combination, to Parquet)",
+             "The file is checked in full before the first run; an interrupted sweep resumes.",
+             "pneuarm sweep sweeps/pid_kp.toml --workers 2\npneuarm sweep sweeps/pid_kp.toml --scheduler tcp://host:8786")
+    p.add_argument("file", help="a sweep TOML file (sweeps/*.toml)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the CPU count; 0 = in this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask scheduler address instead of local workers")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/sweep-<file name>")
     p.set_defaults(fn=cmd_sweep)
-    p = sub.add_parser("plot", help="metric-vs-metric plot of sweep results")
+    p = _sub(sub, "plot", "metric-vs-metric plot of sweep results (App. A.4.5)",
+             "Joins each configuration's metrics across experiments; drops nRMSvE > 15.5 unless --all.",
+             "pneuarm plot results/benchmarks/results.parquet --x rmse_mm --y stiffness_n_per_m --log-y")
     p.add_argument("results", nargs="+", help="one or more results.parquet (rows pooled)")
-    p.add_argument("--x", required=True)
-    p.add_argument("--y", required=True)
-    p.add_argument("--out")
-    p.add_argument("--group-by", help="comma-separated controller parameters splitting the groups")
-    p.add_argument("--controllers", help="comma-separated controllers to keep (default: all)")
-    p.add_argument("--operating-points", help="comma-separated operating-point indices to keep")
-    p.add_argument("--log-x", action="store_true")
-    p.add_argument("--log-y", action="store_true")
-    p.add_argument("--title")
+    p.add_argument("--x", required=True, help="metric on the x axis")
+    p.add_argument("--y", required=True, help="metric on the y axis")
+    p.add_argument("--out", default=None, help="image file (.png/.pdf/.svg); default next to the first results file")
+    p.add_argument("--group-by", default=None, help="comma-separated controller parameters splitting the groups")
+    p.add_argument("--controllers", default=None, help="comma-separated controllers to keep (default: all)")
+    p.add_argument("--operating-points", default=None, help="comma-separated operating-point indices to keep")
+    p.add_argument("--log-x", action="store_true", help="logarithmic x axis")
+    p.add_argument("--log-y", action="store_true", help="logarithmic y axis")
+    p.add_argument("--title", default=None, help="plot title")
     p.add_argument("--all", action="store_true", help="keep configurations with nRMSvE > 15.5")
     p.set_defaults(fn=cmd_plot)
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _quiet_stdout() -> None:
+    """After a closed pipe: send further output (and the exit flush) to /dev/null."""
     try:
-        return args.fn(args)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
+    args = None
+    try:
+        args = build_parser().parse_args(argv)
+        code = args.fn(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return code
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, already printed)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 141  # 128 + SIGPIPE, as a shell reports a closed pipe
+    except KeyboardInterrupt:
+        hint = getattr(args, "resume_hint", None)
+        msg = "interrupted" + (f"; results so far are in {hint}, the same command resumes" if hint else "")
+        print(f"pneuarm: {msg}", file=sys.stderr)
+        return 130
     except (ValueError, OSError) as exc:
-        print(f"pneuarm: error: {exc}", file=sys.stderr)
+        print(f"pneuarm: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except Exception as exc:  # noqa: BLE001  (a bug or a diverged run: one line, no traceback)
+        if os.environ.get(DEBUG_ENV):
+            raise
+        print(f"pneuarm: failed: {type(exc).__name__}: {' '.join(str(exc).split())} "
+              f"(set {DEBUG_ENV}=1 for the traceback)", file=sys.stderr)
+        return 1
+    finally:
+        _remove_empty_created()  # a folder made for a run that failed, left empty
 
 
 if __name__ == "__main__":

@@ -13,8 +13,10 @@ mapping or a TOML file, and unknown keys are rejected.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -45,6 +47,8 @@ class ParamSet:
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"{where} = {value!r}: must be a number ({md['unit']})")
+            if isinstance(f.default, int) and not isinstance(f.default, bool) and not isinstance(value, int):
+                raise ValueError(f"{where} = {value!r}: must be an integer ({md['unit']})")
             if not math.isfinite(value):
                 raise ValueError(f"{where} = {value!r}: must be finite")
             lo, hi = md["lo"], md["hi"]
@@ -69,14 +73,16 @@ class ParamSet:
         for key, value in overrides.items():
             where = f"{prefix or self._name}.{key}"
             if key not in names:
-                raise ValueError(f"unknown parameter {where!r}; known: {sorted(names)}")
+                known = [f"{prefix or self._name}.{n}" for n in names]
+                raise ValueError(f"unknown parameter {where!r}{nearest(where, known)}")
             current = getattr(self, key)
             if isinstance(current, ParamSet):
                 if not isinstance(value, dict):
                     raise ValueError(f"{where} must be a table of parameters, got {value!r}")
                 changes[key] = current.with_overrides(value, where)
             else:
-                changes[key] = _coerce(value, current, where)
+                unit = names[key].metadata.get("unit", "")
+                changes[key] = check_type(value, current, where, unit)
         try:
             return dataclasses.replace(self, **changes)
         except ValueError as exc:  # name the field by the path the user wrote
@@ -118,25 +124,58 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         return tomllib.loads(path.read_text())
     except OSError as exc:
         raise ValueError(f"cannot read {what} {str(path)!r}: {exc.strerror}") from exc
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} {str(path)!r} is not a text (UTF-8 TOML) file") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{what} {str(path)!r} is not valid TOML: {exc}") from exc
+        raise ValueError(f"{what} {str(path)!r} is not valid TOML: {exc}") from None
 
 
-def _coerce(value: Any, current: Any, where: str) -> Any:
-    """Convert a CLI/TOML value to the type of the current value."""
+def nearest(key: str, options: Iterable[str]) -> str:
+    """`` (did you mean 'x'?)`` for the option nearest to ``key`` (difflib), else ``""``.
+
+    A key that is the tail of a valid one (``controller.k`` for ``joints.theta13.controller.k``)
+    is matched first: it usually lacks a prefix rather than being misspelt.
+    """
+    options = sorted(set(options))
+    close = [o for o in options if o.endswith("." + key)][:2]
+    parent, _, last = key.rpartition(".")
+    if not close:  # a misspelt field of a table that exists: compare the field names
+        siblings = {o.rpartition(".")[2]: o for o in options if o.rpartition(".")[0] == parent}
+        close = [o for n, o in siblings.items() if n.startswith(last)][:2]  # kp: kp_n_per_m
+        close = close or [siblings[m] for m in difflib.get_close_matches(last, list(siblings), n=1, cutoff=0.6)]
+    if not close:
+        close = difflib.get_close_matches(key, options, n=1, cutoff=0.8)
+    if not close:  # a field under the wrong table
+        by_last = {o.rpartition(".")[2]: o for o in options}
+        close = [by_last[m] for m in difflib.get_close_matches(last, list(by_last), n=1, cutoff=0.8)]
+    return " (did you mean " + " or ".join(repr(c) for c in close) + "?)" if close else ""
+
+
+def check_type(value: Any, current: Any, where: str, unit: str = "") -> Any:
+    """``value`` as the type of ``current``, strictly: no truncation, no bool as a number.
+
+    An integer stays an integer (``1.5`` is an error, ``2.0`` is 2), a boolean stays a
+    boolean (``true`` for a number is an error), a number may not be a string.
+    """
+    unit = f" ({unit})" if unit and unit != "-" else ""
     if isinstance(current, bool):
-        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
-            return value.lower() in ("true", "1")
         if isinstance(value, bool):
             return value
         raise ValueError(f"{where} = {value!r}: must be true or false")
-    if isinstance(current, int | float) and not isinstance(current, bool):
-        try:
-            return float(value) if isinstance(current, float) else int(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{where} = {value!r}: must be a number") from None
+    if isinstance(current, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+            return int(value)
+        raise ValueError(f"{where} = {value!r}: must be an integer{unit}")
+    if isinstance(current, float):
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        raise ValueError(f"{where} = {value!r}: must be a number{unit}")
     if isinstance(current, str):
-        return str(value)
+        if isinstance(value, str):
+            return value
+        raise ValueError(f"{where} = {value!r}: must be a string")
     return value
 
 

@@ -12,13 +12,13 @@ from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.params import default_arm_params
 from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.scenarios.arm import run_arm_scenario
-from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario
+from pneuarm.scenarios.schema import list_scenarios, load_scenario
 
 ARM_SCENARIOS = [name for name in list_scenarios() if name.startswith("arm-")]
 
 
 def _run(name, *sets):
-    return run_arm_scenario(apply_sets(load_scenario(name), list(sets)))
+    return run_arm_scenario(load_scenario(name, list(sets)))
 
 
 def _errors_deg(trace):
@@ -50,7 +50,7 @@ def test_push_on_link3_deflects_and_returns_without_large_overshoot():
     deflections = {}
     for k_max in (1000.0, 2.0):
         metrics, (trace, _) = _run("arm-push-link3", "duration_s=11",
-                                   f"joints.theta13.params.k_max_n_per_m={k_max}")
+                                   f"joints.theta13.controller.k_max_n_per_m={k_max}")
         e13, _ = _errors_deg(trace)
         defl = deflections[k_max] = metrics["joints"]["theta13"]["max_deflection_deg"]
         t = trace["t"]
@@ -120,14 +120,31 @@ def test_mpc_joint_takes_the_compliance_beside_a_stiff_pid():
     assert j13["max_deflection_deg"] > 2.0 * j35["max_deflection_deg"]
 
 
-def test_theta35_motion_hardly_disturbs_theta13_under_a_lowered_bound():
-    """Fig. 62: θ13 at 40 N m/rad; θ35 held for 10 s, then moving."""
-    metrics, (trace, _) = _run("arm-theta13-bound", "duration_s=16")
-    e13, _ = _errors_deg(trace)
-    t = trace["t"]
-    held = np.sqrt(np.mean(e13[(t > 2) & (t < 10)] ** 2))
-    moving = np.sqrt(np.mean(e13[(t > 11) & (t < 16)] ** 2))
-    assert moving < 2.0 * held + 0.1
+def test_theta13_bound_raises_its_error_and_theta35_motion_hardly_disturbs_it():
+    """Fig. 62 (§6.4.3): θ13 at 40 N m/rad tracks measurably worse than unbounded; θ35 is held
+    until 10 s and then follows its sine; its motion hardly changes θ13's error. Measured
+    (14 s runs): θ13 RMSE over 2-10 s 0.23 deg bounded vs 0.05 deg unbounded; over 10.5-14 s
+    the bounded θ13 error is the same with θ35 moving or held throughout."""
+    t_switch = 10.0
+
+    def run(*sets):
+        _, (tr, _) = _run("arm-theta13-bound", "duration_s=14", *sets)
+        t, (e13, _) = tr["t"], _errors_deg(tr)
+        return t, e13, np.degrees(tr["theta35"]), np.degrees(tr["ref35"])
+
+    rms = lambda e, w: float(np.sqrt(np.mean(e[w] ** 2)))  # noqa: E731
+    t, e13, th35, r35 = run()
+    _, e13_free, _, _ = run("joints.theta13.controller.k_max_n_per_m=1000")
+    _, e13_held, th35_held, _ = run("joints.theta35.reference.amplitude_deg=0")
+    before, after = (t > 2.0) & (t < t_switch), t > t_switch + 0.5
+    # the bound binds: θ13 tracks measurably worse than under the unbounded MPC
+    assert rms(e13, before) > 2.5 * rms(e13_free, before)
+    # θ35 is held (constant reference, joint nearly still), then moves over most of its sine
+    assert np.ptp(r35[t < t_switch]) == 0.0
+    assert np.ptp(th35[before]) < 1.0 and np.ptp(th35[after]) > 40.0
+    assert np.ptp(th35_held[after]) < 1.0
+    # and its motion hardly disturbs θ13: same window, θ35 moving vs held throughout
+    assert rms(e13, after) < 1.5 * rms(e13_held, after) + 0.05
 
 
 @pytest.mark.parametrize("sets", [["joints.theta13.feedforward=\"full\"", "joints.theta35.feedforward=\"full\""],

@@ -48,14 +48,14 @@ def test_set_overrides_reach_the_controller(tmp_path):
     ("argv", "message"),
     [
         (["run", "--scenario", "nope"], "unknown scenario 'nope'"),
-        (["run", "--scenario", "testbed-sine", "--set", "controller.zz=1"], "unknown parameter 'controller.zz'"),
+        (["run", "--scenario", "testbed-sine", "--set", "controller.zz=1"], "'controller.zz' is not a key"),
         (["run", "--scenario", "testbed-sine", "--set", "controller.kp_n_per_m=-5"], "controller.kp_n_per_m = -5.0"),
         (["run", "--scenario", "testbed-sine", "--set", "plant.actuator.cylinder.bore_m=0"], "plant.actuator.cylinder.bore_m"),
-        (["run", "--set", "joints.theta99.params.k_max_n_per_m=3"], "unknown joint 'theta99'"),
-        (["run", "--set", "joints.theta13.params.k_max_n_per_m=-3"], "controller.k_max_n_per_m = -3.0"),
+        (["run", "--set", "joints.theta99.controller.k_max_n_per_m=3"], "'joints.theta99.controller.k_max_n_per_m'"),
+        (["run", "--set", "joints.theta13.controller.k_max_n_per_m=-3"], "joints.theta13.controller.k_max_n_per_m = -3.0"),
         (["run", "--set", "plant.arm.l_ab_m=-1"], "plant.arm.l_ab_m"),
-        (["run", "--set", "joints.theta13.controller=nope"], "joints.theta13.controller = 'nope'"),
-        (["run", "--set", "duration_s=-1"], "duration_s = -1.0"),
+        (["run", "--set", "joints.theta13.controller=nope"], "joints.theta13.controller.name = 'nope'"),
+        (["run", "--set", "duration_s=-1"], "duration_s = -1"),
         (["run", "--set", "bogus"], "expected key=value"),
         (["run", "--out", "/proc/pneuarm-cannot-write"], "cannot create directory"),
     ],
@@ -72,6 +72,9 @@ def test_listings(capsys):
     assert main(["controllers"]) == 0
     out = capsys.readouterr().out
     assert "controller.kp_n_per_m = 6000.0 [N/m]" in out
+    assert main(["controllers", "pid", "--plant", "arm"]) == 0
+    out = capsys.readouterr().out
+    assert "joints.theta13.controller.kp_n_per_m = 6000.0 [N/m]" in out
     assert main(["params", "--assumed"]) == 0
     out = capsys.readouterr().out
     assert "bore_m" in out and "assumed" in out
@@ -85,15 +88,16 @@ def test_experiment_command(tmp_path, capsys):
     assert result["metrics"]["rmse_mm"] > 0 and result["metrics"]["valid"] is True
     assert main(["experiment", "sine", "--controller", "nope", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
-    assert "unknown controller 'nope'" in capsys.readouterr().err
+    assert "controller = 'nope': unknown controller" in capsys.readouterr().err
 
 
 def test_switching_a_joint_controller_keeps_only_its_parameters():
-    from pneuarm.scenarios.run import apply_sets, load_scenario
+    from pneuarm.scenarios.schema import load_scenario
 
-    scn = apply_sets(load_scenario("arm-track"), ["joints.theta13.controller=pid",
-                                                  "joints.theta13.params.kp_n_per_m=40"])
-    assert scn.joints["theta13"]["controller"] == "pid"
-    assert scn.joints["theta13"]["params"] == {"kp_n_per_m": 40}
-    v2 = apply_sets(load_scenario("arm-track"), ["joints.theta35.controller=mpc-v2"])
-    assert v2.joints["theta35"]["params"]["k_max_n_per_m"] == 1000.0  # shared by v1 and v2
+    spec = load_scenario("arm-track", ["joints.theta13.controller=pid",
+                                       "joints.theta13.controller.kp_n_per_m=40"])
+    ax = spec.axes["theta13"]
+    assert ax.controller == "pid" and ax.controller_params.kp_n_per_m == 40.0
+    assert ax.controller_params.ki_n_per_m_s == type(ax.controller_params)().ki_n_per_m_s
+    v2 = load_scenario("arm-track", ["joints.theta35.controller=mpc-v2"])
+    assert v2.axes["theta35"].controller_params.k_max_n_per_m == 1000.0  # shared by v1 and v2

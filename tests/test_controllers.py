@@ -122,7 +122,7 @@ def test_kalman_velocity_unbiased_under_a_steady_push():
 
 # -- tracking at the ten operating points --------------------------------------------------------
 CASES = [(name, {}, noisy) for name in BENCHMARKS for noisy in (False, True)]
-CASES += [(name, {"force_loop": "iol"}, False) for name in ("pid", "lqt", "impedance")]
+CASES += [(name, {"controller.force_loop": "iol"}, False) for name in ("pid", "lqt", "impedance")]
 
 
 @pytest.mark.parametrize(("name", "overrides", "noisy"), CASES)
@@ -143,11 +143,11 @@ def test_dominant_parameters_order_accuracy():
         s = {**overrides, "experiment.duration_s": 4.0}
         return run_experiment("sine", name, s, operating_point=1).metrics["rmse_mm"]
 
-    assert rmse("lqt", {"q_position": 1e6, "q_integral": 1e7}) > rmse("lqt", {}) \
-        > rmse("lqt", {"q_position": 1e9, "q_integral": 1e10})
-    assert rmse("smc", {"lambda_per_s": 20.0}) > rmse("smc", {})
-    assert rmse("pid", {"kp_n_per_m": 2000.0}) > rmse("pid", {})
-    assert rmse("impedance", {"stiffness_n_per_m": 500.0}) > rmse("impedance", {})
+    assert rmse("lqt", {"controller.q_position": 1e6, "controller.q_integral": 1e7}) > rmse("lqt", {}) \
+        > rmse("lqt", {"controller.q_position": 1e9, "controller.q_integral": 1e10})
+    assert rmse("smc", {"controller.lambda_per_s": 20.0}) > rmse("smc", {})
+    assert rmse("pid", {"controller.kp_n_per_m": 2000.0}) > rmse("pid", {})
+    assert rmse("impedance", {"controller.stiffness_n_per_m": 500.0}) > rmse("impedance", {})
 
 
 @pytest.mark.parametrize("name", BENCHMARKS)
@@ -189,7 +189,7 @@ def test_impedance_perturbation_stiffness_matches_target(force_loop, push_m, rel
     target, so that case is not asserted. The issue asks 25 %; asserted 2 % and 5 %.
     """
     for k in (1000.0, 2000.0, 3000.0, 5000.0):
-        settings = {"stiffness_n_per_m": k, "force_loop": force_loop, "experiment.push_m": push_m}
+        settings = {"controller.stiffness_n_per_m": k, "controller.force_loop": force_loop, "experiment.push_m": push_m}
         m = run_experiment("release", "impedance", settings, operating_point=1).metrics
         assert m["perturbation_stiffness_n_per_m"] == pytest.approx(k, rel=rel), (k, m)
 
@@ -207,7 +207,7 @@ def test_smc_is_stiffer_than_pid_at_comparable_accuracy():
         return rmse, k
 
     smc_rmse, smc_k = point("smc", {})
-    pid = sorted(point("pid", {"kp_n_per_m": kp}) for kp in (3000.0, 6000.0))
+    pid = sorted(point("pid", {"controller.kp_n_per_m": kp}) for kp in (3000.0, 6000.0))
     (e_lo, k_hi), (e_hi, k_lo) = pid  # lower error <-> higher gain and stiffness
     assert e_lo <= smc_rmse <= e_hi  # SMC's accuracy lies within the PID range compared
     k_pid_at_smc = k_hi + (smc_rmse - e_lo) / (e_hi - e_lo) * (k_lo - k_hi)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from pneuarm.experiments import OPERATING_POINTS, experiments, run_experiment
-from pneuarm.experiments.base import split_overrides
 from pneuarm.experiments.operating_points import operating_point
+from pneuarm.scenarios.overrides import split_experiment_overrides
 
 # short settings keep every test run to a few simulated tens of seconds
 SHORT = {
@@ -96,10 +96,16 @@ def test_release_force_grows_with_gain_and_stiffness_agrees_with_kp():
 
 
 def test_overrides_are_scoped_and_checked():
-    s = split_overrides({"kp_n_per_m": 1.0, "experiment.hold_s": 2.0,
-                         "testbed.actuator.cylinder.p_supply_pa": 6e5})
+    from pneuarm.experiments.release import ReleaseParams
+
+    s = split_experiment_overrides({"controller.kp_n_per_m": 1.0, "experiment.hold_s": 2.0,
+                                    "plant.actuator.cylinder.p_supply_pa": 6e5}, "pid", ReleaseParams())
     assert s["controller"] == {"kp_n_per_m": 1.0} and s["experiment"] == {"hold_s": 2.0}
-    assert s["testbed"] == {"actuator": {"cylinder": {"p_supply_pa": 6e5}}}
+    assert s["plant"] == {"actuator": {"cylinder": {"p_supply_pa": 6e5}}}
+    with pytest.raises(ValueError, match="did you mean 'controller.kp_n_per_m'"):
+        run_experiment("sine", "pid", {"kp_n_per_m": 3.0})  # one grammar: no bare keys
+    with pytest.raises(ValueError, match="did you mean 'plant.actuator.cylinder.p_supply_pa'"):
+        run_experiment("sine", "pid", {"testbed.actuator.cylinder.p_supply_pa": 6e5})
     with pytest.raises(ValueError, match="unknown experiment"):
         run_experiment("nope", "pid")
     with pytest.raises(ValueError, match="experiment.duration"):

@@ -11,7 +11,6 @@ from pneuarm.params import (
     TestbedParams,
     ValveParams,
 )
-from pneuarm.plants.catalog import all_param_sets
 
 
 @pytest.mark.parametrize(
@@ -50,10 +49,13 @@ def test_toml_overrides_and_unknown_keys(tmp_path):
 
 
 def test_every_parameter_has_unit_and_source_and_assumed_ones_say_why():
-    for name, ps in all_param_sets().items():
-        rows = ps.rows(name + ".")
-        assert rows
-        for pname, _, unit, source in rows:
+    from pneuarm.scenarios.overrides import PLANTS, plant_keys
+
+    for plant in PLANTS:
+        keys = plant_keys(plant)
+        assert keys
+        for pname, key in keys.items():
+            unit, source = key.unit, key.doc
             assert unit, pname
             assert source, pname
             if "assumed" in source:
@@ -71,7 +73,7 @@ def test_docs_parameter_table_is_current():
     """docs/parameters.md is generated from the parameter sets (one source of truth)."""
     from pathlib import Path
 
-    from pneuarm.plants.catalog import parameters_markdown
+    from pneuarm.scenarios.overrides import parameters_markdown
 
     doc = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
     assert doc.read_text().strip() == parameters_markdown().strip(), \

@@ -18,11 +18,11 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     """
     from pneuarm.bench.sim import bare_stepping_rtf, write_bench_json
     from pneuarm.scenarios.arm import run_arm_scenario
-    from pneuarm.scenarios.run import apply_sets, load_scenario
+    from pneuarm.scenarios.schema import load_scenario
     from pneuarm.sim.record_arm import write_arm_rerun
 
-    scn = apply_sets(load_scenario("arm-track"), [f"duration_s={sim_seconds}"])
-    run_arm_scenario(apply_sets(scn, ["duration_s=0.2"]))  # compile the kernel
+    scn = load_scenario("arm-track", [f"duration_s={sim_seconds!r}"])
+    run_arm_scenario(load_scenario("arm-track", ["duration_s=0.2"]))  # compile the kernel
     no_rec, with_rec, bare, write_s = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):

@@ -29,20 +29,24 @@ def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: f
 
 def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
     """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping."""
-    from pneuarm.control.base import make_controller
+    from pneuarm.control.base import registry
     from pneuarm.plants.testbed.plant import Testbed
-    from pneuarm.scenarios.run import TESTBED_SCENARIO, load_scenario
+    from pneuarm.scenarios.schema import TESTBED_SCENARIO, load_scenario
     from pneuarm.sim.cosim import simulate
-    from pneuarm.sim.references import make_reference
 
     scn = load_scenario(TESTBED_SCENARIO)
-    plant = Testbed()
-    reference = make_reference(scn.reference)
-    simulate(plant, make_controller(scn.controller), reference, 0.1)  # compile the kernel
+    plant = Testbed(scn.plant_params, scn.sensors)
+    axis = scn.axes["x"]
+    reference = axis.reference
+
+    def make_controller():
+        return registry()[axis.controller](axis.controller_params)
+
+    simulate(plant, make_controller(), reference, 0.1)  # compile the kernel
     rtf = []
     bare = []
     for _ in range(repeats):  # interleaved, best of n: robust to other load on the machine
-        trace = simulate(plant, make_controller(scn.controller), reference, sim_seconds)
+        trace = simulate(plant, make_controller(), reference, sim_seconds)
         rtf.append(trace.real_time_factor)
         plant.reset(0.0254, np.random.default_rng(0))
         bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,

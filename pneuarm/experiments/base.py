@@ -19,8 +19,6 @@ from pneuarm.control.base import Controller, make_controller
 from pneuarm.experiments.operating_points import OperatingPoint
 from pneuarm.params import ParamSet, SensorParams, TestbedParams
 
-OVERRIDE_SCOPES = ("controller", "experiment", "testbed", "sensors")
-
 
 def package_version() -> str:
     """Installed version of pneuarm (``"unknown"`` when run from a bare checkout)."""
@@ -28,39 +26,6 @@ def package_version() -> str:
         return version("pneuarm")
     except PackageNotFoundError:
         return "unknown"
-
-
-def split_overrides(overrides: dict[str, Any] | None) -> dict[str, dict[str, Any]]:
-    """Flat dotted overrides -> nested tables per scope.
-
-    ``controller.kp_n_per_m=...``, ``experiment.duration_s=...``,
-    ``testbed.actuator.cylinder.p_supply_pa=...``, ``sensors.position_noise_m=...``; a key
-    without a known scope belongs to the controller (``kp_n_per_m=...``).
-    """
-    out: dict[str, dict[str, Any]] = {s: {} for s in OVERRIDE_SCOPES}
-    for key, value in (overrides or {}).items():
-        if not isinstance(key, str) or not key:
-            raise ValueError(f"override key {key!r}: must be a non-empty string")
-        parts = key.split(".")
-        scope = parts[0] if parts[0] in OVERRIDE_SCOPES and len(parts) > 1 else "controller"
-        path = parts[1:] if scope == parts[0] and len(parts) > 1 else parts
-        node = out[scope]
-        for name in path[:-1]:
-            node = node.setdefault(name, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"override {key!r} conflicts with a value set for {name!r}")
-        node[path[-1]] = value
-    return out
-
-
-def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for k, v in tree.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 @dataclass(frozen=True)

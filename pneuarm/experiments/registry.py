@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pneuarm.experiments.base import Result, Setup, split_overrides
+from pneuarm.experiments.base import Result, Setup
 from pneuarm.experiments.operating_points import (
     DEFAULT_OPERATING_POINT,
     OperatingPoint,
@@ -50,6 +50,48 @@ def experiments() -> dict[str, Experiment]:
     return dict(_EXPERIMENTS)
 
 
+def prepare_experiment(name: str, controller_name: str, overrides: dict[str, Any] | None = None,
+                       operating_point: int | str | OperatingPoint | None = DEFAULT_OPERATING_POINT,
+                       seed: int = 0) -> Callable[[str | Path | None], Result]:
+    """Check everything an experiment run needs; return ``run(out_dir) -> Result``.
+
+    Nothing is simulated or written until ``run`` is called, so a caller can validate first
+    and only then create its output folder.
+    """
+    from pneuarm.scenarios.overrides import controller_class, split_experiment_overrides
+
+    reg = experiments()
+    if name not in reg:
+        raise ValueError(f"unknown experiment {name!r}; known: {sorted(reg)}")
+    exp = reg[name]
+    controller_class(controller_name, "controller")
+    scopes = split_experiment_overrides(overrides, controller_name, exp.Params())
+    params = exp.Params().with_overrides(scopes["experiment"], prefix="experiment")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed = {seed!r}: must be an integer >= 0")
+    setup = Setup(
+        controller_name=controller_name,
+        controller_overrides=scopes["controller"],
+        testbed=TestbedParams().with_overrides(scopes["plant"], prefix="plant"),
+        sensors=SensorParams().with_overrides(scopes["sensors"], prefix="sensors"),
+        operating_point=lookup_operating_point(DEFAULT_OPERATING_POINT if operating_point is None
+                                               else operating_point),
+        seed=seed,
+    )
+    setup.controller()  # validate the controller overrides before simulating
+
+    def run(out_dir: str | Path | None = None) -> Result:
+        result = exp.run(setup, params)
+        missing = [k for k in exp.metric_keys if k not in result.metrics]
+        if missing:
+            raise RuntimeError(f"experiment {name!r} did not produce metrics {missing}")
+        if out_dir is not None:
+            result.write(out_dir)
+        return result
+
+    return run
+
+
 def run_experiment(name: str, controller_name: str, overrides: dict[str, Any] | None = None,
                    operating_point: int | str | OperatingPoint = DEFAULT_OPERATING_POINT,
                    out_dir: str | Path | None = None, seed: int = 0) -> Result:
@@ -59,31 +101,10 @@ def run_experiment(name: str, controller_name: str, overrides: dict[str, Any] | 
     ----------
     name : ``bandwidth``, ``sine``, ``impedance`` or ``release``.
     controller_name : a registered controller (``pneuarm controllers``).
-    overrides : flat dotted settings: ``controller.<field>`` (or a bare field name),
-        ``experiment.<field>``, ``testbed.<field>[.<field>...]``, ``sensors.<field>``.
+    overrides : flat keys of the one grammar (:mod:`pneuarm.scenarios.overrides`):
+        ``controller.<p>``, ``experiment.<p>``, ``plant.<path>`` (the testbed), ``sensors.<p>``.
     operating_point : index 0-9 or name of one of the ten operating points.
     out_dir : if given, ``metrics.json`` (and ``response.npz``) are written there.
     seed : seeds the sensor noise.
     """
-    reg = experiments()
-    if name not in reg:
-        raise ValueError(f"unknown experiment {name!r}; known: {sorted(reg)}")
-    exp = reg[name]
-    scopes = split_overrides(overrides)
-    params = exp.Params().with_overrides(scopes["experiment"], prefix="experiment")
-    setup = Setup(
-        controller_name=controller_name,
-        controller_overrides=scopes["controller"],
-        testbed=TestbedParams().with_overrides(scopes["testbed"]),
-        sensors=SensorParams().with_overrides(scopes["sensors"]),
-        operating_point=lookup_operating_point(operating_point),
-        seed=int(seed),
-    )
-    setup.controller()  # validate the controller name and overrides before simulating
-    result = exp.run(setup, params)
-    missing = [k for k in exp.metric_keys if k not in result.metrics]
-    if missing:
-        raise RuntimeError(f"experiment {name!r} did not produce metrics {missing}")
-    if out_dir is not None:
-        result.write(out_dir)
-    return result
+    return prepare_experiment(name, controller_name, overrides, operating_point, seed)(out_dir)

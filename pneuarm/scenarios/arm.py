@@ -1,4 +1,4 @@
-"""Arm scenarios (§6.4): build plant, joint controllers and events from a Scenario; metrics."""
+"""Arm scenarios (§6.4): build plant, joint controllers and events from a ScenarioSpec; metrics."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 
-from pneuarm.params import ActuatorParams, SensorParams
 from pneuarm.plants.arm.plant import JOINTS, ArmPlant
 from pneuarm.sim.cosim_arm import (
     ArmTrace,
@@ -19,58 +18,26 @@ from pneuarm.sim.cosim_arm import (
     stroke_error_m,
 )
 
-_JOINT_KEYS = {"controller", "feedforward", "model_update_s", "params", "reference"}
 SETTLE_S = 1.0  # metrics ignore the first second (start-up from rest)
 RECOVERY_S = 1.0  # deflection is measured over a disturbance and the second after it
 
 
-def _fields(kind: str, spec: dict[str, Any], allowed: set[str]) -> None:
-    unknown = set(spec) - allowed
-    if unknown:
-        raise ValueError(f"{kind}: unknown keys {sorted(unknown)}; known: {sorted(allowed)}")
-
-
 def build_arm_run(scn) -> tuple[ArmPlant, list[JointAdapter], list, dict[str, Any]]:
-    """(plant, adapters, references, events) for an arm scenario."""
-    from pneuarm.control.base import make_controller
-    from pneuarm.plants.arm.params import ArmParams
-    from pneuarm.sim.references import make_reference
+    """(plant, adapters, references, events) for a validated arm scenario (ScenarioSpec)."""
+    from pneuarm.control.base import registry
 
-    missing = [j for j in JOINTS if j not in scn.joints]
-    if missing or set(scn.joints) - set(JOINTS):
-        raise ValueError(f"arm scenario {scn.name!r}: needs [joints.theta13] and [joints.theta35], "
-                         f"got {sorted(scn.joints)}")
-    plant_params = dict(scn.plant_params)
-    arm = ArmParams().with_overrides(plant_params.pop("arm", {}), prefix="plant.arm")
-    actuator = ActuatorParams().with_overrides(plant_params.pop("actuator", {}), prefix="plant.actuator")
-    if plant_params:
-        raise ValueError(f"plant: unknown keys {sorted(plant_params)}; known: ['actuator', 'arm']")
-    plant = ArmPlant(arm, actuator, SensorParams().with_overrides(scn.sensors, prefix="sensors"))
+    reg = registry()
+    plant = ArmPlant(scn.plant_params.arm, scn.plant_params.actuator, scn.sensors)
     adapters, refs = [], []
     for j, name in enumerate(JOINTS):
-        spec = scn.joints[name]
-        _fields(f"joints.{name}", spec, _JOINT_KEYS)
-        ctrl = make_controller(spec.get("controller", "mpc-v1"), spec.get("params", {}))
-        adapters.append(JointAdapter(j, ctrl, spec.get("feedforward", "gravity"),
-                                     float(spec.get("model_update_s", 0.0))))
-        refs.append(make_reference(spec.get("reference", {"kind": "constant", "value_deg": 40.0})))
-    events = dict(
-        pushes=[Push(**_checked("pushes", p, Push)) for p in scn.pushes],
-        impacts=[Impact(**_checked("impacts", p, Impact)) for p in scn.impacts],
-        bound_changes=[BoundChange(**_checked("bound_changes", p, BoundChange)) for p in scn.bound_changes],
-    )
+        axis = scn.axes[name]
+        ctrl = reg[axis.controller](axis.controller_params)
+        adapters.append(JointAdapter(j, ctrl, axis.feedforward, axis.model_update_s))
+        refs.append(axis.reference)
+    events = dict(pushes=[e for e in scn.events if isinstance(e, Push)],
+                  impacts=[e for e in scn.events if isinstance(e, Impact)],
+                  bound_changes=[e for e in scn.events if isinstance(e, BoundChange)])
     return plant, adapters, refs, events
-
-
-def _checked(kind: str, spec: dict[str, Any], cls) -> dict[str, Any]:
-    import dataclasses
-
-    _fields(kind, spec, {f.name for f in dataclasses.fields(cls)})
-    out = dict(spec)
-    for key in ("force_n", "direction"):
-        if key in out:
-            out[key] = tuple(float(v) for v in out[key])
-    return out
 
 
 def run_arm_scenario(scn) -> tuple[dict[str, Any], tuple[ArmTrace, ArmPlant]]:

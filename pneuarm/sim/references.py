@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -108,18 +107,3 @@ class Steps:
     def derivatives(self, t: float) -> tuple[float, float, float]:
         return float(self(t)), 0.0, 0.0
 
-
-def make_reference(spec: dict[str, Any]):
-    """A reference object from a scenario's [reference] table."""
-    spec = dict(spec)
-    kind = spec.pop("kind", None)
-    for key in [k for k in spec if k.endswith("_deg")]:  # arm joints: degrees -> rad
-        spec[key[:-4] + "_m"] = math.radians(float(spec.pop(key)))
-    kinds = {"sine": Sine, "chirp": Chirp,
-             "constant": Constant, "steps": Steps}
-    if kind not in kinds:
-        raise ValueError(f"reference.kind = {kind!r}: must be one of {sorted(kinds)}")
-    try:
-        return kinds[kind](**spec)
-    except TypeError as exc:
-        raise ValueError(f"reference ({kind}): {exc}") from None

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from pneuarm.scenarios.arm import run_arm_scenario
-from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario
+from pneuarm.scenarios.schema import list_scenarios, load_scenario
 
 
 def _deg(x):
@@ -50,8 +50,8 @@ def strikes() -> list[str]:
 def stiffness_steps() -> list[str]:
     rows = ["| θ35 model | push at (s) | θ35 bound N m/rad | θ35 deflection deg | θ13 deflection deg |", "|---|---|---|---|---|"]
     for label, sets in (("disturbance estimate (scenario)", []),
-                        ("no disturbance model (thesis)", ['joints.theta35.params.disturbance_model="none"'])):
-        _, (tr, _) = run_arm_scenario(apply_sets(load_scenario("arm-stiffness-steps"), sets))
+                        ("no disturbance model (thesis)", ['joints.theta35.controller.disturbance_model="none"'])):
+        _, (tr, _) = run_arm_scenario(load_scenario("arm-stiffness-steps", sets))
         t = tr["t"]
         for t0, t1 in tr.push_windows:
             w = (t >= t0) & (t < t1 + 0.5)
@@ -64,8 +64,7 @@ def stiffness_steps() -> list[str]:
 def push_link3_bounds() -> list[str]:
     rows = ["| θ13 bound N m/rad | θ13 deflection under 9 N on link 3, deg |", "|---|---|"]
     for k in (1000.0, 50.0, 10.0, 5.0, 2.0, 1.0):
-        m, _ = run_arm_scenario(apply_sets(load_scenario("arm-push-link3"),
-                                           [f"joints.theta13.params.k_max_n_per_m={k}"]))
+        m, _ = run_arm_scenario(load_scenario("arm-push-link3", [f"joints.theta13.controller.k_max_n_per_m={k}"]))
         rows.append(f"| {k:g} | {m['joints']['theta13']['max_deflection_deg']:.1f} |")
     return rows
 
@@ -77,11 +76,11 @@ def options() -> list[str]:
         "LTV: inertia re-linearised every 0.1 s": ["joints.theta13.model_update_s=0.1", "joints.theta35.model_update_s=0.1"],
         "cross-joint feedforward (eq. 105 f_e terms)": ['joints.theta13.feedforward="full"', 'joints.theta35.feedforward="full"'],
         "no feedforward (integral action holds gravity)": ['joints.theta13.feedforward="none"', 'joints.theta35.feedforward="none"'],
-        "disturbance model on both joints": ['joints.theta13.params.disturbance_model="estimate"', 'joints.theta35.params.disturbance_model="estimate"'],
+        "disturbance model on both joints": ['joints.theta13.controller.disturbance_model="estimate"', 'joints.theta35.controller.disturbance_model="estimate"'],
         "MPC v2 (admittance over the horizon)": ['joints.theta13.controller="mpc-v2"', 'joints.theta35.controller="mpc-v2"'],
     }
     for label, sets in variants.items():
-        m, _ = run_arm_scenario(apply_sets(load_scenario("arm-track"), sets))
+        m, _ = run_arm_scenario(load_scenario("arm-track", sets))
         rows.append(f"| {label} | {m['joints']['theta13']['rmse_deg']:.3f} | {m['joints']['theta35']['rmse_deg']:.3f} | {m['wall_s']:.1f} |")
     return rows
 

@@ -47,6 +47,11 @@ def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | N
         if name not in known:
             raise ValueError(f"metric {name!r} is not in the results; known: "
                              f"{sorted(k for k in known if not k.startswith('param.'))}")
+    for name in (x, y):
+        bad = next((c[name] for c in configs.values() if c.get(name) is not None
+                    and (isinstance(c[name], bool) or not isinstance(c[name], int | float))), None)
+        if bad is not None:
+            raise ValueError(f"metric {name!r} is not numeric (e.g. {bad!r})")
     out: dict[str, dict[str, list]] = {}
     for c in configs.values():
         if nrmsve_bound is not None and c.get("nrmsve", -np.inf) > nrmsve_bound:
@@ -61,6 +66,28 @@ def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | N
         d["y"].append(float(yv))
         d["dominant"].append(np.nan if c["dominant"] is None else float(c["dominant"]))
     return {k: {kk: np.asarray(vv) for kk, vv in v.items()} for k, v in sorted(out.items())}
+
+
+REQUIRED_COLUMNS = ("config_id", "controller", "status", "operating_point")
+
+
+def read_rows(path: str | Path) -> list[dict]:
+    """The rows of a sweep results file, checked to be one (errors name the file)."""
+    import pyarrow as pa
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"results file {str(path)!r}: no such file")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise ValueError(f"results file {str(path)!r} is not a Parquet table "
+                         f"({type(exc).__name__})") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in table.column_names]
+    if missing:
+        raise ValueError(f"results file {str(path)!r}: no column {missing[0]!r}; not a pneuarm "
+                         "sweep results file (pneuarm sweep writes them)")
+    return table.to_pylist()
 
 
 def hull_polygon(xs: np.ndarray, ys: np.ndarray, log_y: bool = False) -> np.ndarray | None:
@@ -97,7 +124,7 @@ def plot(results_path: str | Path | list[str | Path], x: str, y: str, out_png: s
     import matplotlib.pyplot as plt
 
     paths = results_path if isinstance(results_path, list | tuple) else [results_path]
-    rows = [row for path in paths for row in pq.read_table(path).to_pylist()
+    rows = [row for path in paths for row in read_rows(path)
             if (not controllers or row["controller"] in controllers)
             and (not operating_points or row["operating_point"] in operating_points)]
     groups = combination_points(rows, x, y, nrmsve_bound, tuple(group_by))

@@ -62,7 +62,7 @@ import pyarrow.parquet as pq
 
 from pneuarm.experiments.base import package_version
 from pneuarm.experiments.operating_points import OPERATING_POINTS, operating_point
-from pneuarm.params import read_toml
+from pneuarm.params import nearest, read_toml
 
 RESULTS_FILE = "results.parquet"
 PARTS_DIR = "parts"
@@ -93,8 +93,8 @@ class RunSpec:
     seed: int
 
     def overrides(self) -> dict[str, Any]:
-        """Flat overrides for ``run_experiment``."""
-        out = {f"controller.{k}": v for k, v in self.params}
+        """Flat overrides for ``run_experiment`` (a bare key is a controller parameter)."""
+        out = {_param_key(k): v for k, v in self.params}
         out.update({f"experiment.{k}": v for k, v in self.experiment_params})
         return out
 
@@ -118,6 +118,12 @@ def _as_list(value: Any, where: str) -> list[Any]:
     return value
 
 
+def _as_table(value: Any, where: str) -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{where} = {value!r}: must be a table")
+    return dict(value)
+
+
 def _registered_dominant(controller: str, grid: Mapping[str, Any]) -> str:
     """The controller class's dominant tuning parameter if the grid varies it, else the first."""
     from pneuarm.control.base import registry
@@ -128,44 +134,120 @@ def _registered_dominant(controller: str, grid: Mapping[str, Any]) -> str:
     return next(iter(grid), "")
 
 
+def _param_key(key: str) -> str:
+    """A grid/fixed key in the one grammar: a bare name is a controller parameter."""
+    return key if "." in key else f"controller.{key}"
+
+
+def _check_experiments(names: list[Any], settings: Mapping[str, Any]) -> dict[str, Any]:
+    """Experiment name -> its Params class (None for a ``module:function``), all resolvable."""
+    from pneuarm.experiments.registry import experiments
+
+    reg = experiments()
+    out: dict[str, Any] = {}
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            raise ValueError(f"experiments[{i}] = {name!r}: must be a string")
+        if ":" in name:
+            fn = resolve_experiment(name)
+            if not callable(fn):
+                raise ValueError(f"experiments[{i}] = {name!r}: is not a function")
+            out[name] = None
+        elif name in reg:
+            out[name] = reg[name].Params
+        else:
+            raise ValueError(f"experiments[{i}] = {name!r}: unknown experiment{nearest(name, reg)}; "
+                             f"known: {', '.join(sorted(reg))} (or package.module:function)")
+    for name, table in settings.items():
+        if name not in out:
+            raise ValueError(f"[experiment.{name}] is not among experiments = {list(out)}"
+                             f"{nearest(name, out)}")
+        _as_table(table, f"experiment.{name}")
+        if out[name] is not None:
+            out[name]().with_overrides(dict(table), prefix=f"experiment.{name}")
+    return out
+
+
+def _check_controller(i: int, c: Any, exp_classes: Mapping[str, Any]) -> None:
+    """One [[controllers]] entry: its name, keys, grid and fixed values, every combination."""
+    from pneuarm.params import SensorParams, TestbedParams
+    from pneuarm.scenarios.overrides import controller_class, split_experiment_overrides
+
+    where = f"controllers[{i}]"
+    c = _as_table(c, where)
+    if "name" not in c or not isinstance(c["name"], str):
+        raise ValueError(f"{where}.name: missing or not a string (each [[controllers]] needs a name)")
+    for key in c:
+        if key not in _CONTROLLER_KEYS:
+            raise ValueError(f"{where}.{key}: unknown key{nearest(key, _CONTROLLER_KEYS)}; "
+                             f"known: {', '.join(sorted(_CONTROLLER_KEYS))}")
+    grid = _as_table(c.get("grid", {}), f"{where}.grid")
+    fixed = _as_table(c.get("fixed", {}), f"{where}.fixed")
+    for key, values in grid.items():
+        _as_list(values, f"{where}.grid.{key}")
+    overlap = set(grid) & set(fixed)
+    if overlap:
+        raise ValueError(f"{where}: {sorted(overlap)} both in grid and fixed")
+    if "dominant" in c and (not isinstance(c["dominant"], str) or c["dominant"] not in {*grid, *fixed}):
+        raise ValueError(f"{where}.dominant = {c['dominant']!r}: must name a grid or fixed parameter"
+                         f"{nearest(str(c['dominant']), [*grid, *fixed])}")
+    registered = [e for e, cls in exp_classes.items() if cls is not None]
+    if not registered:  # module:function experiments own their controller names and parameters
+        return
+    controller_class(c["name"], f"{where}.name")
+    keys = sorted(grid)
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        values = {**fixed, **dict(zip(keys, combo))}
+        overrides = {_param_key(k): v for k, v in values.items()}
+        for exp in registered:
+            try:
+                scopes = split_experiment_overrides(overrides, c["name"], exp_classes[exp]())
+                controller_class(c["name"], "controller").Params().with_overrides(
+                    scopes["controller"], prefix="controller")
+                TestbedParams().with_overrides(scopes["plant"], prefix="plant")
+                SensorParams().with_overrides(scopes["sensors"], prefix="sensors")
+            except ValueError as exc:
+                raise ValueError(f"{where} ({c['name']}): {exc}") from None
+
+
 def parse_sweep(doc: Mapping[str, Any], default_name: str = "sweep") -> Sweep:
-    """Expand a sweep description (the TOML document as a mapping) into runs."""
+    """Expand a sweep description (the TOML document as a mapping) into runs.
+
+    Everything is checked first: keys, experiment and controller names, every parameter
+    of every combination (names, types, ranges), operating points, so that a bad file fails
+    before the first run (``ValueError`` naming the key and the value).
+    """
     unknown = set(doc) - _TOP_KEYS
     if unknown:
-        raise ValueError(f"unknown sweep keys {sorted(unknown)}; known: {sorted(_TOP_KEYS)}")
-    name = str(doc.get("name", default_name))
+        first = sorted(unknown)[0]
+        raise ValueError(f"unknown sweep keys {sorted(unknown)}{nearest(first, _TOP_KEYS)}; "
+                         f"known: {', '.join(sorted(_TOP_KEYS))}")
+    name = doc.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"name = {name!r}: must be a non-empty string")
     seed = doc.get("seed", 0)
     repeats = doc.get("repeats", 1)
     for key, value in (("seed", seed), ("repeats", repeats)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (key == "repeats"):
-            raise ValueError(f"sweep {key} = {value!r}: must be an integer >= {int(key == 'repeats')}")
-    experiments_ = [str(e) for e in _as_list(doc.get("experiments"), "experiments")]
-    exp_settings = doc.get("experiment", {})
-    if not isinstance(exp_settings, dict) or not all(isinstance(v, dict) for v in exp_settings.values()):
-        raise ValueError("[experiment.<name>] must be tables of experiment settings")
-    for key in exp_settings:
-        if key not in experiments_:
-            raise ValueError(f"[experiment.{key}] is not among experiments = {experiments_}")
+            raise ValueError(f"{key} = {value!r}: must be an integer >= {int(key == 'repeats')}")
+    experiments_ = _as_list(doc.get("experiments"), "experiments")
+    exp_settings = _as_table(doc.get("experiment", {}), "experiment")
+    exp_classes = _check_experiments(experiments_, exp_settings)
     ops = doc.get("operating_points", "all")
     if ops == "all":
         ops = [op.index for op in OPERATING_POINTS]
-    ops = [operating_point(k).index for k in _as_list(ops, "operating_points")]
+    ops = _as_list(ops, "operating_points")
+    for i, k in enumerate(ops):
+        if isinstance(k, bool) or not isinstance(k, int | str):
+            raise ValueError(f"operating_points[{i}] = {k!r}: must be an index or a name")
+    ops = [operating_point(k).index for k in ops]
     controllers = _as_list(doc.get("controllers"), "controllers")
+    for i, c in enumerate(controllers):
+        _check_controller(i, c, exp_classes)
     runs: list[RunSpec] = []
     for c in controllers:
-        if not isinstance(c, dict) or "name" not in c:
-            raise ValueError(f"each [[controllers]] entry needs a name, got {c!r}")
-        unknown = set(c) - _CONTROLLER_KEYS
-        if unknown:
-            raise ValueError(f"controller {c['name']!r}: unknown keys {sorted(unknown)}; "
-                             f"known: {sorted(_CONTROLLER_KEYS)}")
         grid = c.get("grid", {})
         fixed = c.get("fixed", {})
-        for key, values in grid.items():
-            _as_list(values, f"controllers.{c['name']}.grid.{key}")
-        overlap = set(grid) & set(fixed)
-        if overlap:
-            raise ValueError(f"controller {c['name']!r}: {sorted(overlap)} both in grid and fixed")
         dominant = str(c.get("dominant") or _registered_dominant(c["name"], grid))
         keys = sorted(grid)
         for combo in itertools.product(*(grid[k] for k in keys)):
@@ -187,9 +269,13 @@ def parse_sweep(doc: Mapping[str, Any], default_name: str = "sweep") -> Sweep:
 
 
 def load_sweep(path: str | Path) -> Sweep:
-    """Read and expand a sweep TOML file."""
+    """Read, check and expand a sweep TOML file (errors name the file and the key)."""
     path = Path(path)
-    return parse_sweep(read_toml(path, "sweep file"), default_name=path.stem)
+    doc = read_toml(path, "sweep file")
+    try:
+        return parse_sweep(doc, default_name=path.stem)
+    except ValueError as exc:
+        raise ValueError(f"sweep file {str(path)!r}: {exc}") from None
 
 
 # --------------------------------------------------------------------------------------------

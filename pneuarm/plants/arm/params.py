@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from pneuarm.params import INCH, CylinderParams, ParamSet, param
+from pneuarm.params import INCH, ActuatorParams, CylinderParams, ParamSet, param
 
 DEG = math.pi / 180.0
 
@@ -139,3 +139,17 @@ class ArmParams(ParamSet):
 def default_arm_params() -> ArmParams:
     """The default CRR arm (App. D values plus the documented assumptions)."""
     return ArmParams()
+
+
+@dataclass(frozen=True)
+class ArmPlantParams(ParamSet):
+    """Every physical parameter of the arm plant: the arm itself (geometry, masses, the two
+    cylinders) and the gas, valve and seal friction its two actuators share.
+
+    ``actuator.cylinder`` is not used: each actuator takes its cylinder from
+    ``arm.cylinder1`` / ``arm.cylinder2`` (:func:`pneuarm.arm.plant.arm_actuators`).
+    """
+
+    _name: ClassVar[str] = "plant"
+    arm: ArmParams = field(default_factory=ArmParams)
+    actuator: ActuatorParams = field(default_factory=ActuatorParams)

@@ -1,0 +1,260 @@
+"""The one ``key=value`` grammar of ``pneuarm run``, ``experiment`` and ``sweep``.
+
+A key is the dotted path of a value in a scenario file, so a file and ``--set`` say the same
+thing the same way:
+
+=====================================  ===================================================
+``plant.<path>``                       physical parameters (``pneuarm params --plant P``):
+                                       testbed ``plant.actuator.valve.area_max_m2``,
+                                       arm ``plant.arm.cylinder1.bore_m``
+``sensors.<p>``                        sensor noise and quantisation the plant has
+``controller=NAME``                    one-axis plant (testbed, experiments): the controller;
+``controller.<p>``                     its parameters (``pneuarm controllers NAME``)
+``reference.<p>``                      one-axis plant: the reference (``kind`` and fields)
+``joints.<j>.controller=NAME``         the arm, per joint (``theta13``, ``theta35``)
+``joints.<j>.controller.<p>``
+``joints.<j>.reference.<p>``
+``joints.<j>.feedforward``             ``none`` | ``gravity`` | ``full``
+``joints.<j>.model_update_s``          LTV model refresh period (0 = off)
+``experiment.<p>``                     ``pneuarm experiment`` / sweeps: the test's settings
+``duration_s``, ``seed``
+=====================================  ===================================================
+
+Values are TOML literals (``3``, ``1.5e-6``, ``true``, ``"full"``; a bare word is a string).
+Types are kept: an integer parameter refuses ``1.5``, a number refuses ``true``. A key the
+plant or controller does not have is an error naming the nearest valid key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from pneuarm.params import ParamSet, SensorParams, TestbedParams, nearest
+
+PLANTS = ("testbed", "arm")
+JOINTS = ("theta13", "theta35")  # the arm's joints (pneuarm.plants.arm.plant.JOINTS)
+# Parameters a plant's set contains but the plant does not use: rejected with the reason.
+UNUSED = {
+    "arm": {
+        "plant.actuator.cylinder": "the arm's cylinders are plant.arm.cylinder1 and plant.arm.cylinder2",
+        "sensors.force_noise_n": "the arm has no force sensor",
+        "sensors.position_quantum_m": "the arm's angle sensors are not quantised",
+        "sensors.pressure_quantum_pa": "the arm's pressure sensors are not quantised",
+    },
+}
+
+
+@dataclass(frozen=True)
+class Key:
+    """One settable key: its default, unit and where the value comes from."""
+
+    key: str
+    default: Any
+    unit: str
+    doc: str
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: a TOML literal where it parses (numbers, booleans, arrays, quoted
+    strings), else the bare text as a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_assignment(item: str) -> tuple[str, Any]:
+    """``"key=value"`` -> (key, typed value)."""
+    if not isinstance(item, str) or "=" not in item:
+        raise ValueError(f"--set {item!r}: expected key=value")
+    key, text = item.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ValueError(f"--set {item!r}: empty key or key part")
+    if not text.strip():
+        raise ValueError(f"--set {item!r}: no value after '='")
+    return key, parse_value(text.strip())
+
+
+def param_keys(prefix: str, ps: ParamSet, skip: Mapping[str, str] | None = None) -> dict[str, Key]:
+    """Every leaf of a parameter set as ``prefix.<path>`` keys (minus the unused ones)."""
+    out = {}
+    for name, value, unit, source in ps.rows(prefix + "."):
+        if not any(name == s or name.startswith(s + ".") for s in skip or {}):
+            out[name] = Key(name, value, unit, source)
+    return out
+
+
+def plant_params(plant: str) -> ParamSet:
+    """The default physical parameter set of a plant (its ``plant.<path>`` keys)."""
+    if plant == "testbed":
+        return TestbedParams()
+    if plant == "arm":
+        from pneuarm.plants.arm.params import ArmPlantParams
+
+        return ArmPlantParams()
+    raise ValueError(f"plant = {plant!r}: must be one of {list(PLANTS)}{nearest(str(plant), PLANTS)}")
+
+
+def plant_keys(plant: str) -> dict[str, Key]:
+    """The ``plant.<path>`` and ``sensors.<p>`` keys a plant accepts (``pneuarm params``)."""
+    skip = UNUSED.get(plant, {})
+    return {**param_keys("plant", plant_params(plant), skip),
+            **param_keys("sensors", SensorParams(), skip)}
+
+
+def unused_reason(plant: str, key: str) -> str:
+    """Why a key of the plant's parameter set is not accepted (``""`` if it is)."""
+    for prefix, why in UNUSED.get(plant, {}).items():
+        if key == prefix or key.startswith(prefix + "."):
+            return why
+    return ""
+
+
+def controller_class(name: Any, where: str):
+    """The registered controller class ``name`` (an error naming ``where`` otherwise)."""
+    from pneuarm.control.base import registry
+
+    reg = registry()
+    if not isinstance(name, str) or name not in reg:
+        raise ValueError(f"{where} = {name!r}: unknown controller{nearest(str(name), reg)}; "
+                         f"known: {', '.join(sorted(reg))}")
+    return reg[name]
+
+
+def controller_keys(name: str, prefix: str = "controller") -> dict[str, Key]:
+    """The ``<prefix>.<p>`` keys of controller ``name`` (``pneuarm controllers NAME``)."""
+    from pneuarm.control.base import describe_params
+
+    cls = controller_class(name, prefix)
+    return {f"{prefix}.{p}": Key(f"{prefix}.{p}", d, u, doc)
+            for p, d, u, doc in describe_params(cls.Params())}
+
+
+def check_param_values(ps: ParamSet, values: Mapping[str, Any], prefix: str) -> ParamSet:
+    """``ps`` with a nested table of values applied (types strict, ranges checked)."""
+    return ps.with_overrides(dict(values), prefix=prefix)
+
+
+def unknown(key: str, valid: Iterable[str], what: str) -> ValueError:
+    """The error for a key that is not in ``valid``."""
+    return ValueError(f"{key}: unknown key {what}{nearest(key, valid)}")
+
+
+def nested_set(tree: dict[str, Any], path: list[str], value: Any, key: str) -> None:
+    """Set ``tree[path[0]][path[1]]... = value`` in place (tables created as needed)."""
+    node = tree
+    for i, part in enumerate(path[:-1]):
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ValueError(f"{key}: {'.'.join(path[:i + 1])} is a value ({child!r}), not a table")
+        node = child
+    node[path[-1]] = value
+
+
+def split_experiment_overrides(overrides: Mapping[str, Any] | None, controller: str,
+                               experiment_params: ParamSet) -> dict[str, dict[str, Any]]:
+    """Flat overrides of ``pneuarm experiment`` / a sweep row -> nested tables per scope.
+
+    The keys: ``controller.<p>``, ``experiment.<p>``, ``plant.<path>`` (the testbed),
+    ``sensors.<p>``. Every key is checked against what exists, with the nearest valid one
+    suggested.
+    """
+    valid = {**plant_keys("testbed"), **controller_keys(controller),
+             **param_keys("experiment", experiment_params)}
+    out: dict[str, dict[str, Any]] = {s: {} for s in ("controller", "experiment", "plant", "sensors")}
+    for key, value in (overrides or {}).items():
+        if not isinstance(key, str) or key not in valid:
+            hint = "" if "." in str(key) else " (controller parameters are controller.<p>)"
+            raise ValueError(f"{key}: unknown key for experiments on the testbed"
+                             f"{nearest(str(key), valid) or hint}")
+        scope, *path = key.split(".")
+        nested_set(out[scope], path, value, key)
+    return out
+
+
+def flat_keys(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables -> dotted keys (lists are values)."""
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        if isinstance(v, Mapping):
+            out.update(flat_keys(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def params_of(name: str) -> set[str]:
+    """Field names of a registered controller's parameter set."""
+    return {f.name for f in dataclasses.fields(controller_class(name, "controller").Params)}
+
+
+# --------------------------------------------------------------------------------------------
+# listings: what `pneuarm params` and `pneuarm controllers` print is what the grammar accepts
+# --------------------------------------------------------------------------------------------
+EXAMPLE_SCENARIO = {"testbed": "testbed-sine", "arm": "arm-track"}
+
+
+def toml_literal(value: Any) -> str:
+    """A value as it is written in a scenario file or after ``--set key=``."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
+    return str(value)
+
+
+def controller_registry() -> dict[str, Any]:
+    """Name -> class of every registered controller."""
+    from pneuarm.control.base import registry
+
+    return registry()
+
+
+def axis_prefixes(plant: str) -> list[str]:
+    """The controller key prefixes of a plant: ``controller`` or ``joints.<j>.controller``."""
+    return ["controller"] if plant == "testbed" else [f"joints.{j}.controller" for j in JOINTS]
+
+
+def describe_controller(name: str, plant: str = "testbed", full: bool = False) -> str:
+    """The ``pneuarm controllers`` entry of one controller: summary and every key."""
+    cls = controller_class(name, "controller")
+    doc = (cls.__doc__ or "").strip()
+    summary = doc.split("\n\n")[0] if full else doc.splitlines()[0] if doc else ""
+    dom = f"; dominant parameter: {cls.dominant}" if cls.dominant else ""
+    lines = [f"{name}: {' '.join(summary.split())}  [output: {cls.output}{dom}]"]
+    if plant == "arm" and cls.output == "voltage":
+        lines.append("    (not for the arm: its joints need a position controller)")
+        return "\n".join(lines)
+    for pre in axis_prefixes(plant):
+        lines.append(f"    {pre} = {toml_literal(name)}")
+        for key in controller_keys(name, pre).values():
+            unit = f" [{key.unit}]" if key.unit and key.unit != "-" else ""
+            lines.append(f"    {key.key} = {toml_literal(key.default)}{unit}  {key.doc}")
+    return "\n".join(lines)
+
+
+def parameters_markdown() -> str:
+    """The table of every physical parameter key (``docs/parameters.md``; a test keeps it current)."""
+    lines = ["# Parameters", "",
+             "Generated by `pneuarm params --markdown > docs/parameters.md` from `pneuarm/params.py`",
+             "and `pneuarm/plants/arm/params.py`, the only places they are defined. Every key is accepted",
+             "by `--set` and in scenario files as written. \"assumed\" marks every value the thesis",
+             "does not give, with its reasoning.", ""]
+    for plant in PLANTS:
+        lines += [f"## {plant} (`pneuarm run --scenario {EXAMPLE_SCENARIO[plant]} --set KEY=VALUE`)", "",
+                  "| key | value | unit | source |", "|---|---|---|---|"]
+        for key in plant_keys(plant).values():
+            v = key.default
+            shown = f"{v:.6g}" if isinstance(v, float) else toml_literal(v)
+            lines.append(f"| `{key.key}` | {shown} | {key.unit} | {key.doc.replace('|', '/')} |")
+        lines.append("")
+    return "\n".join(lines)
