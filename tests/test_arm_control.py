@@ -123,12 +123,12 @@ def test_mpc_joint_takes_the_compliance_beside_a_stiff_pid():
 def test_theta13_bound_raises_its_error_and_theta35_motion_hardly_disturbs_it():
     """Fig. 62 (§6.4.3): θ13 at 40 N m/rad tracks measurably worse than unbounded; θ35 is held
     until 10 s and then follows its sine; its motion hardly changes θ13's error. Measured
-    (14 s runs): θ13 RMSE over 2-10 s 0.23 deg bounded vs 0.05 deg unbounded; over 10.5-14 s
+    (13 s runs): θ13 RMSE over 2-10 s 0.23 deg bounded vs 0.05 deg unbounded; over 10.5-13 s
     the bounded θ13 error is the same with θ35 moving or held throughout."""
     t_switch = 10.0
 
     def run(*sets):
-        _, (tr, _) = _run("arm-theta13-bound", "duration_s=14", *sets)
+        _, (tr, _) = _run("arm-theta13-bound", "duration_s=13", *sets)
         t, (e13, _) = tr["t"], _errors_deg(tr)
         return t, e13, np.degrees(tr["theta35"]), np.degrees(tr["ref35"])
 

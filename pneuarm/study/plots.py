@@ -68,7 +68,7 @@ def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | N
     return {k: {kk: np.asarray(vv) for kk, vv in v.items()} for k, v in sorted(out.items())}
 
 
-REQUIRED_COLUMNS = ("config_id", "controller", "status", "operating_point")
+REQUIRED_COLUMNS = ("config_id", "controller", "status")
 
 
 def read_rows(path: str | Path) -> list[dict]:
@@ -126,7 +126,7 @@ def plot(results_path: str | Path | list[str | Path], x: str, y: str, out_png: s
     paths = results_path if isinstance(results_path, list | tuple) else [results_path]
     rows = [row for path in paths for row in read_rows(path)
             if (not controllers or row["controller"] in controllers)
-            and (not operating_points or row["operating_point"] in operating_points)]
+            and (not operating_points or row.get("operating_point") in operating_points)]
     groups = combination_points(rows, x, y, nrmsve_bound, tuple(group_by))
     if not groups:
         raise ValueError(f"no valid configurations with both {x!r} and {y!r} in {str(results_path)!r}")
