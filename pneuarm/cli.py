@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -34,8 +35,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-class _Help(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Keep the descriptions' line breaks and show every default."""
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Keep the descriptions' line breaks; show each default that is a value (the help text
+    of an option without one says what happens instead)."""
+
+    def _get_help_string(self, action):  # noqa: D102
+        text = action.help or ""
+        if action.default not in (None, False, argparse.SUPPRESS) and "default" not in text \
+                and action.option_strings:
+            text += " (default: %(default)s)"
+        return text
 
 
 # --------------------------------------------------------------------------------------------
@@ -292,10 +301,10 @@ pneuarm run --scenario testbed-sine --set controller.kp_n_per_m=9000 --set refer
 pneuarm run --set joints.theta13.controller.k_max_n_per_m=40 --set joints.theta35.controller=pid
 pneuarm run --scenario my-scenario.toml --out runs/mine""")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
-                   help="a scenario name (pneuarm scenarios) or a .toml file; default arm-track")
+                   help="a scenario name (pneuarm scenarios) or a .toml file (default: arm-track)")
     p.add_argument("--duration", type=float, metavar="S", default=None,
-                   help="simulated seconds (= --set duration_s=S); default: the scenario's")
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/<scenario>")
+                   help="simulated seconds, as --set duration_s=S (default: the scenario's)")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/<scenario>)")
     p.add_argument("--no-record", action="store_true", help="no Rerun recording")
     p.add_argument("--trace", action="store_true", help="also write every signal at 1 kHz to trace.parquet")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None, help=SET_HELP)
@@ -319,7 +328,7 @@ pneuarm run --scenario my-scenario.toml --out runs/mine""")
     p = _sub(sub, "bench", "benchmarks (ratios against an in-process baseline)",
              "Writes bench.json; timings are noisy on a loaded machine.", "pneuarm bench sim")
     p.add_argument("what", choices=("sim", "mpc", "arm", "sweep"), help="which benchmark")
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/bench-<what>")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/bench-<what>)")
     p.set_defaults(fn=cmd_bench)
     p = _sub(sub, "experiment", "one benchmark test of one controller on the testbed (§4.1)",
              "Keys: controller.<p>, experiment.<p>, plant.<path>, sensors.<p>.",
@@ -331,9 +340,9 @@ pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override one key (repeatable): controller.<p>, experiment.<p>, plant.<path>, sensors.<p>")
     p.add_argument("--operating-point", default=None, metavar="I|NAME",
-                   help="index 0-9 or name of an operating point (§4.3.2); default: the reference point")
+                   help="index 0-9 or name of an operating point, §4.3.2 (default: the reference point)")
     p.add_argument("--seed", type=int, default=0, help="seeds the sensor noise")
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/experiment-<name>-<controller>")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/experiment-<name>-<controller>)")
     p.set_defaults(fn=cmd_experiment)
     p = _sub(sub, "sweep", "run a parameter sweep file (every combination, to Parquet)",
              "The file is checked in full before the first run; an interrupted sweep resumes.",
@@ -341,7 +350,7 @@ pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=
     p.add_argument("file", help="a sweep TOML file (sweeps/*.toml)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the CPU count; 0 = in this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask scheduler address instead of local workers")
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder; default runs/sweep-<file name>")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/sweep-<file name>)")
     p.set_defaults(fn=cmd_sweep)
     p = _sub(sub, "plot", "metric-vs-metric plot of sweep results (App. A.4.5)",
              "Joins each configuration's metrics across experiments; drops nRMSvE > 15.5 unless --all.",
@@ -349,7 +358,7 @@ pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=
     p.add_argument("results", nargs="+", help="one or more results.parquet (rows pooled)")
     p.add_argument("--x", required=True, help="metric on the x axis")
     p.add_argument("--y", required=True, help="metric on the y axis")
-    p.add_argument("--out", default=None, help="image file (.png/.pdf/.svg); default next to the first results file")
+    p.add_argument("--out", default=None, help="image file .png/.pdf/.svg (default: next to the first results file)")
     p.add_argument("--group-by", default=None, help="comma-separated controller parameters splitting the groups")
     p.add_argument("--controllers", default=None, help="comma-separated controllers to keep (default: all)")
     p.add_argument("--operating-points", default=None, help="comma-separated operating-point indices to keep")
@@ -370,9 +379,31 @@ def _quiet_stdout() -> None:
         pass
 
 
+_INTERRUPTED: list[bool] = []
+
+
+def _on_sigint(signum, frame) -> None:
+    """Ctrl-C: remember it, then interrupt. A library may swallow the KeyboardInterrupt (numba
+    inside a JIT compile, in a ctypes callback) and fail later with another error: that
+    failure is then reported as the interruption it is."""
+    _INTERRUPTED.append(True)
+    raise KeyboardInterrupt
+
+
+def _interrupted(args) -> int:
+    hint = getattr(args, "resume_hint", None)
+    msg = "interrupted" + (f"; results so far are in {hint}, the same command resumes" if hint else "")
+    print(f"pneuarm: {msg}", file=sys.stderr)
+    return 130
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
     args = None
+    _INTERRUPTED.clear()
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is signal.default_int_handler:  # not when SIGINT is ignored (background jobs)
+        signal.signal(signal.SIGINT, _on_sigint)
     try:
         args = build_parser().parse_args(argv)
         code = args.fn(args)
@@ -384,14 +415,15 @@ def main(argv: list[str] | None = None) -> int:
         _quiet_stdout()
         return 141  # 128 + SIGPIPE, as a shell reports a closed pipe
     except KeyboardInterrupt:
-        hint = getattr(args, "resume_hint", None)
-        msg = "interrupted" + (f"; results so far are in {hint}, the same command resumes" if hint else "")
-        print(f"pneuarm: {msg}", file=sys.stderr)
-        return 130
+        return _interrupted(args)
     except (ValueError, OSError) as exc:
+        if _INTERRUPTED:
+            return _interrupted(args)
         print(f"pneuarm: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001  (a bug or a diverged run: one line, no traceback)
+        if _INTERRUPTED:
+            return _interrupted(args)
         if os.environ.get(DEBUG_ENV):
             raise
         print(f"pneuarm: failed: {type(exc).__name__}: {' '.join(str(exc).split())} "
@@ -399,6 +431,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         _remove_empty_created()  # a folder made for a run that failed, left empty
+        if signal.getsignal(signal.SIGINT) is _on_sigint:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":

@@ -69,6 +69,21 @@ def push_link3_bounds() -> list[str]:
     return rows
 
 
+def theta13_bound() -> list[str]:
+    """Fig. 62: θ13 at 40 N m/rad vs unbounded; θ35 held until 10 s, then moving, vs held throughout."""
+    rows = ["| arm-theta13-bound variant | θ13 RMSE 1-10 s deg | θ13 RMSE 10.5-20 s deg | θ35 range 1-10 s / 10.5-20 s deg |",
+            "|---|---|---|---|"]
+    for label, sets in (("40 N m/rad, θ35 moves from 10 s (scenario)", []),
+                        ("unbounded θ13 (1000 N m/rad)", ["joints.theta13.controller.k_max_n_per_m=1000"]),
+                        ("40 N m/rad, θ35 held throughout", ["joints.theta35.reference.amplitude_deg=0"])):
+        _, (tr, _) = run_arm_scenario(load_scenario("arm-theta13-bound", sets))
+        t, e13, th35 = tr["t"], _deg(tr["theta13"] - tr["ref13"]), _deg(tr["theta35"])
+        before, after = (t > 1) & (t < 10), t > 10.5
+        rows.append(f"| {label} | {np.sqrt(np.mean(e13[before] ** 2)):.3f} | {np.sqrt(np.mean(e13[after] ** 2)):.3f} | "
+                    f"{np.ptp(th35[before]):.1f} / {np.ptp(th35[after]):.1f} |")
+    return rows
+
+
 def options() -> list[str]:
     rows = ["| arm-track variant | θ13 RMSE deg | θ35 RMSE deg | wall s (20 s run) |", "|---|---|---|---|"]
     variants = {
@@ -89,6 +104,7 @@ def main() -> None:
     for title, fn in (("Scenarios", scenario_table), ("Strikes", strikes),
                       ("Stiffness steps on θ35 (Fig. 61)", stiffness_steps),
                       ("Bound on θ13 vs deflection (Fig. 56)", push_link3_bounds),
+                      ("Bound on θ13 while θ35 starts moving (Fig. 62)", theta13_bound),
                       ("Control options", options)):
         print(f"### {title}\n")
         print("\n".join(fn()))

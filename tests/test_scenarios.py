@@ -1,0 +1,158 @@
+"""Scenarios and the one override grammar: every scenario file runs; every key the listings
+print is accepted; overrides on the arm reach the physics; --help documents every command."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import pytest
+
+from pneuarm.cli import main
+from pneuarm.scenarios.overrides import EXAMPLE_SCENARIO, PLANTS
+from pneuarm.scenarios.schema import list_scenarios, load_scenario
+
+SCENARIOS = sorted(list_scenarios())
+
+
+def _finite(tree) -> bool:
+    if isinstance(tree, dict):
+        return all(_finite(v) for v in tree.values())
+    return not isinstance(tree, float) or math.isfinite(tree)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_every_scenario_runs_for_a_short_time(name, tmp_path, capsys):
+    """As dm_control's suite test steps every domain: each file validates, runs and reports."""
+    assert main(["run", "--scenario", name, "--duration", "0.5", "--no-record", "--out", str(tmp_path)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["scenario"] == name and metrics["duration_s"] == pytest.approx(0.5)
+    assert _finite(metrics)
+    assert "metric" in capsys.readouterr().out
+
+
+def test_scenario_files_and_paths_load_the_same(tmp_path):
+    from pneuarm.scenarios.schema import SCENARIO_DIR
+
+    by_name = load_scenario("testbed-sine")
+    by_path = load_scenario(SCENARIO_DIR / "testbed-sine.toml")
+    assert by_name.axes["x"].controller_params == by_path.axes["x"].controller_params
+    assert by_name.axes["x"].reference == by_path.axes["x"].reference
+
+
+def _listed(argv, capsys) -> list[tuple[str, str]]:
+    """(key, value) of every ``KEY = VALUE`` / table row a listing prints."""
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    rows = []
+    for line in out.splitlines():
+        m = re.match(r"^\s+(\S+) = (\S+)", line)  # pneuarm controllers
+        if m:
+            rows.append((m.group(1), m.group(2)))
+        elif re.match(r"^(plant|sensors)\.\S+\s", line):  # pneuarm params
+            key, value = line.split()[:2]
+            rows.append((key, value))
+    return rows
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_every_listed_parameter_key_is_accepted(plant, capsys):
+    rows = _listed(["params", "--plant", plant], capsys)
+    assert len(rows) > 30
+    for key, value in rows:
+        spec = load_scenario(EXAMPLE_SCENARIO[plant], [f"{key}={value}"])
+        assert spec.plant == plant
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_every_listed_controller_key_is_accepted(plant, capsys):
+    rows = _listed(["controllers", "--plant", plant], capsys)
+    name_keys = {k for k, _ in rows if k.endswith("controller")}
+    assert name_keys == ({"controller"} if plant == "testbed" else
+                         {"joints.theta13.controller", "joints.theta35.controller"})
+    current: dict[str, str] = {}
+    checked = 0
+    for key, value in rows:
+        if key in name_keys:
+            current[key] = value
+            continue
+        prefix = key.rsplit(".", 1)[0]
+        name = current[prefix]
+        scenario = "testbed-steps" if name == '"open-loop"' else EXAMPLE_SCENARIO[plant]
+        spec = load_scenario(scenario, [f"{prefix}={name}", f"{key}={value}"])
+        axis = spec.axes["x" if plant == "testbed" else prefix.split(".")[1]]
+        field_ = key.rsplit(".", 1)[1]
+        assert axis.controller == name.strip('"')
+        assert getattr(axis.controller_params, field_) == getattr(type(axis.controller_params)(), field_)
+        checked += 1
+    assert checked > 100
+
+
+def test_switching_the_controller_keeps_only_its_parameters():
+    spec = load_scenario("arm-track", ["joints.theta13.controller=pid",
+                                       "joints.theta13.controller.kp_n_per_m=40"])
+    ax = spec.axes["theta13"]
+    assert ax.controller == "pid" and ax.controller_params.kp_n_per_m == 40.0
+    # the file's MPC parameters were dropped, not carried over or rejected
+    assert not hasattr(ax.controller_params, "k_max_n_per_m")
+    v2 = load_scenario("arm-track", ["joints.theta35.controller=mpc-v2"])
+    assert v2.axes["theta35"].controller_params.k_max_n_per_m == 1000.0  # shared by v1 and v2
+    assert v2.axes["theta35"].controller_params.f_max_n == 3.0  # the file's value
+
+
+def test_types_are_kept():
+    spec = load_scenario("arm-track", ["seed=7", "joints.theta13.controller.horizon=12",
+                                       "joints.theta13.controller.dual_mode=true",
+                                       "joints.theta13.controller.k_max_n_per_m=40"])
+    p = spec.axes["theta13"].controller_params
+    assert type(spec.seed) is int and spec.seed == 7
+    assert type(p.horizon) is int and p.horizon == 12
+    assert p.dual_mode is True
+    assert type(p.k_max_n_per_m) is float and p.k_max_n_per_m == 40.0
+
+
+def _arm_metrics(tmp_path, *sets):
+    out = tmp_path / str(len(list(tmp_path.iterdir())))
+    argv = ["run", "--scenario", "arm-track", "--duration", "2", "--no-record", "--out", str(out)]
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 0
+    return json.loads((out / "metrics.json").read_text())["joints"]
+
+
+def test_overrides_on_the_arm_change_the_metrics(tmp_path, capsys):
+    """The issue's --set examples, in the one grammar, reach the arm (they were ignored)."""
+    base = _arm_metrics(tmp_path)
+    soft = _arm_metrics(tmp_path, "joints.theta13.controller.k_max_n_per_m=5")
+    fast = _arm_metrics(tmp_path, "joints.theta13.reference.freq_hz=0.5")
+    pid = _arm_metrics(tmp_path, "joints.theta13.controller=pid")
+    small_valve = _arm_metrics(tmp_path, "plant.actuator.valve.area_max_m2=1.8e-6")
+    e = lambda m: m["theta13"]["rmse_deg"]  # noqa: E731
+    assert e(soft) > 1.5 * e(base)  # a low stiffness bound gives way to the tracking error
+    assert e(fast) > 1.5 * e(base)  # twice the speed, larger error
+    assert pid["theta13"]["controller"] == "pid" and pid["theta35"]["controller"] == "mpc-v1"
+    assert e(pid) != pytest.approx(e(base), rel=0.05)
+    assert e(small_valve) != pytest.approx(e(base), rel=0.01)  # a sixth of the flow
+    assert base["theta35"]["rmse_deg"] == pytest.approx(soft["theta35"]["rmse_deg"], rel=0.2)
+
+
+COMMANDS = ["run", "scenarios", "controllers", "params", "bench", "experiment", "sweep", "plot"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_of_every_command_has_a_description_defaults_and_an_example(command, capsys):
+    assert main([command, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and f"pneuarm {command}" in out.split("examples:")[1]
+    description = out.split("\n\n")[1]
+    assert len(description.split()) >= 3
+    if command != "scenarios":  # (it has no options)
+        assert "(default: " in out
+
+
+def test_controllers_name_describes_one(capsys):
+    assert main(["controllers", "mpc-v1"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("mpc-v1:") and "\npid:" not in out
+    assert "    controller.horizon = 15 [steps]" in out
