@@ -6,7 +6,7 @@
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
     pneuarm bench {sim,mpc,arm,sweep} [--out DIR]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [--set k=v ...] [...]
-    pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR]
+    pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR] [--retry-failed]
     pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [...]
 
 Every input is checked before anything runs or any file or folder is written. Bad input exits
@@ -237,7 +237,8 @@ def cmd_sweep(args) -> int:
         raise ValueError(f"--workers {args.workers}: must be >= 0 (0 runs in this process)")
     out = _check_out(f"runs/sweep-{Path(args.file).stem}" if args.out is None else args.out)
     args.resume_hint = out
-    path = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, out_dir=_make_out(out))
+    path = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, out_dir=_make_out(out),
+                     retry_failed=args.retry_failed)
     print(f"wrote {getattr(path, 'results_path', path)}")
     return 0
 
@@ -351,6 +352,8 @@ pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the CPU count; 0 = in this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask scheduler address instead of local workers")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/sweep-<file name>)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run again the runs recorded as failed (default: keep them)")
     p.set_defaults(fn=cmd_sweep)
     p = _sub(sub, "plot", "metric-vs-metric plot of sweep results (App. A.4.5)",
              "Joins each configuration's metrics across experiments; drops nRMSvE > 15.5 unless --all.",
