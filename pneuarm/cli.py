@@ -24,6 +24,8 @@ import signal
 import sys
 from pathlib import Path
 
+from pneuarm.invariants import SimulationDiverged
+
 DEBUG_ENV = "PNEUARM_DEBUG"  # set to 1 for the Python traceback of an unexpected error
 _CREATED: list[Path] = []  # output folders this command made (removed again if left empty)
 
@@ -423,6 +425,11 @@ def main(argv: list[str] | None = None) -> int:
         if _INTERRUPTED:
             return _interrupted(args)
         print(f"pneuarm: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except SimulationDiverged as exc:  # InvariantViolation: invariant, time, value, where
+        if _INTERRUPTED:
+            return _interrupted(args)
+        print(f"pneuarm: simulation stopped: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001  (a bug or a diverged run: one line, no traceback)
         if _INTERRUPTED:

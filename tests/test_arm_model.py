@@ -4,6 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from pneuarm.params import END_STOP_DAMPRATIO, END_STOP_IMPEDANCE
 from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.dynamics import FullArmDynamics
 from pneuarm.plants.arm.model import (
@@ -52,12 +53,18 @@ def test_names_actuators_ranges_and_one_tree(model):
         model.site(name)
     base = model.body("base").id
     assert all(model.body_rootid[b] == base for b in range(1, model.nbody))
-    for i, (joint, cyl) in enumerate((("piston1", P.cylinder1), ("piston2", P.cylinder2))):
+    for i, joint in enumerate(("piston1", "piston2")):
         act = model.actuator(f"piston{i + 1}_force")
         assert model.actuator_trnid[act.id, 0] == model.joint(joint).id
         assert act.gear[0] == 1.0 and model.actuator_ctrllimited[act.id]
         assert tuple(act.ctrlrange) == (-P.piston_force_limit_n, P.piston_force_limit_n)
-        assert tuple(model.joint(joint).range) == pytest.approx((0.0, cyl.stroke_m))
+        assert not model.jnt_limited[model.joint(joint).id]  # the stops act at the joints
+    # end stops in joint space: θ ranges are the strokes' ends, at MuJoCo's stiffest setting
+    for joint, rng in (("theta13", R13), ("theta35", R35)):
+        j = model.joint(joint).id
+        assert model.jnt_limited[j] and tuple(model.jnt_range[j]) == pytest.approx(rng, abs=1e-9)
+        assert tuple(model.jnt_solref[j]) == (2 * P.timestep_s, END_STOP_DAMPRATIO)
+        assert tuple(model.jnt_solimp[j, :2]) == (END_STOP_IMPEDANCE, END_STOP_IMPEDANCE)
     assert model.opt.timestep == P.timestep_s
     assert tuple(model.eq_solref[0]) == (P.loop_timeconst_s, 1.0)
 
@@ -85,8 +92,7 @@ def _run(model, seconds, force_fn, theta0):
         mujoco.mj_step(model, d)
         worst_loop = max(worst_loop, loop_residual_m(model, d))
         s = arm_state(model, d)
-        inside = (0 <= s["piston1"] <= P.cylinder1.stroke_m
-                  and 0 <= s["piston2"] <= P.cylinder2.stroke_m)
+        inside = R13[0] <= s["theta13"] <= R13[1] and R35[0] <= s["theta35"] <= R35[1]
         if inside:
             n_in += 1
             # in stroke units (m): θ errors are these divided by the moment arm (7-50 mm)

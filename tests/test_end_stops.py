@@ -4,9 +4,12 @@ Numbers in the docstrings were measured on f949f03 (before) and on this code (af
 """
 
 
+import math
+
 import numpy as np
 import pytest
 
+from pneuarm.invariants import InvariantViolation
 from pneuarm.params import (
     END_STOP_DAMPRATIO,
     ActuatorParams,
@@ -14,6 +17,10 @@ from pneuarm.params import (
     TestbedParams,
     ValveParams,
 )
+from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm.model import arm_model, loop_residual_m, set_configuration
+from pneuarm.plants.arm.params import default_arm_params
+from pneuarm.plants.arm.plant import BRANCHES, JOINTS, LOOP_RESIDUAL_LIMIT_M, ArmPlant
 from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.pneumatics.cylinder import (
     STATE_M_A,
@@ -216,3 +223,107 @@ def test_testbed_end_stops_hold_within_one_step_of_travel(hz):
         # one step of the correction spring k = 1/(2 dt zeta)^2 on r <= v dt: <= v / (4 zeta^2)
         assert rebound <= v_impact / (4 * END_STOP_DAMPRATIO**2)
         assert abs(b[-1]) < 1e-8
+
+
+# -- the arm ---------------------------------------------------------------------------------
+ARM = default_arm_params()
+
+
+def _triangle_sine(d, sites) -> float:
+    """sin of the signed angle at the first site of a triangle, about the arm plane's normal."""
+    a, b, c = (d.site(s).xpos for s in sites)
+    n = d.body("base").xmat.reshape(3, 3)[:, 2]
+    u, w = b - a, c - a
+    return float(np.dot(np.cross(u, w), n) / (np.linalg.norm(u) * np.linalg.norm(w)))
+
+
+@pytest.mark.parametrize("force", [200.0, 300.0])
+@pytest.mark.parametrize("joint", [0, 1])
+def test_arm_piston_force_step_from_the_retracted_end_keeps_the_assembly(joint, force):
+    """A constant piston force from the retracted end drives one joint into its extended stop.
+
+    f949f03 (stops on the 82 g piston slides): cylinder 1 passed the stroke by 546 um (200 N)
+    and 547 um (300 N), through the toggle 0.55 mm beyond it: θ13 settled at -5.8° on the
+    mirror branch at 200 N; cylinder 2 passed by 1387 / 1673 um. Now (stops at θ13/θ35):
+    12 / 8 um and 273 / 295 um, each below the impact speed times one step (0.52-2.2 m/s), the
+    triangle keeps its orientation, the joint rests at its extended stop, loops closed.
+    """
+    import mujoco
+
+    m = arm_model(ARM)
+    d = mujoco.MjData(m)
+    r13, r35 = geo.theta13_range(ARM), geo.theta35_range(ARM)
+    th = [math.radians(40.0), math.radians(-120.0)]
+    th[joint] = r13[1] if joint == 0 else r35[0]  # the retracted end of that cylinder
+    set_configuration(m, d, th[0], th[1], ARM)
+    sites = BRANCHES[joint][1]
+    sign0 = math.copysign(1.0, _triangle_sine(d, sites))
+    piston = f"piston{joint + 1}"
+    stroke = (ARM.cylinder1 if joint == 0 else ARM.cylinder2).stroke_m
+    qp, dp = m.joint(piston).qposadr[0], m.joint(piston).dofadr[0]
+    d.ctrl[m.actuator(f"{piston}_force").id] = force
+    beyond = v_max = residual = 0.0
+    for _ in range(5000):
+        mujoco.mj_step(m, d)
+        beyond = max(beyond, d.qpos[qp] - stroke, -d.qpos[qp])
+        v_max = max(v_max, abs(d.qvel[dp]))
+        residual = max(residual, loop_residual_m(m, d))
+        assert sign0 * _triangle_sine(d, sites) > 0.0
+    assert beyond < v_max * m.opt.timestep
+    assert beyond < geo.PISTON_SPEED_MAX_M_PER_S * m.opt.timestep
+    assert v_max < geo.PISTON_SPEED_MAX_M_PER_S
+    assert residual < LOOP_RESIDUAL_LIMIT_M / 4  # measured 2.8e-6 ... 2.1e-5 m
+    extended = r13[0] if joint == 0 else r35[1]
+    theta = d.qpos[m.joint(JOINTS[joint]).qposadr[0]]
+    assert theta == pytest.approx(extended, abs=1e-6)
+
+
+def test_arm_plant_stops_a_branch_flip_with_an_invariant_violation():
+    """Without its θ13 stop, full supply on cylinder 1 carries the arm through the toggle; the
+    plant stops the run there with an error naming the invariant, joint and time."""
+    plant = ArmPlant()
+    plant.model.jnt_limited[plant.model.joint("theta13").id] = 0
+    plant.reset((math.radians(60.0), math.radians(-120.0)), np.random.default_rng(0))
+    with pytest.raises(InvariantViolation) as err:
+        for _ in range(2000):
+            plant.advance(5, np.array([10.0, 5.25]))
+    e = err.value
+    assert e.invariant == "assembly branch" and "theta13" in e.detail
+    assert 0.0 < e.t_s < 2.0 and e.value <= 0.0
+    assert f"t = {e.t_s:.4f} s" in str(e)
+    # it stopped at the flip: the piston is past the stroke by about the toggle's 0.55 mm
+    assert plant.strokes[0] - ARM.cylinder1.stroke_m == pytest.approx(0.55e-3, abs=0.1e-3)
+
+
+@pytest.mark.parametrize("u", [(10.0, 0.0), (0.0, 10.0)], ids=["extend1-retract2", "retract1-extend2"])
+def test_arm_plant_full_valve_into_the_stops_holds(u):
+    """Full valve openings drive both cylinders into opposite stops and hold them there for 1 s:
+    every invariant holds (the kernel checks each substep) and both pistons stay within one
+    step of travel of their strokes."""
+    plant = ArmPlant()
+    plant.reset((math.radians(40.0), math.radians(-120.0)), np.random.default_rng(0))
+    lo = np.zeros(2)
+    hi = np.array([ARM.cylinder1.stroke_m, ARM.cylinder2.stroke_m])
+    worst = 0.0
+    for _ in range(1000):
+        plant.advance(5, np.array(u))
+        s = plant.strokes
+        worst = max(worst, float(np.max(np.maximum(s - hi, lo - s))))
+    assert worst < geo.PISTON_SPEED_MAX_M_PER_S * plant.model.opt.timestep
+    assert np.all(np.abs(plant.strokes - np.where(np.array(u) > 5.25, hi, lo)) < 1e-6)
+
+
+def test_cli_run_that_breaks_an_invariant_exits_2_with_one_line(tmp_path, capsys):
+    """A legal but fragile set (a 1e-9 m^3 cap dead volume: the stop's one step of travel
+    empties the chamber) stops with exit 2 and one line naming invariant, time and value."""
+    from pneuarm.cli import main
+
+    code = main(["run", "--scenario", "testbed-sine", "--duration", "1", "--no-record",
+                 "--out", str(tmp_path / "run"), "--set", "controller=open-loop",
+                 "--set", "reference.bias_m=0.0254",
+                 "--set", "plant.actuator.cylinder.dead_volume_cap_m3=1e-9"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "invariant 'piston position' broken at t = 0.02" in err and "cart_x" in err
+    assert not (tmp_path / "run" / "metrics.json").exists()

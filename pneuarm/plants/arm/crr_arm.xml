@@ -11,11 +11,13 @@
       <geom contype="0" conaffinity="0" group="2" type="capsule" density="0"/>
       <site group="3" size="0.004"/>
       <default class="piston">
-        <joint type="slide" axis="1 0 0" limited="true"
-               solreflimit="0.002 1" solimplimit="0.99 0.999 0.0005"/>
+        <joint type="slide" axis="1 0 0" limited="false"/>
       </default>
       <default class="hinge">
         <joint type="hinge" axis="0 0 1"/>
+        <default class="stopped">
+          <joint limited="true" solreflimit="0.0004 2" solimplimit="0.9999 0.9999 0.0001 0.5 2"/>
+        </default>
       </default>
       <default class="loop">
         <equality solref="0.0008 1" solimp="0.9999 0.9999 0.0001"/>
@@ -30,7 +32,7 @@
       <site name="A" pos="0 0 0"/>
       <site name="P" pos="-0.16 0 0"/>
       <body name="link3" pos="0 0 0">
-        <joint name="theta13" class="hinge"/>
+        <joint name="theta13" class="stopped" range="0.1909664989 1.261786136"/>
         <inertial pos="0.078 0 0" mass="0.678" diaginertia="0.0002 0.002 0.002"/>
         <geom name="link3" fromto="0 0 0 0.2 0 0" size="0.012"/>
         <geom name="link3_crank" fromto="0 0 0 0.0629616221 -0.002198668292 0" size="0.008"/>
@@ -38,7 +40,7 @@
         <site name="S" pos="0.06 0 0"/>
         <site name="push_link3" pos="0.078 0 0"/>
         <body name="link5" pos="0.2 0 0">
-          <joint name="theta35" class="hinge"/>
+          <joint name="theta35" class="stopped" range="-2.793717237 -1.341395847"/>
           <inertial pos="-0.1299 -0.075 0" mass="0.2415" diaginertia="0.00027 0.0027 0.0027"/>
           <geom name="link5" fromto="0 0 0 -0.2598 -0.15 0" size="0.010"/>
           <geom name="link5_lever" fromto="0 0 0 0.04 0 0" size="0.008"/>
@@ -52,7 +54,7 @@
           <inertial pos="0.05 0 0" mass="0.325" diaginertia="0.00053 0.0053 0.0053"/>
           <geom name="barrel4a" fromto="0 0 0 0.0958 0 0" size="0.012525"/>
           <body name="piston4b" pos="0.035 0 0">
-            <joint name="piston2" class="piston" range="0 0.0508"/>
+            <joint name="piston2" class="piston"/>
             <inertial pos="0 0 0" mass="0.0987" diaginertia="3.3e-05 0.00033 0.00033"/>
             <geom name="rod4b" fromto="0 0 0 0.0683 0 0" size="0.003175"/>
             <site name="piston2_site" pos="0 0 0"/>
@@ -65,7 +67,7 @@
         <inertial pos="0.04 0 0" mass="0.325" diaginertia="0.000208 0.00208 0.00208"/>
         <geom name="barrel2a" fromto="0 0 0 0.07675 0 0" size="0.01649375"/>
         <body name="piston2b" pos="0.035 0 0">
-          <joint name="piston1" class="piston" range="0 0.03175"/>
+          <joint name="piston1" class="piston"/>
           <inertial pos="0 0 0" mass="0.0822" diaginertia="2.7e-05 0.00027 0.00027"/>
           <geom name="rod2b" fromto="0 0 0 0.1557 0 0" size="0.00396875"/>
           <site name="piston1_site" pos="0 0 0"/>

@@ -8,7 +8,11 @@ One body tree rooted at ``base`` (Pinocchio's MJCF reader reads only the first t
 
 The loops close at R (piston2b ↔ link3) and U (piston4b ↔ link5) by site-to-site ``connect``
 equalities. Each piston slide joint carries a ``motor`` (gear 1) that the pneumatics writes the
-piston force into; its range is the cylinder stroke, with end-stop limits. All body frames have
+piston force into. The cylinders' end stops act in joint space, as limits of θ13 and θ35 at the
+angles of full retraction and extension: there the reflected inertia of the arm is, so MuJoCo's
+limit impedance is computed with it (on the 82 g piston slides the 530-890 kg the arm reflects
+pushed through a stop sized for the piston, issue 12); ``params.END_STOP_IMPEDANCE`` gives
+their setting. All body frames have
 z normal to the arm plane; the base is turned so that plane is the world x-z plane, z up.
 
 ``crr_arm.xml`` (beside this module) is this generator's output for the default parameters (a test keeps
@@ -23,6 +27,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from pneuarm.params import end_stop_solimp, end_stop_solref
 from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
 
@@ -106,11 +111,13 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
       <geom contype="0" conaffinity="0" group="2" type="capsule" density="0"/>
       <site group="3" size="0.004"/>
       <default class="piston">
-        <joint type="slide" axis="1 0 0" limited="true"
-               solreflimit="{_v(p.end_stop_timeconst_s, 1.0)}" solimplimit="0.99 0.999 0.0005"/>
+        <joint type="slide" axis="1 0 0" limited="false"/>
       </default>
       <default class="hinge">
         <joint type="hinge" axis="0 0 1"/>
+        <default class="stopped">
+          <joint limited="true" solreflimit="{_v(*end_stop_solref(p.timestep_s))}" solimplimit="{_v(*end_stop_solimp())}"/>
+        </default>
       </default>
       <default class="loop">
         <equality solref="{_v(p.loop_timeconst_s, 1.0)}" solimp="0.9999 0.9999 0.0001"/>
@@ -125,7 +132,7 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
       <site name="A" pos="0 0 0"/>
       <site name="P" pos="{_v(px, py, 0)}"/>
       <body name="link3" pos="0 0 0">
-        <joint name="theta13" class="hinge"/>
+        <joint name="theta13" class="stopped" range="{_v(*geo.theta13_range(p))}"/>
         <inertial pos="{_v(p.l_ag3_x_m, p.l_ag3_y_m, 0)}" mass="{_f(p.m3_kg)}" diaginertia="{_planar_inertia(p.i3_g3_kg_m2)}"/>
         <geom name="link3" fromto="0 0 0 {_v(p.l_ab_m, 0, 0)}" size="0.012"/>
         <geom name="link3_crank" fromto="0 0 0 {_v(rx, ry, 0)}" size="0.008"/>
@@ -133,7 +140,7 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
         <site name="S" pos="{_v(sx, sy, 0)}"/>
         <site name="push_link3" pos="{_v(p.l_ag3_x_m, p.l_ag3_y_m, 0)}"/>
         <body name="link5" pos="{_v(p.l_ab_m, 0, 0)}">
-          <joint name="theta35" class="hinge"/>
+          <joint name="theta35" class="stopped" range="{_v(*geo.theta35_range(p))}"/>
           <inertial pos="{_v(p.l_bg5_x_m, p.l_bg5_y_m, 0)}" mass="{_f(p.m5_kg)}" diaginertia="{_planar_inertia(p.i5_g5_kg_m2)}"/>
           <geom name="link5" fromto="0 0 0 {_v(cx, cy, 0)}" size="0.010"/>
           <geom name="link5_lever" fromto="0 0 0 {_v(ux, uy, 0)}" size="0.008"/>
@@ -147,7 +154,7 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
           <inertial pos="{_v(p.l_sg4a_m, 0, 0)}" mass="{_f(p.m4a_kg)}" diaginertia="{_planar_inertia(p.i4a_g4a_kg_m2)}"/>
           <geom name="barrel4a" fromto="0 0 0 {_v(barrel2_len, 0, 0)}" size="{_f(c2.bore_m / 2 + 0.003)}"/>
           <body name="piston4b" pos="{_v(p.d2_retracted_m, 0, 0)}">
-            <joint name="piston2" class="piston" range="0 {_f(c2.stroke_m)}"/>
+            <joint name="piston2" class="piston"/>
             <inertial pos="0 0 0" mass="{_f(p.m4b_kg)}" diaginertia="{_planar_inertia(p.i4b_t_kg_m2)}"/>
             <geom name="rod4b" fromto="0 0 0 {_v(p.l_tu_m, 0, 0)}" size="{_f(c2.rod_m / 2)}"/>
             <site name="piston2_site" pos="0 0 0"/>
@@ -160,7 +167,7 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
         <inertial pos="{_v(p.l_pg2a_m, 0, 0)}" mass="{_f(p.m2a_kg)}" diaginertia="{_planar_inertia(i2a_g)}"/>
         <geom name="barrel2a" fromto="0 0 0 {_v(barrel1_len, 0, 0)}" size="{_f(c1.bore_m / 2 + 0.003)}"/>
         <body name="piston2b" pos="{_v(p.d1_retracted_m, 0, 0)}">
-          <joint name="piston1" class="piston" range="0 {_f(c1.stroke_m)}"/>
+          <joint name="piston1" class="piston"/>
           <inertial pos="0 0 0" mass="{_f(p.m2b_kg)}" diaginertia="{_planar_inertia(p.i2b_q_kg_m2)}"/>
           <geom name="rod2b" fromto="0 0 0 {_v(p.l_qr_m, 0, 0)}" size="{_f(c1.rod_m / 2)}"/>
           <site name="piston1_site" pos="0 0 0"/>

@@ -108,16 +108,12 @@ class ArmParams(ParamSet):
     # --- simulation --------------------------------------------------------------------------------------
     timestep_s: float = param(2e-4, "s", "§3.3.2: physics at 5000 Hz", 1e-6, 1e-2)
     loop_timeconst_s: float = param(8e-4, "s", "SPEC facts: connect solref 0.0008 s closes a slider-crank to ~1e-6 m at 0.2 ms (must stay >= 2 timesteps)", 0.0, lo_open=True)
-    end_stop_timeconst_s: float = param(2e-3, "s", "assumed: time constant of the cylinder end-cap bumpers (MuJoCo joint-limit solref, critically damped)", 0.0, lo_open=True)
     piston_force_limit_n: float = param(2000.0, "N", "assumed: ctrlrange of the piston force motors, far above the ~320 N of a 1-1/16\" bore at 6.5 bar", 0.0, lo_open=True)
 
     def _check(self) -> None:
         if self.loop_timeconst_s < 2.0 * self.timestep_s:
             raise ValueError(f"arm.loop_timeconst_s = {self.loop_timeconst_s}: must be at least "
                              f"2 * timestep_s = {2.0 * self.timestep_s} s (MuJoCo soft constraints)")
-        if self.end_stop_timeconst_s < 2.0 * self.timestep_s:
-            raise ValueError(f"arm.end_stop_timeconst_s = {self.end_stop_timeconst_s}: must be "
-                             f"at least 2 * timestep_s = {2.0 * self.timestep_s} s")
         if self.i2a_p_kg_m2 <= self.m2a_kg * self.l_pg2a_m**2:
             raise ValueError(f"arm.l_pg2a_m = {self.l_pg2a_m}: (I2a)_P = {self.i2a_p_kg_m2} "
                              f"kg m^2 must exceed m2a * l_pg2a^2 (positive inertia about G2a)")

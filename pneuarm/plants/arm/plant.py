@@ -34,6 +34,12 @@ from pneuarm.pneumatics.cylinder import (
 )
 
 JOINTS = ("theta13", "theta35")
+LOOPS = (("R (piston1 - link3)", ("piston1_R", "R")), ("U (piston2 - link5)", ("piston2_U", "U")))
+BRANCHES = (("theta13", ("A", "P", "R")), ("theta35", ("B", "S", "U")))
+"""The slider-crank triangles (vertex at the joint) whose orientation is the assembly mode."""
+LOOP_RESIDUAL_LIMIT_M = 1e-4
+"""Invariant: a loop open by more than this has failed (measured at most 2.1e-5 m under 300 N
+force steps into the stops, tests/test_end_stops.py)."""
 PISTONS = ("piston1", "piston2")
 PUSH_SITES = {"link3": "push_link3", "link5": "push_link5"}
 HAND_RADIUS_M = 0.02  # assumed: a fist-sized rigid striker
@@ -70,7 +76,9 @@ class ArmPlant:
         self.states = np.zeros((2, STATE_SIZE))
         self.u_cmd = np.zeros(2)
         self._advance = make_advance(self.model, self.data, self.consts, list(PISTONS),
-                                     [f"{p}_force" for p in PISTONS])
+                                     [f"{p}_force" for p in PISTONS], loops=LOOPS,
+                                     loop_tol_m=LOOP_RESIDUAL_LIMIT_M, branches=BRANCHES)
+        self._base = self.model.body("base").id
         m = self.model
         self._qj = [m.joint(j).qposadr[0] for j in JOINTS]
         self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
@@ -120,6 +128,8 @@ class ArmPlant:
         self._pushed = False
         self.rng = rng
         mujoco.mj_forward(self.model, self.data)
+        # the assembly mode to keep: orientations about the arm plane's normal (base z)
+        self._advance.reference_branches(self.data.xmat[self._base].reshape(3, 3)[:, 2])
 
     # -- disturbances --------------------------------------------------------------------
     def set_push(self, link: str, force_world_n: np.ndarray | None) -> None:
