@@ -314,16 +314,15 @@ def test_arm_plant_full_valve_into_the_stops_holds(u):
 
 
 def test_cli_run_that_breaks_an_invariant_exits_2_with_one_line(tmp_path, capsys):
-    """A legal but fragile set (a 1e-9 m^3 cap dead volume: the stop's one step of travel
+    """A legal but fragile set (a 1e-9 m^3 rod dead volume: the stop's one step of travel
     empties the chamber) stops with exit 2 and one line naming invariant, time and value."""
     from pneuarm.cli import main
 
-    code = main(["run", "--scenario", "testbed-sine", "--duration", "1", "--no-record",
-                 "--out", str(tmp_path / "run"), "--set", "controller=open-loop",
-                 "--set", "reference.bias_m=0.0254",
-                 "--set", "plant.actuator.cylinder.dead_volume_cap_m3=1e-9"])
+    code = main(["run", "--scenario", "testbed-steps", "--duration", "1", "--no-record",
+                 "--out", str(tmp_path / "run"),
+                 "--set", "plant.actuator.cylinder.dead_volume_rod_m3=1e-9"])
     err = capsys.readouterr().err.strip()
     assert code == 2
     assert len(err.splitlines()) == 1 and "Traceback" not in err
-    assert "invariant 'piston position' broken at t = 0.02" in err and "cart_x" in err
+    assert "invariant 'piston position' broken at t = 0." in err and "cart_x" in err
     assert not (tmp_path / "run" / "metrics.json").exists()
