@@ -86,17 +86,31 @@ def test_zero_stiffness_bound_completes(name, soft):
     assert np.max(np.abs(u)) <= 10.0  # never more than one rate step away from zero
 
 
-def test_conflicting_limits_fall_back_when_hard():
-    """Hard v2 rows that the rate limit cannot satisfy (the admittance sign flips faster than
-    |Δu| <= 10 N allows): infeasible QPs, fallback counted, no exception."""
+def test_hard_band_stays_feasible():
+    """Hard band (soft_constraints = false): the band is intersected with the rate limit's
+    reach, so every QP has a solution; no fallback, the applied force stays in the band
+    except on the steps counted as out of reach."""
     ctrl = make_controller("mpc-v2", {"soft_constraints": False})
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 2.0)
     m = trace.run_metrics
-    assert m["mpc_fallback_steps"] > 0
-    assert m["mpc_infeasible_steps"] > 0
     assert m["mpc_steps"] == 200
+    assert m["mpc_fallback_steps"] == 0 and m["mpc_solver_failures"] == 0
+    assert m["mpc_slack_steps_admittance"] > 0  # the state rows (soft either way) conflict
+    assert m["mpc_band_violation_steps"] <= m["mpc_band_unreachable_steps"]
+
+
+def test_solver_failure_falls_back():
+    """A solver that cannot finish (DAQP capped at one iteration): the shifted plan, then the
+    saturated LQR law, drive the loop; failures and fallbacks are counted, nothing raises."""
+    ctrl = make_controller("mpc-v1", {"daqp_iter_limit": 1})
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 1.0)
+    m = trace.run_metrics
+    assert m["mpc_steps"] == 100
+    assert m["mpc_solver_failures"] > 0
+    assert m["mpc_fallback_steps"] == m["mpc_solver_failures"]
     fb = {d["fallback"] for d in trace.diagnostics}
     assert fb & {"shifted_plan", "lqr"}
+    assert np.all(np.isfinite(trace["x"]))
 
 
 def test_soft_infeasible_counted():

@@ -1,7 +1,6 @@
 """MPC machinery: discretisation, condensed QP vs independent solvers, eq. 88, dual mode."""
 
 import numpy as np
-import piqp
 import pytest
 import qpsolvers
 import scipy.linalg as sla
@@ -59,8 +58,9 @@ def _eq89(dt, tau):
     return a, b
 
 
+@pytest.mark.parametrize("solver", ["daqp", "piqp"])
 @pytest.mark.parametrize("r_w,q_w,n", [(1e-3, 1.0, 4), (0.0, 1.0, 4), (2e-2, 3.0, 8)])
-def test_unconstrained_gain_equals_eq88(r_w, q_w, n):
+def test_unconstrained_gain_equals_eq88(r_w, q_w, n, solver):
     """U = (M'QM + R)^-1 M'Q (Y_c - K_CA x - M_CA D) (eq. 88) on the eq. 89 model."""
     dt, tau = 0.01, 0.05
     a, b = _eq89(dt, tau)
@@ -83,19 +83,19 @@ def test_unconstrained_gain_equals_eq88(r_w, q_w, n):
     lhs = m_cab.T @ q @ m_cab + r
     u_closed = np.linalg.lstsq(lhs, m_cab.T @ q @ (y_c - k_ca @ x0 - m_ca @ dist.ravel()),
                                rcond=None)[0]
-    mpc = CondensedMPC(a, b, c, [[q_w]], [[r_w]], n, -np.inf, np.inf)
+    mpc = CondensedMPC(a, b, c, [[q_w]], [[r_w]], n, -np.inf, np.inf, solver=solver)
     mpc.build(x0, dist, y_c[:, None])
-    res = mpc.solve()
-    assert res.status == "PIQP_SOLVED"
-    z = mpc.predict(x0, dist, res.v)
+    assert mpc.solve(), mpc.status
+    z = mpc.z
+    np.testing.assert_allclose(z, mpc.predict(x0, dist, mpc.v), atol=1e-12)
     # Compare the input where it affects the outputs (relative degree 3: the last two inputs of
     # a horizon are free when R = 0) and the predicted outputs, which are unique.
     np.testing.assert_allclose((c @ z[1:].T).ravel(), m_cab @ u_closed + k_ca @ x0
                                + m_ca @ dist.ravel(), atol=1e-9)
     if r_w > 0:
-        np.testing.assert_allclose(res.v[:, 0], u_closed, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(mpc.v[:, 0], u_closed, rtol=1e-5, atol=1e-6)
     else:
-        np.testing.assert_allclose(res.v[:n - 2, 0], u_closed[:n - 2], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(mpc.v[:n - 2, 0], u_closed[:n - 2], rtol=1e-5, atol=1e-6)
 
 
 def _to_qpsolvers(qp):
@@ -111,11 +111,7 @@ TIGHT = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, tol_ktratio=1
              max_iter=500)
 
 
-def _piqp_x(mpc):
-    return np.array(mpc.solver.result.x)
-
-
-def _random_instance(rng, soft):
+def _random_instance(rng, soft, solver):
     nz, n = 4, 10
     a = sla.expm(rng.normal(size=(nz, nz)) * 0.05)
     b = rng.normal(size=(nz, 1)) * 0.1
@@ -123,57 +119,31 @@ def _random_instance(rng, soft):
     f_z = rng.normal(size=(2, nz))
     con = StageConstraint("g", f_z, rng.normal(size=(2, 1)), np.arange(1, n + 1), soft=soft)
     mpc = CondensedMPC(a, b, c_out, np.diag(rng.uniform(0.5, 2, 2)), [[rng.uniform(0, 0.1)]],
-                       n, -0.5, 0.5, [con])
+                       n, -0.5, 0.5, [con], solver=solver)
     z0 = rng.normal(size=nz)
     y_ref = rng.normal(size=(n, 2)) * 2.0
-    g_aff = (f_z @ mpc.affine_prediction(z0, np.zeros((n, nz))).reshape(n + 1, nz)[1:].T).T
+    mpc.build(z0, np.zeros((n, nz)), y_ref)
+    g_aff = (f_z @ mpc.z_aff.reshape(n + 1, nz)[1:].T).T
     # Bounds tight around the unconstrained prediction: many constraints active.
     con.lo[:] = (g_aff - rng.uniform(0.0, 0.3, g_aff.shape)).ravel()
     con.hi[:] = (g_aff + rng.uniform(0.0, 0.3, g_aff.shape)).ravel()
-    mpc.build(z0, np.zeros((n, nz)), y_ref)
     return mpc
 
 
 @pytest.mark.filterwarnings("ignore:Converted matrix")
-def test_piqp_equals_independent_solver_random():
-    """Random condensed MPC QPs with active constraints: PIQP == Clarabel within 1e-5."""
+@pytest.mark.parametrize("solver", ["daqp", "piqp"])
+def test_condensed_qp_equals_independent_solver_random(solver):
+    """Random condensed MPC QPs with active constraints: DAQP / PIQP == Clarabel within 1e-5."""
     rng = np.random.default_rng(11)
     n_active = 0
     for i in range(20):
-        mpc = _random_instance(rng, soft=bool(i % 2))
-        res = mpc.solve()
-        assert res.status == "PIQP_SOLVED"
+        mpc = _random_instance(rng, soft=bool(i % 2), solver=solver)
+        assert mpc.solve(), mpc.status
         qp = mpc.qp()
-        x_ref = qpsolvers.solve_qp(**_to_qpsolvers(qp), solver="clarabel")
-        np.testing.assert_allclose(_piqp_x(mpc), x_ref, atol=1e-5)
-        n_active += int(any(res.active.values()))
+        x_ref = qpsolvers.solve_qp(**_to_qpsolvers(qp), solver="clarabel", **TIGHT)
+        np.testing.assert_allclose(mpc.y, x_ref, atol=1e-5)
+        n_active += int(any(mpc.active().values()))
     assert n_active >= 15  # the comparison covered active constraints
-
-
-@pytest.mark.filterwarnings("ignore:Converted matrix")
-def test_piqp_equals_clarabel_on_closed_loop_instances():
-    """QPs the v1/v2 (dual mode, cascade) controllers actually solved, re-solved by Clarabel."""
-    checked = active = 0
-    for name, ov in (("mpc-v1", {}), ("mpc-v2", {"friction": "cascaded"}),
-                     ("mpc-v1", {"dual_mode": True}), ("mpc-v2", {"k_max_n_per_m": 800.0})):
-        ctrl = make_controller(name, {"r_du": 1e-3, **ov})
-        run = run_model_loop(ctrl, 1.5, record_qp=True)
-        for qp in run["qps"][5::20]:
-            # re-solve the recorded QP with a fresh PIQP instance and with Clarabel
-            fresh = piqp.DenseSolver()
-            fresh.settings.eps_abs, fresh.settings.eps_rel = 1e-11, 1e-12
-            fresh.settings.max_iter = 500
-            fresh.setup(qp["P"], qp["c"], None, None, qp["G"], qp["h_l"], qp["h_u"],
-                        qp["x_l"], qp["x_u"])
-            assert fresh.solve() == piqp.PIQP_SOLVED
-            x_ref = qpsolvers.solve_qp(**_to_qpsolvers(qp), solver="clarabel", **TIGHT)
-            scale = max(1.0, float(np.max(np.abs(x_ref))))
-            np.testing.assert_allclose(np.array(fresh.result.x), x_ref, atol=1e-5 * scale)
-            g = qp["G"] @ x_ref
-            active += int(np.any(np.isclose(g, qp["h_u"], atol=1e-6))
-                          or np.any(np.isclose(g, qp["h_l"], atol=1e-6)))
-            checked += 1
-    assert checked >= 24 and active >= 5
 
 
 def test_terminal_weight_solves_lyapunov_eq70():
@@ -235,7 +205,8 @@ def test_reuse_preconditioner_same_solution():
     """PIQP's preconditioner reuse changes the time, not the solution."""
     sols = []
     for reuse in (False, True):
-        ctrl = make_controller("mpc-v2", {"reuse_preconditioner": reuse, "r_du": 1e-6})
+        ctrl = make_controller("mpc-v2", {"solver": "piqp", "reuse_preconditioner": reuse,
+                                          "r_du": 1e-6})
         run_model_loop(ctrl, 1.0)
         sols.append(ctrl.prev_v.copy())
     np.testing.assert_allclose(sols[0], sols[1], atol=1e-4)

@@ -1,4 +1,4 @@
-"""Impedance-bounded MPC of the force-controlled cylinder (§5.3-5.4), solved with PIQP.
+"""Impedance-bounded MPC of the force-controlled cylinder (§5.3-5.4), solved with DAQP or PIQP.
 
 ``mpc-v1`` bounds the force reference by the impedance of the current error (§5.3.3, eq. 65);
 ``mpc-v2`` adds the admittance relation over the horizon (§5.3.4, eq. 67). Both track the
@@ -14,10 +14,16 @@ Velocity and acceleration are not measured on the testbed: a steady-state Kalman
 same force-loop model, augmented with a random-walk force disturbance (friction, contact),
 estimates them from the position and the force computed from the two chamber pressures (eq. 9).
 
-Infeasibility is a normal event. Soft constraints (default) carry one l-infinity exact-penalty
-slack per group; a step whose slack is positive counts as ``mpc_infeasible_steps``. With
-``soft_constraints = false`` an infeasible QP, or any solver failure, falls back to the shifted
-previous plan, then to the saturated mode-2 LQR law, counted as ``mpc_fallback_steps``.
+Feasible by construction (§5.3.2 makes the input constraints the hard ones): the rate bound
+|Δu| <= Δu_max and the force limits u_min..u_max always contain the current input, so the hard
+set is never empty; the band is intersected with what the rate bound can reach from the current
+input (a band the rate limit cannot reach this step is approached at full rate,
+``mpc_band_unreachable_steps``); state-dependent rows (v2's admittance rows, the terminal rows)
+are always soft. The band is soft too by default (an l-infinity exact-penalty slack per group:
+with a large enough weight the slack is zero whenever the hard problem is feasible); a step
+whose slack is positive counts as ``mpc_infeasible_steps``. ``soft_constraints = false`` makes
+the band hard. Only a solver failure (``mpc_solver_failures``) falls back, to the shifted
+previous plan, then to the saturated mode-2 LQR law (``mpc_fallback_steps``).
 """
 
 from __future__ import annotations
@@ -31,10 +37,10 @@ import scipy.linalg as sla
 
 from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference, register
 from pneuarm.control.mpc_qp import (
+    SOLVERS,
     CondensedMPC,
     StageConstraint,
     force_loop_model,
-    is_solved,
     lqr_terminal,
     terminal_horizon,
     tracking_model,
@@ -49,6 +55,10 @@ from pneuarm.pneumatics.cylinder import (
 
 FORCE_LOOP_OMEGA_N_RAD_S = 2.0 * math.pi * 45.0  # App. B.2: wf = 2*pi*45
 FORCE_LOOP_ZETA = 0.5  # App. B.2: zf = 0.5
+# assumed: the band's slack weighs this much more than the state rows' (v2 admittance,
+# terminal), so that a conflict between them is resolved on the state rows: the band is
+# reachable by construction, only the trade against them could make its slack positive
+BAND_PRIORITY = 100.0
 # App. B.2: the box |x| <= x0 over which the terminal-horizon LPs search, on
 # [pos vel F1 F2 xI u] (m, m/s, N, N/s, m s, N).
 B2_LP_BOX = np.array([0.05, 1.0, 100.0, 1000.0, 10.0, 100.0])
@@ -80,9 +90,11 @@ class MPCParams(ParamSet):
     cascade_guess: str = param("solve", "-", "§5.4.1: first cascade stage: 'solve' (a full first QP, the thesis) or 'shifted' (the shifted previous plan)", choices=("solve", "shifted"))
     disturbance_model: str = param("none", "-", "'none' (the thesis: the MPC predicts without the unmodelled force) or 'estimate': the Kalman filter's lumped force (friction, contact, the cross-joint terms f_e of eq. 105) is held constant over the horizon as a known disturbance D_k (offset-free MPC)", choices=("none", "estimate"))
     infeasible_tol_n: float = param(0.01, "N", "assumed: a soft step counts as infeasible when its slack exceeds this force", 0.0)
-    soft_constraints: bool = param(True, "-", "assumed: exact-penalty slacks keep every QP feasible; false = hard constraints + fallback", choices=(False, True))
+    soft_constraints: bool = param(True, "-", "assumed: the force band carries an exact-penalty slack; false = the band is hard (intersected with the rate limit's reach, so still feasible); state rows (v2 admittance, terminal) are soft either way", choices=(False, True))
     slack_weight: float = param(1e4, "-", "assumed: l-inf exact-penalty weight in normalised cost units (the cost Hessian is scaled to unit max diagonal)", 0.0, lo_open=True)
     integral_clamp_m_s: float = param(0.005, "m s", "§5.3.3 integral clamping against windup (assumed: 5 mm for 1 s)", 0.0)
+    solver: str = param("daqp", "-", "QP solver: 'daqp' (dual active set, hot-started across steps) or 'piqp' (interior point, the thesis era's choice in SPEC.md); default from the measurements in docs/mpc.md", choices=SOLVERS)
+    daqp_iter_limit: int = param(1000, "-", "assumed: DAQP iteration cap (a capped solve falls back)", 1, 100000)
     eps_abs: float = param(1e-7, "-", "assumed: PIQP absolute tolerance (see docs/mpc.md for the timing/accuracy trade)", 1e-12, 1e-2)
     max_iter: int = param(60, "-", "assumed: PIQP iteration cap (a capped solve falls back)", 1, 1000)
     reuse_preconditioner: bool = param(True, "-", "PIQP 0.7 preconditioner_reuse_on_update (measured in docs/mpc.md)", choices=(False, True))
@@ -98,7 +110,11 @@ class MPCParams(ParamSet):
 
 
 class _KalmanEstimator:
-    """Steady-state Kalman filter on [x, v, F, Fdot, d] (eq. 60 plus a random-walk force d)."""
+    """Steady-state Kalman filter on [x, v, F, Fdot, d] (eq. 60 plus a random-walk force d).
+
+    One step is one matrix-vector product: ``s+ = (I - L C) A s + (I - L C) b u + L y`` on the
+    preallocated vector ``[s, u, y]``.
+    """
 
     def __init__(self, mass_kg: float, p: MPCParams, dt_s: float, measure_force: bool) -> None:
         a, b, e = force_loop_model(mass_kg, p.omega_n_rad_s, p.zeta)
@@ -126,15 +142,24 @@ class _KalmanEstimator:
         pp = sla.solve_discrete_are(g.T, self.c.T, qn, rn)
         s = self.c @ pp @ self.c.T + rn
         self.gain = pp @ self.c.T @ np.linalg.inv(s)
-        self.state = np.zeros(5)
+        ikc = np.eye(5) - self.gain @ self.c
+        self._m = np.hstack([ikc @ g, (ikc @ self.b)[:, None], self.gain])
+        self._w = np.zeros(6 + len(c_rows))
+        self._y = self._w[6:]
+        self.state = self._w[:5]
+        self._next = np.zeros(5)
 
     def reset(self, x_m: float, f_n: float) -> None:
-        self.state = np.array([x_m, 0.0, f_n, 0.0, 0.0])
+        self.state[:] = (x_m, 0.0, f_n, 0.0, 0.0)
 
-    def step(self, u_prev_n: float, y: np.ndarray) -> np.ndarray:
+    def step(self, u_prev_n: float, x_m: float, f_n: float) -> np.ndarray:
         """Predict with the input applied over the last period, correct with y = [x, (F)]."""
-        pred = self.a @ self.state + self.b * u_prev_n
-        self.state = pred + self.gain @ (y - self.c @ pred)
+        self._w[5] = u_prev_n
+        self._y[0] = x_m
+        if len(self._y) > 1:
+            self._y[1] = f_n
+        np.dot(self._m, self._w, out=self._next)
+        self.state[:] = self._next
         return self.state
 
 
@@ -175,10 +200,13 @@ class _ImpedanceBoundedMPC(Controller):
         r = np.array([[p.r_du]])
         self.k_lqr, self.q_bar = lqr_terminal(mdl.a, mdl.b, q_z, r)
         phi = mdl.a + mdl.b @ self.k_lqr
-        soft = p.soft_constraints
         iu = mdl.i_u
         f_u = np.eye(nz)[iu][None, :]
-        cons = [StageConstraint("band", f_u, np.ones((1, 1)), np.arange(n), soft=soft)]
+        one = np.ones((1, 1))
+        # §5.3.2: the force limits are hard; they always contain the current input.
+        cons = [StageConstraint("limit", f_u, one, np.arange(n), soft=False),
+                StageConstraint("band", f_u, one, np.arange(n), soft=p.soft_constraints,
+                                weight=BAND_PRIORITY)]
         # Impedance of the predicted error, as a row on z plus a reference term (eq. 67).
         self._z_row = np.zeros(nz)
         self._z_row[0] = p.k_max_n_per_m
@@ -186,45 +214,66 @@ class _ImpedanceBoundedMPC(Controller):
         self._z_row[2] = p.m_max_kg / self.mass
         if self.admittance:
             steps = np.arange(1, n)
+            # rows a1 = u + Z z, a2 = u - Z z; |u| <= sigma (psi - Z z) bounds one side of each
             fz = np.vstack([f_u[0] + self._z_row, f_u[0] - self._z_row])
-            cons.append(StageConstraint("admittance", fz, np.ones((2, 1)), steps, soft=soft,
-                                        one_sided=True))
+            cons.append(StageConstraint("admittance", fz, np.ones((2, 1)), steps, soft=True))
+            # psi_k = K r_k + B rd_k + M rdd_k from the horizon's reference samples (central
+            # differences; sample j of the reference vector is step j - 1)
+            psi = np.zeros((n - 1, n + 4))
+            kk, bb, mm = p.k_max_n_per_m, p.b_max_ns_per_m, p.m_max_kg
+            for i, k in enumerate(steps):
+                psi[i, k + 1] += kk - 2.0 * mm / dt**2
+                psi[i, k + 2] += bb / (2.0 * dt) + mm / dt**2
+                psi[i, k] += -bb / (2.0 * dt) + mm / dt**2
+            self._psi_map = psi
+            self._psi = np.zeros(n - 1)
+            self._ze = np.zeros(n - 1)
         self.k_u = self.k_x = 0
         if p.dual_mode:
             self.k_u, self.k_x = self.dual_mode_horizons()
             sel_du = np.vstack([self.k_lqr @ np.linalg.matrix_power(phi, i)
                                 for i in range(self.k_u + 1)])
             cons.append(StageConstraint("terminal_du", sel_du, np.zeros((self.k_u + 1, 1)),
-                                        np.array([n]), soft=soft))
+                                        np.array([n]), soft=True))
             sel = np.zeros((2, nz))
             sel[0, 2], sel[1, iu] = 1.0, 1.0  # F1 and F_d stay inside the force band
             sel_x = np.vstack([sel @ np.linalg.matrix_power(phi, i)
                                for i in range(1, self.k_x + 1)])
-            self._term_sel_x = sel_x
-            self._term_sel_du = sel_du
             cons.append(StageConstraint("terminal_x", sel_x, np.zeros((sel_x.shape[0], 1)),
-                                        np.array([n]), soft=soft))
+                                        np.array([n]), soft=True))
         self.cons = {con.name: con for con in cons}
+        # offsets o_k = [r_k, D_k]: the reference into the integral row, a force on the cart
+        offset_map = np.column_stack([mdl.e_ref, mdl.e_dist[:, 0]])
         self.qp = CondensedMPC(mdl.a, mdl.b, c_out, q_out, r, n, -p.du_max_n, p.du_max_n,
                                cons, q_terminal=self.q_bar if p.dual_mode else None,
-                               slack_weight=p.slack_weight, eps_abs=p.eps_abs,
+                               offset_map=offset_map, slack_weight=p.slack_weight,
+                               solver=p.solver, eps_abs=p.eps_abs,
                                eps_rel=min(1e-3, p.eps_abs * 0.1), max_iter=p.max_iter,
-                               reuse_preconditioner=p.reuse_preconditioner)
+                               reuse_preconditioner=p.reuse_preconditioner,
+                               daqp_iter_limit=p.daqp_iter_limit)
+        self._soft_groups = [con.name for con in cons if con.soft]
         self.kf = _KalmanEstimator(self.mass, p, dt, p.use_pressure_force)
-        self._k_idx = np.arange(-1, n + 3)
-        self._d = np.zeros((n, nz))
-        self._y_ref = np.zeros((n, 2))
+        self._t_idx = dt * np.arange(-1, n + 3)  # reference samples at steps -1..N+2
+        self._t_buf = np.zeros(n + 4)
+        self._off_ref = self.qp.offsets[:, 0]
+        self._off_dist = self.qp.offsets[:, 1]
+        self._yref_pos = self.qp.y_ref[:, 0]
+        self._reach_up = p.du_max_n * np.arange(n)  # what the rate bound reaches after step 0
+        self._reach_dn = -self._reach_up
         self._started = False
         self.e_int = 0.0
         self.u_prev = 0.0  # MPC input state (without additive compensation)
         self.f_applied = 0.0  # last force reference sent to the plant
-        self.prev_v: np.ndarray | None = None
-        self.prev_z: np.ndarray | None = None
+        self.prev_v = np.zeros(n)
+        self.prev_z = np.zeros((n + 1, nz))
+        self.has_plan = False
         self.plan_age = 0
         self.n_steps = self.n_infeasible = self.n_fallback = self.n_solver_fail = 0
-        self.n_band_violation = 0
+        self.n_band_violation = self.n_band_unreachable = 0
+        self.n_soft = dict.fromkeys(self._soft_groups, 0)
         self.solve_us: list[float] = []
-        self._diag: dict[str, Any] = {}
+        self._last: tuple = ()
+        self._d_fric: np.ndarray | None = None
 
     # ----------------------------------------------------------------------------------------
     def dual_mode_horizons(self, box: np.ndarray = B2_LP_BOX) -> tuple[int, int]:
@@ -244,22 +293,16 @@ class _ImpedanceBoundedMPC(Controller):
         return k_u - 1, k_x - 1
 
     # ----------------------------------------------------------------------------------------
-    def _reference(self, t: float, ref: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """r, ṙ, r̈ at steps 0..N+1 (central differences of the vectorised reference)."""
-        r = np.asarray(ref(t + self.dt * self._k_idx), float)
-        rd = (r[2:] - r[:-2]) / (2.0 * self.dt)
-        rdd = (r[2:] - 2.0 * r[1:-1] + r[:-2]) / self.dt**2
-        return r[1:-1], rd, rdd
-
     def _friction_on_cart(self, v: np.ndarray) -> np.ndarray:
         """Force of friction on the cart over the horizon, N (opposes v; eq. 12 with the
         cascade's smoothing, ``cascade_smoothing_m_per_s``)."""
         c = self._cascade_friction
-        return np.array([-friction_force(float(vi), c) for vi in v])
+        fric = friction_force.py_func  # eq. 12 itself; numba's dispatch costs more here
+        return np.array([-fric(vi, c) for vi in v.tolist()])
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p: MPCParams = self.params
-        mdl = self.model
+        qp = self.qp
         n = self.n
         if math.isfinite(y.f_n):
             f_meas = y.f_n
@@ -269,144 +312,159 @@ class _ImpedanceBoundedMPC(Controller):
         if not self._started:
             self.kf.reset(y.x_m, f_meas if p.use_pressure_force else 0.0)
             self._started = True
-            est = self.kf.state
         else:
-            meas = np.array([y.x_m, f_meas]) if p.use_pressure_force else np.array([y.x_m])
-            est = self.kf.step(self.f_applied, meas)
-        r, rd, rdd = self._reference(t, ref)
+            self.kf.step(self.f_applied, y.x_m, f_meas)
+        x_hat, v_hat, f_hat, fd_hat, d_hat = self.kf.state.tolist()
+        np.add(self._t_idx, t, out=self._t_buf)
+        r = np.asarray(ref(self._t_buf), float)  # steps -1..N+2
         r0, rd0, rdd0 = ref.derivatives(t)
-        x_hat, v_hat, f_hat, fd_hat, d_hat = est
         # Integral error with clamping (§5.3.3).
         lim = p.integral_clamp_m_s
-        self.e_int = min(max(self.e_int + self.dt * (r0 - y.x_m), -lim), lim)
-        z0 = np.array([y.x_m, v_hat, f_hat, fd_hat, self.e_int, self.u_prev])
+        self.e_int = e_int = min(max(self.e_int + self.dt * (r0 - y.x_m), -lim), lim)
+        u_prev = self.u_prev
+        z0 = qp.z0
+        z0[0], z0[1], z0[2], z0[3], z0[4], z0[5] = y.x_m, v_hat, f_hat, fd_hat, e_int, u_prev
+        self._off_ref[:] = r[1:n + 1]
+        self._yref_pos[:] = r[2:n + 2]
+        if p.disturbance_model == "estimate":
+            self._off_dist.fill(d_hat)
+        elif p.friction == "cascaded":  # the first cascade solve predicts without D_k
+            self._off_dist.fill(0.0)
         # Force band from the impedance of the current error (eq. 65).
         acc_hat = (f_hat + d_hat) / self.mass
         f_band = abs(p.k_max_n_per_m * (r0 - y.x_m) + p.b_max_ns_per_m * (rd0 - v_hat)
                      + p.m_max_kg * (rdd0 - acc_hat))
         lo, hi = max(-f_band, self.u_min), min(f_band, self.u_max)
-        if lo > hi:  # band outside the supply range: the nearest feasible force
-            lo = hi = min(max(0.0, self.u_min), self.u_max)
-        band = self.cons["band"]
-        band.lo[:], band.hi[:] = lo, hi
         if p.rate_limit == "model":
-            self.du_bounds = self._model_rate_bounds(y, v_hat, fd_hat)
-            self.qp.set_input_bounds(0, *self.du_bounds)
-        # Offsets: reference into the integral row.
-        d = self._d
-        d[:] = 0.0
-        d[:, mdl.i_int] = mdl.e_ref[mdl.i_int] * r[:n]
-        self._y_ref[:, 0] = r[1:n + 1]
-        if self.admittance:
-            self._set_admittance(r, rd, rdd, z0, d, f_band)
-        z_ref_n = None
-        if p.dual_mode:
-            z_ref_n = self._set_terminal(r, rd, rdd, lo, hi)
-        # Solve (cascaded: twice, §5.4.1).
-        d_fric = None
-        if p.friction == "cascaded":
-            if p.cascade_guess == "shifted" and self.prev_z is not None:
-                v_pred = np.r_[self.prev_z[2:n + 1, 1], self.prev_z[n, 1]]
-                total_us = 0.0
-            else:
-                self.qp.build(z0, d, self._y_ref, z_ref_n)
-                first = self.qp.solve()
-                total_us = first.solve_us
-                v_pred = first.z[:n, 1] if is_solved(first.status) else np.full(n, v_hat)
-            d_fric = self._friction_on_cart(v_pred)
-            d += np.outer(d_fric, mdl.e_dist[:, 0])  # eq. 77: D_k
+            du_lo, du_hi = self.du_bounds = self._model_rate_bounds(y, v_hat, fd_hat)
+            qp.set_input_bounds(0, du_lo, du_hi)
         else:
-            total_us = 0.0
-        if p.disturbance_model == "estimate":
-            d += np.outer(np.full(n, d_hat), mdl.e_dist[:, 0])
-        self.qp.build(z0, d, self._y_ref, z_ref_n)
-        res = self.qp.solve()
-        total_us += res.solve_us
+            du_lo, du_hi = -p.du_max_n, p.du_max_n
+        # The band the rate bound can reach (§5.3.2 hard, eq. 65 intersected with it): a band
+        # out of reach is relaxed to the reachable edge, so the hard set is never empty.
+        band, limit = self.cons["band"], self.cons["limit"]
+        if -f_band > u_prev + du_hi or f_band < u_prev + du_lo:
+            np.add(self._reach_up, u_prev + du_hi, out=band.lo)
+            np.minimum(band.lo, -f_band, out=band.lo)
+            np.add(self._reach_dn, u_prev + du_lo, out=band.hi)
+            np.maximum(band.hi, f_band, out=band.hi)
+            self.n_band_unreachable += 1
+        else:
+            band.lo.fill(-f_band)
+            band.hi.fill(f_band)
+        limit.lo.fill(min(self.u_min, u_prev))
+        limit.hi.fill(max(self.u_max, u_prev))
+        if p.dual_mode:
+            self._set_terminal(r, lo, hi)
+        qp.build()
+        if self.admittance:
+            self._set_admittance(r)
+        # Solve (cascaded: twice, §5.4.1).
+        total_us = 0.0
+        self._d_fric = None
+        if p.friction == "cascaded":
+            if p.cascade_guess == "shifted" and self.has_plan:
+                v_pred = np.r_[self.prev_z[2:n + 1, 1], self.prev_z[n, 1]]
+            else:
+                qp.solve()
+                total_us = qp.solve_us
+                v_pred = qp.z[:n, 1] if qp.ok else np.full(n, v_hat)
+            self._d_fric = self._friction_on_cart(v_pred)
+            self._off_dist[:] = self._d_fric  # eq. 77: D_k
+            if p.disturbance_model == "estimate":
+                self._off_dist += d_hat
+            qp.build()
+        ok = qp.solve()
+        total_us += qp.solve_us
         self.n_steps += 1
         self.solve_us.append(total_us)
         fallback = ""
         infeasible = False
-        ok = is_solved(res.status) and bool(np.isfinite(res.v).all())
         if ok:
-            dv = float(res.v[0, 0])
-            slack = max(res.slack.values(), default=0.0)
-            infeasible = slack > p.infeasible_tol_n
-            self.prev_v, self.prev_z, self.plan_age = res.v[:, 0].copy(), res.z.copy(), 0
+            dv = float(qp.y[0])
+            if qp.n_slack and qp.max_slack() > p.infeasible_tol_n:
+                infeasible = True
+                for name in self._soft_groups:
+                    self.n_soft[name] += int(qp.slack(name) > p.infeasible_tol_n)
+            self.prev_v[:] = qp.v[:, 0]
+            self.prev_z[:] = qp.z
+            self.has_plan, self.plan_age = True, 0
         else:
-            infeasible = "INFEASIBLE" in res.status
+            infeasible = qp.infeasible
             self.n_solver_fail += 0 if infeasible else 1
             self.plan_age += 1
-            if self.prev_v is not None and self.plan_age < n:  # shifted previous plan
+            if self.has_plan and self.plan_age < n:  # shifted previous plan
                 dv = float(self.prev_v[self.plan_age])
                 fallback = "shifted_plan"
             else:  # saturated mode-2 LQR (eq. 68)
                 z_ref = np.array([r0, rd0, self.mass * rdd0, 0.0, 0.0, self.mass * rdd0])
-                dv = float(np.clip(self.k_lqr @ (z0 - z_ref), -p.du_max_n, p.du_max_n)[0])
+                dv = float(np.clip(self.k_lqr @ (qp.z0 - z_ref), -p.du_max_n, p.du_max_n)[0])
                 fallback = "lqr"
             self.n_fallback += 1
-        self.n_infeasible += int(infeasible)
-        u = self.u_prev + dv
+        self.n_infeasible += infeasible
+        u = u_prev + dv
         if fallback:
             u = min(max(u, lo), hi)
         u = min(max(u, self.u_min), self.u_max)
         self.u_prev = u
-        self.n_band_violation += int(u > hi + p.infeasible_tol_n or u < lo - p.infeasible_tol_n)
+        tol = p.infeasible_tol_n
+        self.n_band_violation += u > hi + tol or u < lo - tol
         # Additive friction compensation (eq. 94): F_d,act = F_d - F_frict.
         comp = 0.0
         if p.friction == "additive":
             v_f = rd0 if p.friction_velocity == "reference" else v_hat
-            comp = friction_force(float(v_f), self.act)
+            comp = friction_force.py_func(v_f, self.act)
         f_out = min(max(u + comp, self.u_min), self.u_max)
         self.f_applied = f_out
-        self._diag = dict(
-            solve_us=total_us, status=res.status, iterations=res.iterations,
-            infeasible=infeasible, fallback=fallback, f_band_n=f_band, u_mpc_n=u,
-            f_friction_comp_n=comp, v_est_m_per_s=v_hat, d_est_n=d_hat,
-            **{f"active_{k}": v for k, v in res.active.items()},
-            **{f"slack_{k}": v for k, v in res.slack.items()},
-            plan_x_m=res.z[:, 0].copy(), plan_u_n=res.z[1:, mdl.i_u].copy(),
-            plan_t_s=t + self.dt * np.arange(n + 1),
-        )
-        if d_fric is not None:
-            self._diag["plan_friction_n"] = d_fric
+        self._last = (t, total_us, infeasible, fallback, f_band, u, comp, v_hat, d_hat)
         return f_out
 
-    def _set_admittance(self, r, rd, rdd, z0, d, f_band) -> None:
-        """Bounds of the admittance rows |u_k| <= |Z e_k| with the sign frozen (eq. 67)."""
-        n = self.n
-        con = self.cons["admittance"]
-        steps = con.steps
-        psi = (self.params.k_max_n_per_m * r[steps] + self.params.b_max_ns_per_m * rd[steps]
-               + self.params.m_max_kg * rdd[steps])
-        # Sign of the predicted impedance force: from the shifted previous plan, else V = 0.
-        if self.prev_z is not None and self.plan_age == 0:
-            z_guess = np.vstack([self.prev_z[1:], self.prev_z[-1:]])
-        else:
-            z_guess = self.qp.affine_prediction(z0, d).reshape(n + 1, -1)
-        ze = psi - z_guess[steps] @ self._z_row
-        sigma = np.where(ze >= 0.0, 1.0, -1.0)
-        # sigma (u - Ze) <= 0 and -sigma (u + Ze) <= 0, i.e. |u| <= sigma Z e: rows
-        # [f_u + z_row; f_u - z_row] z + v signed by [sigma, -sigma], bound sigma psi.
-        con.sign[:] = np.column_stack([sigma, -sigma]).reshape(-1)
-        con.hi[:] = np.repeat(sigma * psi, 2)
+    def _set_admittance(self, r: np.ndarray) -> None:
+        """Bounds of the admittance rows |u_k| <= |Z e_k| with the sign frozen (eq. 67).
 
-    def _set_terminal(self, r, rd, rdd, lo, hi) -> np.ndarray:
-        """Terminal constraints on the deviation from the reference state at N (eqs. 71-72)."""
-        n, m = self.n, self.mass
-        jerk = (rdd[n + 1] - rdd[n - 1]) / (2.0 * self.dt)
-        z_ref = np.array([r[n], rd[n], m * rdd[n], m * jerk, 0.0, m * rdd[n]])
+        With sigma_k the sign of the predicted impedance force Ze_k = psi_k - Z z_k (from the
+        shifted previous plan, else V = 0), |u| <= sigma Ze is a1 = u + Z z <= psi and
+        a2 = u - Z z >= -psi for sigma = +1, a1 >= psi and a2 <= -psi for sigma = -1: bounds
+        on fixed rows, so the constraint matrix never changes.
+        """
+        n = self.n
+        psi, ze = self._psi, self._ze
+        np.dot(self._psi_map, r, out=psi)
+        if self.has_plan and self.plan_age == 0:
+            np.dot(self.prev_z[2:n + 1], self._z_row, out=ze)
+        else:
+            np.dot(self.qp.z_aff.reshape(n + 1, -1)[1:n], self._z_row, out=ze)
+        np.subtract(psi, ze, out=ze)
+        neg = ze < 0.0
+        con = self.cons["admittance"]
+        inf = self.qp.inf
+        lo1, lo2, hi1, hi2 = con.lo[0::2], con.lo[1::2], con.hi[0::2], con.hi[1::2]
+        lo1.fill(-inf)
+        hi1[:] = psi
+        np.copyto(lo1, psi, where=neg)
+        np.copyto(hi1, inf, where=neg)
+        np.negative(psi, out=lo2)
+        hi2.fill(inf)
+        np.copyto(hi2, lo2, where=neg)
+        np.copyto(lo2, -inf, where=neg)
+
+    def _set_terminal(self, r: np.ndarray, lo: float, hi: float) -> None:
+        """Terminal reference state and constraints at N (eqs. 71-72); r holds steps -1..N+2."""
+        n, m, dt = self.n, self.mass, self.dt
+        rd_n = (r[n + 2] - r[n]) / (2.0 * dt)
+        rdd = (r[n - 1:n + 2] - 2.0 * r[n:n + 3] + r[n + 1:n + 4]) / dt**2  # steps N-1..N+1
+        jerk = (rdd[2] - rdd[0]) / (2.0 * dt)
+        z_ref = np.array([r[n + 1], rd_n, m * rdd[1], m * jerk, 0.0, m * rdd[1]])
+        self.qp.z_ref_terminal[:] = z_ref
         du = self.params.du_max_n
         con = self.cons["terminal_du"]
         off = con.f_z @ z_ref
         con.lo[:], con.hi[:] = -du + off, du + off
         con = self.cons["terminal_x"]
-        con.lo[:] = np.tile([lo, lo], self.k_x)
-        con.hi[:] = np.tile([hi, hi], self.k_x)
         # sel Phi^i (z - z_ref) + sel z_ref within the band:
         shift = con.f_z @ z_ref - np.tile([z_ref[2], z_ref[5]], self.k_x)
-        con.lo[:] += shift
-        con.hi[:] += shift
-        return z_ref
+        con.lo[:] = np.tile([lo, lo], self.k_x) + shift
+        con.hi[:] = np.tile([hi, hi], self.k_x) + shift
 
     def _model_rate_bounds(self, y: Measurement, v_hat: float, fdot_hat: float) -> tuple[float, float]:
         """(Δu_min, Δu_max) for the next step from the valve's reach (App. B.1, eqs. 123-128).
@@ -446,25 +504,47 @@ class _ImpedanceBoundedMPC(Controller):
     def update_plant(self, plant: PlantInfo) -> None:
         """Set the QP up again for a changed plant model (e.g. an arm joint's inertia from
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
-        keep = ("kf", "e_int", "u_prev", "f_applied", "prev_v", "prev_z", "plan_age", "n_steps",
-                "n_infeasible", "n_fallback", "n_solver_fail", "n_band_violation", "solve_us",
-                "_started")
+        keep = ("kf", "e_int", "u_prev", "f_applied", "prev_v", "prev_z", "has_plan",
+                "plan_age", "n_steps", "n_infeasible", "n_fallback", "n_solver_fail",
+                "n_band_violation", "n_band_unreachable", "n_soft", "solve_us", "_started")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
         for k, v in saved.items():
             setattr(self, k, v)
 
     def diagnostics(self) -> dict[str, Any]:
-        return self._diag
+        """The last step's solve, band, estimates and plan (built on request, not per step)."""
+        if not self._last:
+            return {}
+        t, total_us, infeasible, fallback, f_band, u, comp, v_hat, d_hat = self._last
+        qp, mdl = self.qp, self.model
+        ok = qp.ok
+        d = dict(solve_us=total_us, status=qp.status, iterations=qp.iterations,
+                 infeasible=infeasible, fallback=fallback, f_band_n=f_band, u_mpc_n=u,
+                 f_friction_comp_n=comp, v_est_m_per_s=v_hat, d_est_n=d_hat)
+        for name, act in qp.active().items():
+            d[f"active_{name}"] = act and ok
+        for name in self._soft_groups:
+            d[f"slack_{name}"] = qp.slack(name) if ok else math.nan
+        nan_plan = np.full(self.n + 1, math.nan)
+        d["plan_x_m"] = qp.z[:, 0].copy() if ok else nan_plan
+        d["plan_u_n"] = qp.z[1:, mdl.i_u].copy() if ok else nan_plan[1:]
+        d["plan_t_s"] = t + self.dt * np.arange(self.n + 1)
+        if self._d_fric is not None:
+            d["plan_friction_n"] = self._d_fric
+        return d
 
     def run_metrics(self) -> dict[str, Any]:
         s = np.asarray(self.solve_us) if self.solve_us else np.zeros(1)
-        return dict(mpc_steps=self.n_steps, mpc_infeasible_steps=self.n_infeasible,
-                    mpc_fallback_steps=self.n_fallback, mpc_solver_failures=self.n_solver_fail,
-                    mpc_band_violation_steps=self.n_band_violation,
-                    mpc_solve_us_median=float(np.median(s)),
-                    mpc_solve_us_p99=float(np.percentile(s, 99)), mpc_k_u=self.k_u,
-                    mpc_k_x=self.k_x)
+        out = dict(mpc_steps=self.n_steps, mpc_infeasible_steps=self.n_infeasible,
+                   mpc_fallback_steps=self.n_fallback, mpc_solver_failures=self.n_solver_fail,
+                   mpc_band_violation_steps=self.n_band_violation,
+                   mpc_band_unreachable_steps=self.n_band_unreachable,
+                   mpc_solve_us_median=float(np.median(s)),
+                   mpc_solve_us_p99=float(np.percentile(s, 99)), mpc_k_u=self.k_u,
+                   mpc_k_x=self.k_x)
+        out.update({f"mpc_slack_steps_{k}": v for k, v in self.n_soft.items()})
+        return out
 
 
 @register("mpc-v1")

@@ -203,16 +203,26 @@ def terminal_horizon(phi: np.ndarray, sel: np.ndarray, lo: np.ndarray, hi: np.nd
 # --------------------------------------------------------------------------------------------
 # Condensed QP
 # --------------------------------------------------------------------------------------------
+SOLVERS = ("daqp", "piqp")
+# PIQP drops (zeroes) a row whose bounds are both infinite at the time of a setup or update,
+# and the row stays dropped; an unused side of a row gets this far finite bound instead (N).
+PIQP_FAR = 1e6
+DAQP_INF = 1e30
+HESSIAN_REG = 1e-7  # see docs/mpc.md "Solvers": makes the R = 0 Hessian definite enough for DAQP
+DAQP_EXIT = {1: "optimal", 2: "soft_optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
+             -4: "iteration_limit", -5: "nonconvex", -6: "overdetermined_initial",
+             -7: "time_limit"}
+
+
 @dataclass
 class StageConstraint:
     """``lo_k <= F_z z_k + F_v v_k <= hi_k`` on the steps ``steps`` (0..N; v_N := 0).
 
-    Bounds ``lo``/``hi`` (one entry per row, rows ordered step-major) are written before each
-    :meth:`CondensedMPC.build`; ``soft`` groups share one exact-penalty (l-infinity) slack
-    s >= 0: ``lo - s <= g <= hi + s``. A ``one_sided`` group is ``sign * g <= hi`` only, with
-    a per-row ``sign`` (+-1) that may change every step (the rows of G are re-signed and PIQP
-    gets the new G): this is how a constraint whose active side switches (eq. 67) stays one
-    row per condition without rows unbounded on both sides.
+    ``lo``/``hi`` (one entry per row, step-major; +-``CondensedMPC.inf`` = no bound on that
+    side) are views into
+    the QP's preallocated bound vectors, written before each :meth:`CondensedMPC.solve`. A
+    ``soft`` group shares one exact-penalty (l-infinity) slack ``s >= 0``:
+    ``lo - s <= g <= hi + s``; a hard group is imposed as it is.
     """
 
     name: str
@@ -220,31 +230,25 @@ class StageConstraint:
     f_v: np.ndarray  # r x nv
     steps: np.ndarray  # step indices
     soft: bool = True
-    one_sided: bool = False
-    lo: np.ndarray = field(default=None)  # len(steps)*r, current bounds
+    weight: float = 1.0  # of its slack, relative to ``slack_weight`` (a priority among groups)
+    lo: np.ndarray = field(default=None)
     hi: np.ndarray = field(default=None)
-    sign: np.ndarray = field(default=None)
-
-
-@dataclass
-class SolveResult:
-    """One MPC solve: status, inputs, predicted states, slacks, timing."""
-
-    status: str
-    v: np.ndarray  # N x nv decision (Δu)
-    z: np.ndarray  # (N+1) x nz predicted augmented states
-    slack: dict[str, float]
-    active: dict[str, bool]
-    solve_us: float
-    iterations: int
 
 
 class CondensedMPC:
-    """Finite-horizon linear MPC as a condensed QP solved by PIQP (dense), set up once.
+    """Finite-horizon linear MPC as a dense condensed QP, set up once, solved by DAQP or PIQP.
 
-    Model ``z_{k+1} = A z_k + B v_k + d_k``; cost
+    Model ``z_{k+1} = A z_k + B v_k + E o_k`` (``o_k``: known offsets such as the reference or a
+    predicted disturbance, mapped by ``offset_map`` E); cost
     ``sum_{k=1..N} |y_k - y_ref,k|^2_Qy + sum_{k=0..N-1} |v_k|^2_R + |z_N - z_ref,N|^2_Qbar``
-    with ``y = C z``; box ``v_min <= v_k <= v_max`` (hard) and stage constraints (soft or hard).
+    with ``y = C z``; box ``v_min <= v_k <= v_max`` (hard) and stage constraints.
+
+    Everything that does not depend on the data of a step is built here. A step writes its data
+    into the preallocated views ``z0``, ``offsets`` (N x no), ``y_ref`` (N x ny) and
+    ``z_ref_terminal`` (or passes them to :meth:`build`), then :meth:`build` forms the linear
+    term, the affine prediction and the constraint offsets in one matrix-vector product, the
+    caller writes the groups' ``lo``/``hi``, and :meth:`solve` updates the solver (the constraint
+    matrix never changes) and writes the solution and the plan into preallocated arrays.
 
     Parameters
     ----------
@@ -255,43 +259,55 @@ class CondensedMPC:
     v_min, v_max : input (Δu) box.
     constraints : stage constraints.
     q_terminal : terminal weight Q_bar (nz x nz) or None.
+    offset_map : E (nz x no); default the identity (o_k = d_k, the full offset).
     slack_weight : linear exact-penalty weight per unit slack (in normalised cost units; the
         cost is scaled so its Hessian has unit max diagonal); a small quadratic term
         ``slack_weight * 1e-3`` keeps the problem strictly convex in s.
+    solver : "daqp" (dual active set, hot-started from the previous working set) or "piqp"
+        (interior point, dense backend).
     eps_abs, eps_rel, max_iter, reuse_preconditioner : PIQP settings.
+    daqp_iter_limit : DAQP's iteration cap.
     """
 
     def __init__(self, a, b, c_out, q_out, r, horizon: int, v_min, v_max,
                  constraints: list[StageConstraint] | None = None, q_terminal=None,
-                 slack_weight: float = 1e4, eps_abs: float = 1e-7, eps_rel: float = 1e-8,
-                 max_iter: int = 60, reuse_preconditioner: bool = True) -> None:
+                 offset_map=None, slack_weight: float = 1e4, solver: str = "daqp",
+                 eps_abs: float = 1e-7, eps_rel: float = 1e-8, max_iter: int = 60,
+                 reuse_preconditioner: bool = True, daqp_iter_limit: int = 1000) -> None:
         if horizon < 1:
             raise ValueError(f"horizon = {horizon!r}: must be >= 1")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver = {solver!r}: must be one of {list(SOLVERS)}")
+        self.solver_name = solver
+        # "no bound" as the solver spells it (DAQP: 1e30; an np.inf bound in its working set
+        # after an update returned NaN with an "optimal" flag); callers write +-``inf``
+        self.inf = inf = DAQP_INF if solver == "daqp" else np.inf
         self.a = np.asarray(a, float)
         self.b = np.asarray(b, float).reshape(self.a.shape[0], -1)
         self.c_out = np.atleast_2d(np.asarray(c_out, float))
         self.q_out = np.atleast_2d(np.asarray(q_out, float))
         self.r = np.atleast_2d(np.asarray(r, float))
-        self.n = horizon
+        self.n = n = horizon
         nz, nv = self.b.shape
         self.nz, self.nv = nz, nv
+        e_off = np.eye(nz) if offset_map is None else np.asarray(offset_map, float).reshape(nz, -1)
+        no = e_off.shape[1]
+        ny = self.c_out.shape[0]
         self.constraints = list(constraints or [])
-        n = horizon
-        # Prediction matrices: Z = Sx z0 + Su V + Sd D  (stacked z_0..z_N).
+        # Prediction matrices: Z = Sx z0 + Su V + Sd (I_N kron E) O  (stacked z_0..z_N).
         sx = np.zeros(((n + 1) * nz, nz))
         su = np.zeros(((n + 1) * nz, n * nv))
-        sd = np.zeros(((n + 1) * nz, n * nz))
+        so = np.zeros(((n + 1) * nz, n * no))
         sx[:nz] = np.eye(nz)
         for k in range(n):
             rows, prev = slice((k + 1) * nz, (k + 2) * nz), slice(k * nz, (k + 1) * nz)
             sx[rows] = self.a @ sx[prev]
             su[rows] = self.a @ su[prev]
             su[rows, k * nv:(k + 1) * nv] += self.b
-            sd[rows] = self.a @ sd[prev]
-            sd[rows, k * nz:(k + 1) * nz] += np.eye(nz)
-        self.sx, self.su, self.sd = sx, su, sd
+            so[rows] = self.a @ so[prev]
+            so[rows, k * no:(k + 1) * no] += e_off
+        self.su = su
         # Cost on y_1..y_N (and terminal on z_N).
-        ny = self.c_out.shape[0]
         cbar = np.zeros((n * ny, (n + 1) * nz))
         for k in range(1, n + 1):
             cbar[(k - 1) * ny:k * ny, k * nz:(k + 1) * nz] = self.c_out
@@ -302,24 +318,23 @@ class CondensedMPC:
             wz[n * nz:, n * nz:] += self.q_terminal
         h_v = su.T @ wz @ su + np.kron(np.eye(n), self.r)
         h_v = 0.5 * (h_v + h_v.T)
-        self.cost_scale = 1.0 / max(float(np.max(np.diag(h_v))), 1e-300)
-        self._lin_z = self.cost_scale * (su.T @ wz)  # c_V = lin_z @ Z_aff - lin_y @ Yref - ...
-        self._lin_y = self.cost_scale * (su.T @ cbar.T @ qbar)
-        self._lin_zt = (self.cost_scale * (su[n * nz:].T @ self.q_terminal)
-                        if self.q_terminal is not None else None)
-        self._cbar = cbar
-        # Constraint rows.
-        g_rows, fz_rows, self._groups, self._signed = [], [], [], []
-        soft_groups = [c.name for c in self.constraints if c.soft]
-        self.n_slack = len(soft_groups)
-        nvar = n * nv + self.n_slack
-        self.nvar = nvar
+        self.cost_scale = cs = 1.0 / max(float(np.max(np.diag(h_v))), 1e-300)
+        # Constraint rows: one "distinct" row per condition; the solver sees a hard row once
+        # (two-sided) and a soft row twice (g - s <= hi, g + s >= lo).
+        soft_names = [c.name for c in self.constraints if c.soft]
+        self.n_slack = len(soft_names)
+        nvn = n * nv
+        self.nvar = nvar = nvn + self.n_slack
+        fz_d, gv_d, solver_rows, idx_u, idx_l = [], [], [], [], []
+        self._group_rows: dict[str, tuple[slice, int | None]] = {}
+        m_d = sum(len(c.steps) * c.f_z.shape[0] for c in self.constraints)
+        self.m_d = m_d
         row = 0
         for con in self.constraints:
             con.steps = np.asarray(con.steps, int)
             r_ = con.f_z.shape[0]
             fz_full = np.zeros((len(con.steps) * r_, (n + 1) * nz))
-            gv = np.zeros((len(con.steps) * r_, n * nv))
+            gv = np.zeros((len(con.steps) * r_, nvn))
             for i, k in enumerate(con.steps):
                 if not 0 <= k <= n:
                     raise ValueError(f"constraint {con.name!r}: step {k} outside 0..{n}")
@@ -328,184 +343,258 @@ class CondensedMPC:
                     gv[i * r_:(i + 1) * r_, k * nv:(k + 1) * nv] += con.f_v
             gv = gv + fz_full @ su
             m = gv.shape[0]
-            con.sign = np.ones(m)
-            if con.one_sided:
-                full = np.zeros((m, nvar))
-                full[:, :n * nv] = gv
-                j = None
-                if con.soft:
-                    j = n * nv + soft_groups.index(con.name)
-                    full[:, j] = -1.0  # sign g - s <= hi
-                g_rows.append(full)
-                fz_rows.append(fz_full)
-                self._groups.append((con, slice(row, row + m), None, j))
-                self._signed.append((con, slice(row, row + m), full[:, :n * nv].copy()))
-                row += m
-            elif con.soft:
-                j = n * nv + soft_groups.index(con.name)
+            rows = np.arange(row, row + m)
+            j = nvn + soft_names.index(con.name) if con.soft else None
+            self._group_rows[con.name] = (slice(row, row + m), j)
+            fz_d.append(fz_full)
+            gv_d.append(gv)
+            if con.soft:
                 up = np.zeros((m, nvar))
-                up[:, :n * nv] = gv
-                up[:, j] = -1.0  # g - s <= hi
+                up[:, :nvn], up[:, j] = gv, -1.0
                 dn = np.zeros((m, nvar))
-                dn[:, :n * nv] = gv
-                dn[:, j] = 1.0  # g + s >= lo
-                g_rows += [up, dn]
-                fz_rows += [fz_full, fz_full]
-                self._groups.append((con, slice(row, row + m), slice(row + m, row + 2 * m), j))
-                row += 2 * m
+                dn[:, :nvn], dn[:, j] = gv, 1.0
+                solver_rows += [up, dn]
+                idx_u += [rows, np.full(m, m_d)]  # index m_d: the +-inf slot
+                idx_l += [np.full(m, m_d), rows]
             else:
                 full = np.zeros((m, nvar))
-                full[:, :n * nv] = gv
-                g_rows.append(full)
-                fz_rows.append(fz_full)
-                self._groups.append((con, slice(row, row + m), None, None))
-                row += m
-            con.lo = np.full(m, -np.inf) if con.lo is None else np.asarray(con.lo, float)
-            con.hi = np.full(m, np.inf) if con.hi is None else np.asarray(con.hi, float)
-        self.n_ineq = row
-        self.g = np.asfortranarray(np.vstack(g_rows)) if g_rows else None
-        self._fz = np.vstack(fz_rows) if fz_rows else None
-        # Hessian with slacks.
+                full[:, :nvn] = gv
+                solver_rows.append(full)
+                idx_u.append(rows)
+                idx_l.append(rows)
+            row += m
+        self.n_ineq = sum(r_.shape[0] for r_ in solver_rows)
+        self.g = np.vstack(solver_rows) if solver_rows else np.zeros((0, nvar))
+        self._gv_d = np.vstack(gv_d) if gv_d else np.zeros((0, nvn))
+        fz_d = np.vstack(fz_d) if fz_d else np.zeros((0, (n + 1) * nz))
+        self._idx_u = np.concatenate(idx_u) if idx_u else np.zeros(0, int)
+        self._idx_l = np.concatenate(idx_l) if idx_l else np.zeros(0, int)
+        # Distinct-row bounds written by the caller (views handed to the groups) and their
+        # offsets from the affine prediction, with one trailing +-inf slot each.
+        self._lo_d = np.full(m_d, -inf)
+        self._hi_d = np.full(m_d, inf)
+        self._bl_d = np.full(m_d + 1, -inf)
+        self._bu_d = np.full(m_d + 1, inf)
+        for con in self.constraints:
+            sl, _ = self._group_rows[con.name]
+            if con.lo is not None:
+                self._lo_d[sl] = np.maximum(con.lo, -inf)
+            if con.hi is not None:
+                self._hi_d[sl] = np.minimum(con.hi, inf)
+            con.lo, con.hi = self._lo_d[sl], self._hi_d[sl]
+        # The step's data, one vector w = [z0, O, Y_ref, z_ref_N, 1], and one matrix that maps
+        # it to [linear term c (with the slack weights), constraint offsets, affine Z].
+        nw = nz + n * no + n * ny + nz + 1
+        self._w = np.zeros(nw)
+        self._w[-1] = 1.0
+        o0, o1 = nz, nz + n * no
+        self.z0 = self._w[:nz]
+        self.offsets = self._w[o0:o1].reshape(n, no)
+        self.y_ref = self._w[o1:o1 + n * ny].reshape(n, ny)
+        self.z_ref_terminal = self._w[o1 + n * ny:nw - 1]
+        lin_z = cs * (su.T @ wz)
+        m_z = np.zeros(((n + 1) * nz, nw))
+        m_z[:, :nz], m_z[:, o0:o1] = sx, so
+        m_c = np.zeros((nvar, nw))
+        m_c[:nvn] = lin_z @ m_z
+        m_c[:nvn, o1:o1 + n * ny] = -cs * (su.T @ cbar.T @ qbar)
+        if self.q_terminal is not None:
+            m_c[:nvn, o1 + n * ny:nw - 1] = -cs * (su[n * nz:].T @ self.q_terminal)
+        soft = [c for c in self.constraints if c.soft]
+        m_c[nvn:, -1] = [slack_weight * c.weight for c in soft]
+        self._fused = np.vstack([m_c, fz_d @ m_z, m_z])
+        self._out = np.zeros(self._fused.shape[0])
+        self.c = self._out[:nvar]
+        self._g_aff = self._out[nvar:nvar + m_d]
+        self.z_aff = self._out[nvar + m_d:]
+        # Hessian with slacks, regularised (HESSIAN_REG) so that every backend solves the same
+        # strictly convex QP.
         p = np.zeros((nvar, nvar))
-        p[:n * nv, :n * nv] = self.cost_scale * h_v
-        c0 = np.zeros(nvar)
+        p[:nvn, :nvn] = cs * h_v
         for idx in range(self.n_slack):
-            j = n * nv + idx
-            p[j, j] = 1e-3 * slack_weight
-            c0[j] = slack_weight
-        self.p = np.asfortranarray(p)
-        self._c = c0
-        self._g_sign = np.ones(self.n_ineq)
-        self._g_dirty = False
-        self._h_l = np.full(self.n_ineq, -np.inf)
-        self._h_u = np.full(self.n_ineq, np.inf)
+            p[nvn + idx, nvn + idx] = 1e-3 * slack_weight
+        p += HESSIAN_REG * np.eye(nvar)
+        self.p = np.asfortranarray(p) if solver == "piqp" else p
+        # Solver bounds: [x_l; h_l] and [x_u; h_u] (DAQP's layout: simple bounds first).
         v_min = np.broadcast_to(np.asarray(v_min, float), (nv,))
         v_max = np.broadcast_to(np.asarray(v_max, float), (nv,))
         if np.any(v_min > v_max):
             raise ValueError(f"v_min = {v_min} > v_max = {v_max}")
-        self.x_l = np.r_[np.tile(v_min, n), np.zeros(self.n_slack)]
-        self.x_u = np.r_[np.tile(v_max, n), np.full(self.n_slack, np.inf)]
-        self.solver = piqp.DenseSolver()
-        st = self.solver.settings
-        st.eps_abs, st.eps_rel, st.max_iter = eps_abs, eps_rel, max_iter
-        st.preconditioner_reuse_on_update = reuse_preconditioner
-        st.compute_timings = False
-        st.verbose = False
+        self._bl = np.clip(np.r_[np.tile(v_min, n), np.zeros(self.n_slack),
+                                 np.full(self.n_ineq, -inf)], -inf, inf)
+        self._bu = np.clip(np.r_[np.tile(v_max, n), np.full(self.n_slack, inf),
+                                 np.full(self.n_ineq, inf)], -inf, inf)
+        self.x_l, self.h_l = self._bl[:nvar], self._bl[nvar:]
+        self.x_u, self.h_u = self._bu[:nvar], self._bu[nvar:]
+        # Results (preallocated): decision y = [V, s], plan Z (N+1 x nz).
+        self.y = np.zeros(nvar)
+        self.v = self.y[:nvn].reshape(n, nv)
+        self._z = np.zeros((n + 1) * nz)
+        self.z = self._z.reshape(n + 1, nz)
+        self.status = "not solved"
+        self.ok = False
+        self.infeasible = False
+        self.iterations = 0
+        self.solve_us = 0.0
         self._setup_done = False
         self._x_dirty = False
-        self.last_qp: dict[str, np.ndarray] | None = None
+        self._cold = False
+        if solver == "piqp":
+            self._solver = piqp.DenseSolver()
+            st = self._solver.settings
+            st.eps_abs, st.eps_rel, st.max_iter = eps_abs, eps_rel, max_iter
+            st.preconditioner_reuse_on_update = reuse_preconditioner
+            st.compute_timings = False
+            st.verbose = False
+            self.g = np.asfortranarray(self.g)
+        else:
+            import daqp
+
+            self._solver = daqp.Model()
+            # SPEC.md: proximal regularisation off (the Hessian is definite, HESSIAN_REG)
+            self._solver.settings = {"eps_prox": 0.0, "iter_limit": int(daqp_iter_limit)}
+            self._sense0 = np.zeros(nvar + self.n_ineq, dtype=np.int32)
 
     # ----------------------------------------------------------------------------------------
-    def affine_prediction(self, z0: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """Stacked z_0..z_N for V = 0: ``Sx z0 + Sd d`` (d: N x nz offsets)."""
-        return self.sx @ z0 + self.sd @ d.reshape(-1)
+    def build(self, z0: np.ndarray | None = None, offsets: np.ndarray | None = None,
+              y_ref: np.ndarray | None = None, z_ref_terminal: np.ndarray | None = None) -> None:
+        """Linear term, constraint offsets and affine prediction (``z_aff``, V = 0) of the step.
 
-    def build(self, z0: np.ndarray, d: np.ndarray, y_ref: np.ndarray,
-              z_ref_terminal: np.ndarray | None = None) -> None:
-        """Fill the QP vectors for state ``z0``, offsets ``d`` (N x nz) and ``y_ref`` (N x ny)."""
-        n, nv = self.n, self.nv
-        z_aff = self.affine_prediction(z0, d)
-        self._z_aff = z_aff
-        c = self._c
-        cv = self._lin_z @ z_aff - self._lin_y @ y_ref.reshape(-1)
-        if self._lin_zt is not None and z_ref_terminal is not None:
-            cv -= self._lin_zt @ z_ref_terminal
-        c[:n * nv] = cv
-        if self.g is not None:
-            g_aff = self._fz @ z_aff
-            for con, rows, base in self._signed:
-                if np.any(con.sign != self._g_sign[rows]):
-                    self._g_sign[rows] = con.sign
-                    self.g[rows, :n * nv] = con.sign[:, None] * base
-                    self._g_dirty = True
-            for con, up, dn, _ in self._groups:
-                if con.one_sided:
-                    self._h_u[up] = con.hi - con.sign * g_aff[up]
-                elif dn is None:
-                    self._h_l[up] = con.lo - g_aff[up]
-                    self._h_u[up] = con.hi - g_aff[up]
-                else:
-                    self._h_u[up] = con.hi - g_aff[up]
-                    self._h_l[dn] = con.lo - g_aff[dn]
-            # inf - inf on unbounded rows gives NaN: those rows are unbounded (np.nan_to_num
-            # costs ~90 us here; a masked copy ~2 us)
-            np.copyto(self._h_l, -np.inf, where=np.isnan(self._h_l))
-            np.copyto(self._h_u, np.inf, where=np.isnan(self._h_u))
+        Arguments given are copied into the preallocated views ``z0``, ``offsets`` (N x no),
+        ``y_ref`` (N x ny), ``z_ref_terminal``; omitted ones keep what was written there.
+        """
+        if z0 is not None:
+            self.z0[:] = z0
+        if offsets is not None:
+            self.offsets[:] = offsets
+        if y_ref is not None:
+            self.y_ref[:] = y_ref
+        if z_ref_terminal is not None:
+            self.z_ref_terminal[:] = z_ref_terminal
+        np.dot(self._fused, self._w, out=self._out)
 
     def set_input_bounds(self, step: int, lo: np.ndarray | float, hi: np.ndarray | float) -> None:
-        """Bounds of the decision variables (Δu) of one step of the horizon; the next
-        :meth:`solve` passes them to PIQP's ``update``."""
+        """Bounds of the decision variables (Δu) of one step of the horizon."""
         sl = slice(step * self.nv, (step + 1) * self.nv)
-        self.x_l[sl], self.x_u[sl] = lo, hi
+        self.x_l[sl] = np.maximum(lo, -self.inf)
+        self.x_u[sl] = np.minimum(hi, self.inf)
         self._x_dirty = True
+
+    def _bounds(self) -> None:
+        """Solver row bounds from the groups' lo/hi and the offsets of :meth:`build`."""
+        m_d = self.m_d
+        np.subtract(self._lo_d, self._g_aff, out=self._bl_d[:m_d])
+        np.subtract(self._hi_d, self._g_aff, out=self._bu_d[:m_d])
+        np.take(self._bl_d, self._idx_l, out=self.h_l)
+        np.take(self._bu_d, self._idx_u, out=self.h_u)
+        if self.solver_name == "piqp":  # PIQP zeroes a row whose bounds are both infinite
+            np.copyto(self.h_u, PIQP_FAR, where=np.isinf(self.h_l) & np.isinf(self.h_u))
 
     def qp(self) -> dict[str, np.ndarray]:
         """The current QP ``min ½y'Py + c'y, h_l <= Gy <= h_u, x_l <= y <= x_u`` (copies)."""
-        out = dict(P=self.p.copy(), c=self._c.copy(), x_l=self.x_l.copy(), x_u=self.x_u.copy())
-        if self.g is not None:
-            out.update(G=self.g.copy(), h_l=self._h_l.copy(), h_u=self._h_u.copy())
-        return out
+        self._bounds()
+        return dict(P=np.array(self.p), c=self.c.copy(), x_l=self.x_l.copy(),
+                    x_u=self.x_u.copy(), G=np.array(self.g), h_l=self.h_l.copy(),
+                    h_u=self.h_u.copy())
 
-    def solve(self) -> SolveResult:
-        """Update the PIQP problem with the vectors of :meth:`build` and solve; never raises."""
+    def solve(self) -> bool:
+        """Update the solver with this step's data and solve; never raises.
+
+        Sets ``ok``, ``status``, ``infeasible``, ``iterations``, ``solve_us`` (the solver's
+        update + solve, µs), the decision ``y`` (``v`` = its Δu part, N x nv) and the plan
+        ``z`` ((N+1) x nz). Returns ``ok``.
+        """
+        self._bounds()
         t0 = time.perf_counter_ns()
         try:
-            if not self._setup_done:
-                if self.g is not None:
-                    self.solver.setup(self.p, self._c, None, None, self.g, self._h_l,
-                                      self._h_u, self.x_l, self.x_u)
-                else:
-                    self.solver.setup(self.p, self._c, x_l=self.x_l, x_u=self.x_u)
-                self._setup_done = True
+            if self.solver_name == "daqp":
+                ok = self._solve_daqp()
             else:
-                bounds = dict(x_l=self.x_l, x_u=self.x_u) if self._x_dirty else {}
-                if self._g_dirty:
-                    self.solver.update(c=self._c, G=self.g, h_l=self._h_l, h_u=self._h_u, **bounds)
-                elif self.g is not None:
-                    self.solver.update(c=self._c, h_l=self._h_l, h_u=self._h_u, **bounds)
-                else:
-                    self.solver.update(c=self._c, **bounds)
-            self._g_dirty = False
-            self._x_dirty = False
-            status = self.solver.solve()
-            y = self.solver.result.x
-            iters = int(self.solver.result.info.iter)
-            status_name = status.name
-        except (RuntimeError, ValueError) as exc:  # PIQP rejects e.g. h_l > h_u
-            y = np.full(self.nvar, np.nan)
-            iters = 0
-            status_name = f"error: {exc}"
-        solve_us = (time.perf_counter_ns() - t0) * 1e-3
-        return self._result(status_name, np.array(y), solve_us, iters)
+                ok = self._solve_piqp()
+        except (RuntimeError, ValueError) as exc:  # e.g. bounds the solver rejects
+            ok, self.status, self.iterations, self.infeasible = False, f"error: {exc}", 0, False
+        self.solve_us = (time.perf_counter_ns() - t0) * 1e-3
+        self.ok = ok and bool(np.isfinite(self.y).all())
+        if self.ok:
+            np.dot(self.su, self.y[:self.n * self.nv], out=self._z)
+            self._z += self.z_aff
+        return self.ok
 
-    def _result(self, status: str, y: np.ndarray, solve_us: float, iters: int) -> SolveResult:
-        n, nv = self.n, self.nv
-        v = y[:n * nv].reshape(n, nv)
-        z = (self._z_aff + self.su @ y[:n * nv]).reshape(n + 1, self.nz)
-        slack, active = {}, {}
-        for con, up, dn, j in self._groups:
-            if j is not None:
-                slack[con.name] = float(y[j])
-            g_val = self.g[up, :n * nv] @ y[:n * nv]
-            hi = self._h_u[up]
-            lo = self._h_l[dn] if dn is not None else self._h_l[up]
-            # (array methods: np.any's dispatch costs more than these 1-30 element tests)
-            active[con.name] = bool((np.abs(g_val - hi) <= 1e-6 * (1.0 + np.abs(hi))).any()
-                                    or (np.abs(g_val - lo) <= 1e-6 * (1.0 + np.abs(lo))).any())
-        return SolveResult(status=status, v=v, z=z, slack=slack, active=active,
-                           solve_us=solve_us, iterations=iters)
+    def _solve_daqp(self) -> bool:
+        s = self._solver
+        if not self._setup_done:
+            flag, _ = s.setup(self.p, self.c, self.g, self._bu, self._bl)
+            if flag < 0:
+                raise RuntimeError(f"DAQP setup failed with exit flag {flag}")
+            self._setup_done = True
+        elif self._cold:  # after a failure: drop the working set
+            s.update(f=self.c, bupper=self._bu, blower=self._bl, sense=self._sense0)
+        else:  # hot start: the working set of the previous step is kept
+            s.update(f=self.c, bupper=self._bu, blower=self._bl)
+        x, _, flag, info = s.solve()
+        self.iterations = int(info["iterations"])
+        self.status = f"DAQP_{DAQP_EXIT.get(flag, str(flag)).upper()}"
+        self.infeasible = flag == -1
+        ok = flag > 0
+        self._cold = not ok
+        if ok:
+            self.y[:] = x
+        return ok
 
-    def predict(self, z0: np.ndarray, d: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Predicted (N+1) x nz states for a given input sequence v (N x nv)."""
-        return (self.affine_prediction(z0, d) + self.su @ v.reshape(-1)).reshape(self.n + 1,
-                                                                                self.nz)
+    def _solve_piqp(self) -> bool:
+        s = self._solver
+        if not self._setup_done:
+            if self.n_ineq:
+                s.setup(self.p, self.c, None, None, self.g, self.h_l, self.h_u, self.x_l,
+                        self.x_u)
+            else:
+                s.setup(self.p, self.c, x_l=self.x_l, x_u=self.x_u)
+            self._setup_done = True
+        else:
+            bounds = dict(x_l=self.x_l, x_u=self.x_u) if self._x_dirty else {}
+            if self.n_ineq:
+                s.update(c=self.c, h_l=self.h_l, h_u=self.h_u, **bounds)
+            else:
+                s.update(c=self.c, **bounds)
+        self._x_dirty = False
+        status = s.solve()
+        self.iterations = int(s.result.info.iter)
+        self.status = status.name
+        self.infeasible = "INFEASIBLE" in status.name
+        ok = status == piqp.PIQP_SOLVED
+        if ok:
+            self.y[:] = s.result.x
+        return ok
 
+    # ----------------------------------------------------------------------------------------
+    def slack(self, name: str) -> float:
+        """Slack of soft group ``name`` in the last solution (0 for a hard group)."""
+        j = self._group_rows[name][1]
+        return 0.0 if j is None else float(self.y[j])
 
-def is_solved(status: str) -> bool:
-    """True for PIQP's 'solved' status."""
-    return status == "PIQP_SOLVED"
+    def max_slack(self) -> float:
+        """Largest slack of the last solution (0 without soft groups)."""
+        return float(self.y[self.n * self.nv:].max()) if self.n_slack else 0.0
+
+    def active(self, tol: float = 1e-6) -> dict[str, bool]:
+        """Per group: is any row at a bound in the last solution (for diagnostics)."""
+        g = self._gv_d @ self.y[:self.n * self.nv] + self._g_aff
+        out = {}
+        for con in self.constraints:
+            sl, j = self._group_rows[con.name]
+            s = self.y[j] if j is not None else 0.0
+            lo, hi = self._lo_d[sl] - s, self._hi_d[sl] + s
+            near = (np.abs(g[sl] - hi) <= tol * (1.0 + np.abs(hi))) | \
+                   (np.abs(g[sl] - lo) <= tol * (1.0 + np.abs(lo)))
+            out[con.name] = bool(near.any())
+        return out
+
+    def predict(self, z0: np.ndarray, offsets: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Predicted (N+1) x nz states for a given input sequence v (N x nv) (overwrites the
+        step's data)."""
+        self.build(z0, offsets)
+        return (self.z_aff + self.su @ np.asarray(v).reshape(-1)).reshape(self.n + 1, self.nz)
 
 
 __all__ = ["zoh_discretize", "force_loop_model", "tracking_model", "TrackingModel",
-           "lqr_terminal", "terminal_horizon", "StageConstraint", "CondensedMPC",
-           "SolveResult", "is_solved"]
+           "lqr_terminal", "terminal_horizon", "StageConstraint", "CondensedMPC", "SOLVERS"]

@@ -31,7 +31,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from pneuarm.control.mpc_qp import CondensedMPC, StageConstraint, is_solved, tracking_model
+from pneuarm.control.mpc_qp import CondensedMPC, StageConstraint, tracking_model
 from pneuarm.params import ActuatorParams, FrictionParams, ParamSet, param
 from pneuarm.pneumatics.cylinder import actuator_const, friction_force, friction_slope
 
@@ -161,13 +161,11 @@ def simulate_generic(compensation: str, p: GenericPlantParams | None = None) -> 
         y_ref = np.column_stack([r_seq[1:], np.zeros(n)])
         if compensation == "cascaded":  # eq. 77: D_k from the first solve's velocities
             qp.build(z0, d, y_ref)
-            first = qp.solve()
-            v_pred = first.z[:n, 1] if is_solved(first.status) else np.full(n, v)
+            v_pred = qp.z[:n, 1] if qp.solve() else np.full(n, v)
             d_fric = np.array([-friction_force(float(vi), c) for vi in v_pred])
             d += np.outer(d_fric, mdl.e_dist[:, 0])
         qp.build(z0, d, y_ref)
-        res = qp.solve()
-        dv = float(res.v[0, 0]) if is_solved(res.status) else 0.0
+        dv = float(qp.v[0, 0]) if qp.solve() else 0.0
         u_prev = min(max(u_prev + dv, -p.f_max_n), p.f_max_n)
         comp = friction_force(v, c) if compensation == "additive" else 0.0  # eq. 94
         f_d = min(max(u_prev + comp, -p.f_max_n), p.f_max_n)
