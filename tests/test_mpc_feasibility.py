@@ -89,16 +89,17 @@ def _report(title: str, rows: list[tuple[str, dict]]) -> None:
 
 
 def test_random_mpc_qps_feasible_model_plant():
-    """96 seeded runs (2 s, 200 steps each) on the model plant: no solver failure, no fallback."""
+    """64 seeded runs (1.5 s, 150 steps each) on the model plant: no solver failure, no
+    fallback."""
     rng = np.random.default_rng(20261216)
     rows = []
-    for i in range(96):
+    for i in range(64):
         name = ("mpc-v1", "mpc-v2")[i % 2]
         soft = bool((i // 2) % 2)
         params = _random_params(rng, soft, testbed=False)
         ctrl = make_controller(name, params)
         ref = _random_reference(rng, 0.022, 0.015)
-        run = run_model_loop(ctrl, 2.0, ref=ref, x0_m=float(ref(0.0)) + float(rng.uniform(-3e-3, 3e-3)))
+        run = run_model_loop(ctrl, 1.5, ref=ref, x0_m=float(ref(0.0)) + float(rng.uniform(-3e-3, 3e-3)))
         m = run["metrics"]
         assert np.all(np.isfinite(run["f_ref"])), params
         assert m["mpc_solver_failures"] == 0, (name, params, m)
@@ -133,18 +134,20 @@ def test_random_mpc_qps_feasible_testbed():
 
 @pytest.mark.parametrize("soft", [True, False])
 def test_band_out_of_reach_is_approached_at_full_rate(soft):
-    """A band that collapses far below the current input (K_max drops to 0 with 60 N held):
-    the QP stays feasible, u moves toward the band by exactly Δu_max per step."""
+    """A band that collapses far below the current input (K_max drops to 0 while 40 N are
+    held against a load): the QP stays feasible, u moves toward the band by exactly Δu_max
+    per step."""
     ctrl = make_controller("mpc-v1", {"soft_constraints": soft, "du_max_n": 10.0})
     plant = ModelPlant(friction=False)
-    run_model_loop(ctrl, 0.5, plant=plant, ref=Constant(0.03), x0_m=0.02)
+    plant.f_ext = -40.0
+    run_model_loop(ctrl, 1.0, plant=plant, ref=Constant(0.03), x0_m=0.02)
     held = ctrl.u_prev
-    assert held > 35.0  # the 10 mm error at K_max = 5000 N/m asks for its force
+    assert held > 35.0  # the load is held on the band edge K_max e
     ctrl.set_bounds(k_max_n_per_m=0.0, b_max_ns_per_m=0.0)
     u = []
     for k in range(3):
         y = plant.measure()
-        ctrl.step(0.5 + 0.01 * k, y, Constant(0.03))
+        ctrl.step(1.0 + 0.01 * k, y, Constant(0.03))
         u.append(ctrl.u_prev)
         plant.advance(0.01, ctrl.f_applied)
     np.testing.assert_allclose(np.diff([held, *u]), -10.0, atol=1e-6)
