@@ -39,7 +39,6 @@ def test_arm_track_tracks_both_joints(track):
     assert j13["rmse_piston_mm"] < 2.0 and j35["rmse_piston_mm"] < 2.0
     assert j13["max_abs_error_deg"] < 2.0 and j35["max_abs_error_deg"] < 4.0
     assert metrics["mpc"]["fallback_steps"] == 0
-    assert metrics["mpc"]["solve_us_median"] < 1000
 
 
 def test_push_on_link3_deflects_and_returns_without_large_overshoot():

@@ -252,4 +252,4 @@ def _random_steps(n: int) -> float:
 
 def test_10000_random_steps_without_nan_or_warnings():
     """100 s of arm time (about 20 s of wall time here: fast enough for the default suite)."""
-    assert _random_steps(10_000) > 100.0
+    _random_steps(10_000)  # no speed assertion: speed is a benchmark (issue 14)

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
-from pneuarm.bench_mpc import ModelPlant, run_model_loop
+from pneuarm.bench.mpc import ModelPlant, run_model_loop
 from pneuarm.control.base import make_controller
+from pneuarm.plants.testbed.plant import Shaker, Testbed
 from pneuarm.sim.cosim import simulate
 from pneuarm.sim.references import Chirp, Constant, Sine
-from pneuarm.sim.testbed import Shaker, Testbed
 
 COUNTERS = ("mpc_steps", "mpc_infeasible_steps", "mpc_fallback_steps", "mpc_solver_failures",
             "mpc_band_unreachable_steps", "mpc_band_violation_steps")

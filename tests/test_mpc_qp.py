@@ -11,6 +11,7 @@ from pneuarm.bench.mpc import ModelPlant, run_model_loop
 from pneuarm.control.base import make_controller
 from pneuarm.control.mpc import B2_LP_BOX, FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA
 from pneuarm.control.mpc_qp import (
+    HESSIAN_REG,
     CondensedMPC,
     StageConstraint,
     force_loop_model,
@@ -61,7 +62,8 @@ def _eq89(dt, tau):
 @pytest.mark.parametrize("solver", ["daqp", "piqp"])
 @pytest.mark.parametrize("r_w,q_w,n", [(1e-3, 1.0, 4), (0.0, 1.0, 4), (2e-2, 3.0, 8)])
 def test_unconstrained_gain_equals_eq88(r_w, q_w, n, solver):
-    """U = (M'QM + R)^-1 M'Q (Y_c - K_CA x - M_CA D) (eq. 88) on the eq. 89 model."""
+    """U = (M'QM + R)^-1 M'Q (Y_c - K_CA x - M_CA D) (eq. 88) on the eq. 89 model, with R the
+    QP's input weight plus its Hessian regularisation (``hessian_reg / cost_scale``)."""
     dt, tau = 0.01, 0.05
     a, b = _eq89(dt, tau)
     c = np.array([[1.0, 0.0, 0.0]])
@@ -78,18 +80,18 @@ def test_unconstrained_gain_equals_eq88(r_w, q_w, n, solver):
         for j in range(i + 1):
             m_cab[i, j] = (c @ np.linalg.matrix_power(a, i - j) @ b)[0, 0]
             m_ca[i, 3 * j:3 * j + 3] = c @ np.linalg.matrix_power(a, i - j)
+    mpc = CondensedMPC(a, b, c, [[q_w]], [[r_w]], n, -np.inf, np.inf, solver=solver)
     q = q_w * np.eye(n)
-    r = r_w * np.eye(n)
+    r = (r_w + HESSIAN_REG / mpc.cost_scale) * np.eye(n)
     lhs = m_cab.T @ q @ m_cab + r
     u_closed = np.linalg.lstsq(lhs, m_cab.T @ q @ (y_c - k_ca @ x0 - m_ca @ dist.ravel()),
                                rcond=None)[0]
-    mpc = CondensedMPC(a, b, c, [[q_w]], [[r_w]], n, -np.inf, np.inf, solver=solver)
     mpc.build(x0, dist, y_c[:, None])
     assert mpc.solve(), mpc.status
     z = mpc.z
     np.testing.assert_allclose(z, mpc.predict(x0, dist, mpc.v), atol=1e-12)
     # Compare the input where it affects the outputs (relative degree 3: the last two inputs of
-    # a horizon are free when R = 0) and the predicted outputs, which are unique.
+    # a horizon are nearly free when R = 0) and the predicted outputs.
     np.testing.assert_allclose((c @ z[1:].T).ravel(), m_cab @ u_closed + k_ca @ x0
                                + m_ca @ dist.ravel(), atol=1e-9)
     if r_w > 0:

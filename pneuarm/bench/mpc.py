@@ -1,27 +1,30 @@
-"""Benchmark of one MPC step (QP update + solve) against a general-purpose cvxpy + OSQP path.
+"""Benchmark of the MPC step and of QP solvers on the same recorded closed-loop QPs.
 
 The controller runs closed loop for thousands of 100 Hz steps on the *model plant*: the
 force-loop-closed cylinder of eqs. 60-61 with Stribeck-tanh friction (eq. 12) integrated at
-1 kHz, and a 1 Hz sine reference plus steps (so the band and admittance constraints switch on
-and off). Every QP the controller solves is recorded and solved again, in the same process, by
-the path a user would otherwise write: a cvxpy problem built once with parameters, solved by
-OSQP. ``pneuarm bench mpc --out DIR`` writes ``DIR/bench.json``.
+5 kHz, and a 1 Hz sine reference plus steps (so the band and admittance constraints switch on
+and off). The whole ``controller.step`` is timed (what the loop pays), with the default solver
+and with PIQP, and the closed-loop metrics are compared with a PIQP run at tight tolerance.
+Every QP of the default run is recorded and solved again, in the same process and interleaved
+QP by QP, by DAQP (hot-started), PIQP, quadprog (the exact reference), OSQP (warm-started) and
+Clarabel. ``pneuarm bench mpc --out DIR`` writes ``DIR/bench.json``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import piqp
 
 import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
 from pneuarm.control.base import Measurement, PlantInfo, make_controller
+from pneuarm.control.mpc import MPCParams
 from pneuarm.control.mpc_qp import force_loop_model
 from pneuarm.params import TestbedParams
 from pneuarm.pneumatics.cylinder import actuator_const, friction_force
@@ -94,7 +97,9 @@ class BenchReference:
 def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
                    plant: ModelPlant | None = None, ref=None, record_qp: bool = False,
                    x0_m: float = 0.022) -> dict[str, Any]:
-    """Closed loop of ``controller`` on the model plant; returns traces (and the QPs)."""
+    """Closed loop of ``controller`` on the model plant; returns traces, the wall time of every
+    ``controller.step`` (µs, ``step_us``) and, with ``record_qp``, the QP of every step and
+    the controller's solution of it (``sols``; None where it failed)."""
     plant = plant or ModelPlant()
     ref = ref or BenchReference()
     plant.reset(x0_m)
@@ -103,133 +108,332 @@ def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
     t = np.arange(n) * dt_s
     x = np.zeros(n)
     f = np.zeros(n)
-    qps = []
+    step_us = np.zeros(n)
+    qps, sols = [], []
+    clock = time.perf_counter_ns
     for i in range(n):
         y = plant.measure()
+        t0 = clock()
         f[i] = controller.step(t[i], y, ref)
+        step_us[i] = (clock() - t0) * 1e-3
         x[i] = y.x_m
         if record_qp:
             qps.append(controller.qp.qp())
+            sols.append(controller.qp.y.copy() if controller.qp.ok else None)
         plant.advance(dt_s, f[i])
-    return dict(t=t, x=x, f_ref=f, r=np.asarray(ref(t)), qps=qps,
+    return dict(t=t, x=x, f_ref=f, r=np.asarray(ref(t)), qps=qps, sols=sols, step_us=step_us,
                 metrics=controller.run_metrics())
 
 
-def _cvxpy_peer(qp0: dict[str, np.ndarray]):
-    """The QP as a cvxpy problem built once with parameters (the general-purpose path)."""
-    import cvxpy as cp
-
-    n = qp0["P"].shape[0]
-    y = cp.Variable(n)
-    c = cp.Parameter(n)
-    h_l = cp.Parameter(qp0["G"].shape[0])
-    h_u = cp.Parameter(qp0["G"].shape[0])
-    p_sqrt = np.linalg.cholesky(qp0["P"] + 1e-12 * np.eye(n)).T
-    x_l = np.maximum(qp0["x_l"], -OSQP_INF)
-    x_u = np.minimum(qp0["x_u"], OSQP_INF)
-    cons = [y >= x_l, y <= x_u, qp0["G"] @ y >= h_l, qp0["G"] @ y <= h_u]
-    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(p_sqrt @ y) + c @ y), cons)
-    return prob, y, c, h_l, h_u
+# --------------------------------------------------------------------------------------------
+# Solvers on a recorded QP sequence: min ½y'Py + c'y, h_l <= Gy <= h_u, x_l <= y <= x_u
+# --------------------------------------------------------------------------------------------
+NO_BOUND = 1e20  # a bound at or beyond this is "none" (DAQP writes 1e30)
+# OSQP at 1e-5 hits a 10 000-iteration cap on most of these QPs; at 1e-3 with polishing it
+# converges on about three quarters of them (docs/mpc.md)
+OSQP_SETTINGS = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=20000, polishing=True,
+                     warm_starting=True, verbose=False)
+CLARABEL_TIGHT = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, tol_ktratio=1e-8,
+                      max_iter=500)
 
 
-OSQP_INF = 1e30  # OSQP treats bounds beyond 1e30 as infinite
+def _rows(qp: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All constraints as lo <= A y <= hi with A = [I; G] and +-inf for "no bound"."""
+    a = np.vstack([np.eye(len(qp["c"])), qp["G"]])
+    lo = np.r_[qp["x_l"], qp["h_l"]]
+    hi = np.r_[qp["x_u"], qp["h_u"]]
+    lo = np.where(lo <= -NO_BOUND, -np.inf, lo)
+    hi = np.where(hi >= NO_BOUND, np.inf, hi)
+    return a, lo, hi
 
 
-def peer_solve(qps: list[dict[str, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Solve each QP with cvxpy + OSQP; wall time (us) per solve and the solutions."""
-    import cvxpy as cp
+def _one_sided(qp: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The finite constraints as C y <= d (rows of upper bounds, then negated lower ones)."""
+    a, lo, hi = _rows(qp)
+    up, dn = np.isfinite(hi), np.isfinite(lo)
+    return np.vstack([a[up], -a[dn]]), np.r_[hi[up], -lo[dn]]
 
-    prob, y, c, h_l, h_u = _cvxpy_peer(qps[0])
-    times = np.zeros(len(qps))
-    sols = np.zeros((len(qps), qps[0]["P"].shape[0]))
+
+class _QuadprogExact:
+    """quadprog (Goldfarb-Idnani dual active set, cold every QP): the exact reference."""
+
+    name = "quadprog"
+
+    def prepare(self, qp):
+        import quadprog
+
+        cm, d = _one_sided(qp)
+        p, c = qp["P"], qp["c"]
+        return lambda: quadprog.solve_qp(p, -c, -cm.T, -d, 0)[0]
+
+    def solve(self, job):
+        return job()
+
+
+class _DaqpHot:
+    """DAQP set up once, then update(f, bounds) + solve keeping the working set (as in the
+    controller: P with the controller's regularisation, eps_prox = 0)."""
+
+    name = "daqp"
+
+    def __init__(self) -> None:
+        import daqp
+
+        self.model = daqp.Model()
+        self.model.settings = {"eps_prox": 0.0}
+        self.ready = False
+
+    def prepare(self, qp):
+        bu = np.clip(np.r_[qp["x_u"], qp["h_u"]], -1e30, 1e30)
+        bl = np.clip(np.r_[qp["x_l"], qp["h_l"]], -1e30, 1e30)
+        m = self.model
+        if not self.ready:
+            self.ready = True
+            p, g = np.array(qp["P"]), np.array(qp["G"])
+            return lambda: (m.setup(p, qp["c"], g, bu, bl), m.solve())[1]
+        c = qp["c"]
+        return lambda: (m.update(f=c, bupper=bu, blower=bl), m.solve())[1]
+
+    def solve(self, job):
+        x, _, flag, _ = job()
+        return x if flag > 0 else None
+
+
+class _PiqpDense:
+    """PIQP dense, set up once and update()d, at the controller's default settings."""
+
+    name = "piqp"
+
+    def __init__(self) -> None:
+        import piqp
+
+        self.piqp = piqp
+        self.s = piqp.DenseSolver()
+        st = self.s.settings
+        st.eps_abs, st.eps_rel, st.max_iter = 1e-7, 1e-8, 60
+        st.preconditioner_reuse_on_update = True
+        st.verbose = False
+        self.ready = False
+
+    def prepare(self, qp):
+        s = self.s
+        far = 1e6  # PIQP drops rows with both bounds infinite
+        h_l = np.where(qp["h_l"] <= -NO_BOUND, -np.inf, qp["h_l"])
+        h_u = np.where(qp["h_u"] >= NO_BOUND, np.inf, qp["h_u"])
+        h_u = np.where(np.isinf(h_l) & np.isinf(h_u), far, h_u)
+        x_u = np.where(qp["x_u"] >= NO_BOUND, np.inf, qp["x_u"])
+        if not self.ready:
+            self.ready = True
+            p, g = np.asfortranarray(qp["P"]), np.asfortranarray(qp["G"])
+            return lambda: (s.setup(p, qp["c"], None, None, g, h_l, h_u, qp["x_l"], x_u),
+                            s.solve())[1]
+        c = qp["c"]
+        return lambda: (s.update(c=c, h_l=h_l, h_u=h_u), s.solve())[1]
+
+    def solve(self, job):
+        status = job()
+        return np.array(self.s.result.x) if status == self.piqp.PIQP_SOLVED else None
+
+
+class _OsqpWarm:
+    """OSQP through its own API (set up once, update(q, l, u), warm-started), OSQP_SETTINGS."""
+
+    name = "osqp"
+
+    def __init__(self) -> None:
+        import osqp
+
+        self.osqp = osqp
+        self.prob = osqp.OSQP()
+        self.ready = False
+        self.cap_hits = 0
+
+    def prepare(self, qp):
+        import scipy.sparse as sp
+
+        a, lo, hi = _rows(qp)
+        lo, hi = np.maximum(lo, -1e30), np.minimum(hi, 1e30)
+        pr = self.prob
+        if not self.ready:
+            self.ready = True
+            p = sp.triu(sp.csc_matrix(qp["P"]), format="csc")
+            am = sp.csc_matrix(a)
+            return lambda: (pr.setup(p, qp["c"], am, lo, hi, **OSQP_SETTINGS),
+                            pr.solve(raise_error=False))[1]
+        c = qp["c"]
+        return lambda: (pr.update(q=c, l=lo, u=hi), pr.solve(raise_error=False))[1]
+
+    def solve(self, job):
+        res = job()
+        st = res.info.status_val
+        self.cap_hits += st == self.osqp.SolverStatus.OSQP_MAX_ITER_REACHED
+        return res.x.copy() if st == self.osqp.SolverStatus.OSQP_SOLVED else None
+
+
+class _ClarabelCold:
+    """Clarabel (interior point; no warm start) at CLARABEL_TIGHT: built and solved per QP."""
+
+    name = "clarabel"
+
+    def prepare(self, qp):
+        import clarabel
+        import scipy.sparse as sp
+
+        cm, d = _one_sided(qp)
+        p = sp.triu(sp.csc_matrix(qp["P"]), format="csc")
+        am = sp.csc_matrix(cm)
+        cones = [clarabel.NonnegativeConeT(len(d))]
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        for k, v in CLARABEL_TIGHT.items():
+            setattr(st, k, v)
+        c = qp["c"]
+        return lambda: clarabel.DefaultSolver(p, c, am, d, cones, st).solve()
+
+    def solve(self, job):
+        sol = job()
+        return np.array(sol.x) if str(sol.status) == "Solved" else None
+
+
+PEERS = (_QuadprogExact, _DaqpHot, _PiqpDense, _OsqpWarm, _ClarabelCold)
+
+
+def compare_solvers(qps: list[dict[str, np.ndarray]], progress=None) -> dict[str, dict[str, float]]:
+    """Every solver of ``PEERS`` on the same QP sequence, interleaved QP by QP (so load
+    changes hit all alike); time per QP (µs, the solver calls only: data conversion is done
+    before the clock starts), first-move deviation from quadprog's exact solution, failures."""
+    solvers = [cls() for cls in PEERS]
+    times = {s.name: np.zeros(len(qps)) for s in solvers}
+    first = {s.name: np.full(len(qps), np.nan) for s in solvers}
+    fails = dict.fromkeys(times, 0)
+    clock = time.perf_counter_ns
     for i, qp in enumerate(qps):
-        c.value = qp["c"]
-        h_l.value = np.maximum(qp["h_l"], -OSQP_INF)
-        h_u.value = np.minimum(qp["h_u"], OSQP_INF)
-        t0 = time.perf_counter_ns()
-        prob.solve(solver=cp.OSQP, warm_start=True, eps_abs=1e-7, eps_rel=1e-7, max_iter=20000)
-        times[i] = (time.perf_counter_ns() - t0) * 1e-3
-        sols[i] = y.value if y.value is not None else np.nan
-    return times, sols
-
-
-SETTINGS = {  # name -> (solver kind, eps_abs, preconditioner reuse)
-    "dense, eps 1e-7, reuse (default)": ("dense", 1e-7, True),
-    "dense, eps 1e-7, no reuse": ("dense", 1e-7, False),
-    "dense, eps 1e-5, reuse": ("dense", 1e-5, True),
-    "dense, eps 1e-9, reuse": ("dense", 1e-9, True),
-    "sparse, eps 1e-7, reuse": ("sparse", 1e-7, True),
-}
-
-
-def settings_study(qps: list[dict[str, np.ndarray]]) -> dict[str, dict[str, float]]:
-    """Re-solve a recorded closed-loop QP sequence under each PIQP setting of ``SETTINGS``.
-
-    The problem is set up once and ``update()``d for every QP, as in the controller; returns the
-    median/p99 time per update + solve and the largest deviation of the first input from the
-    default setting's solution (what the tolerance costs in accuracy).
-    """
-    import scipy.sparse as sp
-
-    out, ref = {}, None
-    for name, (kind, eps, reuse) in SETTINGS.items():
-        solver = piqp.DenseSolver() if kind == "dense" else piqp.SparseSolver()
-        st = solver.settings
-        st.eps_abs, st.eps_rel, st.max_iter = eps, min(1e-3, 0.1 * eps), 100
-        st.preconditioner_reuse_on_update = reuse
-        cvt = (lambda m: m) if kind == "dense" else (lambda m: sp.csc_matrix(m))
-        q0 = qps[0]
-        solver.setup(cvt(q0["P"]), q0["c"], None, None, cvt(q0["G"]), q0["h_l"], q0["h_u"],
-                     q0["x_l"], q0["x_u"])
-        times, first = np.zeros(len(qps)), np.zeros(len(qps))
-        for i, qp in enumerate(qps):
-            t0 = time.perf_counter_ns()
-            if i:
-                solver.update(c=qp["c"], G=cvt(qp["G"]), h_l=qp["h_l"], h_u=qp["h_u"])
-            solver.solve()
-            times[i] = (time.perf_counter_ns() - t0) * 1e-3
-            first[i] = solver.result.x[0]
-        ref = first if ref is None else ref
-        out[name] = dict(us_median=float(np.median(times[1:])),
-                         us_p99=float(np.percentile(times[1:], 99)),
-                         max_du_deviation_n=float(np.max(np.abs(first - ref))))
+        if progress and i and i % 200 == 0:
+            progress(f"[bench mpc]   {i} / {len(qps)} QPs")
+        for s in solvers:
+            job = s.prepare(qp)
+            t0 = clock()
+            y = s.solve(job)
+            times[s.name][i] = (clock() - t0) * 1e-3
+            if y is None or not np.all(np.isfinite(y)):
+                fails[s.name] += 1
+            else:
+                first[s.name][i] = y[0]
+    ref = first["quadprog"]
+    out = {}
+    for s in solvers:
+        dev = np.abs(first[s.name] - ref)
+        t = times[s.name][1:]  # the first QP includes the set-up
+        out[s.name] = dict(us_median=float(np.median(t)), us_p99=float(np.percentile(t, 99)),
+                           max_du0_dev_n=float(np.nanmax(dev)) if np.isfinite(dev).any()
+                           else math.nan, failures=int(fails[s.name]))
+        if s.name == "osqp":
+            out[s.name]["iteration_cap_hits"] = int(s.cap_hits)
     return out
 
 
-def bench_mpc(out_dir: str | Path, steps: int = 3000, peer_steps: int = 600) -> dict[str, Any]:
-    """Median/p99 per-step MPC solve time for v1 and v2 (N_p = 15), and the cvxpy+OSQP peer.
+def _closed_loop_metrics(run: dict[str, Any]) -> dict[str, float]:
+    """RMSE (second half), event counts and the largest deviation of the controller's first
+    move from quadprog's exact solution of the same QP, over the run."""
+    half = len(run["t"]) // 2
+    m = run["metrics"]
+    exact = _QuadprogExact()
+    dev = max((abs(y[0] - exact.solve(exact.prepare(qp))[0])
+               for qp, y in zip(run["qps"], run["sols"]) if y is not None), default=math.nan)
+    return dict(rmse_mm=1e3 * float(np.sqrt(np.mean((run["x"] - run["r"])[half:] ** 2))),
+                slack_steps=int(m["mpc_infeasible_steps"]),
+                band_violation_steps=int(m["mpc_band_violation_steps"]),
+                fallback_steps=int(m["mpc_fallback_steps"]),
+                max_du0_dev_from_exact_n=float(dev))
+
+
+# the closed-loop runs of each variant: the default, PIQP as configured, PIQP tight, and the
+# default solver with a 1000x smaller Hessian regularisation (what the regularisation costs)
+LOOPS = {"default": {}, "piqp": {"solver": "piqp"},
+         "piqp_tight": {"solver": "piqp", "eps_abs": 1e-10, "max_iter": 500},
+         "reg_1e-10": {"hessian_reg": 1e-10}}
+
+
+def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
+              progress=print) -> dict[str, Any]:
+    """MPC step time (whole ``controller.step``) and QP solvers on the recorded QPs.
+
+    For v1 and v2 (N_p = 15, additive friction compensation): closed loop on the model plant
+    for ``steps`` 100 Hz steps with the default solver (the time the loop pays), with PIQP and
+    with PIQP at tight tolerance (closed-loop metrics, and every step's first move against
+    quadprog's exact solution of the QP of that step); then the first ``qp_steps`` QPs of the
+    default run, in sequence, by every solver of ``PEERS``. The step times include recording
+    nothing: the QP copies are taken outside the timed call.
 
     Parameters
     ----------
     out_dir : where ``bench.json`` is written.
-    steps : closed-loop 100 Hz steps per variant (timed with PIQP).
-    peer_steps : how many of those recorded QPs the (slow) peer solves.
+    steps, qp_steps : closed-loop steps per run, recorded QPs re-solved by every solver.
+    progress : called with one line of text per phase.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()[0]
     result: dict[str, Any] = dict(machine=platform.processor() or platform.machine(),
-                                  horizon=15, rate_hz=100, steps=steps)
+                                  cpu_count=os.cpu_count(), load_avg_1min_start=load0,
+                                  horizon=15, rate_hz=100, steps=steps, qp_steps=qp_steps,
+                                  default_solver=MPCParams().solver, osqp=OSQP_SETTINGS)
     variants = {}
+    wall0 = time.perf_counter()
     for name in ("mpc-v1", "mpc-v2"):
-        ctrl = make_controller(name, {"friction": "additive"})
-        run = run_model_loop(ctrl, steps * 0.01, record_qp=True)
-        s = np.asarray(ctrl.solve_us)
-        sel = np.linspace(0, len(run["qps"]) - 1, min(peer_steps, len(run["qps"]))).astype(int)
-        peer, _ = peer_solve([run["qps"][i] for i in sel])
-        variants[name] = dict(
-            solve_us_median=float(np.median(s)), solve_us_p99=float(np.percentile(s, 99)),
-            solve_us_max=float(np.max(s)), peer_solve_us_median=float(np.median(peer)),
-            peer_solve_us_p99=float(np.percentile(peer, 99)),
-            speedup=float(np.median(peer) / np.median(s)),
-            n_var=int(ctrl.qp.nvar), n_ineq=int(ctrl.qp.n_ineq),
-            rmse_m=float(np.sqrt(np.mean((run["x"] - run["r"])[len(s) // 2:] ** 2))),
-            **{k: v for k, v in run["metrics"].items() if k.startswith("mpc_")},
-            piqp_settings=settings_study(run["qps"]))
+        entry: dict[str, Any] = {}
+        loops = {}
+        for label, ov in LOOPS.items():
+            t0 = time.perf_counter()
+            ctrl = make_controller(name, {"friction": "additive", **ov})
+            run = run_model_loop(ctrl, steps * 0.01, record_qp=True)
+            loops[label] = run
+            s = run["step_us"]
+            entry[f"step_us_median{'' if label == 'default' else '_' + label}"] = float(np.median(s))
+            entry[f"step_us_p99{'' if label == 'default' else '_' + label}"] = float(np.percentile(s, 99))
+            if label == "default":
+                entry.update(step_us_max=float(np.max(s)), n_var=int(ctrl.qp.nvar),
+                             n_ineq=int(ctrl.qp.n_ineq))
+            progress(f"[bench mpc] {name} closed loop, {label}: {steps} steps, step median "
+                     f"{np.median(s):.1f} us, p99 {np.percentile(s, 99):.1f} us "
+                     f"({time.perf_counter() - t0:.1f} s)")
+        ref = loops["piqp_tight"]
+        entry["closed_loop"] = {label: dict(_closed_loop_metrics(run), max_f_dev_from_tight_n=float(
+            np.max(np.abs(run["f_ref"] - ref["f_ref"])))) for label, run in loops.items()}
+        entry["step_ratio_default_to_piqp"] = entry["step_us_median"] / entry["step_us_median_piqp"]
+        t0 = time.perf_counter()
+        entry["solvers"] = compare_solvers(loops["default"]["qps"][:qp_steps], progress)
+        progress(f"[bench mpc] {name}: {qp_steps} recorded QPs by {len(PEERS)} solvers "
+                 f"({time.perf_counter() - t0:.1f} s)")
+        variants[name] = entry
     result["variants"] = variants
-    worst = max(variants.values(), key=lambda v: v["solve_us_median"])
-    result.update(solve_us_median=worst["solve_us_median"], solve_us_p99=max(
-        v["solve_us_p99"] for v in variants.values()),
-        peer_solve_us_median=worst["peer_solve_us_median"],
-        speedup=min(v["speedup"] for v in variants.values()))
+    result["load_avg_1min_end"] = os.getloadavg()[0]
+    result["wall_s"] = time.perf_counter() - wall0
     (out / "bench.json").write_text(json.dumps(result, indent=2))
+    for line in summary_table(result):
+        progress(line)
     return result
+
+
+def summary_table(result: dict[str, Any]) -> list[str]:
+    """The short table the bench prints at the end."""
+    lines = [f"MPC step (whole controller.step, default solver {result['default_solver']}; "
+             f"load {result['load_avg_1min_start']:.1f} -> {result['load_avg_1min_end']:.1f} "
+             f"on {result['cpu_count']} cores)"]
+    for v, e in result["variants"].items():
+        cl = e["closed_loop"]
+        lines.append(f"  {v}: median {e['step_us_median']:.1f} us, p99 {e['step_us_p99']:.1f} us "
+                     f"(PIQP {e['step_us_median_piqp']:.1f} us, ratio "
+                     f"{e['step_ratio_default_to_piqp']:.2f}); RMSE {cl['default']['rmse_mm']:.4f} mm "
+                     f"vs {cl['piqp_tight']['rmse_mm']:.4f} mm PIQP tight, max |dF| "
+                     f"{cl['default']['max_f_dev_from_tight_n']:.2e} N; first move vs exact "
+                     f"{cl['default']['max_du0_dev_from_exact_n']:.1e} N (PIQP "
+                     f"{cl['piqp']['max_du0_dev_from_exact_n']:.1e} N)")
+    lines.append(f"  {'variant':7s} {'solver':9s} {'median us':>10s} {'p99 us':>9s} "
+                 f"{'max|du0-exact| N':>17s} {'failures':>8s}")
+    for v, e in result["variants"].items():
+        for s, r in e["solvers"].items():
+            extra = f"  (iteration cap {r['iteration_cap_hits']})" if "iteration_cap_hits" in r else ""
+            lines.append(f"  {v:7s} {s:9s} {r['us_median']:10.1f} {r['us_p99']:9.1f} "
+                         f"{r['max_du0_dev_n']:17.2e} {r['failures']:8d}{extra}")
+    return lines

@@ -57,8 +57,9 @@ FORCE_LOOP_OMEGA_N_RAD_S = 2.0 * math.pi * 45.0  # App. B.2: wf = 2*pi*45
 FORCE_LOOP_ZETA = 0.5  # App. B.2: zf = 0.5
 # assumed: the band's slack weighs this much more than the state rows' (v2 admittance,
 # terminal), so that a conflict between them is resolved on the state rows: the band is
-# reachable by construction, only the trade against them could make its slack positive
-BAND_PRIORITY = 100.0
+# reachable by construction, only the trade against them could make its slack positive.
+# Measured (tests/test_mpc_feasibility.py's 64 runs): 213 band-violation steps at 100x, 1 at 1e4x.
+BAND_PRIORITY = 1e4
 # App. B.2: the box |x| <= x0 over which the terminal-horizon LPs search, on
 # [pos vel F1 F2 xI u] (m, m/s, N, N/s, m s, N).
 B2_LP_BOX = np.array([0.05, 1.0, 100.0, 1000.0, 10.0, 100.0])
@@ -95,6 +96,7 @@ class MPCParams(ParamSet):
     integral_clamp_m_s: float = param(0.005, "m s", "§5.3.3 integral clamping against windup (assumed: 5 mm for 1 s)", 0.0)
     solver: str = param("daqp", "-", "QP solver: 'daqp' (dual active set, hot-started across steps) or 'piqp' (interior point, the thesis era's choice in SPEC.md); default from the measurements in docs/mpc.md", choices=SOLVERS)
     daqp_iter_limit: int = param(1000, "-", "assumed: DAQP iteration cap (a capped solve falls back)", 1, 100000)
+    hessian_reg: float = param(1e-7, "-", "assumed: added to the diagonal of the QP Hessian normalised to unit max diagonal, for every solver (an input weight R + hessian_reg / cost scale): with R = 0 the Hessian is near singular and DAQP reported 1 of 19 200 randomised QPs infeasible at 1e-8, none at 1e-7; its effect on the closed loop is measured in docs/mpc.md", 0.0, 1e-3)
     eps_abs: float = param(1e-7, "-", "assumed: PIQP absolute tolerance (see docs/mpc.md for the timing/accuracy trade)", 1e-12, 1e-2)
     max_iter: int = param(60, "-", "assumed: PIQP iteration cap (a capped solve falls back)", 1, 1000)
     reuse_preconditioner: bool = param(True, "-", "PIQP 0.7 preconditioner_reuse_on_update (measured in docs/mpc.md)", choices=(False, True))
@@ -250,7 +252,7 @@ class _ImpedanceBoundedMPC(Controller):
                                solver=p.solver, eps_abs=p.eps_abs,
                                eps_rel=min(1e-3, p.eps_abs * 0.1), max_iter=p.max_iter,
                                reuse_preconditioner=p.reuse_preconditioner,
-                               daqp_iter_limit=p.daqp_iter_limit)
+                               daqp_iter_limit=p.daqp_iter_limit, hessian_reg=p.hessian_reg)
         self._soft_groups = [con.name for con in cons if con.soft]
         self.kf = _KalmanEstimator(self.mass, p, dt, p.use_pressure_force)
         self._t_idx = dt * np.arange(-1, n + 3)  # reference samples at steps -1..N+2

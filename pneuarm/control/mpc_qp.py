@@ -267,13 +267,16 @@ class CondensedMPC:
         (interior point, dense backend).
     eps_abs, eps_rel, max_iter, reuse_preconditioner : PIQP settings.
     daqp_iter_limit : DAQP's iteration cap.
+    hessian_reg : added to the diagonal of the (normalised) Hessian, for every solver: the QP
+        solved has the input weight R + hessian_reg / cost_scale.
     """
 
     def __init__(self, a, b, c_out, q_out, r, horizon: int, v_min, v_max,
                  constraints: list[StageConstraint] | None = None, q_terminal=None,
                  offset_map=None, slack_weight: float = 1e4, solver: str = "daqp",
                  eps_abs: float = 1e-7, eps_rel: float = 1e-8, max_iter: int = 60,
-                 reuse_preconditioner: bool = True, daqp_iter_limit: int = 1000) -> None:
+                 reuse_preconditioner: bool = True, daqp_iter_limit: int = 1000,
+                 hessian_reg: float = HESSIAN_REG) -> None:
         if horizon < 1:
             raise ValueError(f"horizon = {horizon!r}: must be >= 1")
         if solver not in SOLVERS:
@@ -407,13 +410,13 @@ class CondensedMPC:
         self.c = self._out[:nvar]
         self._g_aff = self._out[nvar:nvar + m_d]
         self.z_aff = self._out[nvar + m_d:]
-        # Hessian with slacks, regularised (HESSIAN_REG) so that every backend solves the same
+        # Hessian with slacks, regularised (hessian_reg) so that every backend solves the same
         # strictly convex QP.
         p = np.zeros((nvar, nvar))
         p[:nvn, :nvn] = cs * h_v
         for idx in range(self.n_slack):
             p[nvn + idx, nvn + idx] = 1e-3 * slack_weight
-        p += HESSIAN_REG * np.eye(nvar)
+        p += hessian_reg * np.eye(nvar)
         self.p = np.asfortranarray(p) if solver == "piqp" else p
         # Solver bounds: [x_l; h_l] and [x_u; h_u] (DAQP's layout: simple bounds first).
         v_min = np.broadcast_to(np.asarray(v_min, float), (nv,))

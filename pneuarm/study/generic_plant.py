@@ -136,7 +136,7 @@ def simulate_generic(compensation: str, p: GenericPlantParams | None = None) -> 
     force = StageConstraint("force", f_u, np.ones((1, 1)), np.arange(n), soft=True)
     qp = CondensedMPC(mdl.a, mdl.b, c_out, np.diag([p.q_pos, p.q_int]), np.array([[p.r_du]]),
                       n, -p.du_max_n, p.du_max_n, [force], eps_abs=1e-8, eps_rel=1e-9,
-                      max_iter=100)
+                      max_iter=100, hessian_reg=1e-10)  # R > 0: definite without more
     force.lo[:], force.hi[:] = -p.f_max_n, p.f_max_n
     n_steps = round(p.duration_s * p.rate_hz)
     w = 2.0 * math.pi * p.frequency_hz
