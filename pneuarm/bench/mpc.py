@@ -360,7 +360,8 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
 
     For v1 and v2 (N_p = 15, additive friction compensation): closed loop on the model plant
     for ``steps`` 100 Hz steps with the default solver (the time the loop pays), with PIQP and
-    with PIQP at tight tolerance (closed-loop metrics, and every step's first move against
+    with PIQP at tight tolerance and with a smaller Hessian regularisation (closed-loop metrics,
+    the force reference against the default run's, and every step's first move against
     quadprog's exact solution of the QP of that step); then the first ``qp_steps`` QPs of the
     default run, in sequence, by every solver of ``PEERS``. The step times include recording
     nothing: the QP copies are taken outside the timed call.
@@ -397,8 +398,8 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
             progress(f"[bench mpc] {name} closed loop, {label}: {steps} steps, step median "
                      f"{np.median(s):.1f} us, p99 {np.percentile(s, 99):.1f} us "
                      f"({time.perf_counter() - t0:.1f} s)")
-        ref = loops["piqp_tight"]
-        entry["closed_loop"] = {label: dict(_closed_loop_metrics(run), max_f_dev_from_tight_n=float(
+        ref = loops["default"]
+        entry["closed_loop"] = {label: dict(_closed_loop_metrics(run), max_f_dev_from_default_n=float(
             np.max(np.abs(run["f_ref"] - ref["f_ref"])))) for label, run in loops.items()}
         entry["step_ratio_default_to_piqp"] = entry["step_us_median"] / entry["step_us_median_piqp"]
         t0 = time.perf_counter()
@@ -421,14 +422,14 @@ def summary_table(result: dict[str, Any]) -> list[str]:
              f"load {result['load_avg_1min_start']:.1f} -> {result['load_avg_1min_end']:.1f} "
              f"on {result['cpu_count']} cores)"]
     for v, e in result["variants"].items():
-        cl = e["closed_loop"]
         lines.append(f"  {v}: median {e['step_us_median']:.1f} us, p99 {e['step_us_p99']:.1f} us "
                      f"(PIQP {e['step_us_median_piqp']:.1f} us, ratio "
-                     f"{e['step_ratio_default_to_piqp']:.2f}); RMSE {cl['default']['rmse_mm']:.4f} mm "
-                     f"vs {cl['piqp_tight']['rmse_mm']:.4f} mm PIQP tight, max |dF| "
-                     f"{cl['default']['max_f_dev_from_tight_n']:.2e} N; first move vs exact "
-                     f"{cl['default']['max_du0_dev_from_exact_n']:.1e} N (PIQP "
-                     f"{cl['piqp']['max_du0_dev_from_exact_n']:.1e} N)")
+                     f"{e['step_ratio_default_to_piqp']:.2f})")
+        for label, c in e["closed_loop"].items():
+            lines.append(f"    closed loop {label:10s}: RMSE {c['rmse_mm']:.4f} mm, slack steps "
+                         f"{c['slack_steps']}, fallback {c['fallback_steps']}, first move vs exact "
+                         f"<= {c['max_du0_dev_from_exact_n']:.1e} N, max |F - F_default| "
+                         f"{c['max_f_dev_from_default_n']:.2e} N")
     lines.append(f"  {'variant':7s} {'solver':9s} {'median us':>10s} {'p99 us':>9s} "
                  f"{'max|du0-exact| N':>17s} {'failures':>8s}")
     for v, e in result["variants"].items():

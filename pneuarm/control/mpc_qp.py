@@ -14,6 +14,7 @@ step is a few matrix-vector products, a PIQP ``update`` and a ``solve``.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -357,7 +358,7 @@ class CondensedMPC:
                 dn = np.zeros((m, nvar))
                 dn[:, :nvn], dn[:, j] = gv, 1.0
                 solver_rows += [up, dn]
-                idx_u += [rows, np.full(m, m_d)]  # index m_d: the +-inf slot
+                idx_u += [rows, np.full(m, m_d)]  # index m_d: "no bound"
                 idx_l += [np.full(m, m_d), rows]
             else:
                 full = np.zeros((m, nvar))
@@ -370,14 +371,11 @@ class CondensedMPC:
         self.g = np.vstack(solver_rows) if solver_rows else np.zeros((0, nvar))
         self._gv_d = np.vstack(gv_d) if gv_d else np.zeros((0, nvn))
         fz_d = np.vstack(fz_d) if fz_d else np.zeros((0, (n + 1) * nz))
-        self._idx_u = np.concatenate(idx_u) if idx_u else np.zeros(0, int)
-        self._idx_l = np.concatenate(idx_l) if idx_l else np.zeros(0, int)
-        # Distinct-row bounds written by the caller (views handed to the groups) and their
-        # offsets from the affine prediction, with one trailing +-inf slot each.
-        self._lo_d = np.full(m_d, -inf)
-        self._hi_d = np.full(m_d, inf)
-        self._bl_d = np.full(m_d + 1, -inf)
-        self._bu_d = np.full(m_d + 1, inf)
+        row_u = np.concatenate(idx_u) if idx_u else np.zeros(0, int)
+        row_l = np.concatenate(idx_l) if idx_l else np.zeros(0, int)
+        # Distinct-row bounds written by the caller (``lo``/``hi`` views handed to the groups).
+        self._lohi = np.r_[np.full(m_d, -inf), np.full(m_d, inf)]
+        self._lo_d, self._hi_d = self._lohi[:m_d], self._lohi[m_d:]
         for con in self.constraints:
             sl, _ = self._group_rows[con.name]
             if con.lo is not None:
@@ -405,11 +403,13 @@ class CondensedMPC:
             m_c[:nvn, o1 + n * ny:nw - 1] = -cs * (su[n * nz:].T @ self.q_terminal)
         soft = [c for c in self.constraints if c.soft]
         m_c[nvn:, -1] = [slack_weight * c.weight for c in soft]
-        self._fused = np.vstack([m_c, fz_d @ m_z, m_z])
+        g_z = fz_d @ m_z
+        self._fused = np.vstack([m_c, g_z, g_z, m_z])  # g twice: one subtraction for lo and hi
         self._out = np.zeros(self._fused.shape[0])
         self.c = self._out[:nvar]
-        self._g_aff = self._out[nvar:nvar + m_d]
-        self.z_aff = self._out[nvar + m_d:]
+        self._g2 = self._out[nvar:nvar + 2 * m_d]
+        self._g_aff = self._g2[:m_d]
+        self.z_aff = self._out[nvar + 2 * m_d:]
         # Hessian with slacks, regularised (hessian_reg) so that every backend solves the same
         # strictly convex QP.
         p = np.zeros((nvar, nvar))
@@ -418,15 +418,25 @@ class CondensedMPC:
             p[nvn + idx, nvn + idx] = 1e-3 * slack_weight
         p += hessian_reg * np.eye(nvar)
         self.p = np.asfortranarray(p) if solver == "piqp" else p
-        # Solver bounds: [x_l; h_l] and [x_u; h_u] (DAQP's layout: simple bounds first).
+        # Solver bounds [x_l, h_l | x_u, h_u] (DAQP's layout: simple bounds first), gathered by
+        # one np.take from the table [lo - g | hi - g | x_l | x_u | -inf | +inf].
         v_min = np.broadcast_to(np.asarray(v_min, float), (nv,))
         v_max = np.broadcast_to(np.asarray(v_max, float), (nv,))
         if np.any(v_min > v_max):
             raise ValueError(f"v_min = {v_min} > v_max = {v_max}")
-        self._bl = np.clip(np.r_[np.tile(v_min, n), np.zeros(self.n_slack),
-                                 np.full(self.n_ineq, -inf)], -inf, inf)
-        self._bu = np.clip(np.r_[np.tile(v_max, n), np.full(self.n_slack, inf),
-                                 np.full(self.n_ineq, inf)], -inf, inf)
+        ni = self.n_ineq
+        self._table = np.r_[np.zeros(2 * m_d), np.tile(v_min, n), np.zeros(self.n_slack),
+                            np.tile(v_max, n), np.full(self.n_slack, inf), -inf, inf]
+        np.clip(self._table, -inf, inf, out=self._table)
+        self._tx_l = self._table[2 * m_d:2 * m_d + nvar]
+        self._tx_u = self._table[2 * m_d + nvar:2 * m_d + 2 * nvar]
+        t_lo, t_hi = len(self._table) - 2, len(self._table) - 1
+        idx_l = np.where(row_l == m_d, t_lo, row_l)
+        idx_u = np.where(row_u == m_d, t_hi, m_d + row_u)
+        self._gather = np.r_[2 * m_d + np.arange(nvar), idx_l,
+                             2 * m_d + nvar + np.arange(nvar), idx_u].astype(np.intp)
+        self._bounds_buf = self._table[self._gather]
+        self._bl, self._bu = self._bounds_buf[:nvar + ni], self._bounds_buf[nvar + ni:]
         self.x_l, self.h_l = self._bl[:nvar], self._bl[nvar:]
         self.x_u, self.h_u = self._bu[:nvar], self._bu[nvar:]
         # Results (preallocated): decision y = [V, s], plan Z (N+1 x nz).
@@ -479,17 +489,14 @@ class CondensedMPC:
     def set_input_bounds(self, step: int, lo: np.ndarray | float, hi: np.ndarray | float) -> None:
         """Bounds of the decision variables (Δu) of one step of the horizon."""
         sl = slice(step * self.nv, (step + 1) * self.nv)
-        self.x_l[sl] = np.maximum(lo, -self.inf)
-        self.x_u[sl] = np.minimum(hi, self.inf)
+        self._tx_l[sl] = np.maximum(lo, -self.inf)
+        self._tx_u[sl] = np.minimum(hi, self.inf)
         self._x_dirty = True
 
     def _bounds(self) -> None:
         """Solver row bounds from the groups' lo/hi and the offsets of :meth:`build`."""
-        m_d = self.m_d
-        np.subtract(self._lo_d, self._g_aff, out=self._bl_d[:m_d])
-        np.subtract(self._hi_d, self._g_aff, out=self._bu_d[:m_d])
-        np.take(self._bl_d, self._idx_l, out=self.h_l)
-        np.take(self._bu_d, self._idx_u, out=self.h_u)
+        np.subtract(self._lohi, self._g2, out=self._table[:2 * self.m_d])
+        np.take(self._table, self._gather, out=self._bounds_buf)
         if self.solver_name == "piqp":  # PIQP zeroes a row whose bounds are both infinite
             np.copyto(self.h_u, PIQP_FAR, where=np.isinf(self.h_l) & np.isinf(self.h_u))
 
@@ -517,7 +524,7 @@ class CondensedMPC:
         except (RuntimeError, ValueError) as exc:  # e.g. bounds the solver rejects
             ok, self.status, self.iterations, self.infeasible = False, f"error: {exc}", 0, False
         self.solve_us = (time.perf_counter_ns() - t0) * 1e-3
-        self.ok = ok and bool(np.isfinite(self.y).all())
+        self.ok = ok and math.isfinite(self.y.dot(self.y))
         if self.ok:
             np.dot(self.su, self.y[:self.n * self.nv], out=self._z)
             self._z += self.z_aff
