@@ -97,8 +97,10 @@ class BenchReference:
 def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
                    plant: ModelPlant | None = None, ref=None, record_qp: bool = False,
                    x0_m: float = 0.022) -> dict[str, Any]:
-    """Closed loop of ``controller`` on the model plant; returns traces, the wall time of every
-    ``controller.step`` (µs, ``step_us``) and, with ``record_qp``, the QP of every step and
+    """Closed loop of ``controller`` on the model plant; returns traces, the wall and the
+    thread CPU time of every ``controller.step`` (µs, ``step_us``, ``step_cpu_us``: the CPU
+    time leaves out the time the thread waits for a core on a loaded machine) and, with
+    ``record_qp``, the QP of every step and
     the controller's solution of it (``sols``; None where it failed)."""
     plant = plant or ModelPlant()
     ref = ref or BenchReference()
@@ -109,20 +111,23 @@ def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
     x = np.zeros(n)
     f = np.zeros(n)
     step_us = np.zeros(n)
+    step_cpu_us = np.zeros(n)
     qps, sols = [], []
-    clock = time.perf_counter_ns
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
     for i in range(n):
         y = plant.measure()
+        c0 = cpu()
         t0 = clock()
         f[i] = controller.step(t[i], y, ref)
         step_us[i] = (clock() - t0) * 1e-3
+        step_cpu_us[i] = (cpu() - c0) * 1e-3
         x[i] = y.x_m
         if record_qp:
             qps.append(controller.qp.qp())
             sols.append(controller.qp.y.copy() if controller.qp.ok else None)
         plant.advance(dt_s, f[i])
     return dict(t=t, x=x, f_ref=f, r=np.asarray(ref(t)), qps=qps, sols=sols, step_us=step_us,
-                metrics=controller.run_metrics())
+                step_cpu_us=step_cpu_us, metrics=controller.run_metrics())
 
 
 # --------------------------------------------------------------------------------------------
@@ -392,12 +397,16 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
             s = run["step_us"]
             entry[f"step_us_median{'' if label == 'default' else '_' + label}"] = float(np.median(s))
             entry[f"step_us_p99{'' if label == 'default' else '_' + label}"] = float(np.percentile(s, 99))
+            sfx = "" if label == "default" else "_" + label
+            entry[f"step_cpu_us_median{sfx}"] = float(np.median(run["step_cpu_us"]))
+            entry[f"step_cpu_us_p99{sfx}"] = float(np.percentile(run["step_cpu_us"], 99))
             if label == "default":
                 entry.update(step_us_max=float(np.max(s)), n_var=int(ctrl.qp.nvar),
                              n_ineq=int(ctrl.qp.n_ineq))
             progress(f"[bench mpc] {name} closed loop, {label}: {steps} steps, step median "
-                     f"{np.median(s):.1f} us, p99 {np.percentile(s, 99):.1f} us "
-                     f"({time.perf_counter() - t0:.1f} s)")
+                     f"{np.median(s):.1f} us, p99 {np.percentile(s, 99):.1f} us (CPU time "
+                     f"{np.median(run['step_cpu_us']):.1f} / {np.percentile(run['step_cpu_us'], 99):.1f}"
+                     f" us) ({time.perf_counter() - t0:.1f} s)")
         ref = loops["default"]
         entry["closed_loop"] = {label: dict(_closed_loop_metrics(run), max_f_dev_from_default_n=float(
             np.max(np.abs(run["f_ref"] - ref["f_ref"])))) for label, run in loops.items()}
@@ -424,7 +433,8 @@ def summary_table(result: dict[str, Any]) -> list[str]:
     for v, e in result["variants"].items():
         lines.append(f"  {v}: median {e['step_us_median']:.1f} us, p99 {e['step_us_p99']:.1f} us "
                      f"(PIQP {e['step_us_median_piqp']:.1f} us, ratio "
-                     f"{e['step_ratio_default_to_piqp']:.2f})")
+                     f"{e['step_ratio_default_to_piqp']:.2f}); thread CPU time median "
+                     f"{e['step_cpu_us_median']:.1f} us, p99 {e['step_cpu_us_p99']:.1f} us")
         for label, c in e["closed_loop"].items():
             lines.append(f"    closed loop {label:10s}: RMSE {c['rmse_mm']:.4f} mm, slack steps "
                          f"{c['slack_steps']}, fallback {c['fallback_steps']}, first move vs exact "
