@@ -4,8 +4,9 @@ The controller runs closed loop for thousands of 100 Hz steps on the *model plan
 force-loop-closed cylinder of eqs. 60-61 with Stribeck-tanh friction (eq. 12) integrated at
 5 kHz, and a 1 Hz sine reference plus steps (so the band and admittance constraints switch on
 and off). The whole ``controller.step`` is timed (what the loop pays), with the default solver
-and with PIQP, and the closed-loop metrics are compared with a PIQP run at tight tolerance.
-Every QP of the default run is recorded and solved again, in the same process and interleaved
+and with PIQP; every step's first move is checked against quadprog's exact solution of its QP
+and the closed-loop metrics of the other runs are compared with the default run's.
+The first ``qp_steps`` QPs of the default run are solved again, in the same process, interleaved
 QP by QP, by DAQP (hot-started), PIQP, quadprog (the exact reference), OSQP (warm-started) and
 Clarabel. ``pneuarm bench mpc --out DIR`` writes ``DIR/bench.json``.
 """

@@ -96,7 +96,7 @@ class MPCParams(ParamSet):
     integral_clamp_m_s: float = param(0.005, "m s", "§5.3.3 integral clamping against windup (assumed: 5 mm for 1 s)", 0.0)
     solver: str = param("daqp", "-", "QP solver: 'daqp' (dual active set, hot-started across steps) or 'piqp' (interior point, the thesis era's choice in SPEC.md); default from the measurements in docs/mpc.md", choices=SOLVERS)
     daqp_iter_limit: int = param(1000, "-", "assumed: DAQP iteration cap (a capped solve falls back)", 1, 100000)
-    hessian_reg: float = param(1e-7, "-", "assumed: added to the diagonal of the QP Hessian normalised to unit max diagonal, for every solver (an input weight R + hessian_reg / cost scale): with R = 0 the Hessian is near singular and DAQP reported 1 of 19 200 randomised QPs infeasible at 1e-8, none at 1e-7; its effect on the closed loop is measured in docs/mpc.md", 0.0, 1e-3)
+    hessian_reg: float = param(1e-10, "-", "SPEC.md (DAQP): added to the diagonal of the QP Hessian normalised to unit max diagonal, for every solver (an input weight R + hessian_reg / cost scale); a DAQP solve that fails on the near-singular R = 0 Hessian is retried once with 1e-7 (mpc_solver_retries; docs/mpc.md)", 0.0, 1e-3)
     eps_abs: float = param(1e-7, "-", "assumed: PIQP absolute tolerance (see docs/mpc.md for the timing/accuracy trade)", 1e-12, 1e-2)
     max_iter: int = param(60, "-", "assumed: PIQP iteration cap (a capped solve falls back)", 1, 1000)
     reuse_preconditioner: bool = param(True, "-", "PIQP 0.7 preconditioner_reuse_on_update (measured in docs/mpc.md)", choices=(False, True))
@@ -271,7 +271,7 @@ class _ImpedanceBoundedMPC(Controller):
         self.has_plan = False
         self.plan_age = 0
         self.n_steps = self.n_infeasible = self.n_fallback = self.n_solver_fail = 0
-        self.n_band_violation = self.n_band_unreachable = 0
+        self.n_band_violation = self.n_band_unreachable = self.n_retries = 0
         self.n_soft = dict.fromkeys(self._soft_groups, 0)
         self.solve_us: list[float] = []
         self._last: tuple = ()
@@ -378,6 +378,7 @@ class _ImpedanceBoundedMPC(Controller):
             qp.build()
         ok = qp.solve()
         total_us += qp.solve_us
+        self.n_retries += qp.retried
         self.n_steps += 1
         self.solve_us.append(total_us)
         fallback = ""
@@ -508,7 +509,8 @@ class _ImpedanceBoundedMPC(Controller):
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
         keep = ("kf", "e_int", "u_prev", "f_applied", "prev_v", "prev_z", "has_plan",
                 "plan_age", "n_steps", "n_infeasible", "n_fallback", "n_solver_fail",
-                "n_band_violation", "n_band_unreachable", "n_soft", "solve_us", "_started")
+                "n_band_violation", "n_band_unreachable", "n_retries", "n_soft", "solve_us",
+                "_started")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
         for k, v in saved.items():
@@ -542,6 +544,7 @@ class _ImpedanceBoundedMPC(Controller):
                    mpc_fallback_steps=self.n_fallback, mpc_solver_failures=self.n_solver_fail,
                    mpc_band_violation_steps=self.n_band_violation,
                    mpc_band_unreachable_steps=self.n_band_unreachable,
+                   mpc_solver_retries=self.n_retries,
                    mpc_solve_us_median=float(np.median(s)),
                    mpc_solve_us_p99=float(np.percentile(s, 99)), mpc_k_u=self.k_u,
                    mpc_k_x=self.k_x)

@@ -209,7 +209,10 @@ SOLVERS = ("daqp", "piqp")
 # and the row stays dropped; an unused side of a row gets this far finite bound instead (N).
 PIQP_FAR = 1e6
 DAQP_INF = 1e30
-HESSIAN_REG = 1e-7  # see docs/mpc.md "Solvers": makes the R = 0 Hessian definite enough for DAQP
+HESSIAN_REG = 1e-10  # SPEC.md (DAQP): P + 1e-10 I makes the R = 0 Hessian definite
+# A DAQP solve that fails on the near-singular R = 0 Hessian is retried once on the same QP with
+# this regularisation (docs/mpc.md "Solvers": 1e-8 was not enough on one measured QP)
+RETRY_REG = 1e-7
 DAQP_EXIT = {1: "optimal", 2: "soft_optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
              -4: "iteration_limit", -5: "nonconvex", -6: "overdetermined_initial",
              -7: "time_limit"}
@@ -270,6 +273,8 @@ class CondensedMPC:
     daqp_iter_limit : DAQP's iteration cap.
     hessian_reg : added to the diagonal of the (normalised) Hessian, for every solver: the QP
         solved has the input weight R + hessian_reg / cost_scale.
+    retry_reg : DAQP only: a failed solve is repeated once on a second DAQP model whose
+        Hessian carries this regularisation instead (``retried`` is then True); 0 = no retry.
     """
 
     def __init__(self, a, b, c_out, q_out, r, horizon: int, v_min, v_max,
@@ -277,7 +282,7 @@ class CondensedMPC:
                  offset_map=None, slack_weight: float = 1e4, solver: str = "daqp",
                  eps_abs: float = 1e-7, eps_rel: float = 1e-8, max_iter: int = 60,
                  reuse_preconditioner: bool = True, daqp_iter_limit: int = 1000,
-                 hessian_reg: float = HESSIAN_REG) -> None:
+                 hessian_reg: float = HESSIAN_REG, retry_reg: float = RETRY_REG) -> None:
         if horizon < 1:
             raise ValueError(f"horizon = {horizon!r}: must be >= 1")
         if solver not in SOLVERS:
@@ -417,6 +422,7 @@ class CondensedMPC:
         for idx in range(self.n_slack):
             p[nvn + idx, nvn + idx] = 1e-3 * slack_weight
         p += hessian_reg * np.eye(nvar)
+        self._hessian_reg = hessian_reg
         self.p = np.asfortranarray(p) if solver == "piqp" else p
         # Solver bounds [x_l, h_l | x_u, h_u] (DAQP's layout: simple bounds first), gathered by
         # one np.take from the table [lo - g | hi - g | x_l | x_u | -inf | +inf].
@@ -467,6 +473,9 @@ class CondensedMPC:
             # SPEC.md: proximal regularisation off (the Hessian is definite, HESSIAN_REG)
             self._solver.settings = {"eps_prox": 0.0, "iter_limit": int(daqp_iter_limit)}
             self._sense0 = np.zeros(nvar + self.n_ineq, dtype=np.int32)
+            self._retry_reg = retry_reg
+            self._retry_model = None
+        self.retried = False
 
     # ----------------------------------------------------------------------------------------
     def build(self, z0: np.ndarray | None = None, offsets: np.ndarray | None = None,
@@ -543,6 +552,11 @@ class CondensedMPC:
             s.update(f=self.c, bupper=self._bu, blower=self._bl)
         x, _, flag, info = s.solve()
         self.iterations = int(info["iterations"])
+        self.retried = False
+        if flag <= 0 and self._retry_reg > 0.0:
+            x, flag, it = self._retry_daqp()
+            self.iterations += it
+            self.retried = True
         self.status = f"DAQP_{DAQP_EXIT.get(flag, str(flag)).upper()}"
         self.infeasible = flag == -1
         ok = flag > 0
@@ -550,6 +564,23 @@ class CondensedMPC:
         if ok:
             self.y[:] = x
         return ok
+
+    def _retry_daqp(self) -> tuple[np.ndarray, int, int]:
+        """The same QP, cold, on a DAQP model with the Hessian regularised by ``retry_reg``."""
+        import daqp
+
+        m = self._retry_model
+        if m is None:
+            m = self._retry_model = daqp.Model()
+            m.settings = self._solver.settings
+            p = self.p + (self._retry_reg - self._hessian_reg) * np.eye(self.nvar)
+            flag, _ = m.setup(p, self.c, self.g, self._bu, self._bl)
+            if flag < 0:
+                return self.y, flag, 0
+        else:
+            m.update(f=self.c, bupper=self._bu, blower=self._bl, sense=self._sense0)
+        x, _, flag, info = m.solve()
+        return x, flag, int(info["iterations"])
 
     def _solve_piqp(self) -> bool:
         s = self._solver
