@@ -1,15 +1,17 @@
-"""Linear MPC machinery: models, discretisation, condensed QP, PIQP wrapper, dual-mode sets.
+"""Linear MPC machinery: models, discretisation, condensed QP on DAQP or PIQP, dual-mode sets.
 
-Everything here is plant-agnostic: a discrete linear model ``z+ = A z + B v + d_k`` with a known
-offset sequence ``d_k`` (reference terms, predicted disturbances D_k of eq. 77), a horizon, output
+Everything here is plant-agnostic: a discrete linear model ``z+ = A z + B v + E o_k`` with a
+known offset sequence ``o_k`` (reference terms, predicted disturbances D_k of eq. 77), a horizon, output
 weights and stage constraints ``lo_k <= F_z z_k + F_v v_k <= hi_k``. The 1-DoF testbed MPC
 (:mod:`pneuarm.control.mpc`) and, later, one MPC per arm joint build on :class:`CondensedMPC`.
 
 The QP is *condensed* (decision = the input sequence plus one exact-penalty slack per soft
-constraint group): with N_p = 15 and one input it has 15-18 variables, which PIQP's dense
-backend solves faster than the ~100-variable sparse form (measured: docs/mpc.md). Every matrix
-that does not depend on the measured state or the reference is built once in ``__init__``; a
-step is a few matrix-vector products, a PIQP ``update`` and a ``solve``.
+constraint group): with N_p = 15 and one input it has 15-18 variables, which dense solvers
+handle faster than the ~100-variable sparse form (PIQP measured: docs/mpc.md). Every matrix
+that does not depend on the measured state or the reference, the constraint matrix included,
+is built once in ``__init__``; a step is one matrix-vector product for the QP data, one
+subtraction and one gather for the bounds, the solver's ``update`` and ``solve``, and one
+matrix-vector product for the plan.
 """
 
 from __future__ import annotations
