@@ -125,7 +125,9 @@ def test_overrides_on_the_arm_change_the_metrics(tmp_path, capsys):
     """The issue's --set examples, in the one grammar, reach the arm (they were ignored).
     Measured (2 s runs, θ13 RMSE over the last second): 0.172 deg as written; 0.256 with
     K_max = 2 N m/rad; 0.219 at twice the frequency; 8.8 with the testbed's PID gains read as
-    N m/rad; 0.166 with a sixth of the valve area."""
+    N m/rad; 0.166 with a sixth of the valve area (PIQP). With the exact solver (DAQP, the
+    default since issue 14) the run tracks better: 0.141 as written, 0.156 at twice the
+    frequency."""
     base = _arm_metrics(tmp_path)
     soft = _arm_metrics(tmp_path, "joints.theta13.controller.k_max_n_per_m=2")
     fast = _arm_metrics(tmp_path, "joints.theta13.reference.freq_hz=0.5")
@@ -133,7 +135,7 @@ def test_overrides_on_the_arm_change_the_metrics(tmp_path, capsys):
     small_valve = _arm_metrics(tmp_path, "plant.actuator.valve.area_max_m2=1.8e-6")
     e = lambda m: m["theta13"]["rmse_deg"]  # noqa: E731
     assert e(soft) > 1.3 * e(base)  # a low stiffness bound gives way to the tracking error
-    assert e(fast) > 1.15 * e(base)  # twice the speed, larger error
+    assert e(fast) > 1.05 * e(base)  # twice the speed, larger error
     assert pid["theta13"]["controller"] == "pid" and pid["theta35"]["controller"] == "mpc-v1"
     assert e(pid) > 5.0 * e(base)
     assert e(small_valve) != pytest.approx(e(base), rel=0.01)
