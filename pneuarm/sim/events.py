@@ -75,8 +75,11 @@ class Impact:
     """A rigid hand moving along a straight line through a link's push site and back.
 
     The hand starts ``approach_m`` before the site (along -direction), moves at ``speed`` for
-    ``approach_m + overtravel_m`` (past where the link was at the start), then returns. The
-    contact force depends on how the arm gives way: its impedance.
+    ``approach_m + overtravel_m`` (past where the link was at the start), returns, and then
+    withdraws out of reach (``park_hand``): a hand left standing where the strike began would
+    be struck again by the arm swinging back (389 N against the θ35 end stop in arm-impacts,
+    2 s after the 7 s strike had ended). The contact force depends on how the arm gives way:
+    its impedance.
     """
 
     link: str
@@ -108,15 +111,19 @@ class Impact:
             plant.check_link(imp.link)
         plant.track_contact = True
         origin: dict[int, np.ndarray] = {}
+        done: set[int] = set()
 
         def tick(t: float) -> None:
             for k, imp in enumerate(impacts):
                 if t >= imp.start_s and k not in origin:
                     origin[k] = plant.site_position(f"push_{imp.link}")
-                if k in origin:
+                if k in origin and k not in done:
                     pos = imp.position(t, origin[k])
                     if pos is not None:
                         plant.set_hand(pos)
+                    elif t > imp.start_s:  # the strike is over: the hand withdraws
+                        plant.park_hand()
+                        done.add(k)
 
         return tick
 

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from pneuarm.scenarios.run import apply_sets, list_scenarios, load_scenario, simulate_scenario
+from pneuarm.scenarios.run import simulate_scenario
+from pneuarm.scenarios.schema import list_scenarios, load_scenario
 
 
 def run_arm_scenario(scn):
-    """(metrics, trace) of one scenario run."""
-    metrics, trace, _ = simulate_scenario(scn)
-    return metrics, trace
+    """(metrics, (trace, plant)) of one scenario run."""
+    metrics, trace, plant = simulate_scenario(scn)
+    return metrics, (trace, plant)
 
 
 def _deg(x):
@@ -37,7 +38,7 @@ def scenario_table() -> list[str]:
 
 def strikes() -> list[str]:
     rows = ["| strike (start s) | peak contact, MPC N | peak contact, stiff PID N |", "|---|---|---|"]
-    (_, mpc), (_, pid) = (run_arm_scenario(load_scenario("arm-impacts")),
+    (_, (mpc, _)), (_, (pid, _)) = (run_arm_scenario(load_scenario("arm-impacts")),
                                     run_arm_scenario(load_scenario("arm-impacts-pid")))
     t = mpc["t"]
     for start in (4.0, 7.0, 10.0, 13.0):
@@ -55,8 +56,8 @@ def strikes() -> list[str]:
 def stiffness_steps() -> list[str]:
     rows = ["| θ35 model | push at (s) | θ35 bound N m/rad | θ35 deflection deg | θ13 deflection deg |", "|---|---|---|---|---|"]
     for label, sets in (("disturbance estimate (scenario)", []),
-                        ("no disturbance model (thesis)", ['joints.theta35.params.disturbance_model="none"'])):
-        _, tr = run_arm_scenario(apply_sets(load_scenario("arm-stiffness-steps"), sets))
+                        ("no disturbance model (thesis)", ['joints.theta35.controller.disturbance_model="none"'])):
+        _, (tr, _) = run_arm_scenario(load_scenario("arm-stiffness-steps", sets))
         t = tr["t"]
         for t0, t1 in tr.disturbance_windows:
             w = (t >= t0) & (t < t1 + 0.5)
@@ -69,9 +70,23 @@ def stiffness_steps() -> list[str]:
 def push_link3_bounds() -> list[str]:
     rows = ["| θ13 bound N m/rad | θ13 deflection under 9 N on link 3, deg |", "|---|---|"]
     for k in (1000.0, 50.0, 10.0, 5.0, 2.0, 1.0):
-        m, _ = run_arm_scenario(apply_sets(load_scenario("arm-push-link3"),
-                                           [f"joints.theta13.params.k_max_n_per_m={k}"]))
+        m, _ = run_arm_scenario(load_scenario("arm-push-link3", [f"joints.theta13.controller.k_max_n_per_m={k}"]))
         rows.append(f"| {k:g} | {m['joints']['theta13']['max_deflection_deg']:.1f} |")
+    return rows
+
+
+def theta13_bound() -> list[str]:
+    """Fig. 62: θ13 at 40 N m/rad vs unbounded; θ35 held until 10 s, then moving, vs held throughout."""
+    rows = ["| arm-theta13-bound variant | θ13 RMSE 1-10 s deg | θ13 RMSE 10.5-20 s deg | θ35 range 1-10 s / 10.5-20 s deg |",
+            "|---|---|---|---|"]
+    for label, sets in (("40 N m/rad, θ35 moves from 10 s (scenario)", []),
+                        ("unbounded θ13 (1000 N m/rad)", ["joints.theta13.controller.k_max_n_per_m=1000"]),
+                        ("40 N m/rad, θ35 held throughout", ["joints.theta35.reference.amplitude_deg=0"])):
+        _, (tr, _) = run_arm_scenario(load_scenario("arm-theta13-bound", sets))
+        t, e13, th35 = tr["t"], _deg(tr["theta13"] - tr["theta13_ref"]), _deg(tr["theta35"])
+        before, after = (t > 1) & (t < 10), t > 10.5
+        rows.append(f"| {label} | {np.sqrt(np.mean(e13[before] ** 2)):.3f} | {np.sqrt(np.mean(e13[after] ** 2)):.3f} | "
+                    f"{np.ptp(th35[before]):.1f} / {np.ptp(th35[after]):.1f} |")
     return rows
 
 
@@ -82,11 +97,11 @@ def options() -> list[str]:
         "LTV: inertia re-linearised every 0.1 s": ["joints.theta13.model_update_s=0.1", "joints.theta35.model_update_s=0.1"],
         "cross-joint feedforward (eq. 105 f_e terms)": ['joints.theta13.feedforward="full"', 'joints.theta35.feedforward="full"'],
         "no feedforward (integral action holds gravity)": ['joints.theta13.feedforward="none"', 'joints.theta35.feedforward="none"'],
-        "disturbance model on both joints": ['joints.theta13.params.disturbance_model="estimate"', 'joints.theta35.params.disturbance_model="estimate"'],
+        "disturbance model on both joints": ['joints.theta13.controller.disturbance_model="estimate"', 'joints.theta35.controller.disturbance_model="estimate"'],
         "MPC v2 (admittance over the horizon)": ['joints.theta13.controller="mpc-v2"', 'joints.theta35.controller="mpc-v2"'],
     }
     for label, sets in variants.items():
-        m, _ = run_arm_scenario(apply_sets(load_scenario("arm-track"), sets))
+        m, _ = run_arm_scenario(load_scenario("arm-track", sets))
         rows.append(f"| {label} | {m['joints']['theta13']['rmse_deg']:.3f} | {m['joints']['theta35']['rmse_deg']:.3f} | {m['wall_s']:.1f} |")
     return rows
 
@@ -95,6 +110,7 @@ def main() -> None:
     for title, fn in (("Scenarios", scenario_table), ("Strikes", strikes),
                       ("Stiffness steps on θ35 (Fig. 61)", stiffness_steps),
                       ("Bound on θ13 vs deflection (Fig. 56)", push_link3_bounds),
+                      ("Bound on θ13 while θ35 starts moving (Fig. 62)", theta13_bound),
                       ("Control options", options)):
         print(f"### {title}\n")
         print("\n".join(fn()))
