@@ -231,8 +231,8 @@ def describe_controller(name: str, plant: str = "testbed", full: bool = False) -
     summary = doc.split("\n\n")[0] if full else doc.splitlines()[0] if doc else ""
     dom = f"; dominant parameter: {cls.dominant}" if cls.dominant else ""
     lines = [f"{name}: {' '.join(summary.split())}  [output: {cls.output}{dom}]"]
-    if plant == "arm" and cls.output == "voltage":
-        lines.append("    (not for the arm: its joints need a position controller)")
+    if plant == "arm" and cls.output != "force":
+        lines.append("    (not for the arm: its joints need a controller with a force (torque) output)")
         return "\n".join(lines)
     for pre in axis_prefixes(plant):
         lines.append(f"    {pre} = {toml_literal(name)}")

@@ -160,8 +160,28 @@ def accepted_keys(doc: Mapping[str, Any]) -> dict[str, ov.Key]:
 
 
 def arm_controllers() -> list[str]:
-    """The controllers an arm joint can run (every position controller)."""
-    return sorted(n for n, c in _registry().items() if c.output != "voltage")
+    """The controllers an arm joint can run: those with a force output (a joint torque through
+    the moment arm); an area (SMC) or voltage output has no joint-space meaning."""
+    return sorted(n for n, c in _registry().items() if c.output == "force")
+
+
+# Options that compute in piston units (m, N, the cylinder's chambers) and so are wrong on an arm
+# joint, whose controller runs in joint units (rad, N m): refused rather than run silently wrong.
+# Found by the randomised property suite (issue 12): every arm run with one of them ran away.
+PISTON_UNIT_OPTIONS = {"force_loop": ("iol",), "friction": ("additive", "cascaded"),
+                       "force_limit": ("supply",), "rate_limit": ("model",)}
+
+
+def _check_joint_units(cls, params: ParamSet, pre: str) -> None:
+    """Refuse, on an arm joint, controllers and options that only make sense on a piston."""
+    if cls.output != "force":
+        raise ValueError(f"{pre}controller.name = {cls.name!r}: the arm's joints need a controller "
+                         f"with a force (torque) output, one of {', '.join(arm_controllers())}")
+    for field_name, bad in PISTON_UNIT_OPTIONS.items():
+        value = getattr(params, field_name, None)
+        if value in bad:
+            raise ValueError(f"{pre}controller.{field_name} = {value!r}: computes in piston units "
+                             "(m, N, chamber volumes) and is not available on an arm joint")
 
 
 def _registry() -> dict[str, Any]:
@@ -358,11 +378,10 @@ def _axis(plant: str, plant_params: ParamSet, axis: str, pre: str, table: Mappin
     if not isinstance(ctrl, Mapping) or "name" not in ctrl:
         raise ValueError(f"{pre}controller.name: missing (a [{pre}controller] table with a name)")
     cls = ov.controller_class(ctrl["name"], f"{pre}controller.name")
-    if plant == "arm" and cls.output == "voltage":
-        raise ValueError(f"{pre}controller.name = {cls.name!r}: the arm's joints need a position "
-                         f"controller (one of {', '.join(arm_controllers())})")
     params = ov.check_param_values(cls.Params(), {k: v for k, v in ctrl.items() if k != "name"},
                                    f"{pre}controller")
+    if plant == "arm":
+        _check_joint_units(cls, params, pre)
     rate_hz = getattr(params, "rate_hz", 100.0)
     div = LOOP_HZ / rate_hz
     if abs(div - round(div)) > 1e-9 or round(div) < 1:
