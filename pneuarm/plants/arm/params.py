@@ -143,7 +143,7 @@ class ArmPlantParams(ParamSet):
     cylinders) and the gas, valve and seal friction its two actuators share.
 
     ``actuator.cylinder`` is not used: each actuator takes its cylinder from
-    ``arm.cylinder1`` / ``arm.cylinder2`` (:func:`pneuarm.arm.plant.arm_actuators`).
+    ``arm.cylinder1`` / ``arm.cylinder2`` (:func:`pneuarm.plants.arm.plant.arm_actuators`).
     """
 
     _name: ClassVar[str] = "plant"

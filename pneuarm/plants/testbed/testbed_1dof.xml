@@ -3,7 +3,7 @@
   slide), pushed by the piston rod of a double-acting cylinder, and an electrodynamic shaker
   connected to the cart by a stinger (threaded plastic rod) with a force sensor.
   Horizontal, SI units. The numbers here are the defaults of pneuarm.params.TestbedParams;
-  pneuarm.sim.testbed.build_testbed() rewrites them from the parameter set in use (the
+  pneuarm.plants.testbed.plant.build_testbed_mjcf() rewrites them from the parameter set in use (the
   parameter set is the source of truth; tests/test_testbed.py checks this file agrees with it).
   The piston force (valve + chambers, pneuarm.pneumatics) enters as the control of the motor
   `piston_force`; friction of the cylinder seals (eq. 12) is applied by the co-simulation.
