@@ -178,7 +178,12 @@ class ArmPlant:
                          x_min_m=lo, x_max_m=hi, dt_s=dt_s, stiffness_n_per_m=lin.k_gravity_nm_per_rad)
 
     def cross_coupling(self, j: int, q: np.ndarray, q_dot: np.ndarray) -> tuple[float, float]:
-        """Eq. 105's cross-joint terms on joint j: (Coriolis torque, inertia coupling M_jk)."""
+        """Eq. 105's cross-joint terms on joint j: (Coriolis torque, inertia coupling M_jk).
+
+        Evaluated at θ clamped to the joint ranges, like ``gravity_torque``: at an end stop
+        the pistons pass the stroke by the stops' allowance, where the linkage model is not
+        defined (the geometry raises)."""
+        q = np.array([min(max(float(q[k]), lo), hi) for k, (lo, hi) in enumerate(self.ranges)])
         return (float(self.dynamics.coriolis(q, q_dot)[j]),
                 float(self.dynamics.mass_matrix(q)[j, 1 - j]))
 
