@@ -7,7 +7,6 @@ import dataclasses
 import pytest
 
 from pneuarm.control.base import make_controller, registry
-from pneuarm.sim.references import make_reference
 from pneuarm.study import properties as prop
 
 N_DEFAULT = 150  # runs in `make test`
@@ -61,7 +60,7 @@ def test_generator_is_seeded_and_draws_valid_parameters():
                 assert p_lo <= params[key] <= p_hi, (case.index, key)
         if case.controller != "open-loop":
             for ref, (lo, hi) in zip(case.references, prop.axis_ranges(case.plant)):
-                r = make_reference(ref)
+                r = prop.make_reference(ref)
                 t = [k * 0.01 for k in range(int(case.duration_s * 100) + 1)]
                 assert all(lo < v < hi for v in r(t)), (case.index, ref)
         for ev in case.events:  # every disturbance is over before the runaway window

@@ -43,13 +43,15 @@ from typing import Any
 import numpy as np
 
 from pneuarm.control.base import make_controller, registry
-from pneuarm.signals import SimulationDiverged
+from pneuarm.invariants import SimulationDiverged
+from pneuarm.scenarios.schema import PISTON_UNIT_OPTIONS
+from pneuarm.sim import references
 from pneuarm.sim.events import BoundChange, Impact, Push, Shaker
 from pneuarm.sim.loop import AxisLoop, run_loop
-from pneuarm.sim.references import make_reference, smooth_step
 
 DURATION_S = 1.5
 TAIL_S = 0.3  # runaway is judged over the last TAIL_S; every event ends before it
+SETTLE_S = 0.2  # a step reference's last level starts this long before the tail
 RUNAWAY_FRACTION = 0.25  # of the axis range
 REFERENCE_MARGIN = 0.1  # references stay this fraction of the range inside each end
 
@@ -107,14 +109,9 @@ BASE: dict[str, dict[str, dict[str, Any]]] = {
                           "friction_estimate_n": 0.1, "force_limit_n": 10.0}},
 }
 RATES_HZ = (100.0, 200.0, 250.0)  # controller rates drawn (divisors of the 1 kHz fast tick)
-# Documented choices not drawn on the arm, where a controller runs in joint units (rad, N m):
-# these options compute in piston units (N, m) whatever the axis. The MPC's model rate limit
-# ("testbed only" in its doc), its supply force limit (P_s A_cap - P_e A_rod, N) and its
-# friction models (the seal friction in N at the joint velocity); the IOL force loop reads the
-# axis position as the piston stroke, which on a joint is the angle (measured: every arm run
-# with it oscillates over the joint's whole range).
-EXCLUDED_CHOICES = {"arm": {"rate_limit": ("model",), "force_limit": ("supply",),
-                            "friction": ("additive", "cascaded"), "force_loop": ("iol",)}}
+# Documented choices not drawn on the arm: the options the scenario schema refuses on an arm
+# joint (``PISTON_UNIT_OPTIONS``: they compute in piston units whatever the axis).
+EXCLUDED_CHOICES = {"arm": PISTON_UNIT_OPTIONS}
 # What a bound change changes: the MPCs' bounds (Fig. 61), else the dominant gain.
 BOUND_KEYS = {"mpc-v1": ("k_max_n_per_m", "b_max_ns_per_m"), "mpc-v2": ("k_max_n_per_m", "b_max_ns_per_m"),
               "pid": ("kp_n_per_m",), "impedance": ("stiffness_n_per_m",), "smc": ("lambda_per_s",)}
@@ -163,8 +160,10 @@ def draw_reference(rng: np.random.Generator, kind: str, lo: float, hi: float,
     if kind == "constant":
         return {"kind": "constant", "value_m": float(rng.uniform(lo, hi))}
     if kind == "steps":
+        # the last level starts SETTLE_S before the tail, so the tail judges a settled response
         levels = [float(v) for v in rng.uniform(lo, hi, size=int(rng.integers(2, 5)))]
-        return {"kind": "steps", "levels_v": levels, "period_s": duration_s / len(levels)}
+        period = (duration_s - TAIL_S - SETTLE_S) / (len(levels) - 1)
+        return {"kind": "steps", "levels_v": levels, "period_s": period}
     amp = float(rng.uniform(0.1, 1.0)) * half
     bias = float(rng.uniform(lo + amp, hi - amp))
     if kind == "sine":
@@ -284,6 +283,13 @@ def make_plant(plant: str):
     return _PLANTS[plant]
 
 
+def make_reference(spec: dict[str, Any]):
+    """The reference object of a drawn spec (fields in axis units, as ``draw_reference`` gives)."""
+    cls = {"constant": references.Constant, "sine": references.Sine, "chirp": references.Chirp,
+           "steps": references.Steps}[spec["kind"]]
+    return cls(**{k: v for k, v in spec.items() if k != "kind"})
+
+
 def _event(spec: dict[str, Any], refs: list):
     spec = dict(spec)
     kind = spec.pop("kind")
@@ -299,7 +305,7 @@ def _event(spec: dict[str, Any], refs: list):
         return Shaker("force", signal, spec["engage_s"], spec["release_s"])
     if kind == "shaker-position":  # the servo follows the reference, then pushes the cart off it
         ref, d, t0, rise = refs[0], spec["offset_m"], spec["engage_s"], spec["rise_s"]
-        return Shaker("position", lambda t: float(ref(t)) + d * smooth_step(t, t0, rise),
+        return Shaker("position", lambda t: float(ref(t)) + d * references.smooth_step(t, t0, rise),
                       spec["engage_s"], spec["release_s"])
     raise ValueError(f"event kind {kind!r}: unknown")
 

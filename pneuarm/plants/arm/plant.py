@@ -46,9 +46,13 @@ JOINTS = ("theta13", "theta35")
 LOOPS = (("R (piston1 - link3)", ("piston1_R", "R")), ("U (piston2 - link5)", ("piston2_U", "U")))
 BRANCHES = (("theta13", ("A", "P", "R")), ("theta35", ("B", "S", "U")))
 """The slider-crank triangles (vertex at the joint) whose orientation is the assembly mode."""
-LOOP_RESIDUAL_LIMIT_M = 1e-4
-"""Invariant: a loop open by more than this has failed (measured at most 2.1e-5 m under 300 N
-force steps into the stops, tests/test_end_stops.py)."""
+LOOP_RESIDUAL_LIMIT_M = 5e-4
+"""Invariant: a loop open by more than this has failed. The soft connect constraint opens with the
+load it carries: measured at most 2.1e-5 m under 300 N force steps into the stops
+(tests/test_end_stops.py) and 1.23e-4 m with an arm LQT driving theta35 from stop to stop at
+24 rad/s (randomised property suite, case 128 of ``pneuarm.study.properties``; the residual halves
+with ``arm.loop_timeconst_s`` = 4e-4). 5e-4 m is 7 % of the smallest moment arm (7 mm): beyond it
+the kinematic maps no longer describe the linkage; a flip is caught by the branch check."""
 PISTONS = ("piston1", "piston2")
 PUSH_SITES = {"link3": "push_link3", "link5": "push_link5"}
 HAND_RADIUS_M = 0.02  # assumed: a fist-sized rigid striker
