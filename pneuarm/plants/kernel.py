@@ -256,3 +256,109 @@ def make_advance(model: mujoco.MjModel, data: mujoco.MjData, consts: tuple,
     """Bind ``advance`` to a model/data pair; returns ``step(n, u_cmd, states)`` (a
     ``Stepper``; ``checks``: its loops, loop_tol_m and branches)."""
     return Stepper(model, data, consts, piston_joints, piston_motors, **checks)
+
+
+# --------------------------------------------------------------------------------------------
+# Cylinders on any MuJoCo transmission (pneuarm.plants.custom): stroke = actuator length
+# --------------------------------------------------------------------------------------------
+_mj_step1 = types.ExternalFunction("mj_step1", types.void(types.intp, types.intp))
+_mj_step2 = types.ExternalFunction("mj_step2", types.void(types.intp, types.intp))
+
+
+@njit(cache=True)
+def advance_transmission(m_addr, d_addr, n, dt, qpos, qvel, act_length, act_velocity, ctrl,
+                         biasprm, states, const_rows, u_cmd, aadr, cadr, length0, strokes,
+                         report):
+    """``advance`` for cylinders whose stroke is their motor's length (a slide joint or a
+    tendon between two sites): stroke = ``actuator_length[a] - length0``.
+
+    MuJoCo computes tendon lengths in the position stage of ``mj_step``, before it integrates,
+    so after ``mj_step`` they belong to the previous substep. Each substep is therefore split:
+    ``mj_step2`` (forces, integration) then ``mj_step1`` (position and velocity stages of the
+    new state), between which the lengths, velocities and moment arms are those of ``qpos``.
+    The caller keeps ``mj_step1`` applied to the current state before the first call.
+    Seal friction is linearly implicit as in ``pneumatics_substep``, through the motor's
+    velocity bias (``biasprm[a, 2] = -slope``, affine bias), whose derivative ``implicitfast``
+    integrates implicitly. Returns the first broken invariant's code (0: all held).
+    """
+    code = 0
+    iota = np.arange(const_rows.shape[0])
+    no_sites, no_pairs = np.zeros((0, 3)), np.zeros((0, 2), np.int64)
+    no_triangles, no_signs = np.zeros((0, 3), np.int64), np.zeros(3)
+    for _ in range(n):
+        for i in range(const_rows.shape[0]):
+            c = _const(const_rows[i])
+            a = aadr[i]
+            v = act_velocity[a]
+            f = actuator_substep(states[i], act_length[a] - length0[i], u_cmd[i], c, dt)
+            slope = max(friction_slope(v, c), 0.0)
+            biasprm[a, 2] = -slope
+            ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
+        _mj_step2(m_addr, d_addr)
+        _mj_step1(m_addr, d_addr)
+        for j in range(qpos.shape[0]):
+            if not math.isfinite(qpos[j]):
+                return _report(report, inv.FINITE, j, qpos[j], -1)
+        for i in range(const_rows.shape[0]):
+            strokes[i] = act_length[aadr[i]] - length0[i]
+        code = check_invariants(strokes, qvel, states, const_rows, iota, no_sites, no_pairs,
+                                math.inf, no_triangles, no_signs, no_signs, report)
+        if code != 0:
+            return code
+    for i in range(const_rows.shape[0]):
+        compress(states[i], act_length[aadr[i]] - length0[i], _const(const_rows[i]))
+    return code
+
+
+class TransmissionStepper:
+    """``advance_transmission`` bound to a model/data pair: ``stepper(n, u_cmd, states)``.
+
+    Parameters
+    ----------
+    consts : one ActuatorConst per cylinder.
+    motors : the names of the cylinders' motors (general actuators, gain 1, affine bias; their
+        names label the cylinders in errors).
+    length0_m : per cylinder, the motor length at full retraction (stroke 0).
+
+    Call ``forward()`` after setting a state (it runs ``mj_step1``). Raises
+    ``InvariantViolation`` (time, invariant, value, where) when the kernel stops on one.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, consts: tuple,
+                 motors: list[str], length0_m: np.ndarray) -> None:
+        aadr = np.array([model.actuator(a).id for a in motors], np.int64)
+        cadr = np.array([model.actuator_ctrladr[a] for a in aadr], np.int64)
+        if not (len(consts) == len(aadr) == len(length0_m)):
+            raise ValueError("one ActuatorConst, motor and retracted length per cylinder")
+        self.consts, self.motors = consts, list(motors)
+        self.model, self.data = model, data  # the raw addresses below must outlive self
+        self.report = np.zeros(4)
+        self.strokes = np.zeros(len(aadr))
+        self._args = (model._address, data._address, float(model.opt.timestep), data.qpos,
+                      data.qvel, data.actuator_length, data.actuator_velocity, data.ctrl,
+                      model.actuator_biasprm)
+        self._tail = (const_rows(consts), aadr, cadr, np.asarray(length0_m, float), self.strokes,
+                      self.report)
+
+    def forward(self) -> None:
+        """Position and velocity stages of the current state (lengths, moment arms, sites)."""
+        mujoco.mj_step1(self.model, self.data)
+
+    def __call__(self, n: int, u_cmd: np.ndarray, states: np.ndarray) -> None:
+        m_addr, d_addr, dt, qpos, qvel, length, velocity, ctrl, biasprm = self._args
+        rows, aadr, cadr, length0, strokes, report = self._tail
+        code = advance_transmission(m_addr, d_addr, n, dt, qpos, qvel, length, velocity, ctrl,
+                                    biasprm, states, rows, u_cmd, aadr, cadr, length0, strokes,
+                                    report)
+        if code:
+            raise self._violation(code)
+
+    def _violation(self, code: int) -> inv.InvariantViolation:
+        _, index, value, chamber = self.report
+        index, chamber = int(index), int(chamber)
+        if code == inv.FINITE and chamber < 0:
+            where = f"qpos/qvel[{index}]"
+        else:
+            where = (f"cylinder {self.motors[index]}, "
+                     f"{describe_violation(code, chamber, self.consts[index])}")
+        return inv.violation(code, float(self.data.time), float(value), where)

@@ -155,5 +155,87 @@ def arm_metrics(scn: ScenarioSpec, trace: Trace, plant, axes: list[AxisLoop]) ->
     return metrics
 
 
-PLANTS = {"testbed": (build_testbed_run, testbed_metrics), "arm": (build_arm_run, arm_metrics)}
+# -- a user's robot (pneuarm.plants.custom) --------------------------------------------------
+def build_custom_run(scn: ScenarioSpec):
+    """(plant, axis loops, events, x0) of a custom-robot scenario: one joint controller per
+    cylinder, in joint units through MuJoCo's moment arms."""
+    from pneuarm.control.base import registry
+    from pneuarm.plants.custom.plant import CustomPlant
+    from pneuarm.sim.adapters import JointAdapter
+
+    plant = CustomPlant(scn.plant_params, scn.sensors)
+    axes = []
+    for name in plant.robot.axes:
+        axis = scn.axes[name]
+        ctrl = registry()[axis.controller](axis.controller_params)
+        axes.append(AxisLoop(ctrl, axis.reference, JointAdapter(ctrl, axis.feedforward, axis.model_update_s)))
+    return plant, axes, list(scn.events), None
+
+
+def push_deflections(trace: Trace, plant, events) -> list[dict[str, Any]]:
+    """Per push: the axis loads J^T F it applies, the deflection it causes and the stiffness
+    bound's prediction (load / K_max), per axis.
+
+    The deflection is the mean tracking error over the second half of the push's plateau less
+    the mean error over the second before the push; J^T F is taken at the mean configuration
+    of that half (``plant.push_torques``).
+    """
+    from pneuarm.sim.events import Push
+
+    t, out = trace["t"], []
+    for push in (e for e in events if isinstance(e, Push)):
+        t1 = push.start_s + push.duration_s - push.ramp_s
+        hold = (t >= 0.5 * (push.start_s + push.ramp_s + t1)) & (t < t1)
+        before = (t >= push.start_s - 1.0) & (t < push.start_s)
+        if not hold.any() or not before.any():
+            continue
+        q = np.array([np.mean(trace[a][hold]) for a in trace.axes])
+        loads = plant.push_torques(push.link, np.asarray(push.force_n), q)
+        row: dict[str, Any] = {"link": push.link, "start_s": push.start_s, "force_n": list(push.force_n),
+                               "axes": {}}
+        for j, a in enumerate(trace.axes):
+            err = trace[a] - trace[a + "_ref"]
+            deflection = float(np.mean(err[hold]) - np.mean(err[before]))
+            k_max = float(np.mean(trace[a + "_k_max"][hold]))
+            row["axes"][a] = dict(load=float(loads[j]), deflection=deflection, k_max=k_max,
+                                  predicted=float(loads[j] / k_max) if k_max else None,
+                                  stiffness=float(loads[j] / deflection) if deflection else None)
+        out.append(row)
+    return out
+
+
+def custom_metrics(scn: ScenarioSpec, trace: Trace, plant, axes: list[AxisLoop]) -> dict[str, Any]:
+    """Tracking per axis (deg or mm) outside the pushes, and each push's deflection against the
+    stiffness bound (``push_deflections``; rad or m, N m or N)."""
+    t = trace["t"]
+    in_push = np.zeros_like(t, bool)
+    for t0, t1 in trace.disturbance_windows:
+        in_push |= (t >= t0) & (t < t1 + RECOVERY_S)
+    free = (t >= SETTLE_S) & ~in_push
+    if not free.any():
+        free = ~in_push if (~in_push).any() else np.ones_like(t, bool)
+    joints = {}
+    for j, (a, unit) in enumerate(zip(trace.axes, plant.robot.units)):
+        scale, shown = (180 / math.pi, "deg") if unit == "rad" else (1e3, "mm")
+        err = scale * (trace[a] - trace[a + "_ref"])
+        joints[a] = {f"rmse_{shown}": float(np.sqrt(np.mean(err[free] ** 2))),
+                     f"max_abs_error_{shown}": float(np.max(np.abs(err[free]))),
+                     f"max_deflection_{shown}": float(np.max(np.abs(err[in_push]))) if in_push.any() else 0.0,
+                     "controller": trace.controllers[j]}
+    mpc = [m for m in trace.run_metrics if "mpc_steps" in m]
+    metrics: dict[str, Any] = {
+        "scenario": scn.name, "robot": plant.robot.name, "duration_s": trace.duration_s,
+        "wall_s": trace.wall_s, "real_time_factor": trace.real_time_factor, "seed": scn.seed,
+        "joints": joints, "pushes": push_deflections(trace, plant, scn.events),
+        "max_push_n": float(np.max(trace["push_n"])),
+        "mpc": dict(infeasible_steps=int(sum(m["mpc_infeasible_steps"] for m in mpc)),
+                    fallback_steps=int(sum(m["mpc_fallback_steps"] for m in mpc))),
+    }
+    if not all(math.isfinite(next(iter(v.values()))) for v in joints.values()):
+        raise ValueError(f"scenario {scn.name!r}: non-finite tracking error")
+    return metrics
+
+
+PLANTS = {"testbed": (build_testbed_run, testbed_metrics), "arm": (build_arm_run, arm_metrics),
+          "custom": (build_custom_run, custom_metrics)}
 """Plant name -> (build the run from a scenario, its metrics)."""

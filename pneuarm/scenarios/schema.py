@@ -27,6 +27,11 @@ The arm: ``[plant] name = "arm"``, one ``[joints.<j>]`` table per joint (``theta
 ``reference`` table in degrees (``bias_deg``, ``amplitude_deg``, ``value_deg``), and the events
 ``[[pushes]]``, ``[[impacts]]``, ``[[bound_changes]]``.
 
+A user's robot (``docs/your_robot.md``): ``[plant] name = "custom"`` with ``model`` (MJCF) and
+``actuators`` (its actuator table), paths relative to the scenario file; one ``[joints.<axis>]``
+table per cylinder of the table, as on the arm (degrees on a hinge, metres on a slide joint),
+and the events ``[[pushes]]`` (at the table's ``[links]``) and ``[[bound_changes]]``.
+
 :func:`load_scenario` checks everything before anything runs or any file is written: types
 (integers stay integers, booleans booleans), units and ranges, unknown keys (with the nearest
 valid key), names of joints, links, controllers, reference kinds and events, references that
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -101,8 +107,9 @@ MAX_REFERENCE_HZ = 0.5 * LOOP_HZ  # above the loop's Nyquist rate a reference is
 
 
 def _unit(plant: str) -> tuple[str, float]:
-    """Suffix and scale to axis units of a position key: testbed m, arm degrees -> rad."""
-    return ("_m", 1.0) if plant == "testbed" else ("_deg", math.pi / 180.0)
+    """Suffix and scale to axis units of a position key: testbed m, arm degrees -> rad. For a
+    custom robot's axis ``plant`` is the axis unit: "m" (slide, in m) or "rad" (hinge, in deg)."""
+    return ("_m", 1.0) if plant in ("testbed", "m") else ("_deg", math.pi / 180.0)
 
 
 def reference_keys(plant: str, kind: str, prefix: str) -> dict[str, ov.Key]:
@@ -129,9 +136,48 @@ def _name_of(doc: Mapping[str, Any], path: Sequence[str], default: Any = None) -
     return node
 
 
-def _axis_prefixes(plant: str) -> dict[str, str]:
+def _axis_prefixes(plant: str, doc: Mapping[str, Any] | None = None) -> dict[str, str]:
     """Axis -> key prefix of its controller/reference (``""`` on a one-axis plant)."""
+    if plant == "custom":
+        robot = _custom_robot(doc or {}, required=False)
+        return {} if robot is None else {a: f"joints.{a}." for a in robot.axes}
     return {"x": ""} if plant == "testbed" else {j: f"joints.{j}." for j in ov.JOINTS}
+
+
+PLANT_NAMES = (*ov.PLANTS, "custom")
+CUSTOM_KEYS = {"plant.model": "a MuJoCo MJCF file (relative to the scenario file)",
+               "plant.actuators": "its actuator table, TOML (docs/your_robot.md)"}
+
+
+def _custom_robot(doc: Mapping[str, Any], required: bool = True):
+    """The robot of a custom scenario (``pneuarm.plants.custom.robot.Robot``), None if its
+    files are not named yet and not ``required``."""
+    table = doc.get("plant") if isinstance(doc.get("plant"), Mapping) else {}
+    paths = []
+    for key in ("model", "actuators"):
+        value = table.get(key)
+        if value is None:
+            if required:
+                raise ValueError(f"plant.{key}: missing ({CUSTOM_KEYS['plant.' + key]})")
+            return None
+        if not isinstance(value, str):
+            raise ValueError(f"plant.{key} = {value!r}: must be a path (a string)")
+        paths.append(value)
+    return _load_robot(*paths)
+
+
+_ROBOTS: dict[tuple, Any] = {}
+
+
+def _load_robot(model: str, actuators: str):
+    """``load_robot``, once per pair of files as they are now (a scenario asks several times)."""
+    from pneuarm.plants.custom.robot import load_robot
+
+    key = (model, actuators, *(Path(f).stat().st_mtime_ns if Path(f).is_file() else 0
+                               for f in (model, actuators)))
+    if key not in _ROBOTS:
+        _ROBOTS[key] = load_robot(model, actuators)
+    return _ROBOTS[key]
 
 
 def accepted_keys(doc: Mapping[str, Any]) -> dict[str, ov.Key]:
@@ -139,17 +185,23 @@ def accepted_keys(doc: Mapping[str, Any]) -> dict[str, ov.Key]:
     plant = _name_of(doc, ("plant", "name"))
     out = {k: ov.Key(k, None, u, d) for k, u, d in (
         ("description", "-", "one line"), ("duration_s", "s", "simulated time"),
-        ("seed", "-", "seeds the sensor noise"), ("plant.name", "-", f"one of {list(ov.PLANTS)}"))}
-    if plant not in ov.PLANTS:
+        ("seed", "-", "seeds the sensor noise"), ("plant.name", "-", f"one of {list(PLANT_NAMES)}"))}
+    if plant not in PLANT_NAMES:
         return out
-    out.update(ov.plant_keys(plant))
-    for pre in _axis_prefixes(plant).values():
+    if plant == "custom":
+        out.update({k: ov.Key(k, None, "-", d) for k, d in CUSTOM_KEYS.items()})
+        out.update({k: v for k, v in ov.param_keys("sensors", SensorParams()).items()
+                    if k in ("sensors.position_noise_m", "sensors.pressure_noise_pa")})
+    else:
+        out.update(ov.plant_keys(plant))
+    robot = _custom_robot(doc, required=False) if plant == "custom" else None
+    for axis, pre in _axis_prefixes(plant, doc).items():
         name = _name_of(doc, (*pre.split(".")[:-1], "controller", "name"))
         out[f"{pre}controller.name"] = ov.Key(f"{pre}controller.name", name, "-", "a registered controller")
         if isinstance(name, str) and name in _registry():
             out.update(ov.controller_keys(name, f"{pre}controller"))
         kind = _name_of(doc, (*pre.split(".")[:-1], "reference", "kind"))
-        out.update(reference_keys(plant, kind, f"{pre}reference"))
+        out.update(reference_keys(_axis_unit(plant, robot, axis), kind, f"{pre}reference"))
         if plant == "testbed":
             out["x0_m"] = ov.Key("x0_m", None, "m", "initial position (default: the reference at t = 0)")
         else:
@@ -190,7 +242,13 @@ def _registry() -> dict[str, Any]:
     return registry()
 
 
-EVENT_LISTS = {"arm": ("pushes", "impacts", "bound_changes"), "testbed": ()}
+EVENT_LISTS = {"arm": ("pushes", "impacts", "bound_changes"), "testbed": (),
+               "custom": ("pushes", "bound_changes")}
+
+
+def _axis_unit(plant: str, robot, axis: str) -> str:
+    """What ``_unit`` takes for an axis: the plant name, or a custom axis's unit."""
+    return robot.units[robot.axes.index(axis)] if plant == "custom" else plant
 
 
 def override_keys(doc: Mapping[str, Any]) -> dict[str, ov.Key]:
@@ -265,6 +323,11 @@ def load_scenario(name_or_path: str | Path, sets: Sequence[str] = ()) -> Scenari
     """Read, override and validate a scenario (``ValueError`` naming file, key and value)."""
     path = scenario_path(name_or_path)
     doc = read_toml(path, "scenario file")
+    plant = doc.get("plant")
+    if isinstance(plant, dict) and plant.get("name") == "custom":  # the robot's files
+        for key in ("model", "actuators"):
+            if isinstance(plant.get(key), str) and not Path(plant[key]).is_absolute():
+                plant[key] = os.path.normpath(path.parent / plant[key])
     set_keys = {}
     for item in sets:
         key, _ = ov.parse_assignment(item)
@@ -301,10 +364,11 @@ def validate(doc: Mapping[str, Any], name: str = "scenario", path: str = "",
     """
     plant = _name_of(doc, ("plant", "name"))
     if not isinstance(doc.get("plant"), Mapping) or "name" not in doc["plant"]:
-        raise ValueError(f"plant.name: missing (a [plant] table with name = one of {list(ov.PLANTS)})"
+        raise ValueError(f"plant.name: missing (a [plant] table with name = one of {list(PLANT_NAMES)})"
                          + (" (write [plant] name = ... instead of plant = ...)" if isinstance(doc.get("plant"), str) else ""))
-    if plant not in ov.PLANTS:
-        raise ValueError(f"plant.name = {plant!r}: must be one of {list(ov.PLANTS)}{nearest(str(plant), ov.PLANTS)}")
+    if plant not in PLANT_NAMES:
+        raise ValueError(f"plant.name = {plant!r}: must be one of {list(PLANT_NAMES)}{nearest(str(plant), PLANT_NAMES)}")
+    robot = _custom_robot(doc) if plant == "custom" else None
     events_allowed = EVENT_LISTS[plant]
     valid = accepted_keys(doc)
     for key in ("duration_s", "seed"):
@@ -313,7 +377,7 @@ def validate(doc: Mapping[str, Any], name: str = "scenario", path: str = "",
     for top in doc:
         if top in ("pushes", "impacts", "bound_changes") and top not in events_allowed:
             raise ValueError(f"{top}: the {plant} plant has no such events")
-    for pre in _axis_prefixes(plant).values():  # the names that decide the other keys first
+    for pre in _axis_prefixes(plant, doc).values():  # the names that decide the other keys first
         table = _name_of(doc, pre.split(".")[:-1], None) if pre else doc
         for part, check in (("controller", lambda v, w: ov.controller_class(v, w)),
                             ("reference", _check_kind)):
@@ -340,24 +404,30 @@ def validate(doc: Mapping[str, Any], name: str = "scenario", path: str = "",
     if not 0 <= seed < 2**63:
         raise ValueError(f"seed = {seed!r}: must be an integer >= 0")
     plant_table = {k: v for k, v in doc["plant"].items() if k != "name"}
-    plant_params = ov.check_param_values(ov.plant_params(plant), plant_table, "plant")
+    plant_params = robot if plant == "custom" else ov.check_param_values(ov.plant_params(plant), plant_table, "plant")
     sensors = ov.check_param_values(SensorParams(), doc.get("sensors", {}), "sensors")
     axes, x0 = {}, {}
-    for axis, pre in _axis_prefixes(plant).items():
+    prefixes = _axis_prefixes(plant, doc)
+    for axis, pre in prefixes.items():
         table = doc if plant == "testbed" else _name_of(doc, ("joints", axis))
         if not isinstance(table, Mapping):
-            raise ValueError(f"joints.{axis}: missing (the arm needs [joints.theta13] and [joints.theta35])")
+            raise ValueError(f"joints.{axis}: missing (the {plant} plant needs "
+                             f"{' and '.join(f'[joints.{a}]' for a in prefixes)})")
         axes[axis], start = _axis(plant, plant_params, axis, pre, table, duration_s, horizon_s)
         if start is not None:
             x0[axis] = start
-    events = _events(plant, doc, axes, horizon_s)
+    if plant == "custom" and len(axes) != 2 and any(a.feedforward == "full" for a in axes.values()):
+        raise ValueError(f"feedforward = 'full': needs two axes, the robot has {len(axes)}")
+    events = _events(plant, doc, axes, horizon_s, tuple(robot.links) if robot else LINKS)
     return ScenarioSpec(name=name, description=description, plant=plant, plant_params=plant_params,
                         sensors=sensors, axes=axes, events=events, duration_s=duration_s, seed=seed,
                         x0=x0, path=path)
 
 
 def axis_range(plant: str, plant_params: ParamSet, axis: str) -> tuple[float, float]:
-    """The usable range of an axis (m on the testbed, rad on the arm)."""
+    """The usable range of an axis (m on the testbed, rad on the arm, either on a custom robot)."""
+    if plant == "custom":
+        return plant_params.cylinders[plant_params.axes.index(axis)].range
     if plant == "testbed":
         from pneuarm.plants.testbed.plant import RANGE_MARGIN_M
 
@@ -369,7 +439,7 @@ def axis_range(plant: str, plant_params: ParamSet, axis: str) -> tuple[float, fl
 
 
 def _fmt(plant: str, value: float) -> str:
-    return f"{value:.4g} m" if plant == "testbed" else f"{math.degrees(value):.2f} deg"
+    return f"{value:.4g} m" if plant in ("testbed", "m") else f"{math.degrees(value):.2f} deg"
 
 
 def _axis(plant: str, plant_params: ParamSet, axis: str, pre: str, table: Mapping[str, Any],
@@ -380,7 +450,7 @@ def _axis(plant: str, plant_params: ParamSet, axis: str, pre: str, table: Mappin
     cls = ov.controller_class(ctrl["name"], f"{pre}controller.name")
     params = ov.check_param_values(cls.Params(), {k: v for k, v in ctrl.items() if k != "name"},
                                    f"{pre}controller")
-    if plant == "arm":
+    if plant in ("arm", "custom"):
         _check_joint_units(cls, params, pre)
     rate_hz = getattr(params, "rate_hz", 100.0)
     div = LOOP_HZ / rate_hz
@@ -390,7 +460,8 @@ def _axis(plant: str, plant_params: ParamSet, axis: str, pre: str, table: Mappin
     if not isinstance(spec, Mapping):
         raise ValueError(f"{pre}reference: missing (a [{pre}reference] table with a kind)")
     voltage = cls.output == "voltage"
-    reference = make_reference(plant, spec, f"{pre}reference", horizon_s)
+    unit = _axis_unit(plant, plant_params, axis)
+    reference = make_reference(unit, spec, f"{pre}reference", horizon_s)
     if voltage != (spec["kind"] == "steps"):
         raise ValueError(f"{pre}reference.kind = {spec['kind']!r}: " + (
             f"controller {cls.name!r} takes valve voltages: use kind = 'steps'" if voltage else
@@ -409,10 +480,10 @@ def _axis(plant: str, plant_params: ParamSet, axis: str, pre: str, table: Mappin
         worst = int(np.argmax(np.maximum(lo - r, r - hi)))
         if r[worst] < lo or r[worst] > hi:
             fields = ", ".join(f"{k} = {v!r}" for k, v in spec.items() if k != "kind")
-            raise ValueError(f"{pre}reference ({fields}): reaches {_fmt(plant, r[worst])} at t = "
+            raise ValueError(f"{pre}reference ({fields}): reaches {_fmt(unit, r[worst])} at t = "
                              f"{t[worst]:.3f} s, outside the {'stroke' if plant == 'testbed' else axis} "
-                             f"range [{_fmt(plant, lo)}, {_fmt(plant, hi)}]")
-    feedforward = table.get("feedforward", "gravity") if plant == "arm" else "none"
+                             f"range [{_fmt(unit, lo)}, {_fmt(unit, hi)}]")
+    feedforward = table.get("feedforward", "gravity") if plant in ("arm", "custom") else "none"
     if feedforward not in FEEDFORWARD:
         raise ValueError(f"{pre}feedforward = {feedforward!r}: must be one of {list(FEEDFORWARD)}")
     update_s = check_type(table.get("model_update_s", 0.0), 0.0, f"{pre}model_update_s", "s")
@@ -504,7 +575,7 @@ MAX_FORCE_N = 1000.0
 
 
 def _events(plant: str, doc: Mapping[str, Any], axes: Mapping[str, AxisSpec],
-            duration_s: float) -> tuple:
+            duration_s: float, links: Sequence[str] = LINKS) -> tuple:
     """The event objects; ``duration_s`` is the run as written (events must lie inside it)."""
     if not EVENT_LISTS[plant]:
         return ()
@@ -530,7 +601,7 @@ def _events(plant: str, doc: Mapping[str, Any], axes: Mapping[str, AxisSpec],
                         raise ValueError(f"{where}.{k}: missing")
                     kwargs[k] = default
                     continue
-                kwargs[k] = _event_value(f"{where}.{k}", what, entry[k], duration_s, axes)
+                kwargs[k] = _event_value(f"{where}.{k}", what, entry[k], duration_s, axes, links)
             if kind == "pushes":
                 if 2 * kwargs["ramp_s"] > kwargs["duration_s"]:
                     raise ValueError(f"{where}.ramp_s = {kwargs['ramp_s']!r}: the ramps up and down "
@@ -561,10 +632,10 @@ def _bound_params(where: str, table: Mapping[str, Any], ax: AxisSpec, joint: str
 
 
 def _event_value(where: str, what: str, value: Any, duration_s: float,
-                 axes: Mapping[str, AxisSpec]) -> Any:
+                 axes: Mapping[str, AxisSpec], links: Sequence[str] = LINKS) -> Any:
     if what == "link":
-        if value not in LINKS:
-            raise ValueError(f"{where} = {value!r}: must be one of {list(LINKS)}{nearest(str(value), LINKS)}")
+        if value not in links:
+            raise ValueError(f"{where} = {value!r}: must be one of {list(links)}{nearest(str(value), links)}")
         return value
     if what == "joint":
         if value not in axes:

@@ -1,0 +1,311 @@
+"""A user's robot as a plant: any MJCF plus an actuator table, on the one kernel and loop.
+
+One axis per cylinder (``pneuarm.plants.custom.robot``), named by its table entry, in rad (a
+hinge) or m (a slide joint). The compiled kernel (``plants/kernel.advance_transmission``) runs
+the valve and chambers of every cylinder at the physics rate with the stroke read from its
+motor's length, so a tendon cylinder sees exactly the length MuJoCo applies its force along.
+
+Everything a joint controller needs comes from MuJoCo at run time, not from hand-derived maps:
+the moment arms d(stroke)/dq are the motors' rows of ``actuator_moment`` (the tendon Jacobian)
+after the position stage, the gravity torques g(q) come from ``mj_rne`` at zero velocity, the
+design inertia of an axis is the diagonal of ``mj_fullM`` and its gravity stiffness -dg/dq
+(eq. 105) a central difference. Pushes act at the ``push_<link>`` sites of the table's
+``[links]`` (``pneuarm.sim.events.Push``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from pneuarm.params import SensorParams
+from pneuarm.plants.base import Axis, ControlState
+from pneuarm.plants.custom.robot import Robot
+from pneuarm.plants.kernel import TransmissionStepper
+from pneuarm.pneumatics.cylinder import (
+    STATE_F,
+    STATE_MDOT_A,
+    STATE_MDOT_B,
+    STATE_P_A,
+    STATE_P_B,
+    STATE_SIZE,
+    STATE_SPOOL,
+    actuator_const,
+    equilibrium_state,
+)
+from pneuarm.signals import Measurement, PlantInfo, axis_columns
+from pneuarm.sim.record import EntityTable
+
+_LOOP_SUFFIXES = ("_ref", "_u", "_f_ref", "_cmd", "_k_max")
+GRAVITY_STEP = 1e-6  # rad or m: central difference of g(q) for the gravity stiffness
+_PALETTE = ((60, 110, 200), (90, 160, 90), (200, 120, 60), (150, 90, 180))
+_BAR, _ROD = (190, 190, 200), (230, 140, 40)
+
+
+def recording_table(robot: Robot, model: mujoco.MjModel) -> EntityTable:
+    """What a recording of the robot shows: per axis position, stroke, pressures, valve, forces
+    and bound; in 3-D each cylinder pin to pin and each body through its sites."""
+    series = {}
+    for name, unit in zip(robot.axes, robot.units):
+        scale, shown = (180 / math.pi, "deg") if unit == "rad" else (1e3, "mm")
+        series[f"{name}/position_{shown}"] = ((name, name + "_ref"), (name, "reference"), scale)
+    for name in robot.axes:
+        series[f"{name}/stroke_mm"] = ((name + "_stroke",), ("stroke",), 1e3)
+        series[f"{name}/pressures_bar"] = ((name + "_p_a", name + "_p_b"), ("cap (a)", "rod (b)"), 1e-5)
+        series[f"{name}/valve_v"] = ((name + "_u",), ("valve",), 1.0)
+        series[f"{name}/piston_force_n"] = ((name + "_f", name + "_f_ref"), ("pressure force", "reference"), 1.0)
+        series[f"{name}/k_max"] = ((name + "_k_max",), ("K_max",), 1.0)
+    series["interaction/push_n"] = (("push_n",), ("push",), 1.0)
+    strips: dict[str, tuple[tuple[str, ...], tuple[int, int, int]]] = {}
+    for k, body in enumerate(range(1, model.nbody)):
+        names = tuple(model.site(i).name for i in range(model.nsite)
+                      if model.site_bodyid[i] == body and model.site(i).name
+                      and not model.site(i).name.startswith("push_"))
+        if len(names) >= 2:
+            strips[f"robot/{model.body(body).name or f'body{body}'}"] = (names, _PALETTE[k % len(_PALETTE)])
+    for c in robot.cylinders:
+        if c.kind == "tendon":
+            t = model.tendon(c.tendon).id
+            adr, num = model.tendon_adr[t], model.tendon_num[t]
+            pins = tuple(model.site(model.wrap_objid[w]).name for w in range(adr, adr + num)
+                         if model.wrap_type[w] == mujoco.mjtWrap.mjWRAP_SITE)
+            strips[f"robot/cylinders/{c.name}"] = (pins, _ROD)
+    return EntityTable(app_id=f"pneuarm-{robot.name}", view="robot", view_name=robot.name,
+                       series=series, tabs={"motion": len(robot.axes)}, strips=strips,
+                       pushes="robot/pushes" if robot.links else "", side_by_side=True)
+
+
+class CustomPlant:
+    """Step a user's robot with one valve voltage per cylinder; a ``Plant``."""
+
+    name = "custom"
+    input = "voltage"
+
+    def __init__(self, robot: Robot, sensors: SensorParams | None = None) -> None:
+        self.robot = robot
+        self.sensors = sensors or SensorParams()
+        self.model = m = robot.compile()
+        self.data = mujoco.MjData(m)
+        self._scratch = mujoco.MjData(m)  # configurations for g(q), M(q) (never stepped)
+        cyl = robot.cylinders
+        self.actuators = tuple(c.actuator for c in cyl)
+        self.consts = tuple(actuator_const(a) for a in self.actuators)
+        self.states = np.zeros((len(cyl), STATE_SIZE))
+        self.u_cmd = np.zeros(len(cyl))
+        self._advance = TransmissionStepper(m, self.data, self.consts, [c.motor for c in cyl],
+                                            np.array([c.length0_m for c in cyl]))
+        self.axes = tuple(Axis(c.name, unit, *c.range, c.actuator) for c, unit in zip(cyl, robot.units))
+        self.ranges = tuple(c.range for c in cyl)
+        self._qadr = np.array([m.joint(c.joint).qposadr[0] for c in cyl])
+        self._dadr = np.array([m.joint(c.joint).dofadr[0] for c in cyl])
+        self._aadr = np.array([m.actuator(c.motor).id for c in cyl])
+        self._length0 = np.array([c.length0_m for c in cyl])
+        self.state_columns = tuple(col for c in cyl for col in axis_columns(c.name)
+                                   if not any(col == c.name + s for s in _LOOP_SUFFIXES)) + ("push_n",)
+        self.frame_sites = tuple(m.site(i).name for i in range(m.nsite) if m.site(i).name)
+        self._frame_ids = [m.site(n).id for n in self.frame_sites]
+        self.recording = recording_table(robot, m)
+        self._push_site = {k: m.site(f"push_{k}").id for k in robot.links}
+        self._push_body = {k: m.site_bodyid[i] for k, i in self._push_site.items()}
+        self.pushes: dict[str, np.ndarray] = {}
+        self._pushed = False
+        self.push_force_n = 0.0
+        self.track_contact = False
+        self._gbuf = np.zeros(m.nv)
+        d = self.data
+        self._moment_views = (d.moment_rowadr, d.moment_rownnz, d.moment_colind, d.actuator_moment)
+        self._aadr_list, self._dadr_list = self._aadr.tolist(), self._dadr.tolist()
+
+    @property
+    def substeps_per_s(self) -> float:
+        return 1.0 / self.model.opt.timestep
+
+    # -- MuJoCo's joint-space maps ------------------------------------------------------------
+    def _configure(self, q_axes: np.ndarray, stage: str = "position") -> mujoco.MjData:
+        """The scratch data at the current state with the axes at ``q_axes``: its position
+        stage (``"position"``: tendons, moment arms, inertia) or only the kinematics and
+        centres of mass that ``mj_rne`` needs (``"kinematics"``)."""
+        d = self._scratch
+        d.qpos[:] = self.data.qpos
+        d.qpos[self._qadr] = q_axes
+        if stage == "position":
+            mujoco.mj_fwdPosition(self.model, d)
+        else:
+            mujoco.mj_kinematics(self.model, d)
+            mujoco.mj_comPos(self.model, d)
+        return d
+
+    def _gravity_of(self, d: mujoco.MjData) -> np.ndarray:
+        """g(q) at the configuration in ``d`` (kinematics done): ``mj_rne`` at rest."""
+        d.qvel[:] = 0.0
+        mujoco.mj_comVel(self.model, d)  # no velocity terms (cross_coupling sets some)
+        mujoco.mj_rne(self.model, d, 0, self._gbuf)
+        return self._gbuf[self._dadr]
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """g(q), N m (N on a slide): the axis loads that hold the robot against gravity."""
+        return self._gravity_of(self._configure(np.asarray(q, float), "kinematics"))
+
+    def moment_arms(self, q: np.ndarray | None = None) -> np.ndarray:
+        """d(stroke)/dq per axis from MuJoCo's actuator moment (m/rad; 1 on a slide), at the
+        axis positions ``q`` (default: now)."""
+        d = self.data if q is None else self._configure(np.asarray(q, float))
+        rowadr, rownnz, colind, moment = ((d.moment_rowadr, d.moment_rownnz, d.moment_colind, d.actuator_moment)
+                                          if q is not None else self._moment_views)
+        out = np.zeros(len(self._aadr))
+        for i, (a, k) in enumerate(zip(self._aadr_list, self._dadr_list)):
+            adr = rowadr[a]
+            for e in range(adr, adr + rownnz[a]):
+                if colind[e] == k:
+                    out[i] = moment[e]
+        return out
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """The joint-space inertia of the axes at ``q`` (the other joints held)."""
+        d = self._configure(np.asarray(q, float))
+        full = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, d, full)
+        return full[np.ix_(self._dadr, self._dadr)]
+
+    def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
+        """A joint controller's design model at ``at`` (default: the middle of the ranges): the
+        axis's inertia and gravity stiffness -dg/dq (eq. 105)."""
+        q = np.array([0.5 * (lo + hi) for lo, hi in self.ranges]) if at is None else np.asarray(at, float)
+        lo, hi = self.ranges[axis]
+        a, b = q.copy(), q.copy()
+        a[axis] = max(q[axis] - GRAVITY_STEP, lo)
+        b[axis] = min(q[axis] + GRAVITY_STEP, hi)
+        dg = (self.gravity_torque(b)[axis] - self.gravity_torque(a)[axis]) / (b[axis] - a[axis])
+        return PlantInfo(actuator=self.actuators[axis], moving_mass_kg=float(self.mass_matrix(q)[axis, axis]),
+                         x_min_m=lo, x_max_m=hi, dt_s=dt_s, stiffness_n_per_m=float(-dg))
+
+    def cross_coupling(self, j: int, q: np.ndarray, q_dot: np.ndarray) -> tuple[float, float]:
+        """Eq. 105's cross-joint terms on axis j of a two-axis robot: (Coriolis, M_jk)."""
+        if len(self.axes) != 2:
+            raise ValueError(f"feedforward 'full': needs two axes, {self.robot.name} has {len(self.axes)}")
+        d = self._configure(np.asarray(q, float))
+        g = self._gravity_of(d).copy()
+        d.qvel[self._dadr] = q_dot
+        mujoco.mj_fwdVelocity(self.model, d)
+        mujoco.mj_rne(self.model, d, 0, self._gbuf)
+        full = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, d, full)
+        return float(self._gbuf[self._dadr[j]] - g[j]), float(full[self._dadr[j], self._dadr[1 - j]])
+
+    # -- reset, disturbances ---------------------------------------------------------------------
+    def reset(self, q0: Sequence[float], rng: np.random.Generator, pressurised: bool = True) -> None:
+        """At rest at the axis positions ``q0``, chambers holding the robot against gravity."""
+        q0 = np.asarray(q0, float)
+        for j, (lo, hi) in enumerate(self.ranges):
+            if not lo <= q0[j] <= hi:
+                unit = self.axes[j].unit
+                show = (lambda v: f"{math.degrees(v):.2f} deg") if unit == "rad" else (lambda v: f"{v:.4g} m")
+                raise ValueError(f"{self.axes[j].name} starts at {show(q0[j])}, outside its stroke's range "
+                                 f"[{show(lo)}, {show(hi)}]")
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._qadr] = q0
+        self._advance.forward()
+        hold = self.gravity_torque(q0) / self.moment_arms()
+        for i, c in enumerate(self.consts):
+            stroke = float(d.actuator_length[self._aadr[i]] - self._length0[i])
+            if pressurised:
+                self.states[i] = equilibrium_state(c, stroke, force_n=float(hold[i]))
+            else:
+                self.states[i] = equilibrium_state(c, stroke, p_b_pa=c.p_atm)
+                self.states[i, STATE_P_A] = c.p_atm
+                self.states[i, 1] = c.p_atm * (c.v_dead_a + c.area_a * stroke) / (c.r_gas * c.t_supply)
+            self.u_cmd[i] = c.u_off
+        self.pushes, self._pushed, self.push_force_n = {}, False, 0.0
+        self.rng = rng
+
+    def check_link(self, link: str) -> None:
+        if link not in self._push_site:
+            raise ValueError(f"push link {link!r}: {self.robot.name} has "
+                             + (f"the links {sorted(self._push_site)}" if self._push_site else
+                                "no links (declare them in the actuator table's [links])"))
+
+    def set_push(self, link: str, force_world_n: np.ndarray | None) -> None:
+        """A force (world frame, N) at the site of ``link``; None ends it."""
+        self.check_link(link)
+        if force_world_n is None:
+            self.pushes.pop(link, None)
+        else:
+            self.pushes[link] = np.asarray(force_world_n, float)
+
+    def push_torques(self, link: str, force_world_n: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
+        """The axis loads J^T F of a force at the site of ``link`` (at ``q``, default now)."""
+        self.check_link(link)
+        d = self.data if q is None else self._configure(np.asarray(q, float))
+        jac = np.zeros((3, self.model.nv))
+        mujoco.mj_jacSite(self.model, d, jac, None, self._push_site[link])
+        return (jac.T @ np.asarray(force_world_n, float))[self._dadr]
+
+    def _apply_pushes(self) -> None:
+        d = self.data
+        if not self.pushes and not self._pushed:
+            return
+        self._pushed = bool(self.pushes)
+        d.qfrc_applied[:] = 0.0
+        for link, f in self.pushes.items():
+            mujoco.mj_applyFT(self.model, d, f, np.zeros(3), d.site_xpos[self._push_site[link]],
+                              self._push_body[link], d.qfrc_applied)
+
+    def site_position(self, site: str) -> np.ndarray:
+        return self.data.site(site).xpos.copy()
+
+    # -- stepping and sensing ------------------------------------------------------------------
+    def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:
+        """Hold the valve voltages (one per cylinder) for n physics substeps."""
+        self._apply_pushes()
+        self.u_cmd[:] = u_volts
+        self._advance(n_substeps, self.u_cmd, self.states)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self._qadr].copy()
+
+    @property
+    def q_dot(self) -> np.ndarray:
+        return self.data.qvel[self._dadr].copy()
+
+    @property
+    def strokes(self) -> np.ndarray:
+        return self.data.actuator_length[self._aadr] - self._length0
+
+    def control_state(self) -> ControlState:
+        """Axis positions, rates, MuJoCo's moment arms and gravity loads now."""
+        q = self.q
+        return ControlState(q, self.q_dot, self.moment_arms(), self.gravity_torque(q))
+
+    def trace_row(self) -> tuple[float, ...]:
+        q, qd, st, strokes = self.data.qpos, self.data.qvel, self.states, self.strokes
+        row: list[float] = []
+        for i in range(len(self.axes)):
+            s = st[i]
+            row += (q[self._qadr[i]], qd[self._dadr[i]], s[STATE_P_A], s[STATE_P_B], s[STATE_SPOOL],
+                    s[STATE_F], s[STATE_MDOT_A], s[STATE_MDOT_B], strokes[i])
+        row.append(self.push_force_n)
+        return tuple(row)
+
+    def site_positions(self) -> np.ndarray:
+        return self.data.site_xpos[self._frame_ids]
+
+    def measure(self) -> list[Measurement]:
+        """Per axis: position (rad or m) and its cylinder's two chamber pressures."""
+        s, t = self.sensors, self.data.time
+        out = []
+        arms = self.moment_arms() if s.position_noise_m else None
+        for i in range(len(self.axes)):
+            x = self.data.qpos[self._qadr[i]]
+            p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]
+            if s.position_noise_m:  # the stroke sensor's noise through the moment arm
+                x += s.position_noise_m / abs(arms[i]) * self.rng.standard_normal()
+            if s.pressure_noise_pa:
+                p_a += s.pressure_noise_pa * self.rng.standard_normal()
+                p_b += s.pressure_noise_pa * self.rng.standard_normal()
+            out.append(Measurement(t, x, p_a, p_b))
+        return out

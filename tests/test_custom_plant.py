@@ -1,0 +1,229 @@
+"""Bring your own robot (issue 16): MJCF + actuator table -> a pneumatic plant.
+
+The pendulum of ``models/pendulum.xml`` is an analytic case: its cylinder runs from the pivot
+(0, -0.15) m to a pin 0.06 m along the arm, so the pin-to-pin length is
+L(q) = sqrt(0.06² + 0.15² + 2 · 0.06 · 0.15 sin q), the moment arm dL/dq = 0.009 cos q / L and
+the gravity load g(q) = 9.81 (1.0 · 0.40 + 0.3 · 0.20) cos q.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from pneuarm.cli import main
+from pneuarm.plants.custom.plant import CustomPlant
+from pneuarm.plants.custom.robot import load_robot
+from pneuarm.scenarios.run import simulate_scenario
+from pneuarm.scenarios.schema import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "models"
+PENDULUM = (MODELS / "pendulum.xml", MODELS / "pendulum_actuators.toml")
+LEG = (MODELS / "leg.xml", MODELS / "leg_actuators.toml")
+
+
+def pendulum_length(q):
+    return np.sqrt(0.06**2 + 0.15**2 + 2 * 0.06 * 0.15 * np.sin(q))
+
+
+def test_pendulum_geometry_matches_the_analytic_maps():
+    robot = load_robot(*PENDULUM)
+    (cyl,) = robot.cylinders
+    stroke = cyl.actuator.cylinder.stroke_m
+    for q, length in ((cyl.q_retracted, cyl.length0_m), (cyl.q_extended, cyl.length0_m + stroke)):
+        exact = math.asin((length**2 - 0.06**2 - 0.15**2) / (2 * 0.06 * 0.15))
+        assert q == pytest.approx(exact, abs=1e-12)
+    plant = CustomPlant(robot)
+    plant.reset([0.0], np.random.default_rng(0))
+    qs = np.linspace(*cyl.range, 41)
+    arms = np.array([plant.moment_arms([q])[0] for q in qs])
+    np.testing.assert_allclose(arms, 0.009 * np.cos(qs) / pendulum_length(qs), rtol=1e-12, atol=1e-15)
+    g = np.array([plant.gravity_torque([q])[0] for q in qs])
+    np.testing.assert_allclose(g, 9.81 * (1.0 * 0.40 + 0.3 * 0.20) * np.cos(qs), rtol=1e-12)
+    info = plant.info(0, 0.01, at=np.array([0.2]))
+    assert info.stiffness_n_per_m == pytest.approx(9.81 * 0.46 * math.sin(0.2), rel=1e-6)  # -dg/dq
+
+
+def _assert_bound_held(metrics, tol):
+    for push in metrics["pushes"]:
+        for axis, row in push["axes"].items():
+            assert row["stiffness"] == pytest.approx(row["k_max"], rel=tol), (axis, push["start_s"], row)
+            assert row["deflection"] == pytest.approx(row["predicted"], rel=tol)
+
+
+def _no_warnings(plant):
+    assert all(w.number == 0 for w in plant.data.warning), [w.number for w in plant.data.warning]
+
+
+def test_pendulum_holds_its_load_and_its_stiffness_bound():
+    """pendulum-hold: the raised load held to 0.1 deg, and under a 10 N push (3.9 N m) the joint
+    is as stiff as its bound, 40 then 20 N m/rad, within 5 % (measured 40.0 and 20.4)."""
+    metrics, trace, plant = simulate_scenario(load_scenario("pendulum-hold"))
+    _no_warnings(plant)
+    assert metrics["joints"]["shoulder"]["rmse_deg"] < 0.1
+    assert [p["axes"]["shoulder"]["k_max"] for p in metrics["pushes"]] == [40.0, 20.0]
+    _assert_bound_held(metrics, 0.05)
+    assert metrics["mpc"]["fallback_steps"] == 0
+
+
+def test_leg_holds_its_pose_and_both_bounds():
+    """leg-hold: an 8 N push on the foot loads hip and knee; each joint's stiffness is its
+    bound within 12 % (measured 27.6/15.7, then 30.4/7.8 against 30/15 and 30/7.5)."""
+    metrics, trace, plant = simulate_scenario(load_scenario("leg-hold"))
+    _no_warnings(plant)
+    assert metrics["joints"]["hip"]["rmse_deg"] < 0.2
+    assert metrics["joints"]["knee"]["rmse_deg"] < 1.5
+    assert [p["axes"]["knee"]["k_max"] for p in metrics["pushes"]] == [15.0, 7.5]
+    _assert_bound_held(metrics, 0.12)
+
+
+# -- the corpus of bad actuator tables ---------------------------------------------------------
+PENDULUM_TABLE = PENDULUM[1].read_text()
+LEG_TABLE = LEG[1].read_text()
+SCENARIO = """duration_s = 1.0
+seed = 0
+[plant]
+name = "custom"
+model = "{model}"
+actuators = "table.toml"
+{joints}
+"""
+JOINT = """[joints.{a}.controller]
+name = "pid"
+[joints.{a}.reference]
+kind = "constant"
+value_deg = {deg}
+"""
+
+
+def _pendulum(old: str, new: str) -> str:
+    assert old in PENDULUM_TABLE, old
+    return PENDULUM_TABLE.replace(old, new, 1)
+
+
+def _leg(old: str, new: str) -> str:
+    assert old in LEG_TABLE, old
+    return LEG_TABLE.replace(old, new, 1)
+
+
+BAD_TABLES = {  # id: (robot, table text, MJCF edit or None, texts the error line must contain)
+    "unknown-joint": ("pendulum", _pendulum('joint = "shoulder"', 'joint = "shouldr"'), None,
+                      ("cylinders.shoulder.joint = 'shouldr'", "unknown joint", "did you mean 'shoulder'")),
+    "unknown-site": ("pendulum", _pendulum('sites = ["pivot", "pin"]', 'sites = ["pivot", "pinn"]'), None,
+                     ("cylinders.shoulder.sites", "unknown site 'pinn'")),
+    "unknown-tendon": ("pendulum", _pendulum('sites = ["pivot", "pin"]', 'tendon = "rope"'), None,
+                       ("cylinders.shoulder.tendon = 'rope'", "unknown tendon")),
+    "sites-not-a-pair": ("pendulum", _pendulum('sites = ["pivot", "pin"]', 'sites = ["pivot"]'), None,
+                         ("cylinders.shoulder.sites", "two site names")),
+    "same-site-twice": ("pendulum", _pendulum('sites = ["pivot", "pin"]', 'sites = ["pin", "pin"]'), None,
+                        ("cylinders.shoulder.sites", "two different sites")),
+    "hinge-without-sites": ("pendulum", _pendulum('sites = ["pivot", "pin"]', ''), None,
+                            ("cylinders.shoulder", "is a hinge", "needs sites")),
+    "cannot-reach-retraction": ("pendulum", _pendulum("length_retracted_m = 0.135", "length_retracted_m = 0.05"), None,
+                                ("cylinders.shoulder", "cannot reach full retraction", "length spans")),
+    "cannot-reach-extension": ("pendulum", _pendulum("length_retracted_m = 0.135", "length_retracted_m = 0.17"), None,
+                               ("cylinders.shoulder", "cannot reach full extension")),
+    "stroke-too-long": ("pendulum", _pendulum("stroke_m = 0.0508", "stroke_m = 0.2"), None,
+                        ("cylinders.shoulder", "cannot reach full extension")),
+    "moment-arm-below-bound": ("pendulum", _pendulum("min_moment_arm_m = 0.02", "min_moment_arm_m = 0.05"), None,
+                               ("cylinders.shoulder", "toggle inside the stroke", "min_moment_arm_m = 0.05")),
+    "toggle-in-joint-range": ("pendulum", _pendulum("length_retracted_m = 0.135", "length_retracted_m = 0.15"),
+                              ('range="-60 60"', 'range="-60 170"'),
+                              ("cylinders.shoulder", "at 2 joint positions", "passes a toggle")),
+    "unlimited-joint": ("pendulum", PENDULUM_TABLE, ('range="-60 60" ', ''),
+                        ("cylinders.shoulder.joint = 'shoulder'", "has no range")),
+    "negative-bore": ("pendulum", _pendulum("bore_m = 0.027", "bore_m = -0.027"), None,
+                      ("cylinders.shoulder.actuator.cylinder.bore_m = -0.027", "must be > 0")),
+    "rod-wider-than-bore": ("pendulum", _pendulum("rod_m = 0.0079", "rod_m = 0.03"), None,
+                            ("cylinders.shoulder.actuator.cylinder.rod_m = 0.03", "smaller than bore_m")),
+    "bore-as-text": ("pendulum", _pendulum("bore_m = 0.027", 'bore_m = "1 inch"'), None,
+                     ("cylinders.shoulder.actuator.cylinder.bore_m", "must be a number")),
+    "unknown-actuator-field": ("pendulum", _pendulum("bore_m = 0.027", "bore = 0.027"), None,
+                               ("cylinders.shoulder.actuator.cylinder.bore", "did you mean")),
+    "unknown-cylinder-field": ("pendulum", _pendulum('joint = "shoulder"', 'joint = "shoulder"\nstrok = 1'), None,
+                               ("cylinders.shoulder.strok", "unknown field")),
+    "missing-length": ("pendulum", _pendulum("length_retracted_m = 0.135", ""), None,
+                       ("cylinders.shoulder.length_retracted_m", "missing")),
+    "negative-length": ("pendulum", _pendulum("length_retracted_m = 0.135", "length_retracted_m = -0.1"), None,
+                        ("cylinders.shoulder.length_retracted_m = -0.1",)),
+    "bad-timestep": ("pendulum", _pendulum("timestep_s = 2e-4", "timestep_s = 3e-4"), None,
+                     ("plant.timestep_s = 0.0003", "must divide")),
+    "unknown-link-site": ("pendulum", _pendulum('load = "tip"', 'load = "tipp"'), None,
+                          ("links.load = 'tipp'", "unknown site")),
+    "bad-valve": ("pendulum", _pendulum("[links]", "[cylinders.shoulder.actuator.valve]\nu_offset_v = 11.0\n[links]"), None,
+                  ("cylinders.shoulder.actuator.valve.u_offset_v = 11.0",)),
+    "bad-default": ("leg", _leg("bore_m = 0.027", "bore_m = 0.0"), None,
+                    ("defaults.actuator.cylinder.bore_m = 0.0",)),
+    "two-cylinders-one-joint": ("leg", _leg('joint = "knee"', 'joint = "hip"'), None,
+                                ("cylinders.knee.joint = 'hip'", "already driven by cylinders.hip")),
+    "length-on-two-joints": ("leg", _leg('sites = ["knee_pivot", "shank_pin"]', 'sites = ["hip_pivot", "shank_pin"]'), None,
+                             ("cylinders.knee", "also changes with joint(s) hip")),
+    "no-cylinders": ("pendulum", "[plant]\ntimestep_s = 2e-4\n", None, ("cylinders: missing",)),
+    "unknown-table": ("pendulum", PENDULUM_TABLE + "\n[cylinder.extra]\njoint = 'x'\n", None,
+                      ("cylinder: unknown table", "did you mean 'cylinders'")),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_TABLES), ids=list(BAD_TABLES))
+def test_bad_actuator_table_exits_2_naming_the_entry(case, tmp_path, capsys):
+    robot, table, mjcf_edit, expect = BAD_TABLES[case]
+    src = MODELS / f"{robot}.xml"
+    model = tmp_path / f"{robot}.xml"
+    text = src.read_text()
+    if mjcf_edit:
+        assert mjcf_edit[0] in text
+        text = text.replace(*mjcf_edit)
+    model.write_text(text)
+    (tmp_path / "table.toml").write_text(table)
+    joints = {"pendulum": [("shoulder", 0.0)], "leg": [("hip", 10.0), ("knee", 30.0)]}[robot]
+    (tmp_path / "scn.toml").write_text(SCENARIO.format(
+        model=model.name, joints="".join(JOINT.format(a=a, deg=d) for a, d in joints)))
+    code = main(["run", "--scenario", str(tmp_path / "scn.toml"), "--out", str(tmp_path / "out")])
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert code == 2, (out, err)
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert "table.toml" in lines[0], lines[0]
+    for text in expect:
+        assert text in lines[0], lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_model_file_and_push_link_are_named(tmp_path, capsys):
+    shutil.copy(PENDULUM[1], tmp_path / "table.toml")
+    scn = SCENARIO.format(model="nowhere.xml", joints=JOINT.format(a="shoulder", deg=0.0))
+    (tmp_path / "scn.toml").write_text(scn)
+    assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
+    assert "nowhere.xml" in capsys.readouterr().err
+    shutil.copy(PENDULUM[0], tmp_path / "pendulum.xml")
+    scn = SCENARIO.format(model="pendulum.xml", joints=JOINT.format(a="shoulder", deg=0.0))
+    (tmp_path / "scn.toml").write_text(scn + "\n[[pushes]]\nlink = \"arm\"\nstart_s = 0.1\n"
+                                        "duration_s = 0.5\nforce_n = [0.0, 0.0, -1.0]\n")
+    assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "pushes[0].link = 'arm'" in err and "['load']" in err
+    (tmp_path / "scn.toml").write_text(scn.replace("value_deg = 0.0", "value_deg = 40.0"))
+    assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
+    assert "outside the shoulder range [-25.94 deg, 27.90 deg]" in capsys.readouterr().err
+
+
+def test_the_kernel_sees_the_tendon_length_mujoco_applies_the_force_along():
+    """After every substep the chambers belong to the current tendon length (no lag of one
+    substep): the stroke the kernel used equals the length MuJoCo computes from qpos."""
+    plant = CustomPlant(load_robot(*PENDULUM))
+    plant.reset([0.1], np.random.default_rng(0))
+    for _ in range(20):
+        plant.advance(5, np.array([7.0]))  # the valve open: the arm swings up
+    m, d = plant.model, mujoco.MjData(plant.model)
+    d.qpos[:] = plant.data.qpos
+    mujoco.mj_fwdPosition(m, d)
+    (cyl,) = plant.robot.cylinders
+    assert abs(plant.q_dot[0]) > 0.1
+    assert plant.strokes[0] == pytest.approx(pendulum_length(plant.q[0]) - cyl.length0_m, abs=1e-12)
+    assert d.actuator_length[0] == plant.data.actuator_length[0]
