@@ -227,3 +227,110 @@ def test_the_kernel_sees_the_tendon_length_mujoco_applies_the_force_along():
     assert abs(plant.q_dot[0]) > 0.1
     assert plant.strokes[0] == pytest.approx(pendulum_length(plant.q[0]) - cyl.length0_m, abs=1e-12)
     assert d.actuator_length[0] == plant.data.actuator_length[0]
+
+
+# -- the CRR arm as a custom plant ---------------------------------------------------------------
+def test_crr_tendon_moment_arms_equal_the_exact_maps():
+    """MuJoCo's tendon Jacobian against the hand-derived maps of geometry.py over the whole
+    stroke of each cylinder. They agree to 1e-10 relative: the MJCF that build_arm_mjcf writes
+    rounds every coordinate to 10 significant digits."""
+    from pneuarm.plants.arm import geometry as geo
+    from pneuarm.plants.arm.params import default_arm_params
+    from pneuarm.plants.custom.crr import crr_robot
+
+    arm = default_arm_params()
+    robot = crr_robot(arm)
+    plant = CustomPlant(robot)
+    plant.reset([math.radians(40.0), math.radians(-120.0)], np.random.default_rng(0))
+    for j, (rng, exact) in enumerate(((geo.theta13_range(arm), geo.moment_arm_1),
+                                      (geo.theta35_range(arm), geo.moment_arm_2))):
+        np.testing.assert_allclose(robot.cylinders[j].range, rng, rtol=0, atol=1e-9)
+        qs = np.linspace(*robot.cylinders[j].range, 201)
+        other = plant.q[1 - j]
+        got = [plant.moment_arms([q, other] if j == 0 else [other, q])[j] for q in qs]
+        np.testing.assert_allclose(got, exact(qs, arm), rtol=1e-9, atol=0)
+
+
+def test_crr_tendon_accelerations_match_the_slider_crank_within_the_cylinder_inertia():
+    """Under the same piston forces at rest, the tendon model's joint accelerations (MuJoCo)
+    equal the closed-chain model's (App. D.3, Pinocchio) with massless cylinders, and differ
+    from the full model's by exactly what the cylinder bodies add: M_c (θ̈_c - θ̈) = ΔM θ̈ + Δg,
+    with ΔM, Δg the barrels' and pistons' share of M and g. That share is large on θ13 (up to
+    85 % of M11: the 0.33 kg barrel 2a swings about P), about 10 % of M22 (inertia_difference)."""
+    from pneuarm.plants.arm import geometry as geo
+    from pneuarm.plants.arm.dynamics import FullArmDynamics
+    from pneuarm.plants.arm.params import default_arm_params
+    from pneuarm.plants.custom.crr import crr_robot, inertia_difference, massless_cylinders
+
+    arm = default_arm_params()
+    plant = CustomPlant(crr_robot(arm))
+    m, d = plant.model, plant.data
+    full, bare = FullArmDynamics(arm), FullArmDynamics(massless_cylinders(arm))
+    worst = 0.0
+    for t13 in np.linspace(*geo.theta13_range(arm), 4)[1:-1]:
+        for t35 in np.linspace(*geo.theta35_range(arm), 4)[1:-1]:
+            q = np.array([t13, t35])
+            f = np.array([60.0, -25.0])
+            mujoco.mj_resetData(m, d)
+            d.qpos[plant._qadr] = q
+            d.ctrl[plant._aadr] = f
+            mujoco.mj_forward(m, d)
+            qdd_c = d.qacc[plant._dadr]
+            np.testing.assert_allclose(qdd_c, bare.forward_dynamics(q, [0, 0], f), rtol=1e-7)
+            qdd = full.forward_dynamics(q, [0, 0], f)
+            d_m = full.mass_matrix(q) - bare.mass_matrix(q)
+            d_g = full.gravity(q) - bare.gravity(q)
+            np.testing.assert_allclose(plant.mass_matrix(q) @ (qdd_c - qdd), d_m @ qdd + d_g,
+                                       rtol=1e-6, atol=1e-9)
+            worst = max(worst, float(np.max(np.abs(qdd_c - qdd) / np.abs(qdd))))
+    assert worst > 0.05  # the cylinders' inertia is not negligible on this arm
+    diff = inertia_difference(5, arm)
+    assert 0.5 < diff["dM11_rel_max"] < 1.0 and 0.05 < diff["dM22_rel_max"] < 0.15
+
+
+# -- a slide cylinder: the testbed written as a custom robot -------------------------------------
+CART_XML = """<mujoco model="cart">
+  <option gravity="0 0 -9.81"/>
+  <worldbody>
+    <body name="cart" pos="0 0 0.08">
+      <joint name="cart_x" type="slide" axis="1 0 0" range="0 {hi}"/>
+      <inertial pos="0 0 0" mass="3.0" diaginertia="0.005 0.005 0.005"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_a_slide_cylinder_reproduces_the_testbed(tmp_path):
+    """The testbed's cart (3 kg on a slide joint, App. B.2) as a custom robot with one slide
+    cylinder: under the same PID and sine its trace is the testbed plant's to round-off (the
+    kernels differ only in how seal friction reaches the implicit integrator: dof_damping on
+    the testbed, the motor's velocity bias here)."""
+    from pneuarm.control.pid import PositionPID, PositionPIDParams
+    from pneuarm.plants.testbed.plant import Testbed
+    from pneuarm.sim.adapters import JointAdapter
+    from pneuarm.sim.loop import AxisLoop, run_loop
+    from pneuarm.sim.references import Sine
+
+    (tmp_path / "cart.xml").write_text(CART_XML.format(hi=0.0508))
+    (tmp_path / "cart.toml").write_text('[cylinders.x]\njoint = "cart_x"\n')
+    robot = load_robot(tmp_path / "cart.xml", tmp_path / "cart.toml")
+    assert robot.units == ("m",) and robot.cylinders[0].range == (0.0, 0.0508)
+    ref = Sine(bias_m=0.0254, amplitude_m=0.012, freq_hz=1.0)
+    custom, testbed = CustomPlant(robot), Testbed()
+    ctrl = PositionPID(PositionPIDParams())
+    a = run_loop(custom, [AxisLoop(ctrl, ref, JointAdapter(ctrl, "gravity"))], 1.0)
+    ctrl = PositionPID(PositionPIDParams())
+    b = run_loop(testbed, [AxisLoop(ctrl, ref)], 1.0)
+    assert np.max(np.abs(a["x"] - ref(a["t"]))) < 4e-3  # it tracks (PID: 2.1 mm at most)
+    np.testing.assert_allclose(a["x"], b["x"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a["x_p_a"], b["x_p_a"], rtol=1e-8)
+    np.testing.assert_allclose(a["x_stroke"], b["x_stroke"], rtol=0, atol=1e-9)
+
+
+def test_a_slide_stroke_outside_the_joint_range_is_named(tmp_path):
+    (tmp_path / "cart.xml").write_text(CART_XML.format(hi=0.04))
+    (tmp_path / "cart.toml").write_text('[cylinders.lift]\njoint = "cart_x"\n')
+    with pytest.raises(ValueError, match=r"cart.toml: cylinders.lift: the stroke \[0 m, 0.0508 m\].*"
+                                         r"outside the joint range \[0 m, 0.04 m\] of 'cart_x'"):
+        load_robot(tmp_path / "cart.xml", tmp_path / "cart.toml")

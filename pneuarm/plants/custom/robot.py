@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -95,12 +95,12 @@ class Cylinder:
 
 @dataclass(frozen=True)
 class Robot:
-    """A validated robot: the composed MJCF (XML text) and its cylinders in axis order."""
+    """A validated robot: the composed model (``MjSpec``) and its cylinders in axis order."""
 
     name: str
     model_path: str
     table_path: str
-    xml: str
+    spec: mujoco.MjSpec = field(repr=False, compare=False)
     cylinders: tuple[Cylinder, ...]
     links: Mapping[str, str]  # link name -> site
     units: tuple[str, ...]  # per axis "rad" (hinge) or "m" (slide)
@@ -110,7 +110,13 @@ class Robot:
         return tuple(c.name for c in self.cylinders)
 
     def compile(self) -> mujoco.MjModel:
-        return mujoco.MjModel.from_xml_string(self.xml)
+        """A new compiled model (from the spec: MJCF text written by MuJoCo keeps 6 digits)."""
+        return self.spec.compile()
+
+    @property
+    def xml(self) -> str:
+        """The composed MJCF, as MuJoCo writes it (rounded to 6 significant digits)."""
+        return self.spec.to_xml()
 
 
 def resolve(path: str | Path, base: Path | None) -> Path:
@@ -250,9 +256,9 @@ def build_robot(model: str | Path | mujoco.MjSpec, doc: Mapping[str, Any], table
     for link, site in links.items():
         if not isinstance(site, str) or site not in sites:
             raise ValueError(f"links.{link} = {site!r}: unknown site{nearest(str(site), sites)}")
-        s = spec.site(site)
-        body = s.parent
-        body.add_site(name=f"push_{link}", pos=list(s.pos), quat=list(s.quat), group=4)
+        if site != f"push_{link}":  # the recorder draws pushes at push_<link>
+            s = spec.site(site)
+            s.parent.add_site(name=f"push_{link}", pos=list(s.pos), quat=list(s.quat), group=4)
     spec.option.timestep = timestep_s
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     model = _compile(spec, model_path)
@@ -267,7 +273,7 @@ def build_robot(model: str | Path | mujoco.MjSpec, doc: Mapping[str, Any], table
     _compile(spec, model_path)
     units = tuple("m" if joints[c.joint].type == mujoco.mjtJoint.mjJNT_SLIDE else "rad" for c in checked)
     return Robot(name=spec.modelname or Path(model_path).stem, model_path=model_path, table_path=table,
-                 xml=spec.to_xml(), cylinders=checked, links=dict(links), units=units)
+                 spec=spec, cylinders=checked, links=dict(links), units=units)
 
 
 def _table(doc: Mapping[str, Any], key: str, prefix: str = "") -> Mapping[str, Any]:
