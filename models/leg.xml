@@ -11,6 +11,7 @@
     <site size="0.008"/>
   </default>
   <worldbody>
+    <camera name="front" pos="0.05 -2.0 0.65" xyaxes="1 0 0 0 0 1"/>
     <light pos="0 -1 2" dir="0 1 -0.8" directional="true"/>
     <geom name="floor" type="plane" size="1 1 0.05" rgba="0.25 0.3 0.35 1"/>
     <body name="stand" pos="0 0 1.0">

@@ -121,13 +121,18 @@ def cmd_run(args) -> int:
     out = _make_out(_check_out(f"runs/{spec.name}" if args.out is None else args.out))
     metrics = run_scenario(spec, out, record=not args.no_record, trace=args.trace)
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
-    rows = [(k, fmt(v)) for k, v in metrics.items() if not isinstance(v, dict)]
+    rows = [(k, fmt(v)) for k, v in metrics.items() if not isinstance(v, dict | list)]
     print(_table(rows, ("metric", "value")))
     if "joints" in metrics:  # arm: one row per joint
         cols = list(next(iter(metrics["joints"].values())))
         print()
         print(_table([(j, *(fmt(m[c]) for c in cols)) for j, m in metrics["joints"].items()],
                      ("joint", *cols)))
+    if metrics.get("pushes"):  # a custom robot: each push's load against the stiffness bound
+        print()
+        print(_table([(f"{p['start_s']:g}", p["link"], a, fmt(r["load"]), fmt(r["k_max"]), fmt(r["deflection"]),
+                       fmt(r["stiffness"])) for p in metrics["pushes"] for a, r in p["axes"].items()],
+                     ("push at s", "link", "joint", "load", "k_max", "deflection", "load/deflection")))
     for k, v in metrics.items():
         if isinstance(v, dict) and k != "joints":
             print(f"{k}: " + ", ".join(f"{kk} {fmt(vv)}" for kk, vv in v.items()))

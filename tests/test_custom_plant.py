@@ -334,3 +334,16 @@ def test_a_slide_stroke_outside_the_joint_range_is_named(tmp_path):
     with pytest.raises(ValueError, match=r"cart.toml: cylinders.lift: the stroke \[0 m, 0.0508 m\].*"
                                          r"outside the joint range \[0 m, 0.04 m\] of 'cart_x'"):
         load_robot(tmp_path / "cart.xml", tmp_path / "cart.toml")
+
+
+def test_a_custom_robot_records_to_rerun(tmp_path):
+    """pneuarm run --scenario pendulum-hold writes its recording through the one recorder: the
+    axis series, the cylinder and link strips in 3-D, the push arrows, the MPC plans."""
+    from pneuarm.sim.record import rrd_entity_rows
+
+    assert main(["run", "--scenario", "pendulum-hold", "--duration", "2", "--out", str(tmp_path)]) == 0
+    rows = rrd_entity_rows(tmp_path / "recording.rrd")
+    for entity in ("/shoulder/position_deg", "/shoulder/pressures_bar", "/shoulder/k_max",
+                   "/robot/cylinders/shoulder", "/robot/arm", "/robot/pushes"):
+        assert rows.get(entity, 0) > 0, (entity, sorted(rows))
+    assert any("plan" in e for e in rows), sorted(rows)
