@@ -347,3 +347,32 @@ def test_a_custom_robot_records_to_rerun(tmp_path):
                    "/robot/cylinders/shoulder", "/robot/arm", "/robot/pushes"):
         assert rows.get(entity, 0) > 0, (entity, sorted(rows))
     assert any("plan" in e for e in rows), sorted(rows)
+
+
+CONTROLLERS = {  # joint units on the pendulum (inertia 0.177 kg m^2 at mid-range)
+    "pid": 'name = "pid"\nkp_n_per_m = 60.0\nki_n_per_m_s = 150.0\nkd_ns_per_m = 3.0\nforce_limit_n = 10.0\n',
+    "impedance": ('name = "impedance"\nform = "simple"\nestimator = "fd"\nstiffness_n_per_m = 30.0\n'
+                  'target_mass_kg = 0.177\n'),
+}
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_joint_space_pid_and_impedance_run_on_a_custom_geometry(name, tmp_path):
+    """PID and impedance in joint units through MuJoCo's moment arms hold the raised load; the
+    impedance controller's stiffness under the 10 N push is its target k = 30 N m/rad within 5 %
+    (measured 30.8)."""
+    text = (ROOT / "scenarios" / "pendulum-hold.toml").read_text()
+    head, rest = text.split("[joints.shoulder.controller]")
+    ref = rest[rest.index("[joints.shoulder.reference]"):rest.index("[[pushes]]")]
+    push = rest[rest.index("[[pushes]]"):rest.index("[[bound_changes]]")]
+    head = head.replace("duration_s = 9.0", "duration_s = 4.5").replace('"../models/', f'"{MODELS}/')
+    (tmp_path / "scn.toml").write_text(head + "[joints.shoulder.controller]\n" + CONTROLLERS[name] + ref + push)
+    metrics, trace, plant = simulate_scenario(load_scenario(tmp_path / "scn.toml"))
+    assert metrics["joints"]["shoulder"]["rmse_deg"] < 0.05
+    (push,) = metrics["pushes"]
+    row = push["axes"]["shoulder"]
+    assert row["load"] == pytest.approx(-4.0, rel=0.02) and row["k_max"] is None
+    if name == "impedance":
+        assert row["stiffness"] == pytest.approx(30.0, rel=0.05)
+    else:  # the integral action rejects the push
+        assert abs(row["deflection"]) < 0.01

@@ -197,6 +197,7 @@ def push_deflections(trace: Trace, plant, events) -> list[dict[str, Any]]:
             err = trace[a] - trace[a + "_ref"]
             deflection = float(np.mean(err[hold]) - np.mean(err[before]))
             k_max = float(np.mean(trace[a + "_k_max"][hold]))
+            k_max = k_max if math.isfinite(k_max) else None  # a controller without a bound
             row["axes"][a] = dict(load=float(loads[j]), deflection=deflection, k_max=k_max,
                                   predicted=float(loads[j] / k_max) if k_max else None,
                                   stiffness=float(loads[j] / deflection) if deflection else None)
