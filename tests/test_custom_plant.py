@@ -66,6 +66,8 @@ def test_pendulum_holds_its_load_and_its_stiffness_bound():
     is as stiff as its bound, 40 then 20 N m/rad, within 5 % (measured 40.0 and 20.4)."""
     metrics, trace, plant = simulate_scenario(load_scenario("pendulum-hold"))
     _no_warnings(plant)
+    before = (trace["t"] >= 0.5) & (trace["t"] < 1.5)  # held before the first push
+    assert np.max(np.abs(trace["shoulder"] - trace["shoulder_ref"])[before]) < math.radians(0.05)
     assert metrics["joints"]["shoulder"]["rmse_deg"] < 0.1
     assert [p["axes"]["shoulder"]["k_max"] for p in metrics["pushes"]] == [40.0, 20.0]
     _assert_bound_held(metrics, 0.05)
@@ -77,8 +79,11 @@ def test_leg_holds_its_pose_and_both_bounds():
     bound within 12 % (measured 27.6/15.7, then 30.4/7.8 against 30/15 and 30/7.5)."""
     metrics, trace, plant = simulate_scenario(load_scenario("leg-hold"))
     _no_warnings(plant)
+    before = (trace["t"] >= 0.5) & (trace["t"] < 1.5)  # held before the first push
+    for joint in ("hip", "knee"):
+        assert np.max(np.abs(trace[joint] - trace[joint + "_ref"])[before]) < math.radians(0.05)
     assert metrics["joints"]["hip"]["rmse_deg"] < 0.2
-    assert metrics["joints"]["knee"]["rmse_deg"] < 1.5
+    assert metrics["joints"]["knee"]["rmse_deg"] < 1.5  # the knee recovers from a push in ~1.5 s
     assert [p["axes"]["knee"]["k_max"] for p in metrics["pushes"]] == [15.0, 7.5]
     _assert_bound_held(metrics, 0.12)
 
@@ -132,7 +137,7 @@ BAD_TABLES = {  # id: (robot, table text, MJCF edit or None, texts the error lin
     "stroke-too-long": ("pendulum", _pendulum("stroke_m = 0.0508", "stroke_m = 0.2"), None,
                         ("cylinders.shoulder", "cannot reach full extension")),
     "moment-arm-below-bound": ("pendulum", _pendulum("min_moment_arm_m = 0.02", "min_moment_arm_m = 0.05"), None,
-                               ("cylinders.shoulder", "toggle inside the stroke", "min_moment_arm_m = 0.05")),
+                               ("cylinders.shoulder", "falls to 42.8 mm/rad at 27.90 deg, below min_moment_arm_m = 0.05")),
     "toggle-in-joint-range": ("pendulum", _pendulum("length_retracted_m = 0.135", "length_retracted_m = 0.15"),
                               ('range="-60 60"', 'range="-60 170"'),
                               ("cylinders.shoulder", "at 2 joint positions", "passes a toggle")),
@@ -376,3 +381,19 @@ def test_joint_space_pid_and_impedance_run_on_a_custom_geometry(name, tmp_path):
         assert row["stiffness"] == pytest.approx(30.0, rel=0.05)
     else:  # the integral action rejects the push
         assert abs(row["deflection"]) < 0.01
+
+
+@pytest.mark.parametrize("robot", ["pendulum", "leg"])
+def test_every_number_of_the_example_robots_has_its_source(robot):
+    """As params.py: a number the thesis does not give says "assumed: <why>" where it is set
+    (actuator table: on its line; MJCF: a comment above every body with a mass)."""
+    import re
+
+    for line in (MODELS / f"{robot}_actuators.toml").read_text().splitlines():
+        code, _, comment = line.partition("#")
+        if re.search(r"=\s*[-+0-9.]", code):
+            assert "assumed:" in comment or "§" in comment, line
+    lines = (MODELS / f"{robot}.xml").read_text().splitlines()
+    for k, line in enumerate(lines):
+        if "mass=" in line:
+            assert any("assumed" in lines[i] for i in range(max(0, k - 3), k)), line

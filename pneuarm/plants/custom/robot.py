@@ -366,10 +366,13 @@ def check_geometry(model: mujoco.MjModel, c: Cylinder) -> Cylinder:
     qq = np.linspace(a, b, 401)
     arms = np.array([length_and_arm(model, data, c, q)[1][dof] for q in qq])
     worst = int(np.argmin(np.abs(arms)))
-    if np.any(np.sign(arms) != np.sign(arms[0])) or abs(arms[worst]) < c.min_moment_arm_m:
-        raise ValueError(f"{where}: toggle inside the stroke: the moment arm d(length)/d({c.joint}) falls "
-                         f"to {1e3 * arms[worst]:.3g} mm/rad at {fmt(qq[worst])} (the stroke spans "
-                         f"[{fmt(a)}, {fmt(b)}]; min_moment_arm_m = {c.min_moment_arm_m:g})")
+    if np.any(np.sign(arms) != np.sign(arms[0])):
+        raise ValueError(f"{where}: toggle inside the stroke: the moment arm d(length)/d({c.joint}) changes "
+                         f"sign near {fmt(qq[worst])} (the stroke spans [{fmt(a)}, {fmt(b)}])")
+    if abs(arms[worst]) < c.min_moment_arm_m:
+        raise ValueError(f"{where}: the moment arm d(length)/d({c.joint}) falls to {1e3 * arms[worst]:.3g} mm/rad "
+                         f"at {fmt(qq[worst])}, below min_moment_arm_m = {c.min_moment_arm_m:g} (near a toggle; "
+                         f"the stroke spans [{fmt(a)}, {fmt(b)}])")
     return _with_ends(c, ends[0], ends[1])
 
 
