@@ -141,6 +141,25 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_robot(args) -> int:
+    from pneuarm.plants.custom.plant import describe
+    from pneuarm.plants.custom.robot import load_robot
+
+    robot = load_robot(args.model, args.actuators)
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    rows = describe(robot)
+    keys = list(rows[0])
+    print(f"{robot.name}: {len(rows)} cylinder(s), geometry checked (docs/your_robot.md)")
+    print(_table([[fmt(r[k]) for k in keys] for r in rows], keys))
+    for r in rows:
+        for what, need, have in (("extending", "hold_extend_n", "extend_max_n"),
+                                 ("retracting", "hold_retract_n", "retract_max_n")):
+            if r[need] > r[have]:
+                print(f"warning: {r['cylinder']}: holding against gravity takes {r[need]:.4g} N {what}, "
+                      f"more than the {r[have]:.4g} N the supply gives")
+    return 0
+
+
 def cmd_scenarios(args) -> int:
     from pneuarm.scenarios.schema import list_scenarios
 
@@ -319,6 +338,13 @@ pneuarm run --scenario my-scenario.toml --out runs/mine""")
     p.set_defaults(fn=cmd_run)
     _sub(sub, "scenarios", "list the scenarios", "One line per scenarios/*.toml file.",
          "pneuarm scenarios").set_defaults(fn=cmd_scenarios)
+    p = _sub(sub, "robot", "check your robot: an MJCF plus its actuator table (docs/your_robot.md)",
+             "Composes and checks the robot as a custom scenario would, then prints per cylinder\n"
+             "its stroke's joint range, moment arms, gravity loads and the forces that holding them takes.",
+             "pneuarm robot models/pendulum.xml models/pendulum_actuators.toml")
+    p.add_argument("model", help="the MJCF file")
+    p.add_argument("actuators", help="its actuator table (TOML)")
+    p.set_defaults(fn=cmd_robot)
     p = _sub(sub, "controllers", "list controllers and the keys of their parameters",
              "Every key printed is accepted by --set (run, experiment) and in sweep grids.",
              "pneuarm controllers\npneuarm controllers mpc-v1 --plant arm")

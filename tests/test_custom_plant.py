@@ -397,3 +397,15 @@ def test_every_number_of_the_example_robots_has_its_source(robot):
     for k, line in enumerate(lines):
         if "mass=" in line:
             assert any("assumed" in lines[i] for i in range(max(0, k - 3), k)), line
+
+
+def test_pneuarm_robot_prints_the_checked_geometry_and_warns_of_a_weak_supply(tmp_path, capsys):
+    assert main(["robot", str(PENDULUM[0]), str(PENDULUM[1])]) == 0
+    out = capsys.readouterr().out
+    assert "shoulder" in out and "-25.94" in out and "27.9" in out and "warning" not in out
+    (tmp_path / "weak.toml").write_text(_pendulum("rod_m = 0.0079", "rod_m = 0.0079\np_supply_pa = 1.5e5"))
+    assert main(["robot", str(PENDULUM[0]), str(tmp_path / "weak.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "warning: shoulder: holding against gravity takes" in out and "extending" in out
+    assert main(["robot", str(PENDULUM[0]), str(LEG[1])]) == 2
+    assert "cylinders.hip.joint = 'hip': unknown joint" in capsys.readouterr().err

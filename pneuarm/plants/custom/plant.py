@@ -309,3 +309,39 @@ class CustomPlant:
                 p_b += s.pressure_noise_pa * self.rng.standard_normal()
             out.append(Measurement(t, x, p_a, p_b))
         return out
+
+
+def describe(robot: Robot, samples: int = 41) -> list[dict[str, float | str]]:
+    """Per cylinder, what its geometry gives over its stroke (``pneuarm robot``): the joint range
+    (deg or m), the moment arm's extremes (mm/rad; 1 on a slide), the gravity load's extremes and
+    the largest force that holding it takes, against the pressure force the supply can give
+    (extending: (p_s - p_atm) A_cap; retracting: (p_s - p_atm) A_rod). The other axes stay at the
+    middle of their ranges."""
+    plant = CustomPlant(robot)
+    mid = np.array([0.5 * (lo + hi) for lo, hi in plant.ranges])
+    plant.reset(mid, np.random.default_rng(0))
+    rows = []
+    for j, (c, unit) in enumerate(zip(robot.cylinders, robot.units)):
+        scale = 180 / math.pi if unit == "rad" else 1.0
+        arms, loads = [], []
+        for q in np.linspace(*c.range, samples):
+            at = mid.copy()
+            at[j] = q
+            arms.append(plant.moment_arms(at)[j])
+            loads.append(plant.gravity_torque(at)[j])
+        arms, loads = np.array(arms), np.array(loads)
+        hold = loads / arms
+        cyl, p_atm = c.actuator.cylinder, c.actuator.gas.p_atm_pa
+        rows.append({
+            "cylinder": c.name, "joint": c.joint, "kind": c.kind,
+            "range_lo": c.range[0] * scale, "range_hi": c.range[1] * scale,
+            "unit": "deg" if unit == "rad" else "m",
+            "arm_min_mm": 1e3 * float(np.min(np.abs(arms))) if c.kind == "tendon" else 1e3,
+            "arm_max_mm": 1e3 * float(np.max(np.abs(arms))) if c.kind == "tendon" else 1e3,
+            "load_min": float(loads.min()), "load_max": float(loads.max()),
+            "hold_extend_n": float(max(hold.max(), 0.0)), "hold_retract_n": float(max(-hold.min(), 0.0)),
+            "extend_max_n": (cyl.p_supply_pa - p_atm) * cyl.area_cap_m2,
+            "retract_max_n": (cyl.p_supply_pa - p_atm) * cyl.area_rod_m2,
+            "inertia_mid": float(plant.mass_matrix(mid)[j, j]),
+        })
+    return rows
