@@ -409,3 +409,18 @@ def test_pneuarm_robot_prints_the_checked_geometry_and_warns_of_a_weak_supply(tm
     assert "warning: shoulder: holding against gravity takes" in out and "extending" in out
     assert main(["robot", str(PENDULUM[0]), str(LEG[1])]) == 2
     assert "cylinders.hip.joint = 'hip': unknown joint" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_crr_tendon_tracks_as_the_slider_crank_with_light_cylinders():
+    """docs/your_robot.md's comparison: on arm-track the tendon model's RMSE is the
+    slider-crank arm's with 10x lighter cylinders (0.400 vs 0.411 deg, 0.749 vs 0.746 deg), not
+    the full slider-crank arm's (0.144, 0.459): the difference is the cylinders' inertia."""
+    from pneuarm.plants.custom.crr import LIGHT_CYLINDER_SETS, custom_crr_scenario
+
+    tendon, _, _ = simulate_scenario(custom_crr_scenario("arm-track"))
+    light, _, _ = simulate_scenario(load_scenario("arm-track", LIGHT_CYLINDER_SETS))
+    full, _, _ = simulate_scenario(load_scenario("arm-track"))
+    for j in ("theta13", "theta35"):
+        t, li, f = (m["joints"][j]["rmse_deg"] for m in (tendon, light, full))
+        assert t == pytest.approx(li, rel=0.1) and f < 0.7 * t, (j, t, li, f)
