@@ -199,6 +199,7 @@ class GasParams(ParamSet):
     t_supply_k: float = param(293.15, "K", "assumed: room-temperature supply air (20 °C); the thesis gives no temperature", 200.0, 400.0)
     p_atm_pa: float = param(101325.0, "Pa", "standard atmosphere (absolute)", 50e3, 120e3)
     thermo: str = param("adiabatic", "-", "§3.1, eq. 8 (adiabatic, T from eq. 6); 'isothermal' holds T = t_supply_k (the assumption behind eqs. 28-30)", choices=("adiabatic", "isothermal"))
+    heat_time_constant_s: float = param(0.0, "s", "realism (0 = adiabatic walls, the thesis's eq. 8): chamber air relaxes to the wall temperature t_supply_k with this time constant, dT/dt = (T_w - T)/tau at fixed mass and volume; hardware preset: m c_v / (h A_wall) for a mid-stroke chamber of the testbed cylinder (8.4e-5 kg, c_v 718 J/(kg K), A_wall 3.3e-3 m^2) with h = 20 W/(m^2 K), the order of the convection coefficients measured in small cylinders, = 0.9 s", 0.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -222,6 +223,10 @@ class ValveParams(ParamSet):
     leak_area_m2: float = param(2.0e-8, "m^2", "assumed: |A_eq| never reaches zero in the underlapped valve (§3.2.1, Fig. 5); 2e-8 m^2 gives ~1.5 l/min leakage per port at 6 bar, within the MPYE's 7 l/min", 0.0)
     underlap_half_width_v: float = param(0.75, "V", "§3.2.1: the underlapped region spans about +-0.75 V about the offset (eq. 10: C_HP - C_LP = 1.5 V)", 0.0, 5.0, lo_open=True)
     model: str = param("underlapped", "-", "§3.2.1: 'underlapped' = port pressures as continuous tanh functions of voltage (eq. 10, method 4); 'overlapped' = ideal switch", choices=("underlapped", "overlapped"))
+    plant_area_max_m2: float = param(0.0, "m^2", "realism: the valve's real max |A_eq| where it differs from the controllers' design value area_max_m2 (0 = the same); hardware preset: the datasheet-derived 1.8e-6 m^2 (SPEC: 0.528-law fit to the MPYE-M5's 100 l/min nominal flow)", 0.0, 1e-3)
+    dead_band_v: float = param(0.0, "V", "realism (0 = none): half-width of a band around u_offset_v in which the spool opens no port; outside it the opening is shifted by it. Not in the hardware preset: the MPYE is underlapped (§3.2.1, Fig. 5), it has no overlap to give a dead band", 0.0, 2.0)
+    hysteresis_v: float = param(0.0, "V", "realism (0 = none): width of a backlash on the spool command; hardware preset: the MPYE datasheet's hysteresis of <= 0.4 % of the maximum stroke, 0.4 % of 10 V = 0.04 V (datasheet value as recalled, not re-checked in this repository)", 0.0, 2.0)
+    spool_rate_v_per_s: float = param(0.0, "V/s", "realism (0 = none): slew-rate limit of the spool; hardware preset: a sine of the full half-range 4.75 V passed at the App. B.1 critical frequency 125 Hz, 2 pi 125 Hz 4.75 V = 3730 V/s", 0.0)
 
     def _check(self) -> None:
         if not self.u_min_v < self.u_offset_v < self.u_max_v:
@@ -288,6 +293,7 @@ class CylinderParams(ParamSet):
     dead_volume_rod_m3: float = param(4.0e-6, "m^3", "assumed: as the cap side (same tubing)", 0.0, lo_open=True)
     p_supply_pa: float = param(6.5e5, "Pa", "assumed: 6.5 bar absolute (~80 psig) regulated supply (SPEC: 6-7 bar)", 0.0, 2e6, lo_open=True)
     p_exhaust_pa: float = param(101325.0, "Pa", "exhaust to atmosphere (absolute)", 0.0, 2e6, lo_open=True)
+    supply_droop_pa_s_per_kg: float = param(0.0, "Pa s/kg", "realism (0 = a stiff supply): the valve's supply pressure drops by this times the mass flow drawn from it (the previous substep's inflows), the flow characteristic of the regulator 'just before the input to the valve' (§3.3); hardware preset: assumed 0.3 bar at 100 l/min ANR (2.0e-3 kg/s), the order of a miniature regulator's droop, = 1.5e7", 0.0)
 
     def _check(self) -> None:
         if self.rod_m >= self.bore_m:
@@ -327,6 +333,87 @@ class ActuatorParams(ParamSet):
 # 1-DoF testbed (§3.3, Fig. 12; App. A.4.3; App. B.2)
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
+class TimingParams(ParamSet):
+    """When a controller's output reaches the valve (defaults: the ideal loop, no delay).
+
+    A controller step at tick i measures at tick i; its output is applied from tick
+    i + delay, delay = control_delay_periods * (controller period) + jitter, and held until the
+    next output arrives. The inner force loop (1 kHz) is not delayed.
+    """
+
+    _name: ClassVar[str] = "timing"
+    control_delay_periods: int = param(0, "-", "realism (0 = the output is applied in the tick it was computed): delay of a controller's output in its own periods; hardware preset 1: a slow task's output crosses to the fast task through a deterministic rate transition, one slow period later (Simulink/xPC Target multi-rate convention, App. A.3)", 0, 10)
+    jitter_ticks: int = param(0, "-", "realism (0 = none): extra delay of each controller output, uniform in 0..n fast ticks (1 ms), drawn from the seed; not in the preset: with a rate transition the task execution time (TeT, §6.4.4: mean 1.5 ms, max 3 ms for one MPC) does not reach the output", 0, 100)
+    overrun_probability: float = param(0.0, "-", "realism (0 = none): probability that a controller step overruns and its output is lost (the previous one held), App. B.3's CPU overloads; not in the preset: on the target an overload stopped the run (B.3), so the runs the thesis reports had none", 0.0, 0.5)
+
+
+PRESETS = ("ideal", "hardware")
+"""Named plant configurations (``plant.preset``): 'ideal' is the thesis's own simulation."""
+
+HARDWARE_PRESET: dict[str, dict[str, dict[str, Any]]] = {
+    # plant -> scope ("plant" | "sensors") -> dotted key -> value. Every value is sourced in its
+    # field's metadata ("hardware preset: ..."), none is fitted to a thesis result.
+    "testbed": {
+        "plant": {"actuator.valve.plant_area_max_m2": AREA_MAX_DATASHEET_M2,
+                  "actuator.valve.hysteresis_v": 0.04,
+                  "actuator.valve.spool_rate_v_per_s": 3730.0,
+                  "actuator.cylinder.supply_droop_pa_s_per_kg": 1.5e7,
+                  "actuator.gas.heat_time_constant_s": 0.9,
+                  "timing.control_delay_periods": 1},
+        "sensors": {"position_quantum_m": 6.2e-6, "position_noise_m": 3e-6,
+                    "pressure_noise_pa": 500.0, "pressure_quantum_pa": 210.0,
+                    "pressure_offset_pa": 1700.0, "pressure_cutoff_hz": 160.0,
+                    "force_noise_n": 0.1},
+    },
+    "arm": {
+        "plant": {"actuator.valve.plant_area_max_m2": AREA_MAX_DATASHEET_M2,
+                  "actuator.valve.hysteresis_v": 0.04,
+                  "actuator.valve.spool_rate_v_per_s": 3730.0,
+                  "arm.cylinder1.supply_droop_pa_s_per_kg": 1.5e7,
+                  "arm.cylinder2.supply_droop_pa_s_per_kg": 1.5e7,
+                  "actuator.gas.heat_time_constant_s": 0.9,
+                  "timing.control_delay_periods": 1},
+        "sensors": {"position_quantum_m": 6.2e-6, "position_noise_m": 3e-6,
+                    "pressure_noise_pa": 500.0, "pressure_offset_pa": 1700.0,
+                    "pressure_cutoff_hz": 160.0},
+    },
+}
+
+
+def apply_preset(plant: str, plant_table: dict[str, Any], sensors_table: dict[str, Any],
+                 where: str = "plant.preset") -> tuple[dict[str, Any], dict[str, Any]]:
+    """The plant and sensors tables with ``plant_table['preset']``'s values filled in.
+
+    Values the tables set themselves win over the preset's. 'ideal' adds nothing. An unknown
+    preset raises a ``ValueError`` naming ``where`` and the value.
+    """
+    name = plant_table.get("preset", "ideal")
+    if name not in PRESETS:
+        raise ValueError(f"{where} = {name!r}: must be one of {list(PRESETS)}{nearest(str(name), PRESETS)}")
+    if name == "ideal":
+        return plant_table, sensors_table
+    preset = HARDWARE_PRESET[plant]
+    out = []
+    for scope, table in (("plant", plant_table), ("sensors", sensors_table)):
+        merged: dict[str, Any] = {}
+        for key, value in preset[scope].items():
+            node = merged
+            *path, last = key.split(".")
+            for part in path:
+                node = node.setdefault(part, {})
+            node[last] = value
+        out.append(_deep_merge(merged, table))
+    return out[0], out[1]
+
+
+def _deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+@dataclass(frozen=True)
 class TestbedParams(ParamSet):
     """The air-bearing cart testbed with its shaker and stinger (horizontal)."""
 
@@ -341,6 +428,8 @@ class TestbedParams(ParamSet):
     shaker_kd_ns_per_m: float = param(2000.0, "N s/m", "assumed: shaker PD damping (about critical for shaker + cart)", 0.0)
     shaker_force_max_n: float = param(400.0, "N", "assumed: shaker force limit, above the cylinder's ~240 N", 0.0, lo_open=True)
     timestep_s: float = param(2e-4, "s", "§3.3.2: simulation at 5000 Hz", 1e-6, 1e-2)
+    timing: TimingParams = field(default_factory=TimingParams)
+    preset: str = param("ideal", "-", "named configuration: 'ideal' (the thesis's simulation) or 'hardware' (every realism option at its sourced value, HARDWARE_PRESET in pneuarm/params.py); values set beside it win", choices=PRESETS)
 
 
 @dataclass(frozen=True)
@@ -348,8 +437,10 @@ class SensorParams(ParamSet):
     """Sensor noise and quantisation (defaults: ideal sensors)."""
 
     _name: ClassVar[str] = "sensors"
-    position_noise_m: float = param(0.0, "m", "assumed: std of position noise (Bimba internal pot; set e.g. 2e-5)", 0.0)
-    pressure_noise_pa: float = param(0.0, "Pa", "assumed: std of pressure noise (SSI P51; set e.g. 500)", 0.0)
-    force_noise_n: float = param(0.0, "N", "assumed: std of interaction-force noise", 0.0)
-    position_quantum_m: float = param(0.0, "m", "assumed: position quantisation step (0 = none; 16-bit over 2\" ~ 8e-7)", 0.0)
-    pressure_quantum_pa: float = param(0.0, "Pa", "assumed: pressure quantisation step (0 = none)", 0.0)
+    position_noise_m: float = param(0.0, "m", "assumed: std of position noise (Bimba internal pot); hardware preset 3e-6 m, half the A/D step: the thesis calls the potentiometer signal 'generally very clean' (§4.2.6)", 0.0)
+    pressure_noise_pa: float = param(0.0, "Pa", "assumed: std of pressure noise (SSI P51); hardware preset 500 Pa: 'notably noisier than position' (§4.2.6), ~0.07 % of a 100 psi span", 0.0)
+    force_noise_n: float = param(0.0, "N", "assumed: std of interaction-force (load cell) noise; hardware preset 0.1 N, about 0.04 % of a 250 N cell", 0.0)
+    position_quantum_m: float = param(0.0, "m", "position quantisation step (0 = none); hardware preset 6.2e-6 m: a 14-bit A/D over +-10 V (Quanser Q8, App. A.3) reading a potentiometer assumed excited at 10 V over the 2\" stroke, 20 V / 2^14 / 10 V x 50.8 mm; on the arm the stroke is quantised and mapped to the angle", 0.0)
+    pressure_quantum_pa: float = param(0.0, "Pa", "pressure quantisation step (0 = none); hardware preset 210 Pa: the 14-bit +-10 V A/D (1.22 mV) on an assumed 4 V span over 100 psi (689 kPa)", 0.0)
+    pressure_offset_pa: float = param(0.0, "Pa", "realism (0 = none): std of a constant offset of each pressure sensor, drawn once per run from the seed; hardware preset 1700 Pa, assumed 0.25 % of a 100 psi span", 0.0)
+    pressure_cutoff_hz: float = param(0.0, "Hz", "realism (0 = ideal): first-order bandwidth of the pressure sensors (sampled at the 1 kHz loop rate); hardware preset 160 Hz, assumed 1 ms time constant of a P51-class transducer", 0.0)

@@ -13,7 +13,7 @@ from pneuarm.experiments.operating_points import (
     OperatingPoint,
 )
 from pneuarm.experiments.operating_points import operating_point as lookup_operating_point
-from pneuarm.params import ParamSet, SensorParams, TestbedParams
+from pneuarm.params import ParamSet, SensorParams, TestbedParams, apply_preset
 
 
 @dataclass(frozen=True)
@@ -69,11 +69,12 @@ def prepare_experiment(name: str, controller_name: str, overrides: dict[str, Any
     params = exp.Params().with_overrides(scopes["experiment"], prefix="experiment")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed = {seed!r}: must be an integer >= 0")
+    plant_table, sensors_table = apply_preset("testbed", scopes["plant"], scopes["sensors"])
     setup = Setup(
         controller_name=controller_name,
         controller_overrides=scopes["controller"],
-        testbed=TestbedParams().with_overrides(scopes["plant"], prefix="plant"),
-        sensors=SensorParams().with_overrides(scopes["sensors"], prefix="sensors"),
+        testbed=TestbedParams().with_overrides(plant_table, prefix="plant"),
+        sensors=SensorParams().with_overrides(sensors_table, prefix="sensors"),
         operating_point=lookup_operating_point(DEFAULT_OPERATING_POINT if operating_point is None
                                                else operating_point),
         seed=seed,

@@ -23,8 +23,8 @@ from pneuarm.pneumatics.orifice import flow_function, orifice_mass_flow
 from pneuarm.pneumatics.valve import equivalent_area, port_pressures, spool_step
 
 STATE_SPOOL, STATE_M_A, STATE_M_B, STATE_P_A, STATE_P_B, STATE_MDOT_A, STATE_MDOT_B, \
-    STATE_F, STATE_X = range(9)
-STATE_SIZE = 9
+    STATE_F, STATE_X, STATE_U_HYST, STATE_P_S, STATE_MDOT_S = range(12)
+STATE_SIZE = 12  # the last three: realism options (valve hysteresis, supply droop)
 P_FLOOR_PA = 100.0  # numerical floor; a chamber never reaches vacuum through an orifice flow
 
 
@@ -63,6 +63,13 @@ class ActuatorConst(NamedTuple):
     p_max: float
     t_min: float
     t_max: float
+    # realism options (pneuarm.params "realism"); all 0 and a_flow == a_max in the ideal plant
+    a_flow: float  # the valve's real max area (a_max stays the controllers' design value)
+    dead_band: float
+    hysteresis: float
+    spool_rate: float
+    droop: float
+    heat_tau: float
 
 
 def actuator_const(p: ActuatorParams) -> ActuatorConst:
@@ -98,6 +105,9 @@ def actuator_const(p: ActuatorParams) -> ActuatorConst:
         x_lo=x_lo, x_hi=x_hi, p_max=p_top * ratio**k,
         t_min=g.t_supply_k * (P_FLOOR_PA / p_top) ** ((k - 1.0) / g.k),
         t_max=g.t_supply_k * g.k * ratio ** (k - 1.0),
+        a_flow=v.plant_area_max_m2 or v.area_max_m2, dead_band=v.dead_band_v,
+        hysteresis=v.hysteresis_v, spool_rate=v.spool_rate_v_per_s,
+        droop=c.supply_droop_pa_s_per_kg, heat_tau=g.heat_time_constant_s,
     )
 
 
@@ -187,6 +197,9 @@ def _chamber_update(m: float, p: float, v: float, mdot: float, p_port: float,
     p_new = p + dp
     if c.isothermal:
         p_new = m_new * c.r_gas * c.t_supply / v
+    elif c.heat_tau > 0.0:  # wall heat transfer: T -> T_wall at fixed m, V (so P -> P_iso)
+        p_iso = m_new * c.r_gas * c.t_supply / v
+        p_new = p_iso + (p_new - p_iso) * math.exp(-dt / c.heat_tau)
     return m_new, max(p_new, P_FLOOR_PA), mdot
 
 
@@ -226,10 +239,33 @@ def actuator_substep(s: np.ndarray, x: float, u_cmd: float, c: ActuatorConst,
     implicitly); it acts while the engine moves the piston on to the next x.
     """
     compress(s, x, c)
+    if c.hysteresis > 0.0:  # backlash of width h on the command
+        half = 0.5 * c.hysteresis
+        y = s[STATE_U_HYST]
+        if u_cmd > y + half:
+            y = u_cmd - half
+        elif u_cmd < y - half:
+            y = u_cmd + half
+        s[STATE_U_HYST] = y
+        u_cmd = y
     u = spool_step(s[STATE_SPOOL], u_cmd, c.spool_hz, dt)
+    if c.spool_rate > 0.0:
+        du = c.spool_rate * dt
+        u = min(max(u, s[STATE_SPOOL] - du), s[STATE_SPOOL] + du)
     s[STATE_SPOOL] = u
-    a_eq = equivalent_area(u, c.u_off, c.u_min, c.u_max, c.a_max)
-    p_in_a, p_in_b = port_pressures(u, c.u_off, c.half_width, c.p_s, c.p_e, c.underlapped)
+    if c.dead_band > 0.0:  # no port opens within +-dead_band of the offset
+        if u > c.u_off + c.dead_band:
+            u -= c.dead_band
+        elif u < c.u_off - c.dead_band:
+            u += c.dead_band
+        else:
+            u = c.u_off
+    a_eq = equivalent_area(u, c.u_off, c.u_min, c.u_max, c.a_flow)
+    p_s = c.p_s
+    if c.droop > 0.0:  # regulator droop under the previous substep's draw
+        p_s = max(c.p_s - c.droop * s[STATE_MDOT_S], c.p_e)
+        s[STATE_P_S] = p_s
+    p_in_a, p_in_b = port_pressures(u, c.u_off, c.half_width, p_s, c.p_e, c.underlapped)
     if c.underlapped:
         area = abs(a_eq) + c.a_leak
     else:
@@ -244,6 +280,8 @@ def actuator_substep(s: np.ndarray, x: float, u_cmd: float, c: ActuatorConst,
     m_b, p_b, mdot_b = _chamber_update(m_b, p_b, vb, mdot_b, p_in_b, c, dt)
     s[STATE_M_A], s[STATE_M_B], s[STATE_P_A], s[STATE_P_B] = m_a, m_b, p_a, p_b
     s[STATE_MDOT_A], s[STATE_MDOT_B] = mdot_a, mdot_b
+    if c.droop > 0.0:  # inflows come from the supply side of the valve
+        s[STATE_MDOT_S] = max(mdot_a, 0.0) + max(mdot_b, 0.0)
     f = pneumatic_force(p_a, p_b, c)
     s[STATE_F] = f
     return f
@@ -309,6 +347,8 @@ def equilibrium_state(c: ActuatorConst, x: float, p_b_pa: float | None = None,
     s[STATE_M_B] = p_b * v_b / (c.r_gas * c.t_supply)
     s[STATE_F] = pneumatic_force(p_a, p_b, c)
     s[STATE_X] = x
+    s[STATE_U_HYST] = c.u_off
+    s[STATE_P_S] = c.p_s
     return s
 
 

@@ -42,8 +42,6 @@ UNUSED = {
     "arm": {
         "plant.actuator.cylinder": "the arm's cylinders are plant.arm.cylinder1 and plant.arm.cylinder2",
         "sensors.force_noise_n": "the arm has no force sensor",
-        "sensors.position_quantum_m": "the arm's angle sensors are not quantised",
-        "sensors.pressure_quantum_pa": "the arm's pressure sensors are not quantised",
     },
 }
 

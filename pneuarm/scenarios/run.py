@@ -90,7 +90,8 @@ def build_arm_run(scn: ScenarioSpec):
     from pneuarm.plants.arm.plant import JOINTS, ArmPlant
     from pneuarm.sim.adapters import JointAdapter
 
-    plant = ArmPlant(scn.plant_params.arm, scn.plant_params.actuator, scn.sensors)
+    plant = ArmPlant(scn.plant_params.arm, scn.plant_params.actuator, scn.sensors,
+                     timing=scn.plant_params.timing)
     axes = []
     for name in JOINTS:
         axis = scn.axes[name]

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from pneuarm.params import ParamSet, SensorParams, check_type, nearest, read_toml
+from pneuarm.params import ParamSet, SensorParams, apply_preset, check_type, nearest, read_toml
 from pneuarm.scenarios import overrides as ov
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
@@ -404,8 +404,13 @@ def validate(doc: Mapping[str, Any], name: str = "scenario", path: str = "",
     if not 0 <= seed < 2**63:
         raise ValueError(f"seed = {seed!r}: must be an integer >= 0")
     plant_table = {k: v for k, v in doc["plant"].items() if k != "name"}
+    sensors_table = doc.get("sensors", {})
+    if not isinstance(sensors_table, Mapping):
+        raise ValueError(f"sensors = {sensors_table!r}: must be a table of sensor parameters")
+    if plant != "custom":  # the hardware preset is sourced for the thesis's two rigs only
+        plant_table, sensors_table = apply_preset(plant, plant_table, dict(sensors_table))
     plant_params = robot if plant == "custom" else ov.check_param_values(ov.plant_params(plant), plant_table, "plant")
-    sensors = ov.check_param_values(SensorParams(), doc.get("sensors", {}), "sensors")
+    sensors = ov.check_param_values(SensorParams(), sensors_table, "sensors")
     axes, x0 = {}, {}
     prefixes = _axis_prefixes(plant, doc)
     for axis, pre in prefixes.items():

@@ -70,8 +70,11 @@ class ClosedLoop:
     ``start(rng, x0)`` resets the plant, the adapters, the force loops and the event schedules
     and returns ``tick(i) -> u``: measure, run the events of fast tick ``i``, step the controllers
     due, and return the per-axis plant inputs (valve voltages, or force references on a plant
-    with ``input == "force"``) to hold over the tick's substeps. The latest per-axis command,
-    piston force reference and stiffness bound are kept in ``cmd``, ``f_ref``, ``k_max``.
+    with ``input == "force"``) to hold over the tick's substeps. The latest per-axis command
+    (as computed), piston force reference (as acting) and stiffness bound are kept in ``cmd``,
+    ``f_ref``, ``k_max``. A plant's ``timing`` (``pneuarm.params.TimingParams``) delays the
+    controller outputs: queued, applied ``control_delay_periods`` controller periods (+ jitter)
+    after the measurement they used; ``overruns`` counts the lost ones.
     """
 
     def __init__(self, plant, axes: Sequence[AxisLoop], *, events: Sequence = (),
@@ -125,6 +128,44 @@ class ClosedLoop:
         measure, control_state = plant.measure, plant.control_state
         n_ax = range(len(axes))
         ctx = None
+        # Output timing (plant.timing, pneuarm.params.TimingParams): in the ideal loop a
+        # controller's output acts in the tick it was computed; with a delay it is queued.
+        timing = getattr(plant, "timing", None)
+        delay_p = timing.control_delay_periods if timing is not None else 0
+        jitter = timing.jitter_ticks if timing is not None else 0
+        p_over = timing.overrun_probability if timing is not None else 0.0
+        delayed = bool(delay_p or jitter or p_over)
+        self.delayed = delayed
+        if delayed:
+            trng = rng.spawn(1)[0]  # its own stream: the sensor noise stays as without it
+            f_new = np.full(len(axes), math.nan)  # computed now; f_ref holds what acts
+            cmd_use = np.zeros(len(axes))
+            pending: list[list[tuple[int, int, float, float]]] = [[] for _ in axes]
+            last_src = [-1] * len(axes)
+        else:
+            f_new, cmd_use = f_ref, cmd
+        self.overruns = [0] * len(axes)
+
+        def schedule(j: int, i: int) -> None:
+            if p_over and trng.random() < p_over:
+                self.overruns[j] += 1  # the step's output is lost, the previous one held
+                return
+            at = i + delay_p * divs[j] + (int(trng.integers(0, jitter + 1)) if jitter else 0)
+            if last_src[j] < 0:  # the first output acts at once (a controller already running)
+                at = i
+            pending[j].append((at, i, cmd[j], f_new[j]))
+
+        def release(j: int, i: int) -> None:
+            q = pending[j]
+            keep = []
+            for item in q:
+                if item[0] <= i:
+                    if item[1] > last_src[j]:  # a newer output wins over a late older one
+                        last_src[j] = item[1]
+                        cmd_use[j], f_ref[j] = item[2], item[3]
+                else:
+                    keep.append(item)
+            pending[j] = keep
 
         def tick(i: int) -> np.ndarray:
             nonlocal ctx
@@ -149,17 +190,21 @@ class ClosedLoop:
                         if d:
                             diags[j].append({"t": t, "tau_ff": adapters[j].tau_ff, **d})
                     if outputs[j] == "force":  # effort -> piston force (eq. 106)
-                        f_ref[j] = adapters[j].piston_force(cmd[j], ctx)
+                        f_new[j] = adapters[j].piston_force(cmd[j], ctx)
+                    if delayed:
+                        schedule(j, i)
                     if on_control is not None:
                         on_control(j, t)
+                if delayed:
+                    release(j, i)
                 if outputs[j] == "force":
                     u[j] = loops[j].step(f_ref[j], ys[j]) if voltage_in else f_ref[j]
                 elif outputs[j] == "area":
                     c = consts[j]
-                    u[j] = voltage_for_area(cmd[j], c.u_off, c.u_min, c.u_max, c.a_max)
+                    u[j] = voltage_for_area(cmd_use[j], c.u_off, c.u_min, c.u_max, c.a_max)
                 else:  # "voltage"
                     c = consts[j]
-                    u[j] = min(max(cmd[j], c.u_min), c.u_max)
+                    u[j] = min(max(cmd_use[j], c.u_min), c.u_max)
             return u
 
         return tick

@@ -24,7 +24,15 @@ import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from pneuarm.params import INCH, ActuatorParams, CylinderParams, ParamSet, param
+from pneuarm.params import (
+    INCH,
+    PRESETS,
+    ActuatorParams,
+    CylinderParams,
+    ParamSet,
+    TimingParams,
+    param,
+)
 
 DEG = math.pi / 180.0
 
@@ -149,3 +157,5 @@ class ArmPlantParams(ParamSet):
     _name: ClassVar[str] = "plant"
     arm: ArmParams = field(default_factory=ArmParams)
     actuator: ActuatorParams = field(default_factory=ActuatorParams)
+    timing: TimingParams = field(default_factory=TimingParams)
+    preset: str = param("ideal", "-", "named configuration: 'ideal' (the thesis's simulation) or 'hardware' (HARDWARE_PRESET in pneuarm/params.py); values set beside it win", choices=PRESETS)

@@ -21,13 +21,14 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from pneuarm.params import ActuatorParams, SensorParams
+from pneuarm.params import ActuatorParams, SensorParams, TimingParams
 from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.dynamics import FullArmDynamics, joint_linearisation
 from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
 from pneuarm.plants.base import Axis, ControlState
 from pneuarm.plants.kernel import const_rows, make_advance, pneumatics_substep, sync_chambers
+from pneuarm.plants.sensing import PressureSensors
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_MDOT_A,
@@ -112,12 +113,18 @@ class ArmPlant:
 
     def __init__(self, arm: ArmParams | None = None, actuator: ActuatorParams | None = None,
                  sensors: SensorParams | None = None, *, model: mujoco.MjModel | None = None,
-                 data: mujoco.MjData | None = None) -> None:
+                 data: mujoco.MjData | None = None, timing: TimingParams | None = None) -> None:
         """The plant on its own MuJoCo model, or bound to ``model``/``data`` compiled elsewhere
-        from the same MJCF (the dm-control environment's physics)."""
+        from the same MJCF (the dm-control environment's physics). ``timing``: the controller
+        output delay the closed loop applies (default: none)."""
         self.arm = arm or default_arm_params()
         self.actuator = actuator or ActuatorParams()
         self.sensors = sensors or SensorParams()
+        self.timing = timing or TimingParams()
+        self._pressure_sensors = PressureSensors(self.sensors, 2)
+        self._ideal_sensors = not (self.sensors.position_noise_m or self.sensors.pressure_noise_pa
+                                   or self.sensors.position_quantum_m or self.sensors.pressure_quantum_pa
+                                   or self._pressure_sensors.active)
         self.actuators = arm_actuators(self.arm, self.actuator)
         self.consts = tuple(actuator_const(a) for a in self.actuators)
         if model is None:
@@ -222,6 +229,8 @@ class ArmPlant:
         self.push_force_n = 0.0
         self.track_contact = False
         self.rng = rng
+        if self._pressure_sensors.active:
+            self._pressure_sensors.reset(rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
         mujoco.mj_forward(self.model, self.data)
         # the assembly mode to keep: orientations about the arm plane's normal (base z)
         self._advance.reference_branches(self.data.xmat[self._base].reshape(3, 3)[:, 2])
@@ -354,19 +363,39 @@ class ArmPlant:
         return out
 
     def measure(self) -> list[Measurement]:
-        """Per joint: angle (as ``x_m``, rad) and that cylinder's two chamber pressures."""
+        """Per joint: angle (as ``x_m``, rad) and that cylinder's two chamber pressures.
+
+        With ``position_quantum_m`` the stroke (the potentiometer's reading) is noised and
+        quantised and the angle is its exact image; otherwise position noise is the stroke
+        noise through the moment arm.
+        """
         s, rng, out = self.sensors, self.rng, []
-        if not (s.position_noise_m or s.pressure_noise_pa):  # the 1 kHz fast path
+        if self._ideal_sensors:  # the 1 kHz fast path
             q, st, t = self.data.qpos, self.states, self.data.time
             return [Measurement(t, q[self._qj[0]], st[0, STATE_P_A], st[0, STATE_P_B]),
                     Measurement(t, q[self._qj[1]], st[1, STATE_P_A], st[1, STATE_P_B])]
+        t = self.data.time
         for i in range(2):
             th = self.data.qpos[self._qj[i]]
             p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]
-            if s.position_noise_m:  # angle noise: the stroke noise through the moment arm
+            if self._pressure_sensors.active:
+                p_a, p_b = self._pressure_sensors.read(i, t, p_a, p_b)
+            if s.position_quantum_m:
+                stroke = self.data.qpos[self._qp[i]]
+                if s.position_noise_m:
+                    stroke += s.position_noise_m * rng.standard_normal()
+                q = s.position_quantum_m
+                stroke = q * round(stroke / q)
+                fn = geo.theta13_from_stroke if i == 0 else geo.theta35_from_stroke
+                cyl = self.arm.cylinder1 if i == 0 else self.arm.cylinder2
+                th = float(fn(min(max(stroke, 0.0), cyl.stroke_m), self.arm))
+            elif s.position_noise_m:  # angle noise: the stroke noise through the moment arm
                 th += s.position_noise_m / abs(self.moment_arms()[i]) * rng.standard_normal()
             if s.pressure_noise_pa:
                 p_a += s.pressure_noise_pa * rng.standard_normal()
                 p_b += s.pressure_noise_pa * rng.standard_normal()
-            out.append(Measurement(t=self.data.time, x_m=th, p_a_pa=p_a, p_b_pa=p_b))
+            if s.pressure_quantum_pa:
+                qp = s.pressure_quantum_pa
+                p_a, p_b = qp * round(p_a / qp), qp * round(p_b / qp)
+            out.append(Measurement(t=t, x_m=th, p_a_pa=p_a, p_b_pa=p_b))
         return out

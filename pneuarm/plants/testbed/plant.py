@@ -16,6 +16,7 @@ from dm_control import mjcf
 from pneuarm.params import SensorParams, TestbedParams, end_stop_solimp, end_stop_solref
 from pneuarm.plants.base import Axis, ControlState
 from pneuarm.plants.kernel import make_advance
+from pneuarm.plants.sensing import PressureSensors
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_MDOT_A,
@@ -116,6 +117,8 @@ class Testbed:
         self.axes = (Axis("x", "m", self.x_min_m, self.x_max_m, self.params.actuator),)
         self.consts = (self.const,)
         self._unit = np.ones(1)
+        self.timing = self.params.timing  # read by the closed loop (output delay, jitter)
+        self._pressure_sensors = PressureSensors(self.sensors, 1)
 
     def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
         """The controller's view of the cart (one axis; the same everywhere in the stroke)."""
@@ -141,6 +144,8 @@ class Testbed:
         self.track_contact = False
         self.set_stinger(False)
         self.set_shaker_servo(True)
+        if self._pressure_sensors.active:
+            self._pressure_sensors.reset(rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
         mujoco.mj_forward(self.model, self.data)
 
     # -- shaker and stinger -------------------------------------------------------------
@@ -220,6 +225,8 @@ class Testbed:
         x = self.x_m
         p_a, p_b = self.states[0, STATE_P_A], self.states[0, STATE_P_B]
         f = self.interaction_force_n()
+        if self._pressure_sensors.active:
+            p_a, p_b = self._pressure_sensors.read(0, self.data.time, p_a, p_b)
         if s.position_noise_m:
             x += s.position_noise_m * rng.standard_normal()
         if s.pressure_noise_pa:
