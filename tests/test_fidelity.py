@@ -28,6 +28,7 @@ from pneuarm.pneumatics.cylinder import (
     STATE_M_A,
     STATE_MDOT_A,
     STATE_P_A,
+    STATE_P_B,
     STATE_P_S,
     STATE_SPOOL,
     actuator_const,
@@ -309,3 +310,21 @@ def test_unknown_preset_names_key_and_value():
         load_scenario("testbed-sine", ["plant.actuator.gas.heat_time_constant_s=-1"])
     with pytest.raises(ValueError, match=r"control_delay_periods = 1.5"):
         load_scenario("arm-track", ["plant.timing.control_delay_periods=1.5"])
+
+
+# -- eq. 30 as a metric -------------------------------------------------------------------------
+def test_pressure_stiffness_of_eq30_equals_the_isothermal_force_slope():
+    from pneuarm.experiments.metrics import pressure_stiffness
+    from pneuarm.pneumatics.cylinder import STATE_F
+
+    a = ActuatorParams().replace(gas={"thermo": "isothermal"})
+    c = actuator_const(a)
+    x, h = 0.018, 1e-7
+    s = equilibrium_state(c, x, force_n=40.0)
+    k30 = float(pressure_stiffness(np.array([x]), s[STATE_P_A], s[STATE_P_B], c)[0])
+    f = []
+    for dx in (-h, h):  # closed chambers, isothermal (eq. 28): the slope eq. 29-30 describe
+        s1 = s.copy()
+        compress(s1, x + dx, c)
+        f.append(s1[STATE_F])
+    assert k30 == pytest.approx(-(f[1] - f[0]) / (2 * h), rel=1e-6)

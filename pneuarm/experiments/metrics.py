@@ -109,3 +109,16 @@ def release_response(t: np.ndarray, x: np.ndarray, r: np.ndarray, t_release_s: f
         steady_state_error=float(np.sqrt(np.mean(e[final] ** 2))),
         rmse=float(np.sqrt(np.mean(e**2))),
     )
+
+
+def pressure_stiffness(x_m: np.ndarray, p_a_pa: np.ndarray, p_b_pa: np.ndarray, const) -> np.ndarray:
+    """Pneumatic stiffness from pressures and position, N/m (§4.1.5, eq. 30), per sample.
+
+    K = P_a A_a / l_a + P_b A_b / l_b with the chamber lengths l = V / A (dead volume
+    included): eq. 30's L/2 +- x for a cylinder without dead volume. The isothermal form
+    (eq. 28); an adiabatic chamber is k times stiffer (``cylinder.pneumatic_stiffness``).
+    """
+    x = np.asarray(x_m, float)
+    v_a = const.v_dead_a + const.area_a * x
+    v_b = const.v_dead_b + const.area_b * (const.stroke - x)
+    return np.asarray(p_a_pa) * const.area_a**2 / v_a + np.asarray(p_b_pa) * const.area_b**2 / v_b

@@ -8,7 +8,7 @@ from typing import ClassVar
 import numpy as np
 
 from pneuarm.experiments.base import Result, Setup, make_result
-from pneuarm.experiments.metrics import NRMSVE_BOUND, nrmsve, rmse, second_half
+from pneuarm.experiments.metrics import NRMSVE_BOUND, nrmsve, pressure_stiffness, rmse, second_half
 from pneuarm.experiments.registry import register_experiment
 from pneuarm.params import ParamSet, param
 
@@ -32,7 +32,8 @@ def run(setup: Setup, p: SineParams) -> Result:
 
     bias, amp = setup.bias_amplitude_m(p.amplitude_scale)
     ref = Sine(bias, amp, p.freq_hz)
-    trace = simulate(setup.plant(), setup.controller(), ref, p.duration_s, seed=setup.seed)
+    plant = setup.plant()
+    trace = simulate(plant, setup.controller(), ref, p.duration_s, seed=setup.seed)
     t, x, v, r = trace["t"], trace["x"], trace["x_dot"], trace["x_ref"]
     w = 2.0 * np.pi * p.freq_hz
     r_dot = amp * w * np.cos(w * t)
@@ -46,5 +47,8 @@ def run(setup: Setup, p: SineParams) -> Result:
         nrmsve=value,
         valid=bool(value <= p.nrmsve_bound),
         max_error_mm=1e3 * float(np.max(np.abs(err))),
+        # eq. 30 from the chamber pressures, mean over the second half (§4.1.5)
+        pressure_stiffness_n_per_m=float(np.mean(pressure_stiffness(
+            x[keep], trace["x_p_a"][keep], trace["x_p_b"][keep], plant.const))),
     )
     return make_result("sine", setup, p, metrics, [trace])

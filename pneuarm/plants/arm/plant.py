@@ -60,6 +60,7 @@ HAND_RADIUS_M = 0.02  # assumed: a fist-sized rigid striker
 HAND_PARK = np.array([0.6, 0.0, 0.05])  # out of reach of the arm
 MOMENT_ARM_TABLE_POINTS = 4001
 GRAVITY_TABLE_POINTS = 41
+STROKE_TABLE_POINTS = 20001  # θ(stroke) for quantised readings: 1.6-2.5 um spacing, error < 3e-8 rad
 FRAME_SITES = ("A", "B", "end_effector", "P", "R", "S", "U", "piston1_site", "piston2_site",
                "push_link3", "push_link5")
 _LOOP_SUFFIXES = ("_ref", "_u", "_f_ref", "_cmd", "_k_max")
@@ -173,6 +174,12 @@ class ArmPlant:
         self._force6 = np.zeros(6)
         self.axes = tuple(Axis(j, "rad", lo, hi, act)
                           for j, (lo, hi), act in zip(JOINTS, self.ranges, self.actuators))
+        if self.sensors.position_quantum_m:  # θ(stroke) tables for the quantised readings
+            self._theta_of_stroke = []
+            for fn, cyl in ((geo.theta13_from_stroke, self.arm.cylinder1),
+                            (geo.theta35_from_stroke, self.arm.cylinder2)):
+                grid = np.linspace(0.0, cyl.stroke_m, STROKE_TABLE_POINTS)
+                self._theta_of_stroke.append((grid, np.asarray(fn(grid, self.arm), float)))
         self._ee_site = m.site("end_effector").id
         self._frame_ids = [m.site(name).id for name in FRAME_SITES]
         self.hand_m = HAND_PARK.copy()
@@ -385,10 +392,7 @@ class ArmPlant:
                 if s.position_noise_m:
                     stroke += s.position_noise_m * rng.standard_normal()
                 q = s.position_quantum_m
-                stroke = q * round(stroke / q)
-                fn = geo.theta13_from_stroke if i == 0 else geo.theta35_from_stroke
-                cyl = self.arm.cylinder1 if i == 0 else self.arm.cylinder2
-                th = float(fn(min(max(stroke, 0.0), cyl.stroke_m), self.arm))
+                th = float(np.interp(q * round(stroke / q), *self._theta_of_stroke[i]))
             elif s.position_noise_m:  # angle noise: the stroke noise through the moment arm
                 th += s.position_noise_m / abs(self.moment_arms()[i]) * rng.standard_normal()
             if s.pressure_noise_pa:

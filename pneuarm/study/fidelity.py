@@ -1,0 +1,230 @@
+"""Ablation of the realism layer (issue 13): each effect alone and the hardware preset against
+the ideal plant, on the results where pneuarm and the thesis disagree.
+
+    nice -n 10 python -m pneuarm.study.fidelity --out runs/fidelity
+
+prints the markdown table of ``docs/fidelity.md`` and writes ``results.json`` (every metric of
+every run) to ``--out``. The effects are subsets of ``pneuarm.params.HARDWARE_PRESET``: no
+number here is new. Durations are shortened against the sweeps of docs/benchmarks.md and
+docs/results_mpc.md (one 15 s chirp instead of two 30 s ones, 6 s sines, one push): the ideal
+column is re-measured with the same settings, so every column compares like with like.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pneuarm.params import HARDWARE_PRESET
+
+# effect -> the preset keys it switches on (scope, key prefix); matched against HARDWARE_PRESET
+# (The load cell is left out: no controller reads it and the experiments' impedance fits use the
+# stinger's true force, so its noise changes nothing here by construction.)
+EFFECTS: dict[str, tuple[tuple[str, str], ...]] = {
+    "ideal": (),
+    "position sensor": (("sensors", "position_"),),
+    "pressure sensors": (("sensors", "pressure_"),),
+    "output delay 1 period": (("plant", "timing."),),
+    "datasheet valve area": (("plant", "actuator.valve.plant_area_max_m2"),),
+    "valve hysteresis + slew": (("plant", "actuator.valve.hysteresis_v"),
+                                ("plant", "actuator.valve.spool_rate_v_per_s")),
+    "supply droop": (("plant", "actuator.cylinder.supply_droop"), ("plant", "arm.cylinder")),
+    "heat transfer": (("plant", "actuator.gas.heat_time_constant_s"),),
+    "hardware preset": (("plant", ""), ("sensors", "")),
+}
+
+OP = 1  # centre-large, the operating point of the thesis's headline figures
+CHIRP = {"experiment.chirp_duration_s": 15.0, "experiment.n_trials": 1}  # shortened (see above)
+SINE_S = 6.0
+
+
+def effect_values(plant: str, effect: str) -> dict[str, Any]:
+    """The flat ``plant.<k>`` / ``sensors.<k>`` overrides of one effect on one plant."""
+    out = {}
+    for scope, prefix in EFFECTS[effect]:
+        for key, value in HARDWARE_PRESET[plant][scope].items():
+            if key.startswith(prefix):
+                out[f"{scope}.{key}"] = value
+    return out
+
+
+def _experiment(name: str, controller: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    from pneuarm.experiments.registry import prepare_experiment
+
+    return dict(prepare_experiment(name, controller, overrides, OP, seed=0)(None).metrics)
+
+
+def _arm(scenario: str, values: dict[str, Any], duration_s: float) -> dict[str, Any]:
+    from pneuarm.scenarios.overrides import toml_literal
+    from pneuarm.scenarios.run import simulate_scenario
+    from pneuarm.scenarios.schema import load_scenario
+
+    sets = [f"{k}={toml_literal(v)}" for k, v in values.items()] + [f"duration_s={duration_s}"]
+    metrics, _, _ = simulate_scenario(load_scenario(scenario, sets))
+    return metrics
+
+
+# -- the rows: name -> (thesis, function(effect) -> (cell text, raw metrics)) -------------------
+def row_push(link: str):
+    def run(effect: str):
+        m = _arm(f"arm-push-{link}", effect_values("arm", effect), 8.0)  # the first push, 5-7.5 s
+        a, b = (m["joints"][j]["max_deflection_deg"] for j in ("theta13", "theta35"))
+        return f"{a:.1f} / {b:.1f}", {"theta13_deg": a, "theta35_deg": b}
+    return run
+
+
+def row_level_off(effect: str):
+    v = effect_values("testbed", effect)
+    k = {}
+    for k_max in (8000.0, 30000.0):
+        m = _experiment("impedance", "mpc-v1", {**v, **CHIRP, "controller.k_max_n_per_m": k_max,
+                                                "controller.friction": "additive"})
+        k[k_max] = m["stiffness_n_per_m"]
+    return f"{k[8000.0]:.0f} / {k[30000.0]:.0f}", {"k_fit_8k": k[8000.0], "k_fit_30k": k[30000.0]}
+
+
+def row_impedance_bandwidth(effect: str):
+    m = _experiment("bandwidth", "impedance", {**effect_values("testbed", effect), **CHIRP,
+                                                "controller.stiffness_n_per_m": 2000.0})
+    bw = m["bandwidth_hz"]
+    return (f"{bw:.1f}" if m.get("bandwidth_crossed", True) else f"≥ {bw:.0f}"), m
+
+
+def row_impedance_3000(effect: str):
+    v = {**effect_values("testbed", effect), "controller.stiffness_n_per_m": 3000.0}
+    s = _experiment("sine", "impedance", {**v, "experiment.duration_s": SINE_S})
+    z = _experiment("impedance", "impedance", {**v, **CHIRP})
+    return (f"{s['rmse_mm']:.2f} mm at {z['stiffness_n_per_m']:.0f} N/m",
+            {"rmse_mm": s["rmse_mm"], "k_fit": z["stiffness_n_per_m"]})
+
+
+def row_lqr(effect: str):
+    v = {**effect_values("testbed", effect), **CHIRP, "controller.q_position": 1e8}
+    z = _experiment("impedance", "lqt", v)
+    b = _experiment("bandwidth", "lqt", v)
+    bw = f"{b['bandwidth_hz']:.1f}" if b.get("bandwidth_crossed", True) else f"≥ {b['bandwidth_hz']:.0f}"
+    return f"{z['stiffness_n_per_m']:.0f} N/m, {bw} Hz", {"k_fit": z["stiffness_n_per_m"], **b}
+
+
+def row_sine5(effect: str):
+    m = _experiment("sine", "pid", {**effect_values("testbed", effect), "experiment.freq_hz": 5.0,
+                                    "experiment.duration_s": 4.0})
+    from pneuarm.experiments.operating_points import operating_point
+    from pneuarm.params import TestbedParams
+    from pneuarm.plants.testbed.plant import RANGE_MARGIN_M
+
+    span = TestbedParams().actuator.cylinder.stroke_m - 2 * RANGE_MARGIN_M
+    amp_mm = 1e3 * operating_point(OP).amplitude_frac * span
+    return f"{m['rmse_mm']:.2f} mm ({100 * m['rmse_mm'] / amp_mm:.0f} %)", {**m, "amplitude_mm": amp_mm}
+
+
+def row_v1_v2(effect: str):
+    out = {}
+    for ctrl in ("mpc-v1", "mpc-v2"):
+        m = _experiment("sine", ctrl, {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
+                                       "controller.k_max_n_per_m": 5000.0, "controller.friction": "additive"})
+        out[ctrl] = m["rmse_mm"]
+    return f"{out['mpc-v1']:.2f} / {out['mpc-v2']:.2f}", out
+
+
+def row_fig32(effect: str):
+    out = {}
+    for q in (1e6, 1e7, 1e8, 1e9):
+        m = _experiment("sine", "lqt", {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
+                                        "controller.q_position": q})
+        out[f"{q:.0e}"] = m["rmse_mm"]
+    return " / ".join(f"{v:.2f}" for v in out.values()), out
+
+
+ROWS: dict[str, tuple[str, str, Callable[[str], tuple[str, dict[str, Any]]]]] = {
+    # key: (claim with the metric shown, thesis value, runner)
+    "push3": ("9 N on link 3 (§6.4.2): max deflection θ13 / θ35, deg", "20–30 / –", row_push("link3")),
+    "push5": ("9 N on link 5 (§6.4.2): max deflection θ13 / θ35, deg", "most in θ13", row_push("link5")),
+    "level_off": ("MPC v1 additive, fitted K at K_max 8 / 30 kN/m (Fig. 50), N/m", "levels at 3000–5000",
+                  row_level_off),
+    "imp_bw": ("impedance k = 2000: bandwidth, Hz (§5.5, §4.3.3)", "< 1", row_impedance_bandwidth),
+    "imp3000": ("impedance k = 3000: 1 Hz RMSE at fitted K (§4.3.4)", "< 5 kN/m with < 4 mm 'difficult to impossible'",
+                row_impedance_3000),
+    "lqr": ("LQT Q = 1e8: fitted K, bandwidth (§4.3.3)", "≥ 3 kN/m, 3–5 Hz", row_lqr),
+    "sine5": ("PID (default) 5 Hz sine RMSE, % of amplitude (§2.2.4)", "≤ 10 %", row_sine5),
+    "v1v2": ("MPC v1 / v2 additive, K_max 5000: 1 Hz RMSE, mm (§5.5)", "v2 best", row_v1_v2),
+    "fig32": ("LQT 1 Hz RMSE at Q = 1e6 / 1e7 / 1e8 / 1e9, mm (Fig. 32)", "plateau after a certain Q", row_fig32),
+}
+
+
+def run(effects: list[str], rows: list[str], out_dir: Path | None = None,
+        log=sys.stderr) -> dict[str, dict[str, Any]]:
+    """Every (row, effect) cell: {"cell": text, "metrics": ..., "wall_s": ...}."""
+    from pneuarm.invariants import InvariantViolation, SimulationDiverged
+
+    results: dict[str, dict[str, Any]] = {r: {} for r in rows}
+    order = [e for e in ("ideal", "hardware preset") if e in effects] + \
+        [e for e in effects if e not in ("ideal", "hardware preset")]
+    for effect in order:
+        for r in rows:
+            plant = "arm" if r.startswith("push") else "testbed"
+            if effect != "ideal" and not effect_values(plant, effect):
+                results[r][effect] = {"cell": "–", "metrics": {}, "wall_s": 0.0}
+                continue
+            t0 = time.perf_counter()
+            try:
+                cell, metrics = ROWS[r][2](effect)
+            except (SimulationDiverged, InvariantViolation) as exc:
+                cell, metrics = "diverged", {"error": str(exc)}
+            wall = time.perf_counter() - t0
+            results[r][effect] = {"cell": cell, "metrics": _jsonable(metrics), "wall_s": wall}
+            print(f"{effect:>24} | {r:<10} | {cell}  ({wall:.1f} s)", file=log, flush=True)
+            if out_dir is not None:
+                out_dir.mkdir(parents=True, exist_ok=True)
+                (out_dir / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    return results
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, bool | int | str) or v is None:
+            out[k] = v
+        elif isinstance(v, float):
+            out[k] = v if math.isfinite(v) else str(v)
+        elif isinstance(v, dict):
+            out[k] = _jsonable(v)
+        else:
+            try:
+                out[k] = float(v)
+            except (TypeError, ValueError):
+                out[k] = str(v)
+    return out
+
+
+def markdown(results: dict[str, dict[str, Any]], effects: list[str]) -> str:
+    """The ablation table: rows = claims, columns = thesis, then each effect."""
+    lines = ["| claim | thesis | " + " | ".join(effects) + " |",
+             "|---|---|" + "---|" * len(effects)]
+    for r, cells in results.items():
+        claim, thesis, _ = ROWS[r]
+        lines.append(f"| {claim} | {thesis} | " + " | ".join(cells[e]["cell"] if e in cells else "" for e in effects) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pneuarm.study.fidelity", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=None, help="write results.json here")
+    ap.add_argument("--effects", nargs="*", default=list(EFFECTS), choices=list(EFFECTS), metavar="EFFECT")
+    ap.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS), metavar="ROW")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    results = run(args.effects, args.rows, args.out)
+    print(markdown(results, args.effects))
+    print(f"\n(total {time.perf_counter() - t0:.0f} s wall)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
