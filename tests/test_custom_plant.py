@@ -424,3 +424,22 @@ def test_crr_tendon_tracks_as_the_slider_crank_with_light_cylinders():
     for j in ("theta13", "theta35"):
         t, li, f = (m["joints"][j]["rmse_deg"] for m in (tendon, light, full))
         assert t == pytest.approx(li, rel=0.1) and f < 0.7 * t, (j, t, li, f)
+
+
+def test_a_tendon_of_the_mjcf_is_the_same_cylinder_as_its_two_sites(tmp_path):
+    text = PENDULUM[0].read_text().replace("</mujoco>", '  <tendon>\n    <spatial name="rope">\n'
+                                           '      <site site="pivot"/>\n      <site site="pin"/>\n'
+                                           '    </spatial>\n  </tendon>\n</mujoco>')
+    (tmp_path / "p.xml").write_text(text)
+    (tmp_path / "t.toml").write_text(PENDULUM_TABLE.replace('sites = ["pivot", "pin"]', 'tendon = "rope"'))
+    by_tendon = load_robot(tmp_path / "p.xml", tmp_path / "t.toml").cylinders[0]
+    by_sites = load_robot(*PENDULUM).cylinders[0]
+    assert by_tendon.tendon == "rope" and by_sites.tendon == "cylinder_shoulder"
+    assert by_tendon.range == pytest.approx(by_sites.range, abs=1e-12)
+
+
+def test_same_seed_same_numbers_with_sensor_noise():
+    sets = ["duration_s=1.0", "sensors.position_noise_m=2e-5", "sensors.pressure_noise_pa=500.0"]
+    runs = [simulate_scenario(load_scenario("pendulum-hold", sets + [f"seed={s}"]))[1] for s in (3, 3, 4)]
+    np.testing.assert_array_equal(runs[0]["shoulder"], runs[1]["shoulder"])
+    assert not np.array_equal(runs[0]["shoulder"], runs[2]["shoulder"])
