@@ -56,6 +56,8 @@ MIN_MOMENT_ARM_M = 2e-3
 for (eq. 106) diverges near the toggle; the CRR arm's smallest is 7 mm (§6.4.2: 5 mm)."""
 GEOMETRY_SAMPLES = 721  # samples of a joint's range in the geometry check (0.25° on a full turn)
 MOTOR_PREFIX = "cylinder_"
+CYLINDER_DRAWN_RADIUS_M = 0.008  # how the viewer draws a tendon cylinder (no physics)
+CYLINDER_RGBA = [0.9, 0.55, 0.16, 1.0]
 CYLINDER_FIELDS = {
     "joint": "the hinge or slide joint the cylinder drives (the axis)",
     "sites": "two MJCF sites, pin to pin: a tendon cylinder",
@@ -218,6 +220,7 @@ def build_robot(model: str | Path | mujoco.MjSpec, doc: Mapping[str, Any], table
             t = spec.add_tendon(name=tendon)
             t.wrap_site(pair[0])
             t.wrap_site(pair[1])
+            t.width, t.rgba = CYLINDER_DRAWN_RADIUS_M, CYLINDER_RGBA  # seen in view and --video
         elif "tendon" in entry:
             tendon = entry["tendon"]
             if tendon not in tendons:
