@@ -443,3 +443,24 @@ def test_same_seed_same_numbers_with_sensor_noise():
     runs = [simulate_scenario(load_scenario("pendulum-hold", sets + [f"seed={s}"]))[1] for s in (3, 3, 4)]
     np.testing.assert_array_equal(runs[0]["shoulder"], runs[1]["shoulder"])
     assert not np.array_equal(runs[0]["shoulder"], runs[2]["shoulder"])
+
+
+def test_crr_tendon_cross_coupling_and_design_model_equal_the_closed_chain_model():
+    """Eq. 105's terms of the tendon CRR arm from MuJoCo (Coriolis, M_jk, the joints' inertia
+    and gravity stiffness) against App. D.3's closed-chain model with massless cylinders."""
+    from pneuarm.plants.arm.dynamics import FullArmDynamics, joint_linearisation
+    from pneuarm.plants.arm.params import default_arm_params
+    from pneuarm.plants.custom.crr import crr_robot, massless_cylinders
+
+    arm = default_arm_params()
+    plant = CustomPlant(crr_robot(arm))
+    bare = FullArmDynamics(massless_cylinders(arm))
+    q, qd = np.radians([35.0, -110.0]), np.array([1.2, -2.0])
+    plant.reset(q, np.random.default_rng(0))
+    for j in range(2):
+        coriolis, m_jk = plant.cross_coupling(j, q, qd)
+        assert coriolis == pytest.approx(bare.coriolis(q, qd)[j], rel=1e-6)
+        assert m_jk == pytest.approx(bare.mass_matrix(q)[j, 1 - j], rel=1e-6)
+        info, lin = plant.info(j, 0.01, at=q), joint_linearisation(bare, q, j + 1)
+        assert info.moving_mass_kg == pytest.approx(lin.inertia_kg_m2, rel=1e-6)
+        assert info.stiffness_n_per_m == pytest.approx(lin.k_gravity_nm_per_rad, rel=1e-4)
