@@ -270,6 +270,9 @@ def test_crr_tendon_accelerations_match_the_slider_crank_within_the_cylinder_ine
     arm = default_arm_params()
     plant = CustomPlant(crr_robot(arm))
     m, d = plant.model, plant.data
+    qadr = [m.joint(j).qposadr[0] for j in ("theta13", "theta35")]
+    dadr = [m.joint(j).dofadr[0] for j in ("theta13", "theta35")]
+    motors = [m.actuator(c.motor).id for c in plant.robot.cylinders]
     full, bare = FullArmDynamics(arm), FullArmDynamics(massless_cylinders(arm))
     worst = 0.0
     for t13 in np.linspace(*geo.theta13_range(arm), 4)[1:-1]:
@@ -277,10 +280,10 @@ def test_crr_tendon_accelerations_match_the_slider_crank_within_the_cylinder_ine
             q = np.array([t13, t35])
             f = np.array([60.0, -25.0])
             mujoco.mj_resetData(m, d)
-            d.qpos[plant._qadr] = q
-            d.ctrl[plant._aadr] = f
+            d.qpos[qadr] = q
+            d.ctrl[motors] = f
             mujoco.mj_forward(m, d)
-            qdd_c = d.qacc[plant._dadr]
+            qdd_c = d.qacc[dadr]
             np.testing.assert_allclose(qdd_c, bare.forward_dynamics(q, [0, 0], f), rtol=1e-7)
             qdd = full.forward_dynamics(q, [0, 0], f)
             d_m = full.mass_matrix(q) - bare.mass_matrix(q)
