@@ -42,7 +42,7 @@ from pneuarm.sim.record import EntityTable
 _LOOP_SUFFIXES = ("_ref", "_u", "_f_ref", "_cmd", "_k_max")
 GRAVITY_STEP = 1e-6  # rad or m: central difference of g(q) for the gravity stiffness
 _PALETTE = ((60, 110, 200), (90, 160, 90), (200, 120, 60), (150, 90, 180))
-_BAR, _ROD = (190, 190, 200), (230, 140, 40)
+_ROD = (230, 140, 40)
 
 
 def recording_table(robot: Robot, model: mujoco.MjModel) -> EntityTable:
@@ -113,7 +113,6 @@ class CustomPlant:
         self.pushes: dict[str, np.ndarray] = {}
         self._pushed = False
         self.push_force_n = 0.0
-        self.track_contact = False
         self._gbuf = np.zeros(m.nv)
         d = self.data
         self._moment_views = (d.moment_rowadr, d.moment_rownnz, d.moment_colind, d.actuator_moment)
@@ -253,9 +252,6 @@ class CustomPlant:
         for link, f in self.pushes.items():
             mujoco.mj_applyFT(self.model, d, f, np.zeros(3), d.site_xpos[self._push_site[link]],
                               self._push_body[link], d.qfrc_applied)
-
-    def site_position(self, site: str) -> np.ndarray:
-        return self.data.site(site).xpos.copy()
 
     # -- stepping and sensing ------------------------------------------------------------------
     def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:

@@ -121,12 +121,6 @@ class Robot:
         return self.spec.to_xml()
 
 
-def resolve(path: str | Path, base: Path | None) -> Path:
-    """``path`` as written, relative to ``base`` (the directory of the file naming it)."""
-    p = Path(path)
-    return p if p.is_absolute() or base is None else base / p
-
-
 def load_robot(model_path: str | Path, table_path: str | Path) -> Robot:
     """Read, compose and check a robot (``ValueError`` naming the file and the table entry)."""
     table_path = Path(table_path)
