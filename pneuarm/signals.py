@@ -29,6 +29,10 @@ class PlantInfo:
     # Position-dependent load stiffness K of x_ddot = (K x + F)/m (eq. 105's gravity stiffness
     # K(g, x) for an arm joint; > 0 destabilises). 0 on the testbed.
     stiffness_n_per_m: float = 0.0
+    # |d stroke / d x| at the design point: 1 on a linear axis, the moment arm (m/rad) on a
+    # joint. Converts the actuator's piston-unit figures (seal friction in N, N s/m; force and
+    # position noise) to the axis's units: torque = F * this, joint viscosity = c_v * this^2.
+    stroke_per_unit: float = 1.0
 
 
 class Measurement(NamedTuple):

@@ -224,3 +224,19 @@ def test_arm_recording_has_every_entity(tmp_path):
         assert rows[f"/mpc/{joint}/band_nm"] == 301  # every 100 Hz MPC step
         assert rows[f"/mpc/{joint}/plan"] == 30  # predicted horizon at 10 Hz
         assert f"/mpc/{joint}/active" in rows
+
+
+def test_joint_estimators_work_in_joint_units():
+    """An LQT on both joints (its Kalman filter and force feedback in N m and rad) tracks
+    arm-track's sines: measured 0.16 deg / 0.26 deg over 5 s. Before the estimators read the
+    joint torque (Measurement.f_n) and converted their piston-unit noise and friction figures
+    by the moment arm, they fed the piston force in N back as a torque: 35 deg / 38 deg, both
+    joints parked on a stop."""
+    sets = ["duration_s=3"]
+    for j, limit in (("theta13", 10.0), ("theta35", 3.0)):
+        sets += [f'joints.{j}.controller="lqt"', f"joints.{j}.controller.q_position=1e4",
+                 f"joints.{j}.controller.q_integral=0", f"joints.{j}.controller.viscous_kg_per_s=0.05",
+                 f"joints.{j}.controller.force_limit_n={limit}"]
+    metrics, _ = _run("arm-track", *sets)
+    assert metrics["joints"]["theta13"]["rmse_deg"] < 0.5
+    assert metrics["joints"]["theta35"]["rmse_deg"] < 0.8

@@ -19,7 +19,7 @@ velocity sensor.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -137,6 +137,12 @@ class KalmanParams(ParamSet):
     coulomb_smoothing_m_per_s: float = param(0.005, "m/s", "assumed: the sign of v is smoothed as tanh(v / this) so the model stays continuous at rest (raised to 2 F_C dt / m if smaller, see KalmanDerivatives)", 0.0, lo_open=True)
 
 
+def measured_effort(y: Measurement, c) -> float:
+    """The actuator effort in the controller's units: ``y.f_n`` where the axis adapter set it
+    (an arm joint's torque, N m), else the piston force of the two pressures (eq. 9, N)."""
+    return y.f_n if math.isfinite(y.f_n) else pneumatic_force(y.p_a_pa, y.p_b_pa, c)
+
+
 class KalmanDerivatives:
     """Kalman filter on z = [x, v, F, dF/dt, d] with measurements y = [x, F_pressure] (§4.2.6).
 
@@ -151,7 +157,18 @@ class KalmanDerivatives:
     def __init__(self, plant: PlantInfo, params: KalmanParams | None = None) -> None:
         from scipy.linalg import expm
 
-        p = self.params = params or KalmanParams()
+        # KalmanParams are piston figures (m, N); on a joint (stroke_per_unit = moment arm L,
+        # m/rad) they are converted to the axis's units: x = s/L, torque = F L, c_v -> c_v L^2.
+        p = params or KalmanParams()
+        arm = plant.stroke_per_unit
+        if arm != 1.0:
+            p = replace(p, position_std_m=p.position_std_m / arm, force_std_n=p.force_std_n * arm,
+                        accel_std_m_per_s2=p.accel_std_m_per_s2 / arm,
+                        force_jerk_std_n_per_s2=p.force_jerk_std_n_per_s2 * arm,
+                        disturbance_rate_std_n_per_s=p.disturbance_rate_std_n_per_s * arm,
+                        coulomb_n=p.coulomb_n * arm, viscous_kg_per_s=p.viscous_kg_per_s * arm**2,
+                        coulomb_smoothing_m_per_s=p.coulomb_smoothing_m_per_s / arm)
+        self.params = p
         self.c = actuator_const(plant.actuator)
         m, dt, b = plant.moving_mass_kg, plant.dt_s, p.viscous_kg_per_s
         self.m, self.dt = m, dt
@@ -192,7 +209,7 @@ class KalmanDerivatives:
         return -p.coulomb_n * math.tanh(v / self.v_eps) + self.gravity_n
 
     def update(self, y: Measurement) -> StateEstimate:
-        f_meas = pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
+        f_meas = measured_effort(y, self.c)
         meas = np.array([y.x_m, f_meas])
         if self.z is None:
             self.z = np.array([y.x_m, 0.0, f_meas, 0.0, -f_meas - self._friction_input(0.0)])
@@ -227,7 +244,7 @@ class DifferenceEstimator:
 
     def update(self, y: Measurement) -> StateEstimate:
         v, a, j = self.fd.update(y.x_m)
-        f = pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
+        f = measured_effort(y, self.c)
         f_dot = self.f_fd.update(f)[0]
         return StateEstimate(y.x_m, v, a, j, f, f_dot)
 

@@ -355,8 +355,11 @@ def run_case(case: Case) -> dict[str, Any]:
                 err = np.max(np.abs(trace[name][tail] - trace[name + "_ref"][tail])) / (hi - lo)
                 worst = max(worst, float(err))
             out.update(tail_error_fraction=worst, runaway=worst > RUNAWAY_FRACTION)
-    for key in MPC_COUNTERS:  # counted up to the end of the run or the failure
-        out[key] = int(sum(ax.controller.run_metrics().get(key, 0) for ax in axes))
+    # counted up to the end of the run or the invariant failure; a crash may come before the
+    # controllers were set up (no counters), and must not be masked by reading them
+    metrics = [] if out["outcome"] == "crash" else [ax.controller.run_metrics() for ax in axes]
+    for key in MPC_COUNTERS:
+        out[key] = int(sum(m.get(key, 0) for m in metrics))
     out["wall_s"] = time.perf_counter() - wall0
     return out
 

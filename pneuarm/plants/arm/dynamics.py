@@ -119,12 +119,12 @@ class FullArmDynamics(_ArmDynamicsBase):
                                                               "end_effector")}
 
     # -- the maps q = g(θ) --------------------------------------------------------------------
-    def tree_state(self, theta, theta_dot=(0.0, 0.0)):
-        """Tree coordinates of (θ, θ̇): q, q̇, G = ∂q/∂θ (6x2) and ġ = (∂²q/∂θ²) θ̇²."""
+    def tree_state(self, theta, theta_dot=(0.0, 0.0), joints=None):
+        """Tree coordinates of (θ, θ̇): q, q̇, G = ∂q/∂θ (6x2) and ġ = (∂²q/∂θ²) θ̇²
+        (``joints``: the slider-crank solutions (joint1, joint2) at θ if already known)."""
         th = _theta(theta)
         thd = np.asarray(theta_dot, dtype=float).reshape(2)
-        j1 = geo.joint1(th[0], self.p)
-        j2 = geo.joint2(th[1], self.p)
+        j1, j2 = joints or (geo.joint1(th[0], self.p), geo.joint2(th[1], self.p))
         n = self.model.nv
         q = np.zeros(self.model.nq)
         jac = np.zeros((n, 2))
@@ -151,6 +151,18 @@ class FullArmDynamics(_ArmDynamicsBase):
     def gravity(self, theta) -> np.ndarray:
         q, _, jac, _ = self.tree_state(theta)
         return jac.T @ pin.computeGeneralizedGravity(self.model, self.data, q)
+
+    def gravity_grid(self, theta13: np.ndarray, theta35: np.ndarray) -> np.ndarray:
+        """g(θ) on the grid theta13 x theta35, (n13, n35, 2): each joint's slider crank is
+        solved once per grid value (the maps are separable), not once per grid point."""
+        j1s = [geo.joint1(a, self.p) for a in theta13]
+        j2s = [geo.joint2(b, self.p) for b in theta35]
+        out = np.empty((len(theta13), len(theta35), 2))
+        for i, (a, j1) in enumerate(zip(theta13, j1s)):
+            for k, (b, j2) in enumerate(zip(theta35, j2s)):
+                q, _, jac, _ = self.tree_state((a, b), joints=(j1, j2))
+                out[i, k] = jac.T @ pin.computeGeneralizedGravity(self.model, self.data, q)
+        return out
 
     def piston_moment_arms(self, theta) -> np.ndarray:
         th = _theta(theta)

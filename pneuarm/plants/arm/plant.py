@@ -168,8 +168,7 @@ class ArmPlant:
         # Gravity torques g(θ) of the full model (App. D.3) tabulated over the workspace for
         # the controllers' feedforward: bilinear interpolation, error < 1e-3 N m (tests).
         self._g_axes = tuple(np.linspace(lo, hi, GRAVITY_TABLE_POINTS) for lo, hi in self.ranges)
-        self._g_table = np.array([[self.dynamics.gravity(np.array([a, b])) for b in self._g_axes[1]]
-                                  for a in self._g_axes[0]])
+        self._g_table = self.dynamics.gravity_grid(*self._g_axes)
         self.pushes: dict[str, np.ndarray] = {}
         self._force6 = np.zeros(6)
         self.axes = tuple(Axis(j, "rad", lo, hi, act)
@@ -193,7 +192,8 @@ class ArmPlant:
         lin = joint_linearisation(self.dynamics, q, axis + 1)
         lo, hi = self.ranges[axis]
         return PlantInfo(actuator=self.actuators[axis], moving_mass_kg=lin.inertia_kg_m2,
-                         x_min_m=lo, x_max_m=hi, dt_s=dt_s, stiffness_n_per_m=lin.k_gravity_nm_per_rad)
+                         x_min_m=lo, x_max_m=hi, dt_s=dt_s, stiffness_n_per_m=lin.k_gravity_nm_per_rad,
+                         stroke_per_unit=abs(float(self.moment_arms(q)[axis])))
 
     def cross_coupling(self, j: int, q: np.ndarray, q_dot: np.ndarray) -> tuple[float, float]:
         """Eq. 105's cross-joint terms on joint j: (Coriolis torque, inertia coupling M_jk).
