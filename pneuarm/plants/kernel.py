@@ -10,6 +10,12 @@ Seal friction (eq. 12) is stiff (slope F_S k_tanh ~ 8400 N s/m against a 3 kg ca
 constant close to the 0.2 ms step), so it is integrated linearly implicitly: its local slope
 goes into the joint's ``dof_damping``, which MuJoCo's ``implicitfast`` integrator treats
 implicitly, and only the remainder F(v) - slope * v is applied explicitly.
+
+``advance_transmission`` (``TransmissionStepper``) is the same for cylinders on any MuJoCo
+transmission (a user's robot, pneuarm.plants.custom): the stroke is the motor's length (a slide
+joint, or a tendon between two sites), each substep is ``mj_step2`` then ``mj_step1`` so that
+tendon lengths belong to the current qpos, and the friction slope goes into the motor's
+velocity bias.
 """
 
 from __future__ import annotations
