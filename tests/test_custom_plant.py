@@ -467,3 +467,14 @@ def test_crr_tendon_cross_coupling_and_design_model_equal_the_closed_chain_model
         info, lin = plant.info(j, 0.01, at=q), joint_linearisation(bare, q, j + 1)
         assert info.moving_mass_kg == pytest.approx(lin.inertia_kg_m2, rel=1e-6)
         assert info.stiffness_n_per_m == pytest.approx(lin.k_gravity_nm_per_rad, rel=1e-4)
+
+
+def test_set_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(ROOT)
+    assert main(["run", "--scenario", "pendulum-hold", "--duration", "0.2", "--no-record", "--out",
+                 str(tmp_path / "a"), "--set", "plant.actuators=models/pendulum_actuators.toml"]) == 0
+    monkeypatch.chdir(tmp_path)  # the same --set from elsewhere: the table is not there
+    assert main(["run", "--scenario", str(ROOT / "scenarios" / "pendulum-hold.toml"), "--duration", "0.2",
+                 "--out", str(tmp_path / "b"), "--set", "plant.actuators=models/pendulum_actuators.toml"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read actuator table 'models/pendulum_actuators.toml'" in err and "duration_s=0.2:" not in err

@@ -150,8 +150,14 @@ CUSTOM_KEYS = {"plant.model": "a MuJoCo MJCF file (relative to the scenario file
 
 
 def _custom_robot(doc: Mapping[str, Any], required: bool = True):
-    """The robot of a custom scenario (``pneuarm.plants.custom.robot.Robot``), None if its
-    files are not named yet and not ``required``."""
+    """The robot of a custom scenario (``pneuarm.plants.custom.robot.Robot``). Not
+    ``required`` (listing the keys a document accepts): None if its files are not named yet
+    or do not make a robot; ``validate`` then raises the robot's own error."""
+    if not required:
+        try:
+            return _custom_robot(doc)
+        except ValueError:
+            return None
     table = doc.get("plant") if isinstance(doc.get("plant"), Mapping) else {}
     paths = []
     for key in ("model", "actuators"):
@@ -303,6 +309,8 @@ def _apply(doc: dict[str, Any], key: str, value: Any) -> None:
     valid = override_keys(doc)
     if key not in valid:
         plant = _name_of(doc, ("plant", "name"))
+        if plant == "custom":
+            _custom_robot(doc)  # a robot that does not load: its own error, not an unknown key
         why = ov.unused_reason(plant, key) if isinstance(plant, str) else ""
         hint = f" ({why})" if why else nearest(key, valid)
         raise ValueError(f"{key!r} is not a key of this {plant} scenario{hint}")
