@@ -477,4 +477,5 @@ def test_set_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch, 
     assert main(["run", "--scenario", str(ROOT / "scenarios" / "pendulum-hold.toml"), "--duration", "0.2",
                  "--out", str(tmp_path / "b"), "--set", "plant.actuators=models/pendulum_actuators.toml"]) == 2
     err = capsys.readouterr().err
-    assert "cannot read actuator table 'models/pendulum_actuators.toml'" in err and "duration_s=0.2:" not in err
+    assert "cannot read actuator table 'models/pendulum_actuators.toml'" in err
+    assert not err.startswith("pneuarm: error: --set duration_s")  # not blamed on another --set
