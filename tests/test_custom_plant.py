@@ -359,7 +359,7 @@ def test_a_custom_robot_records_to_rerun(tmp_path):
 
 CONTROLLERS = {  # joint units on the pendulum (inertia 0.177 kg m^2 at mid-range)
     "pid": 'name = "pid"\nkp_n_per_m = 60.0\nki_n_per_m_s = 150.0\nkd_ns_per_m = 3.0\nforce_limit_n = 10.0\n',
-    "impedance": ('name = "impedance"\nform = "simple"\nestimator = "fd"\nstiffness_n_per_m = 30.0\n'
+    "impedance": ('name = "impedance"\nform = "simple"\nstiffness_n_per_m = 30.0\n'
                   'target_mass_kg = 0.177\n'),
 }
 
