@@ -479,3 +479,52 @@ def test_set_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch, 
     err = capsys.readouterr().err
     assert "cannot read actuator table 'models/pendulum_actuators.toml'" in err
     assert not err.startswith("pneuarm: error: --set duration_s")  # not blamed on another --set
+
+
+TELESCOPE_XML = PENDULUM[0].read_text().replace(
+    '''        <geom name="load" type="box" pos="0.4 0 0" size="0.025 0.025 0.025" mass="1.0" rgba="0.6 0.4 0.2 1" contype="0" conaffinity="0"/>''',
+    '''        <body name="carriage" pos="0.3 0 0">
+          <joint name="reach" type="slide" axis="1 0 0" range="0 0.0508"/>
+          <geom name="load" type="box" pos="0.05 0 0" size="0.025 0.025 0.025" mass="1.0" contype="0" conaffinity="0"/>
+          <site name="load_site" pos="0.05 0 0"/>
+        </body>''')
+
+
+def test_a_slide_and_a_tendon_cylinder_in_one_robot(tmp_path):
+    """The pendulum with its load on a slide joint along the arm (a second, slide cylinder
+    that pushes the load out): both kinds in one kernel. Held at the raised pose with the
+    load half out; the load's gravity along the slide (m g sin q) is fed forward."""
+    assert "carriage" in TELESCOPE_XML
+    (tmp_path / "t.xml").write_text(TELESCOPE_XML)
+    (tmp_path / "t.toml").write_text(PENDULUM_TABLE.replace('load = "tip"', 'load = "load_site"')
+                                     + '\n[cylinders.reach]\njoint = "reach"\n')
+    robot = load_robot(tmp_path / "t.xml", tmp_path / "t.toml")
+    assert robot.units == ("rad", "m") and [c.kind for c in robot.cylinders] == ["tendon", "slide"]
+    plant = CustomPlant(robot)
+    q = np.array([math.radians(10.0), 0.025])
+    plant.reset(q, np.random.default_rng(0))
+    assert plant.moment_arms()[1] == 1.0
+    assert plant.gravity_torque(q)[1] == pytest.approx(1.0 * 9.81 * math.sin(q[0]), rel=1e-9)
+    (tmp_path / "s.toml").write_text(SCENARIO.format(model="t.xml", joints="").replace(
+        "table.toml", "t.toml").replace("duration_s = 1.0", "duration_s = 1.5") + """
+[joints.shoulder.controller]
+name = "pid"
+kp_n_per_m = 60.0
+ki_n_per_m_s = 150.0
+kd_ns_per_m = 3.0
+force_limit_n = 10.0
+[joints.shoulder.reference]
+kind = "constant"
+value_deg = 10.0
+[joints.reach.controller]
+name = "pid"
+kp_n_per_m = 3000.0
+ki_n_per_m_s = 15000.0
+kd_ns_per_m = 40.0
+[joints.reach.reference]
+kind = "constant"
+value_m = 0.025
+""")
+    metrics, trace, plant = simulate_scenario(load_scenario(tmp_path / "s.toml"))
+    _no_warnings(plant)
+    assert metrics["joints"]["shoulder"]["rmse_deg"] < 0.1 and metrics["joints"]["reach"]["rmse_mm"] < 0.1
