@@ -528,3 +528,14 @@ value_m = 0.025
     metrics, trace, plant = simulate_scenario(load_scenario(tmp_path / "s.toml"))
     _no_warnings(plant)
     assert metrics["joints"]["shoulder"]["rmse_deg"] < 0.1 and metrics["joints"]["reach"]["rmse_mm"] < 0.1
+
+
+def test_pendulum_lifts_its_load():
+    """pendulum-lift (6 s of it): the load lifted through 40 deg at 0.25 Hz, tracked to 0.1 deg
+    (measured 0.023 deg RMSE over the full 12 s), its moment arm 47-60 mm over the swing."""
+    metrics, trace, plant = simulate_scenario(load_scenario("pendulum-lift", ["duration_s=6"]))
+    _no_warnings(plant)
+    assert metrics["joints"]["shoulder"]["rmse_deg"] < 0.1
+    assert np.ptp(np.degrees(trace["shoulder"])) == pytest.approx(40.0, abs=0.5)
+    arms = [plant.moment_arms([q])[0] for q in np.radians([-20.0, 20.0])]
+    np.testing.assert_allclose(arms, [0.0599, 0.0471], atol=5e-4)
