@@ -81,7 +81,7 @@ class ScenarioSpec:
     name: str
     description: str
     plant: str
-    plant_params: ParamSet
+    plant_params: Any  # a ParamSet (testbed, arm), or the checked Robot of a custom plant
     sensors: SensorParams
     axes: Mapping[str, AxisSpec]
     events: tuple
