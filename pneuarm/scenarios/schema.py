@@ -163,9 +163,7 @@ def _custom_robot(doc: Mapping[str, Any], required: bool = True):
     for key in ("model", "actuators"):
         value = table.get(key)
         if value is None:
-            if required:
-                raise ValueError(f"plant.{key}: missing ({CUSTOM_KEYS['plant.' + key]})")
-            return None
+            raise ValueError(f"plant.{key}: missing ({CUSTOM_KEYS['plant.' + key]})")
         if not isinstance(value, str):
             raise ValueError(f"plant.{key} = {value!r}: must be a path (a string)")
         paths.append(value)
