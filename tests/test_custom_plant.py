@@ -539,3 +539,14 @@ def test_pendulum_lifts_its_load():
     assert np.ptp(np.degrees(trace["shoulder"])) == pytest.approx(40.0, abs=0.5)
     arms = [plant.moment_arms([q])[0] for q in np.radians([-20.0, 20.0])]
     np.testing.assert_allclose(arms, [0.0599, 0.0471], atol=5e-4)
+
+
+def test_a_custom_scenario_without_its_files_is_named(tmp_path, capsys):
+    (tmp_path / "scn.toml").write_text('duration_s = 1.0\nseed = 0\n[plant]\nname = "custom"\n'
+                                       'actuators = "table.toml"\n')
+    assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
+    assert "plant.model: missing (a MuJoCo MJCF file" in capsys.readouterr().err
+    (tmp_path / "scn.toml").write_text('duration_s = 1.0\nseed = 0\n[plant]\nname = "custom"\n'
+                                       'model = 3\nactuators = "table.toml"\n')
+    assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
+    assert "plant.model = 3: must be a path" in capsys.readouterr().err
