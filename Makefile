@@ -19,7 +19,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check pneuarm tests
 
 test: $(STAMP) lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist worksteal
 
 clean:
 	rm -rf $(VENV) .pytest_cache

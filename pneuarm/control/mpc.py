@@ -271,7 +271,7 @@ class _ImpedanceBoundedMPC(Controller):
         self.has_plan = False
         self.plan_age = 0
         self.n_steps = self.n_infeasible = self.n_fallback = self.n_solver_fail = 0
-        self.n_band_violation = self.n_band_unreachable = self.n_retries = 0
+        self.n_band_violation = self.n_band_unreachable = self.n_retries = self.n_rescues = 0
         self.n_soft = dict.fromkeys(self._soft_groups, 0)
         self.solve_us: list[float] = []
         self._last: tuple = ()
@@ -379,6 +379,7 @@ class _ImpedanceBoundedMPC(Controller):
         ok = qp.solve()
         total_us += qp.solve_us
         self.n_retries += qp.retried
+        self.n_rescues += qp.rescued
         self.n_steps += 1
         self.solve_us.append(total_us)
         fallback = ""
@@ -509,7 +510,7 @@ class _ImpedanceBoundedMPC(Controller):
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
         keep = ("kf", "e_int", "u_prev", "f_applied", "prev_v", "prev_z", "has_plan",
                 "plan_age", "n_steps", "n_infeasible", "n_fallback", "n_solver_fail",
-                "n_band_violation", "n_band_unreachable", "n_retries", "n_soft", "solve_us",
+                "n_band_violation", "n_band_unreachable", "n_retries", "n_rescues", "n_soft", "solve_us",
                 "_started")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
@@ -544,7 +545,7 @@ class _ImpedanceBoundedMPC(Controller):
                    mpc_fallback_steps=self.n_fallback, mpc_solver_failures=self.n_solver_fail,
                    mpc_band_violation_steps=self.n_band_violation,
                    mpc_band_unreachable_steps=self.n_band_unreachable,
-                   mpc_solver_retries=self.n_retries,
+                   mpc_solver_retries=self.n_retries, mpc_solver_rescues=self.n_rescues,
                    mpc_solve_us_median=float(np.median(s)),
                    mpc_solve_us_p99=float(np.percentile(s, 99)), mpc_k_u=self.k_u,
                    mpc_k_x=self.k_x)

@@ -276,7 +276,8 @@ class CondensedMPC:
     hessian_reg : added to the diagonal of the (normalised) Hessian, for every solver: the QP
         solved has the input weight R + hessian_reg / cost_scale.
     retry_reg : DAQP only: a failed solve is repeated once on a second DAQP model whose
-        Hessian carries this regularisation instead (``retried`` is then True); 0 = no retry.
+        Hessian carries this regularisation instead (``retried`` is then True), and if that
+        fails too, cold by PIQP (``rescued`` is True when PIQP solved it); 0 = no retry.
     """
 
     def __init__(self, a, b, c_out, q_out, r, horizon: int, v_min, v_max,
@@ -477,7 +478,8 @@ class CondensedMPC:
             self._sense0 = np.zeros(nvar + self.n_ineq, dtype=np.int32)
             self._retry_reg = retry_reg
             self._retry_model = None
-        self.retried = False
+            self._rescue_solver = None
+        self.retried = self.rescued = False
 
     # ----------------------------------------------------------------------------------------
     def build(self, z0: np.ndarray | None = None, offsets: np.ndarray | None = None,
@@ -555,6 +557,7 @@ class CondensedMPC:
         x, _, flag, info = s.solve()
         self.iterations = int(info["iterations"])
         self.retried = False
+        self.rescued = False
         if flag <= 0 and self._retry_reg > 0.0:
             x, flag, it = self._retry_daqp()
             self.iterations += it
@@ -562,10 +565,38 @@ class CondensedMPC:
         self.status = f"DAQP_{DAQP_EXIT.get(flag, str(flag)).upper()}"
         self.infeasible = flag == -1
         ok = flag > 0
+        if not ok and self._retry_reg > 0.0:
+            # DAQP cycles or declares infeasible on some ill-conditioned steps of problems that
+            # are feasible by construction (hard set = rate and force limits around the current
+            # input): measured on the arm's v2 MPCs of the property suite, 188 failed steps in
+            # 4 runs, 2 left with this interior-point rescue (docs/mpc.md "Solvers")
+            ok, x = self._rescue_piqp()
+            self.rescued = ok
         self._cold = not ok
         if ok:
             self.y[:] = x
         return ok
+
+    def _rescue_piqp(self) -> tuple[bool, np.ndarray]:
+        """The same QP solved cold by PIQP (dense), when both DAQP solves failed."""
+        s = self._rescue_solver
+        if s is None:
+            s = self._rescue_solver = piqp.DenseSolver()
+            s.settings.verbose = False
+            s.settings.compute_timings = False
+        bl = np.where(self._bl <= -DAQP_INF, -np.inf, self._bl)
+        bu = np.where(self._bu >= DAQP_INF, np.inf, self._bu)
+        n = self.nvar
+        h_l, h_u = bl[n:], bu[n:]
+        h_u[np.isinf(h_l) & np.isinf(h_u)] = PIQP_FAR  # PIQP would drop the row for good
+        s.setup(self.p, self.c, None, None, np.asfortranarray(self.g), h_l, h_u, bl[:n], bu[:n])
+        status = s.solve()
+        self.iterations += int(s.result.info.iter)
+        if status != piqp.PIQP_SOLVED:
+            self.status += f"+PIQP_{status.name}"
+            return False, self.y
+        self.status += "+PIQP_SOLVED"
+        return True, np.asarray(s.result.x)
 
     def _retry_daqp(self) -> tuple[np.ndarray, int, int]:
         """The same QP, cold, on a DAQP model with the Hessian regularised by ``retry_reg``."""
