@@ -210,6 +210,8 @@ def cmd_bench(args) -> int:
         print(f"bare mj_step loop, same model:                  {r['bare_real_time_factor']:.1f}x real time "
               f"({r['bare_substep_us']:.2f} us per substep)")
         print(f"cost ratio co-simulation / bare: {r['cost_ratio']:.2f}")
+        print(f"plant.preset=hardware: {r['hardware_preset_real_time_factor']:.1f}x real time, "
+              f"cost ratio hardware / ideal: {r['hardware_preset_cost_ratio']:.2f}")
     elif args.what == "mpc":
         from pneuarm.bench.mpc import bench_mpc
 

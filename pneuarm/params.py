@@ -337,12 +337,13 @@ class TimingParams(ParamSet):
     """When a controller's output reaches the valve (defaults: the ideal loop, no delay).
 
     A controller step at tick i measures at tick i; its output is applied from tick
-    i + delay, delay = control_delay_periods * (controller period) + jitter, and held until the
-    next output arrives. The inner force loop (1 kHz) is not delayed.
+    i + delay, delay = control_delay_periods * (controller period) + delay_ticks + jitter, and
+    held until the next output arrives. The inner force loop (1 kHz) is not delayed.
     """
 
     _name: ClassVar[str] = "timing"
     control_delay_periods: int = param(0, "-", "realism (0 = the output is applied in the tick it was computed): delay of a controller's output in its own periods; hardware preset 1: a slow task's output crosses to the fast task through a deterministic rate transition, one slow period later (Simulink/xPC Target multi-rate convention, App. A.3)", 0, 10)
+    delay_ticks: int = param(0, "-", "realism (0 = none): a further fixed delay of each controller output in fast ticks (1 ms), e.g. the task execution time when outputs are written at the end of the task (§6.4.4: mean TeT 1.5 ms with one MPC, 4.3 ms with two); not in the preset (which takes the rate-transition convention above)", 0, 100)
     jitter_ticks: int = param(0, "-", "realism (0 = none): extra delay of each controller output, uniform in 0..n fast ticks (1 ms), drawn from the seed; not in the preset: with a rate transition the task execution time (TeT, §6.4.4: mean 1.5 ms, max 3 ms for one MPC) does not reach the output", 0, 100)
     overrun_probability: float = param(0.0, "-", "realism (0 = none): probability that a controller step overruns and its output is lost (the previous one held), App. B.3's CPU overloads; not in the preset: on the target an overload stopped the run (B.3), so the runs the thesis reports had none", 0.0, 0.5)
 

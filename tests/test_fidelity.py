@@ -163,13 +163,13 @@ def _pid_run(timing=None, seconds=0.6, sensors=None):
     return simulate(plant, ctrl, Sine(0.0254, 0.01, 2.0), seconds), plant
 
 
-@pytest.mark.parametrize("periods", [1, 3])
-def test_output_delay_equals_the_setting(periods):
-    timing = {"control_delay_periods": periods}
+@pytest.mark.parametrize("periods, ticks", [(1, 0), (3, 0), (0, 4), (1, 2)])
+def test_output_delay_equals_the_setting(periods, ticks):
+    timing = {"control_delay_periods": periods, "delay_ticks": ticks}
     tr, _ = _pid_run(timing)
     div = 10  # the PID at 100 Hz on the 1 kHz loop
     cmd, f_ref = tr["x_cmd"], tr["x_f_ref"]
-    d = periods * div
+    d = periods * div + ticks
     # the force reference acting at tick i is the command computed d ticks earlier
     np.testing.assert_array_equal(f_ref[d:], cmd[:-d])
     lags = [k for k in range(0, 60) if np.array_equal(f_ref[60:], cmd[60 - k:len(cmd) - k])]

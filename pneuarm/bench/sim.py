@@ -28,7 +28,8 @@ def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: f
 
 
 def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
-    """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping."""
+    """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping,
+    and the same scenario with ``plant.preset = "hardware"`` vs the ideal plant."""
     from pneuarm.control.base import registry
     from pneuarm.plants.testbed.plant import Testbed
     from pneuarm.scenarios.schema import TESTBED_SCENARIO, load_scenario
@@ -42,12 +43,17 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     def make_controller():
         return registry()[axis.controller](axis.controller_params)
 
+    hw = load_scenario(TESTBED_SCENARIO, ["plant.preset=hardware"])
+    hw_plant = Testbed(hw.plant_params, hw.sensors)  # every realism option on (issue 13)
     simulate(plant, make_controller(), reference, 0.1)  # compile the kernel
+    simulate(hw_plant, make_controller(), reference, 0.1)
     rtf = []
     bare = []
+    rtf_hw = []
     for _ in range(repeats):  # interleaved, best of n: robust to other load on the machine
         trace = simulate(plant, make_controller(), reference, sim_seconds)
         rtf.append(trace.real_time_factor)
+        rtf_hw.append(simulate(hw_plant, make_controller(), reference, sim_seconds).real_time_factor)
         plant.reset([0.0254], np.random.default_rng(0))
         bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
                                       plant.model.actuator("piston_force").id, 0.0))
@@ -59,6 +65,8 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "cost_ratio": max(bare) / max(rtf),
         "substep_us": 1e6 / (max(rtf) * plant.substeps_per_s),
         "bare_substep_us": 1e6 / (max(bare) * plant.substeps_per_s),
+        "hardware_preset_real_time_factor": max(rtf_hw),
+        "hardware_preset_cost_ratio": max(rtf) / max(rtf_hw),  # vs the ideal plant
     }
     write_bench_json(out_dir, result)
     return result

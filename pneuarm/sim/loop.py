@@ -73,7 +73,8 @@ class ClosedLoop:
     with ``input == "force"``) to hold over the tick's substeps. The latest per-axis command
     (as computed), piston force reference (as acting) and stiffness bound are kept in ``cmd``,
     ``f_ref``, ``k_max``. A plant's ``timing`` (``pneuarm.params.TimingParams``) delays the
-    controller outputs: queued, applied ``control_delay_periods`` controller periods (+ jitter)
+    controller outputs: queued, applied ``control_delay_periods`` controller periods plus
+    ``delay_ticks`` fast ticks (+ jitter)
     after the measurement they used; ``overruns`` counts the lost ones.
     """
 
@@ -132,9 +133,10 @@ class ClosedLoop:
         # controller's output acts in the tick it was computed; with a delay it is queued.
         timing = getattr(plant, "timing", None)
         delay_p = timing.control_delay_periods if timing is not None else 0
+        delay_t = timing.delay_ticks if timing is not None else 0
         jitter = timing.jitter_ticks if timing is not None else 0
         p_over = timing.overrun_probability if timing is not None else 0.0
-        delayed = bool(delay_p or jitter or p_over)
+        delayed = bool(delay_p or delay_t or jitter or p_over)
         self.delayed = delayed
         if delayed:
             trng = rng.spawn(1)[0]  # its own stream: the sensor noise stays as without it
@@ -150,7 +152,7 @@ class ClosedLoop:
             if p_over and trng.random() < p_over:
                 self.overruns[j] += 1  # the step's output is lost, the previous one held
                 return
-            at = i + delay_p * divs[j] + (int(trng.integers(0, jitter + 1)) if jitter else 0)
+            at = i + delay_p * divs[j] + delay_t + (int(trng.integers(0, jitter + 1)) if jitter else 0)
             if last_src[j] < 0:  # the first output acts at once (a controller already running)
                 at = i
             pending[j].append((at, i, cmd[j], f_new[j]))

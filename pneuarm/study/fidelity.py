@@ -21,6 +21,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pneuarm.params import HARDWARE_PRESET
 
 # effect -> the preset keys it switches on (scope, key prefix); matched against HARDWARE_PRESET
@@ -38,6 +40,10 @@ EFFECTS: dict[str, tuple[tuple[str, str], ...]] = {
     "heat transfer": (("plant", "actuator.gas.heat_time_constant_s"),),
     "hardware preset": (("plant", ""), ("sensors", "")),
 }
+# Not in the preset: the output delay as the task execution time instead of a rate transition
+# (§6.4.4: mean TeT 1.5 ms with one MPC on the testbed, 4.3 ms with two on the arm, in ticks).
+EXTRA = {"output delay = TeT": {"testbed": {"plant.timing.delay_ticks": 2},
+                                "arm": {"plant.timing.delay_ticks": 4}}}
 
 OP = 1  # centre-large, the operating point of the thesis's headline figures
 CHIRP = {"experiment.chirp_duration_s": 15.0, "experiment.n_trials": 1}  # shortened (see above)
@@ -46,6 +52,8 @@ SINE_S = 6.0
 
 def effect_values(plant: str, effect: str) -> dict[str, Any]:
     """The flat ``plant.<k>`` / ``sensors.<k>`` overrides of one effect on one plant."""
+    if effect in EXTRA:
+        return dict(EXTRA[effect][plant])
     out = {}
     for scope, prefix in EFFECTS[effect]:
         for key, value in HARDWARE_PRESET[plant][scope].items():
@@ -60,22 +68,28 @@ def _experiment(name: str, controller: str, overrides: dict[str, Any]) -> dict[s
     return dict(prepare_experiment(name, controller, overrides, OP, seed=0)(None).metrics)
 
 
-def _arm(scenario: str, values: dict[str, Any], duration_s: float) -> dict[str, Any]:
+def _arm(scenario: str, values: dict[str, Any], duration_s: float, trace: bool = False):
     from pneuarm.scenarios.overrides import toml_literal
     from pneuarm.scenarios.run import simulate_scenario
     from pneuarm.scenarios.schema import load_scenario
 
     sets = [f"{k}={toml_literal(v)}" for k, v in values.items()] + [f"duration_s={duration_s}"]
-    metrics, _, _ = simulate_scenario(load_scenario(scenario, sets))
-    return metrics
+    metrics, tr, _ = simulate_scenario(load_scenario(scenario, sets))
+    return (metrics, tr) if trace else metrics
 
 
 # -- the rows: name -> (thesis, function(effect) -> (cell text, raw metrics)) -------------------
 def row_push(link: str):
     def run(effect: str):
-        m = _arm(f"arm-push-{link}", effect_values("arm", effect), 8.0)  # the first push, 5-7.5 s
+        # the first push, 5-7.5 s; the peak error outside the push (1-5 s) tells a push's
+        # deflection from a loss of tracking
+        m, tr = _arm(f"arm-push-{link}", effect_values("arm", effect), 8.0, trace=True)
         a, b = (m["joints"][j]["max_deflection_deg"] for j in ("theta13", "theta35"))
-        return f"{a:.1f} / {b:.1f}", {"theta13_deg": a, "theta35_deg": b}
+        t = tr["t"]
+        w = (t >= 1.0) & (t < 5.0)
+        fa, fb = (float(np.max(np.abs(np.degrees(tr[j] - tr[j + "_ref"])[w]))) for j in ("theta13", "theta35"))
+        return (f"{a:.1f} / {b:.1f} (free {fa:.1f} / {fb:.1f})",
+                {"theta13_deg": a, "theta35_deg": b, "free_theta13_deg": fa, "free_theta35_deg": fb})
     return run
 
 
@@ -216,7 +230,7 @@ def markdown(results: dict[str, dict[str, Any]], effects: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pneuarm.study.fidelity", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="write results.json here")
-    ap.add_argument("--effects", nargs="*", default=list(EFFECTS), choices=list(EFFECTS), metavar="EFFECT")
+    ap.add_argument("--effects", nargs="*", default=[*EFFECTS, *EXTRA], choices=[*EFFECTS, *EXTRA], metavar="EFFECT")
     ap.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS), metavar="ROW")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
