@@ -328,3 +328,19 @@ def test_pressure_stiffness_of_eq30_equals_the_isothermal_force_slope():
         compress(s1, x + dx, c)
         f.append(s1[STATE_F])
     assert k30 == pytest.approx(-(f[1] - f[0]) / (2 * h), rel=1e-6)
+
+
+def test_ablation_effects_are_the_presets_own_values():
+    from pneuarm.study.fidelity import EFFECTS, effect_values
+
+    for plant in ("testbed", "arm"):
+        preset = effect_values(plant, "hardware preset")
+        union: dict = {}
+        for e in EFFECTS:
+            if e not in ("ideal", "hardware preset"):
+                single = effect_values(plant, e)
+                assert single and all(preset[k] == v for k, v in single.items()), (plant, e)
+                assert not set(single) & set(union), (plant, e)  # effects do not overlap
+                union.update(single)
+        # every preset value is in exactly one effect, except the load cell nothing reads
+        assert set(preset) - set(union) <= {"sensors.force_noise_n"}

@@ -227,14 +227,88 @@ def markdown(results: dict[str, dict[str, Any]], effects: list[str]) -> str:
     return "\n".join(lines)
 
 
+BOUNDS_N_M_PER_RAD = (1000.0, 50.0, 10.0, 5.0, 2.0, 1.0)
+
+
+def bounds_table() -> str:
+    """Fig. 56 vs the θ13 bound: peak θ13 deflection under the link-3 push (free-run peak in
+    brackets) for the ideal plant, the datasheet valve area and the hardware preset."""
+    lines = ["| plant | " + " | ".join(f"{k:g}" for k in BOUNDS_N_M_PER_RAD) + " |",
+             "|---|" + "---|" * len(BOUNDS_N_M_PER_RAD)]
+    for effect in ("ideal", "datasheet valve area", "hardware preset"):
+        cells = []
+        for k in BOUNDS_N_M_PER_RAD:
+            m, tr = _arm("arm-push-link3", {**effect_values("arm", effect),
+                                            "joints.theta13.controller.k_max_n_per_m": k}, 8.0, trace=True)
+            t = tr["t"]
+            w = (t >= 1.0) & (t < 5.0)
+            free = float(np.max(np.abs(np.degrees(tr["theta13"] - tr["theta13_ref"])[w])))
+            cells.append(f"{m['joints']['theta13']['max_deflection_deg']:.1f} ({free:.1f})")
+        lines.append(f"| {effect} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# panels of the figure: (row, metric, label, thesis band (lo, hi) in the metric's unit)
+FIGURE_PANELS = (
+    ("imp_bw", "bandwidth_hz", "impedance k = 2000: bandwidth, Hz", (0.0, 1.0)),
+    ("imp3000", "rmse_mm", "impedance k = 3000: 1 Hz RMSE, mm", (4.0, None)),
+    ("lqr", "bandwidth_hz", "LQT Q = 1e8: bandwidth, Hz", (3.0, 5.0)),
+    ("push3", "theta13_deg", "9 N on link 3: θ13 peak, deg (hatched: free run)", (20.0, 30.0)),
+)
+
+
+def figure(results: dict[str, dict[str, Any]], path: Path) -> None:
+    """Bars per effect for the rows the effects move, the thesis's value shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(FIGURE_PANELS), figsize=(4.2 * len(FIGURE_PANELS), 4.2))
+    for ax, (row, key, label, (lo, hi)) in zip(axes, FIGURE_PANELS):
+        cells = results.get(row, {})
+        names = [e for e in cells if cells[e]["metrics"]]
+        vals = [float(cells[e]["metrics"][key]) for e in names]
+        y = np.arange(len(names))
+        ax.barh(y, vals, color="tab:blue")
+        if row == "push3":
+            ax.barh(y, [float(cells[e]["metrics"]["free_theta13_deg"]) for e in names], fill=False,
+                    hatch="//", edgecolor="tab:red")
+        ax.axvspan(lo, hi if hi is not None else max(vals + [lo]) * 1.1, color="tab:green", alpha=0.2,
+                   label="thesis")
+        ax.set_yticks(y, names, fontsize=8)
+        ax.invert_yaxis()
+        ax.set_title(label, fontsize=9)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pneuarm.study.fidelity", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="write results.json here")
     ap.add_argument("--effects", nargs="*", default=[*EFFECTS, *EXTRA], choices=[*EFFECTS, *EXTRA], metavar="EFFECT")
     ap.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS), metavar="ROW")
+    ap.add_argument("--figure", type=Path, default=None, help="also draw the figure (PNG) here")
+    ap.add_argument("--from-results", type=Path, nargs="*", default=None, metavar="JSON",
+                    help="tabulate (and draw) earlier results.json files instead of running")
+    ap.add_argument("--bounds", action="store_true", help="only the Fig. 56 table: link-3 push vs the θ13 bound")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    results = run(args.effects, args.rows, args.out)
+    if args.bounds:
+        print(bounds_table())
+        return 0
+    if args.from_results:
+        results: dict[str, dict[str, Any]] = {}
+        for f in args.from_results:  # later files override earlier cells
+            for r, cells in json.loads(Path(f).read_text()).items():
+                results.setdefault(r, {}).update(cells)
+        results = {r: results[r] for r in ROWS if r in results}
+    else:
+        results = run(args.effects, args.rows, args.out)
+    if args.figure is not None:
+        figure(results, args.figure)
     print(markdown(results, args.effects))
     print(f"\n(total {time.perf_counter() - t0:.0f} s wall)", file=sys.stderr)
     return 0
