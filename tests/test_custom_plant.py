@@ -550,3 +550,23 @@ def test_a_custom_scenario_without_its_files_is_named(tmp_path, capsys):
                                        'model = 3\nactuators = "table.toml"\n')
     assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
     assert "plant.model = 3: must be a path" in capsys.readouterr().err
+
+
+def test_the_valve_and_chamber_realism_options_reach_a_custom_robot(tmp_path):
+    """The realism fields of ActuatorParams (issue 13: valve hysteresis, supply droop, wall heat
+    transfer) set in the table run in the transmission kernel: the pendulum still holds, and
+    the run differs from the ideal one."""
+    real = PENDULUM_TABLE.replace("[links]", "[defaults.actuator]\nvalve.hysteresis_v = 0.04\n"
+                                  "cylinder.supply_droop_pa_s_per_kg = 1.5e7\ngas.heat_time_constant_s = 0.9\n"
+                                  "[links]")
+    from pneuarm.scenarios.run import build_custom_run
+    from pneuarm.sim.loop import run_loop
+
+    (tmp_path / "real.toml").write_text(real)
+    traces = []
+    for table in (PENDULUM[1], tmp_path / "real.toml"):
+        _, axes, events, _ = build_custom_run(load_scenario("pendulum-hold", ["duration_s=1.0"]))
+        traces.append(run_loop(CustomPlant(load_robot(PENDULUM[0], table)), axes, 1.0, events=events))
+    ideal, realistic = traces
+    assert np.max(np.abs(realistic["shoulder"] - realistic["shoulder_ref"])) < math.radians(0.5)
+    assert not np.allclose(ideal["shoulder_p_a"], realistic["shoulder_p_a"], rtol=1e-6)
