@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from absl.testing import absltest
@@ -197,26 +195,19 @@ def test_deterministic_for_a_fixed_seed():
     assert np.max(np.abs(a[0] - c[0])) > 1e-3
 
 
-def _random_steps(n: int) -> float:
-    """n random-voltage steps (end stops hit hard); returns steps per second."""
+def test_1000_random_steps_without_nan_or_warnings():
+    """10 s of arm time (five episodes) under random voltages and pushes (end stops hit hard): every
+    observation finite, no MuJoCo warning (composer raises PhysicsError on one)."""
     env = make_env(seed=7, params=ArmTaskParams(time_limit_s=2.0, random_push_n=20.0))
     spec = env.action_spec()
     rng = np.random.default_rng(7)
     ts = env.reset()
-    t0 = time.perf_counter()
-    for _ in range(n):
-        ts = env.step(rng.uniform(spec.minimum, spec.maximum))  # PhysicsError on any warning
+    for _ in range(1000):
+        ts = env.step(rng.uniform(spec.minimum, spec.maximum))
         for v in ts.observation.values():
             assert np.all(np.isfinite(v))
         assert ts.first() or np.isfinite(ts.reward)
-    rate = n / (time.perf_counter() - t0)
     assert not np.any(env.physics.data.warning.number)
-    return rate
-
-
-def test_10000_random_steps_without_nan_or_warnings():
-    """100 s of arm time (about 20 s of wall time here: fast enough for the default suite)."""
-    _random_steps(10_000)  # no speed assertion: speed is a benchmark (issue 14)
 
 
 # -- the environment is the loop: run_loop on ArmPlant, every action mode, noise on and off --

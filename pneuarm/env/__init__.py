@@ -1,4 +1,9 @@
-"""dm-control (composer) environments of the pneumatic arm."""
+"""Environments of the pneumatic arm: dm-control (composer, ``dm_env``) and Gymnasium.
+
+``load(task_name, **kwargs)`` gives the ``dm_env`` environment of a task (``TASK_NAMES``);
+importing this package registers the Gymnasium ids ``pneuarm/ArmTracking-v0`` and
+``pneuarm/ArmReaching-v0`` (``pneuarm.env.gym_env``).
+"""
 
 from pneuarm.env.arm_env import (
     ACTIONS,
@@ -11,6 +16,11 @@ from pneuarm.env.arm_env import (
     TrackingParams,
     make_env,
 )
+from pneuarm.env.gym_env import ENV_IDS, ArmGymEnv, register_envs
+from pneuarm.env.suite import TASK_NAMES, load
 
-__all__ = ["ACTIONS", "ArmEntity", "ArmTaskParams", "JointTracking", "PneumaticArmTask",
-           "Reaching", "ReachingParams", "TrackingParams", "make_env"]
+register_envs()
+
+__all__ = ["ACTIONS", "ENV_IDS", "TASK_NAMES", "ArmEntity", "ArmGymEnv", "ArmTaskParams",
+           "JointTracking", "PneumaticArmTask", "Reaching", "ReachingParams", "TrackingParams",
+           "load", "make_env", "register_envs"]

@@ -60,6 +60,7 @@ from pneuarm.sim.events import Impact, Push
 from pneuarm.sim.loop import AxisLoop, ClosedLoop
 
 ACTIONS = ("voltage", "force", "torque")
+FRONT_CAMERA = "front"  # the camera of the arm's MJCF that pixel observations come from
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,9 @@ class ArmTaskParams(ParamSet):
     compliance_weight: float = param(0.1, "-", "assumed: weight of the interaction-force penalty in the reward", 0.0)
     force_scale_n: float = param(10.0, "N", "assumed: interaction force that costs compliance_weight", 0.0, lo_open=True)
     observe_interaction: bool = param(True, "-", "add the interaction-force observation", choices=(True, False))
+    pixels: bool = param(False, "-", "add the observation \"pixels\": an RGB image from the model's front camera", choices=(True, False))
+    pixels_height_px: int = param(84, "px", "assumed: the usual size of pixel observations in RL (dm_control suite, Atari)", 16, 720)
+    pixels_width_px: int = param(84, "px", "assumed: as pixels_height_px", 16, 1280)
 
 
 @dataclass(frozen=True)
@@ -364,6 +368,10 @@ class PneumaticArmTask(composer.Task):
             obs["interaction_force_n"] = observable.Generic(
                 lambda physics: np.array([self.interaction_force_n()]),
                 corruptor=noisy(s.force_noise_n))
+        if self.params.pixels:  # rendered once per control step (composer drops unseen updates)
+            obs["pixels"] = observable.MJCFCamera(
+                self._arm.mjcf_model.find("camera", FRONT_CAMERA),
+                height=self.params.pixels_height_px, width=self.params.pixels_width_px)
         for o in obs.values():
             o.enabled = True
         self._observables = obs

@@ -25,25 +25,38 @@
     </default>
   </default>
 
+  <visual>
+    <headlight diffuse="0.5 0.5 0.5" ambient="0.25 0.25 0.25" specular="0 0 0"/>
+    <global offwidth="1280" offheight="720"/>
+  </visual>
+
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.55 0.65" rgb2="0.1 0.1 0.12" width="32" height="512"/>
+    <material name="link" rgba="0.24 0.43 0.78 1"/>
+    <material name="barrel" rgba="0.75 0.75 0.78 1"/>
+    <material name="rod" rgba="0.9 0.55 0.16 1"/>
+    <material name="steel" rgba="0.35 0.35 0.35 1"/>
+  </asset>
+
   <worldbody>
     <body name="base" childclass="crr" pos="0 0 0.6" quat="0.2534044073 0.2534044073 -0.6601410504 0.6601410504">
       <inertial pos="0 0 0" mass="0.857" diaginertia="1e-3 1e-3 1e-3"/>
-      <geom name="base_plate" type="box" size="0.03 0.03 0.01" pos="-0.08 0 -0.02"/>
+      <geom name="base_plate" material="steel" type="box" size="0.03 0.03 0.01" pos="-0.08 0 -0.02"/>
       <site name="A" pos="0 0 0"/>
       <site name="P" pos="-0.16 0 0"/>
       <body name="link3" pos="0 0 0">
         <joint name="theta13" class="stopped" range="0.1909664989 1.261786136"/>
         <inertial pos="0.078 0 0" mass="0.678" diaginertia="0.0002 0.002 0.002"/>
-        <geom name="link3" fromto="0 0 0 0.2 0 0" size="0.012"/>
-        <geom name="link3_crank" fromto="0 0 0 0.0629616221 -0.002198668292 0" size="0.008"/>
+        <geom name="link3" material="link" fromto="0 0 0 0.2 0 0" size="0.012"/>
+        <geom name="link3_crank" material="steel" fromto="0 0 0 0.0629616221 -0.002198668292 0" size="0.008"/>
         <site name="R" pos="0.0629616221 -0.002198668292 0"/>
         <site name="S" pos="0.06 0 0"/>
         <site name="push_link3" pos="0.078 0 0"/>
         <body name="link5" pos="0.2 0 0">
           <joint name="theta35" class="stopped" range="-2.793717237 -1.341395847"/>
           <inertial pos="-0.1299 -0.075 0" mass="0.2415" diaginertia="0.00027 0.0027 0.0027"/>
-          <geom name="link5" fromto="0 0 0 -0.2598 -0.15 0" size="0.010"/>
-          <geom name="link5_lever" fromto="0 0 0 0.04 0 0" size="0.008"/>
+          <geom name="link5" material="link" fromto="0 0 0 -0.2598 -0.15 0" size="0.010"/>
+          <geom name="link5_lever" material="steel" fromto="0 0 0 0.04 0 0" size="0.008"/>
           <site name="B" pos="0 0 0"/>
           <site name="U" pos="0.04 0 0"/>
           <site name="push_link5" pos="-0.1299 -0.075 0"/>
@@ -52,11 +65,11 @@
         <body name="barrel4a" pos="0.06 0 0">
           <joint name="phi34" class="hinge"/>
           <inertial pos="0.05 0 0" mass="0.325" diaginertia="0.00053 0.0053 0.0053"/>
-          <geom name="barrel4a" fromto="0 0 0 0.0958 0 0" size="0.012525"/>
+          <geom name="barrel4a" material="barrel" fromto="0 0 0 0.0958 0 0" size="0.012525"/>
           <body name="piston4b" pos="0.035 0 0">
             <joint name="piston2" class="piston"/>
             <inertial pos="0 0 0" mass="0.0987" diaginertia="3.3e-05 0.00033 0.00033"/>
-            <geom name="rod4b" fromto="0 0 0 0.0683 0 0" size="0.003175"/>
+            <geom name="rod4b" material="rod" fromto="0 0 0 0.0683 0 0" size="0.003175"/>
             <site name="piston2_site" pos="0 0 0"/>
             <site name="piston2_U" pos="0.0683 0 0"/>
           </body>
@@ -65,16 +78,19 @@
       <body name="barrel2a" pos="-0.16 0 0">
         <joint name="phi12" class="hinge"/>
         <inertial pos="0.04 0 0" mass="0.325" diaginertia="0.000208 0.00208 0.00208"/>
-        <geom name="barrel2a" fromto="0 0 0 0.07675 0 0" size="0.01649375"/>
+        <geom name="barrel2a" material="barrel" fromto="0 0 0 0.07675 0 0" size="0.01649375"/>
         <body name="piston2b" pos="0.035 0 0">
           <joint name="piston1" class="piston"/>
           <inertial pos="0 0 0" mass="0.0822" diaginertia="2.7e-05 0.00027 0.00027"/>
-          <geom name="rod2b" fromto="0 0 0 0.1557 0 0" size="0.00396875"/>
+          <geom name="rod2b" material="rod" fromto="0 0 0 0.1557 0 0" size="0.00396875"/>
           <site name="piston1_site" pos="0 0 0"/>
           <site name="piston1_R" pos="0.1557 0 0"/>
         </body>
       </body>
     </body>
+    <!-- a front view of the arm plane (world x-z, looking along +y) and a key light -->
+    <light name="key" pos="-0.2 -1.2 1.6" dir="0 0.6 -0.8" directional="true" diffuse="0.7 0.7 0.7"/>
+    <camera name="front" pos="-0.17 -0.9 0.47" xyaxes="1 0 0 0 0 1" fovy="45"/>
   </worldbody>
 
   <equality>

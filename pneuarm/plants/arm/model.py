@@ -16,7 +16,8 @@ their setting. All body frames have
 z normal to the arm plane; the base is turned so that plane is the world x-z plane, z up.
 
 ``crr_arm.xml`` (beside this module) is this generator's output for the default parameters (a test keeps
-them identical); ``crr_arm_scene.xml`` adds a floor and lights.
+them identical); ``crr_arm_scene.xml`` adds a floor. The model carries its own camera ``front``
+(the arm plane seen face-on), a key light and a sky, for offscreen rendering and the viewer.
 """
 
 from __future__ import annotations
@@ -125,25 +126,38 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
     </default>
   </default>
 
+  <visual>
+    <headlight diffuse="0.5 0.5 0.5" ambient="0.25 0.25 0.25" specular="0 0 0"/>
+    <global offwidth="1280" offheight="720"/>
+  </visual>
+
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.55 0.65" rgb2="0.1 0.1 0.12" width="32" height="512"/>
+    <material name="link" rgba="0.24 0.43 0.78 1"/>
+    <material name="barrel" rgba="0.75 0.75 0.78 1"/>
+    <material name="rod" rgba="0.9 0.55 0.16 1"/>
+    <material name="steel" rgba="0.35 0.35 0.35 1"/>
+  </asset>
+
   <worldbody>
     <body name="base" childclass="crr" pos="0 0 {_f(p.base_height_m)}" quat="{_v(*base_quat(p))}">
       <inertial pos="0 0 0" mass="{_f(p.m1_kg)}" diaginertia="1e-3 1e-3 1e-3"/>
-      <geom name="base_plate" type="box" size="0.03 0.03 0.01" pos="{_v(px / 2, py / 2, -0.02)}"/>
+      <geom name="base_plate" material="steel" type="box" size="0.03 0.03 0.01" pos="{_v(px / 2, py / 2, -0.02)}"/>
       <site name="A" pos="0 0 0"/>
       <site name="P" pos="{_v(px, py, 0)}"/>
       <body name="link3" pos="0 0 0">
         <joint name="theta13" class="stopped" range="{_v(*geo.theta13_range(p))}"/>
         <inertial pos="{_v(p.l_ag3_x_m, p.l_ag3_y_m, 0)}" mass="{_f(p.m3_kg)}" diaginertia="{_planar_inertia(p.i3_g3_kg_m2)}"/>
-        <geom name="link3" fromto="0 0 0 {_v(p.l_ab_m, 0, 0)}" size="0.012"/>
-        <geom name="link3_crank" fromto="0 0 0 {_v(rx, ry, 0)}" size="0.008"/>
+        <geom name="link3" material="link" fromto="0 0 0 {_v(p.l_ab_m, 0, 0)}" size="0.012"/>
+        <geom name="link3_crank" material="steel" fromto="0 0 0 {_v(rx, ry, 0)}" size="0.008"/>
         <site name="R" pos="{_v(rx, ry, 0)}"/>
         <site name="S" pos="{_v(sx, sy, 0)}"/>
         <site name="push_link3" pos="{_v(p.l_ag3_x_m, p.l_ag3_y_m, 0)}"/>
         <body name="link5" pos="{_v(p.l_ab_m, 0, 0)}">
           <joint name="theta35" class="stopped" range="{_v(*geo.theta35_range(p))}"/>
           <inertial pos="{_v(p.l_bg5_x_m, p.l_bg5_y_m, 0)}" mass="{_f(p.m5_kg)}" diaginertia="{_planar_inertia(p.i5_g5_kg_m2)}"/>
-          <geom name="link5" fromto="0 0 0 {_v(cx, cy, 0)}" size="0.010"/>
-          <geom name="link5_lever" fromto="0 0 0 {_v(ux, uy, 0)}" size="0.008"/>
+          <geom name="link5" material="link" fromto="0 0 0 {_v(cx, cy, 0)}" size="0.010"/>
+          <geom name="link5_lever" material="steel" fromto="0 0 0 {_v(ux, uy, 0)}" size="0.008"/>
           <site name="B" pos="0 0 0"/>
           <site name="U" pos="{_v(ux, uy, 0)}"/>
           <site name="push_link5" pos="{_v(p.l_bg5_x_m, p.l_bg5_y_m, 0)}"/>
@@ -152,11 +166,11 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
         <body name="barrel4a" pos="{_v(sx, sy, 0)}">
           <joint name="phi34" class="hinge"/>
           <inertial pos="{_v(p.l_sg4a_m, 0, 0)}" mass="{_f(p.m4a_kg)}" diaginertia="{_planar_inertia(p.i4a_g4a_kg_m2)}"/>
-          <geom name="barrel4a" fromto="0 0 0 {_v(barrel2_len, 0, 0)}" size="{_f(c2.bore_m / 2 + 0.003)}"/>
+          <geom name="barrel4a" material="barrel" fromto="0 0 0 {_v(barrel2_len, 0, 0)}" size="{_f(c2.bore_m / 2 + 0.003)}"/>
           <body name="piston4b" pos="{_v(p.d2_retracted_m, 0, 0)}">
             <joint name="piston2" class="piston"/>
             <inertial pos="0 0 0" mass="{_f(p.m4b_kg)}" diaginertia="{_planar_inertia(p.i4b_t_kg_m2)}"/>
-            <geom name="rod4b" fromto="0 0 0 {_v(p.l_tu_m, 0, 0)}" size="{_f(c2.rod_m / 2)}"/>
+            <geom name="rod4b" material="rod" fromto="0 0 0 {_v(p.l_tu_m, 0, 0)}" size="{_f(c2.rod_m / 2)}"/>
             <site name="piston2_site" pos="0 0 0"/>
             <site name="piston2_U" pos="{_v(p.l_tu_m, 0, 0)}"/>
           </body>
@@ -165,16 +179,19 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
       <body name="barrel2a" pos="{_v(px, py, 0)}">
         <joint name="phi12" class="hinge"/>
         <inertial pos="{_v(p.l_pg2a_m, 0, 0)}" mass="{_f(p.m2a_kg)}" diaginertia="{_planar_inertia(i2a_g)}"/>
-        <geom name="barrel2a" fromto="0 0 0 {_v(barrel1_len, 0, 0)}" size="{_f(c1.bore_m / 2 + 0.003)}"/>
+        <geom name="barrel2a" material="barrel" fromto="0 0 0 {_v(barrel1_len, 0, 0)}" size="{_f(c1.bore_m / 2 + 0.003)}"/>
         <body name="piston2b" pos="{_v(p.d1_retracted_m, 0, 0)}">
           <joint name="piston1" class="piston"/>
           <inertial pos="0 0 0" mass="{_f(p.m2b_kg)}" diaginertia="{_planar_inertia(p.i2b_q_kg_m2)}"/>
-          <geom name="rod2b" fromto="0 0 0 {_v(p.l_qr_m, 0, 0)}" size="{_f(c1.rod_m / 2)}"/>
+          <geom name="rod2b" material="rod" fromto="0 0 0 {_v(p.l_qr_m, 0, 0)}" size="{_f(c1.rod_m / 2)}"/>
           <site name="piston1_site" pos="0 0 0"/>
           <site name="piston1_R" pos="{_v(p.l_qr_m, 0, 0)}"/>
         </body>
       </body>
     </body>
+    <!-- a front view of the arm plane (world x-z, looking along +y) and a key light -->
+    <light name="key" pos="-0.2 -1.2 1.6" dir="0 0.6 -0.8" directional="true" diffuse="0.7 0.7 0.7"/>
+    <camera name="front" pos="-0.17 -0.9 0.47" xyaxes="1 0 0 0 0 1" fovy="45"/>
   </worldbody>
 
   <equality>

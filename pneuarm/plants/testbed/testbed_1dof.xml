@@ -21,8 +21,20 @@
     </default>
   </default>
 
+  <visual>
+    <headlight diffuse="0.5 0.5 0.5" ambient="0.25 0.25 0.25" specular="0 0 0"/>
+    <global offwidth="1280" offheight="720"/>
+  </visual>
+
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.55 0.65" rgb2="0.1 0.1 0.12" width="32" height="512"/>
+  </asset>
+
   <worldbody>
     <light name="top" pos="0 0 1"/>
+    <light name="key" pos="0 -0.8 0.8" dir="0 0.7 -0.7" directional="true" diffuse="0.6 0.6 0.6"/>
+    <!-- a front view of the cart, cylinder and shaker, 20 deg from above -->
+    <camera name="front" pos="0.04 -0.47 0.24" xyaxes="1 0 0 0 0.342 0.940" fovy="45"/>
     <geom name="rail" class="visual" type="box" pos="0.15 0 0.02" size="0.25 0.03 0.01" rgba="0.5 0.5 0.5 1"/>
     <body name="barrel" pos="-0.12 0 0.08">
       <geom name="barrel" class="visual" type="cylinder" size="0.018 0.04" euler="0 1.5708 0" rgba="0.7 0.7 0.75 1"/>

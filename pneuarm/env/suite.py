@@ -1,0 +1,61 @@
+"""Suite-style loading of the arm environments (as ``dm_control.suite.load``).
+
+    env = load("tracking", seed=0, action="torque", time_limit_s=5.0)
+
+Keyword arguments that are fields of :class:`pneuarm.env.arm_env.ArmTaskParams` (``action``,
+``control_timestep_s``, ``time_limit_s``, ``random_push_n``, ``pixels``, ...) set the task
+parameters; the others go to the task (``arm``, ``actuator``, ``sensors``, ``pushes``,
+``impacts``, ``tracking``/``references`` or ``reaching``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+
+import numpy as np
+from dm_control import composer
+
+from pneuarm.env.arm_env import TASKS, ArmTaskParams, make_env
+
+TASK_NAMES = tuple(sorted(TASKS))
+
+
+def _task_keywords(task_name: str) -> set[str]:
+    """The keyword arguments the task class (and its base) accepts besides ``params``."""
+    names: set[str] = set()
+    for cls in TASKS[task_name].__mro__:
+        if "__init__" in cls.__dict__:
+            sig = inspect.signature(cls.__dict__["__init__"])
+            names |= {n for n, p in sig.parameters.items()
+                      if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
+    return names - {"self", "params"}
+
+
+def load(task_name: str, *, seed: int | np.random.RandomState | None = None,
+         params: ArmTaskParams | None = None, **kwargs) -> composer.Environment:
+    """The ``dm_env`` environment of one task of the pneumatic arm.
+
+    Parameters
+    ----------
+    task_name : one of ``TASK_NAMES`` ("reaching", "tracking").
+    seed : the environment's random state (initial poses, goals, pushes, sensor noise).
+    params : task parameters; fields given as keywords override it.
+    **kwargs : ``ArmTaskParams`` fields, or the task's own arguments.
+
+    Raises
+    ------
+    ValueError
+        An unknown task name (the message lists the known ones) or keyword.
+    """
+    if task_name not in TASKS:
+        raise ValueError(f"task {task_name!r}: unknown; the known tasks are {', '.join(TASK_NAMES)}")
+    fields = {f.name for f in dataclasses.fields(ArmTaskParams)}
+    overrides = {k: kwargs.pop(k) for k in list(kwargs) if k in fields}
+    accepted = _task_keywords(task_name)
+    for key in kwargs:
+        if key not in accepted:
+            raise ValueError(f"load({task_name!r}): unknown keyword {key!r}; task parameters are "
+                             f"{', '.join(sorted(fields))}; task arguments are {', '.join(sorted(accepted))}")
+    params = dataclasses.replace(params or ArmTaskParams(), **overrides)
+    return make_env(task_name, seed=seed, params=params, **kwargs)
