@@ -1,6 +1,7 @@
 """The ``pneuarm`` command line.
 
-    pneuarm run [--scenario NAME|FILE.toml] [--duration S] [--out DIR] [--no-record] [--trace] [--set k=v ...]
+    pneuarm run [--scenario NAME|FILE.toml] [--duration S] [--out DIR] [--no-record] [--trace]
+                [--video FILE.mp4 [--fps F]] [--set k=v ...]
     pneuarm scenarios
     pneuarm controllers [NAME] [--plant testbed|arm]
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
@@ -118,8 +119,18 @@ def cmd_run(args) -> int:
             raise ValueError(f"--duration {args.duration!r}: must be > 0 and <= {MAX_DURATION_S:g} s")
         sets.append(f"duration_s={args.duration!r}")
     spec = load_scenario(args.scenario or DEFAULT_SCENARIO, sets)
+    video = None
+    if args.video is not None or args.fps is not None:
+        from pneuarm.sim.render import check_fps, check_video_path
+
+        if args.video is None:
+            raise ValueError(f"--fps {args.fps!r}: only with --video FILE.mp4")
+        video = check_video_path(args.video)
+        if args.fps is not None:
+            check_fps(args.fps)
     out = _make_out(_check_out(f"runs/{spec.name}" if args.out is None else args.out))
-    metrics = run_scenario(spec, out, record=not args.no_record, trace=args.trace)
+    metrics = run_scenario(spec, out, record=not args.no_record, trace=args.trace,
+                           video=video, fps=args.fps)
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     rows = [(k, fmt(v)) for k, v in metrics.items() if not isinstance(v, dict | list)]
     print(_table(rows, ("metric", "value")))
@@ -134,10 +145,14 @@ def cmd_run(args) -> int:
                        fmt(r["stiffness"])) for p in metrics["pushes"] for a, r in p["axes"].items()],
                      ("push at s", "link", "joint", "load", "k_max", "deflection", "load/deflection")))
     for k, v in metrics.items():
-        if isinstance(v, dict) and k != "joints":
+        if isinstance(v, dict) and k not in ("joints", "video"):
             print(f"{k}: " + ", ".join(f"{kk} {fmt(vv)}" for kk, vv in v.items()))
     print(f"wrote {out / 'metrics.json'}" + ("" if args.no_record else f" and {out / 'recording.rrd'}"
                                             f" (open with: rerun {out / 'recording.rrd'})"))
+    if video is not None:
+        v = metrics["video"]
+        print(f"wrote {v['file']}: {v['frames']} frames at {v['fps']:g} fps "
+              f"({v['render_s']:.1f} s of rendering and encoding)")
     return 0
 
 
@@ -328,7 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
              """pneuarm run --duration 2
 pneuarm run --scenario testbed-sine --set controller.kp_n_per_m=9000 --set reference.freq_hz=2
 pneuarm run --set joints.theta13.controller.k_max_n_per_m=40 --set joints.theta35.controller=pid
-pneuarm run --scenario my-scenario.toml --out runs/mine""")
+pneuarm run --scenario my-scenario.toml --out runs/mine
+pneuarm run --duration 5 --video runs/arm-track.mp4""")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
                    help="a scenario name (pneuarm scenarios) or a .toml file (default: arm-track)")
     p.add_argument("--duration", type=float, metavar="S", default=None,
@@ -336,6 +352,10 @@ pneuarm run --scenario my-scenario.toml --out runs/mine""")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/<scenario>)")
     p.add_argument("--no-record", action="store_true", help="no Rerun recording")
     p.add_argument("--trace", action="store_true", help="also write every signal at 1 kHz to trace.parquet")
+    p.add_argument("--video", metavar="FILE.mp4", default=None,
+                   help="film the run offscreen from the model's front camera (640x480, H.264)")
+    p.add_argument("--fps", type=float, metavar="F", default=None,
+                   help="frames per simulated second of --video, 30-60 (default: 50)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None, help=SET_HELP)
     p.set_defaults(fn=cmd_run)
     _sub(sub, "scenarios", "list the scenarios", "One line per scenarios/*.toml file.",

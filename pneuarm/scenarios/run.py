@@ -19,10 +19,13 @@ from pneuarm.sim.loop import AxisLoop, run_loop
 
 
 def run_scenario(scn: ScenarioSpec, out_dir: Path | None = None, *, record: bool = True,
-                 trace: bool = False) -> dict[str, Any]:
+                 trace: bool = False, video: Path | None = None,
+                 fps: float | None = None) -> dict[str, Any]:
     """Run a scenario; write ``metrics.json`` (and ``recording.rrd``, and with ``trace`` every
-    signal at 1 kHz as ``trace.parquet``) to ``out_dir``."""
-    metrics, run, plant = simulate_scenario(scn)
+    signal at 1 kHz as ``trace.parquet``) to ``out_dir``; with ``video``, film the run to that
+    .mp4 file at ``fps`` (``pneuarm.sim.render``; its frame count and wall time in
+    ``metrics["video"]``)."""
+    metrics, run, plant = simulate_scenario(scn, video=video, fps=fps)
     if out_dir is not None:
         from pneuarm.sim.record import write_parquet, write_rerun
 
@@ -36,14 +39,31 @@ def run_scenario(scn: ScenarioSpec, out_dir: Path | None = None, *, record: bool
     return metrics
 
 
-def simulate_scenario(scn: ScenarioSpec) -> tuple[dict[str, Any], Trace, Any]:
-    """(metrics, trace, plant) of one run of the scenario through the one loop."""
+def simulate_scenario(scn: ScenarioSpec, *, video: Path | None = None,
+                      fps: float | None = None) -> tuple[dict[str, Any], Trace, Any]:
+    """(metrics, trace, plant) of one run of the scenario through the one loop (filmed to the
+    .mp4 ``video`` at ``fps`` if given)."""
     if scn.plant not in PLANTS:
         raise ValueError(f"plant = {scn.plant!r}: unknown plant ({' or '.join(PLANTS)})")
     build, metrics_of = PLANTS[scn.plant]
     plant, axes, events, x0 = build(scn)
-    run = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
-    return metrics_of(scn, run, plant, axes), run, plant
+    camera = None
+    if video is not None:  # before the run: a missing OpenGL fails here
+        from pneuarm.sim.render import DEFAULT_FPS, VideoRecorder
+
+        camera = VideoRecorder(plant, video, DEFAULT_FPS if fps is None else fps)
+    try:
+        run = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
+                       on_control=None if camera is None else camera.on_control)
+    except BaseException:
+        if camera is not None:
+            camera.abort()
+        raise
+    metrics = metrics_of(scn, run, plant, axes)
+    if camera is not None:
+        metrics["video"] = {"file": str(camera.close()), "frames": camera.frames,
+                            "fps": camera.fps, "render_s": camera.render_s}
+    return metrics, run, plant
 
 
 # -- the testbed ----------------------------------------------------------------------------

@@ -190,7 +190,7 @@ def build_arm_mjcf(p: ArmParams | None = None) -> str:
       </body>
     </body>
     <!-- a front view of the arm plane (world x-z, looking along +y) and a key light -->
-    <light name="key" pos="-0.2 -1.2 1.6" dir="0 0.6 -0.8" directional="true" diffuse="0.7 0.7 0.7"/>
+    <light name="key" pos="-0.2 -1.2 1.6" dir="0 0.6 -0.8" directional="true" diffuse="0.7 0.7 0.7" castshadow="false"/>
     <camera name="front" pos="-0.17 -0.9 0.47" xyaxes="1 0 0 0 0 1" fovy="45"/>
   </worldbody>
 

@@ -31,8 +31,8 @@
   </asset>
 
   <worldbody>
-    <light name="top" pos="0 0 1"/>
-    <light name="key" pos="0 -0.8 0.8" dir="0 0.7 -0.7" directional="true" diffuse="0.6 0.6 0.6"/>
+    <light name="top" pos="0 0 1" castshadow="false"/>
+    <light name="key" pos="0 -0.8 0.8" dir="0 0.7 -0.7" directional="true" diffuse="0.6 0.6 0.6" castshadow="false"/>
     <!-- a front view of the cart, cylinder and shaker, 20 deg from above -->
     <camera name="front" pos="0.04 -0.47 0.24" xyaxes="1 0 0 0 0.342 0.940" fovy="45"/>
     <geom name="rail" class="visual" type="box" pos="0.15 0 0.02" size="0.25 0.03 0.01" rgba="0.5 0.5 0.5 1"/>

@@ -1,0 +1,137 @@
+"""Offscreen rendering of a run: MuJoCo's ``Renderer`` on the plant's own model, to an mp4.
+
+Any plant that steps a MuJoCo model (``plant.model``, ``plant.data``: both pneuarm plants, and
+plants built from a user's MJCF) can be filmed. The camera is the model's ``front`` camera
+when it has one, else MuJoCo's free camera framed by the model's extent. Frames are taken in
+the loop's ``on_control`` hook at the first controller tick of the first axis at or after each
+frame time k / fps, so a frame shows the state the controllers saw (exact frame times when the
+controller rate is a multiple of ``fps``: 50 fps at the usual 100 Hz). Rendering reads the
+model and data and writes neither: a run filmed equals the run unfilmed (tests/test_render.py).
+Headless: ``pneuarm`` selects ``MUJOCO_GL=egl`` unless the variable is set.
+
+The mp4 is written by the ffmpeg binary that the ``imageio-ffmpeg`` wheel ships (H.264).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+FRONT_CAMERA = "front"
+FPS_RANGE = (30.0, 60.0)
+DEFAULT_FPS = 50.0  # divides the 100 Hz controller rate: frames at exact times
+VIDEO_SUFFIXES = (".mp4",)
+
+
+def camera_of(model: mujoco.MjModel) -> int:
+    """The ``front`` camera's id, or -1 (the free camera) if the model has none."""
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, FRONT_CAMERA)
+    return int(cam) if cam >= 0 else -1
+
+
+def offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    """A renderer of ``model`` no larger than its offscreen buffer; a clear error without GL."""
+    height = min(height, int(model.vis.global_.offheight))
+    width = min(width, int(model.vis.global_.offwidth))
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as exc:  # noqa: BLE001  (no OpenGL: FatalError, GLError, ImportError)
+        raise ValueError(f"offscreen rendering is not available (MUJOCO_GL="
+                         f"{os.environ.get('MUJOCO_GL', '')!r}): {type(exc).__name__}: {exc}") from None
+
+
+def check_video_path(path: str | Path, flag: str = "--video") -> Path:
+    """The video file, checked to be writable (nothing is created); ValueError naming it."""
+    out = Path(path)
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(f"{flag} {str(out)!r}: must end in {' or '.join(VIDEO_SUFFIXES)}")
+    if out.is_dir():
+        raise ValueError(f"{flag} {str(out)!r}: is a directory")
+    if out.exists() and not os.access(out, os.W_OK):
+        raise ValueError(f"{flag} {str(out)!r}: the file is not writable")
+    anc = out.parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ValueError(f"{flag} {str(out)!r}: {str(anc)!r} is a file, not a directory")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {str(out)!r}: cannot write there ({str(anc)!r} is not writable)")
+    return out
+
+
+def check_fps(fps: float, flag: str = "--fps") -> float:
+    lo, hi = FPS_RANGE
+    if not (math.isfinite(fps) and lo <= fps <= hi):
+        raise ValueError(f"{flag} {fps!r}: must be between {lo:g} and {hi:g} frames per second")
+    return float(fps)
+
+
+class VideoRecorder:
+    """Films a plant during ``run_loop``: pass ``recorder.on_control`` as its ``on_control``.
+
+    Parameters
+    ----------
+    plant : a plant with ``model`` and ``data`` (MuJoCo).
+    path : the .mp4 file (its folder is created).
+    fps : frames per second of simulated time (30-60).
+    height, width : frame size in pixels (capped at the model's offscreen buffer).
+    """
+
+    def __init__(self, plant, path: str | Path, fps: float = DEFAULT_FPS, *,
+                 height: int = 480, width: int = 640) -> None:
+        import imageio_ffmpeg
+
+        self.plant, self.path, self.fps = plant, check_video_path(path), check_fps(fps, "fps")
+        self.renderer = offscreen_renderer(plant.model, height, width)
+        self.camera = camera_of(plant.model)
+        self.frames = 0
+        self.render_s = 0.0  # wall time spent rendering and encoding
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = imageio_ffmpeg.write_frames(
+            str(self.path), (self.renderer.width, self.renderer.height), fps=self.fps,
+            codec="libx264", quality=7, macro_block_size=8, ffmpeg_log_level="error")
+        self._writer.send(None)  # starts ffmpeg
+
+    def frame(self) -> np.ndarray:
+        """The current state of the plant as an RGB image (height, width, 3)."""
+        self.renderer.update_scene(self.plant.data, camera=self.camera)
+        return self.renderer.render()
+
+    def on_control(self, axis: int, t: float) -> None:
+        """The loop's hook: a frame at the first tick of axis 0 at or after each frame time."""
+        if axis != 0 or t < self.frames / self.fps - 1e-9:
+            return
+        import time
+
+        t0 = time.perf_counter()
+        self._writer.send(np.ascontiguousarray(self.frame()))
+        self.frames += 1
+        self.render_s += time.perf_counter() - t0
+
+    def close(self) -> Path:
+        """Finish the file (idempotent); returns its path."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+            self.renderer.close()
+        return self.path
+
+    def abort(self) -> None:
+        """Close and remove the partial file (a failed run)."""
+        self.close()
+        self.path.unlink(missing_ok=True)
+
+
+def read_video(path: str | Path) -> tuple[dict, np.ndarray]:
+    """(ffmpeg's metadata, frames (n, height, width, 3) uint8) of a video file."""
+    import imageio_ffmpeg
+
+    gen = imageio_ffmpeg.read_frames(str(path))
+    meta = next(gen)
+    w, h = meta["size"]
+    frames = [np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in gen]
+    return meta, np.array(frames)

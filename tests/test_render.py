@@ -1,0 +1,63 @@
+"""Offscreen rendering and ``pneuarm run --video``: frames, their count, and bad paths."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pneuarm.cli import main
+from pneuarm.scenarios.run import simulate_scenario
+from pneuarm.scenarios.schema import load_scenario
+from pneuarm.sim.render import read_video
+
+
+def test_video_frames_are_counted_non_blank_and_moving(tmp_path):
+    """0.6 s of the testbed sine at 50 fps: 30 frames; each shows the testbed (not a flat
+    image) and the cart moves between them; the filmed run equals the run unfilmed."""
+    spec = load_scenario("testbed-sine", ["duration_s=0.6"])
+    path = tmp_path / "sub" / "testbed.mp4"
+    filmed, trace, _ = simulate_scenario(spec, video=path, fps=50.0)
+    assert filmed["video"]["frames"] == 30
+    meta, frames = read_video(path)
+    assert meta["fps"] == pytest.approx(50.0) and frames.shape == (30, 480, 640, 3)
+    assert min(f.std() for f in frames) > 10.0  # the testbed against the sky, not one colour
+    moved = np.mean(np.abs(frames[0].astype(float) - frames[12].astype(float)) > 30)
+    assert moved > 1e-3, moved  # the cart at 0 s and 0.24 s (a quarter period) differs
+    plain, trace_plain, _ = simulate_scenario(spec)
+    for k in ("rmse_mm", "nrmsve", "max_abs_error_mm"):
+        assert filmed[k] == plain[k]
+    np.testing.assert_array_equal(trace["x_p_a"], trace_plain["x_p_a"])
+
+
+def test_run_video_writes_the_arm(tmp_path, capsys):
+    video = tmp_path / "arm.mp4"
+    assert main(["run", "--duration", "0.4", "--no-record", "--video", str(video), "--fps", "30",
+                 "--out", str(tmp_path / "run")]) == 0
+    assert f"wrote {video}: 12 frames at 30 fps" in capsys.readouterr().out
+    _, frames = read_video(video)
+    assert len(frames) == 12 and min(f.std() for f in frames) > 10.0
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["video"]["frames"] == 12
+
+
+@pytest.mark.parametrize("name, message", [
+    ("afile/x.mp4", "is a file, not a directory"),  # the folder is a file: cannot be written
+    ("x.avi", "must end in .mp4"),
+    ("adir.mp4", "is a directory"),
+])
+def test_unwritable_video_path_exits_2_before_the_run(tmp_path, capsys, name, message):
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "adir.mp4").mkdir()
+    out = tmp_path / "run"
+    assert main(["run", "--video", str(tmp_path / name), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / name) in err and message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()  # nothing ran, no output folder
+
+
+def test_fps_out_of_range_and_without_video(tmp_path, capsys):
+    assert main(["run", "--video", str(tmp_path / "a.mp4"), "--fps", "120"]) == 2
+    assert "--fps 120.0: must be between 30 and 60" in capsys.readouterr().err
+    assert main(["run", "--fps", "40"]) == 2
+    assert "only with --video" in capsys.readouterr().err
