@@ -2,6 +2,7 @@
 
     pneuarm run [--scenario NAME|FILE.toml] [--duration S] [--out DIR] [--no-record] [--trace]
                 [--video FILE.mp4 [--fps F]] [--set k=v ...]
+    pneuarm view [--scenario NAME|FILE.toml] [--duration S] [--realtime F] [--set k=v ...]
     pneuarm scenarios
     pneuarm controllers [NAME] [--plant testbed|arm]
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
@@ -172,6 +173,31 @@ def cmd_robot(args) -> int:
             if r[need] > r[have]:
                 print(f"warning: {r['cylinder']}: holding against gravity takes {r[need]:.4g} N {what}, "
                       f"more than the {r[have]:.4g} N the supply gives")
+    return 0
+
+
+def cmd_view(args) -> int:
+    from pneuarm.scenarios.run import build_run
+    from pneuarm.scenarios.schema import DEFAULT_SCENARIO, MAX_DURATION_S, load_scenario
+
+    if args.duration is not None and not 0.0 < args.duration <= MAX_DURATION_S:
+        raise ValueError(f"--duration {args.duration!r}: must be > 0 and <= {MAX_DURATION_S:g} s")
+    if not 0.0 < args.realtime <= 10.0:
+        raise ValueError(f"--realtime {args.realtime!r}: must be > 0 and <= 10")
+    spec = load_scenario(args.scenario or DEFAULT_SCENARIO, list(args.set or []))
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ValueError("pneuarm view opens a window, but there is no display (DISPLAY is not set); "
+                         "pneuarm run --video FILE.mp4 films a run offscreen")
+    from pneuarm.sim.viewer import view_loop
+
+    plant, axes, events, x0 = build_run(spec)
+    print(f"pneuarm view: {spec.name} on the {plant.name} live; Ctrl + right-drag a body to pull it, "
+          "Up/Down: stiffness bound, Space: pause; close the window to end", flush=True)
+    stats = view_loop(plant, axes, events=events, seed=spec.seed, x0=x0,
+                      duration_s=args.duration, realtime=args.realtime, show_ui=not args.no_ui)
+    print(f"viewed {stats.sim_s:.2f} s of {spec.name} in {stats.wall_s:.1f} s "
+          f"({stats.real_time_factor:.2f}x real time, {stats.frames} frames); "
+          f"largest mouse force {stats.max_perturb_n:.1f} N")
     return 0
 
 
@@ -358,6 +384,23 @@ pneuarm run --duration 5 --video runs/arm-track.mp4""")
                    help="frames per simulated second of --video, 30-60 (default: 50)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None, help=SET_HELP)
     p.set_defaults(fn=cmd_run)
+    p = _sub(sub, "view", "watch and push a scenario live in MuJoCo's viewer",
+             "Runs the closed loop (pneumatics, controllers, events) in real time in MuJoCo's passive\n"
+             "viewer. Double-click a body, then Ctrl + right-drag to pull it: the force acts on the\n"
+             "plant like a push. Keys: Up/Down multiply/divide the stiffness bound by 1.5 (1-9 pick an\n"
+             "axis, 0 all), Space pauses. Needs a display.",
+             """pneuarm view
+pneuarm view --scenario arm-push-link3 --set joints.theta35.controller.k_max_n_per_m=5
+pneuarm view --scenario testbed-sine --duration 10""")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE",
+                   help="a scenario name (pneuarm scenarios) or a .toml file (default: arm-track)")
+    p.add_argument("--duration", type=float, metavar="S", default=None,
+                   help="stop after S simulated seconds (default: when the window is closed)")
+    p.add_argument("--realtime", type=float, metavar="F", default=1.0,
+                   help="simulated seconds per wall-clock second")
+    p.add_argument("--no-ui", action="store_true", help="hide the viewer's side panels")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None, help=SET_HELP)
+    p.set_defaults(fn=cmd_view)
     _sub(sub, "scenarios", "list the scenarios", "One line per scenarios/*.toml file.",
          "pneuarm scenarios").set_defaults(fn=cmd_scenarios)
     p = _sub(sub, "robot", "check your robot: an MJCF plus its actuator table (docs/your_robot.md)",

@@ -43,10 +43,8 @@ def simulate_scenario(scn: ScenarioSpec, *, video: Path | None = None,
                       fps: float | None = None) -> tuple[dict[str, Any], Trace, Any]:
     """(metrics, trace, plant) of one run of the scenario through the one loop (filmed to the
     .mp4 ``video`` at ``fps`` if given)."""
-    if scn.plant not in PLANTS:
-        raise ValueError(f"plant = {scn.plant!r}: unknown plant ({' or '.join(PLANTS)})")
-    build, metrics_of = PLANTS[scn.plant]
-    plant, axes, events, x0 = build(scn)
+    plant, axes, events, x0 = build_run(scn)
+    metrics_of = PLANTS[scn.plant][1]
     camera = None
     if video is not None:  # before the run: a missing OpenGL fails here
         from pneuarm.sim.render import DEFAULT_FPS, VideoRecorder
@@ -64,6 +62,13 @@ def simulate_scenario(scn: ScenarioSpec, *, video: Path | None = None,
         metrics["video"] = {"file": str(camera.close()), "frames": camera.frames,
                             "fps": camera.fps, "render_s": camera.render_s}
     return metrics, run, plant
+
+
+def build_run(scn: ScenarioSpec):
+    """(plant, axis loops, events, x0) of a scenario, ready for ``run_loop`` (or the viewer)."""
+    if scn.plant not in PLANTS:
+        raise ValueError(f"plant = {scn.plant!r}: unknown plant ({' or '.join(PLANTS)})")
+    return PLANTS[scn.plant][0](scn)
 
 
 # -- the testbed ----------------------------------------------------------------------------

@@ -149,15 +149,21 @@ class BoundChange:
         def tick(t: float) -> None:
             while pending and pending[0].t_s <= t:
                 ch = pending.pop(0)
-                j = names.index(ch.joint)
-                ctrl = loop.axes[j].controller
-                if hasattr(ctrl, "set_bounds"):
-                    ctrl.set_bounds(**ch.params)
-                else:
-                    ctrl.params = ctrl.params.replace(**ch.params)
-                loop.k_max[j] = getattr(ctrl.params, "k_max_n_per_m", math.nan)
+                change_axis_params(loop, names.index(ch.joint), ch.params)
 
         return tick
+
+
+def change_axis_params(loop, j: int, params: dict[str, float]) -> None:
+    """New parameters for axis ``j``'s controller of ``loop`` (``.axes``, ``.k_max``): MPCs
+    re-derive their bounds (``set_bounds``), others get new parameters; the recorded bound
+    follows."""
+    ctrl = loop.axes[j].controller
+    if hasattr(ctrl, "set_bounds"):
+        ctrl.set_bounds(**params)
+    else:
+        ctrl.params = ctrl.params.replace(**params)
+    loop.k_max[j] = getattr(ctrl.params, "k_max_n_per_m", math.nan)
 
 
 @dataclass

@@ -1,0 +1,200 @@
+"""The closed loop live in MuJoCo's passive viewer: ``pneuarm view``.
+
+Any plant that steps a MuJoCo model (``plant.model``, ``plant.data``) runs here through the
+same per-tick logic as ``run_loop`` (:class:`pneuarm.sim.loop.ClosedLoop`: events,
+controllers, force loops) and its own ``advance`` (pneumatics at every substep), paced to the
+wall clock, while the viewer draws ``plant.data``:
+
+- a mouse perturbation (double-click a body, then Ctrl + right-drag to pull it) acts as a
+  force on that body: ``viewer.sync()`` writes MuJoCo's perturbation spring into
+  ``data.xfrc_applied``, which the plant's substeps (``mj_step``) apply and never overwrite,
+  so the pull is felt through the controllers' compliance; the pull and its force are shown;
+- keys: Space pauses and resumes; Up / Down multiply / divide the stiffness bound
+  ``k_max_n_per_m`` of every axis controller that has one by ``BOUND_STEP`` (as a
+  ``BoundChange`` event does); 1-9 select one axis for Up / Down, 0 all axes.
+
+The viewer's own keys keep working (its Space toggles its own, unused pause flag).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from pneuarm.sim.events import change_axis_params
+from pneuarm.sim.loop import AxisLoop, ClosedLoop
+from pneuarm.sim.render import camera_of
+
+BOUND_STEP = 1.5  # factor of one Up / Down key press on the stiffness bound
+FRAME_S = 1.0 / 60.0  # the viewer is synced at about 60 Hz
+MAX_LAG_S = 0.1  # a loop slower than real time drops behind by at most this, then runs slow
+KEY_SPACE, KEY_UP, KEY_DOWN, KEY_0 = 32, 265, 264, 48  # GLFW key codes
+
+
+@dataclass
+class ViewStats:
+    """What a viewing session did (for the caller and the tests)."""
+
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+    frames: int = 0
+    max_perturb_n: float = 0.0  # largest perturbation force the mouse applied
+    bounds: list[float] = field(default_factory=list)  # stiffness bounds at the end
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.nan
+
+
+class Keys:
+    """The key callback (called on the viewer's thread): pause and stiffness-bound requests."""
+
+    def __init__(self, n_axes: int) -> None:
+        self.n_axes = n_axes
+        self.paused = False
+        self.axis: int | None = None  # None: all axes
+        self._lock = threading.Lock()
+        self._factors: list[tuple[int | None, float]] = []
+
+    def __call__(self, key: int) -> None:
+        if key == KEY_SPACE:
+            self.paused = not self.paused
+        elif key in (KEY_UP, KEY_DOWN):
+            with self._lock:
+                self._factors.append((self.axis, BOUND_STEP if key == KEY_UP else 1.0 / BOUND_STEP))
+        elif KEY_0 <= key <= KEY_0 + 9:
+            k = key - KEY_0
+            self.axis = None if k == 0 or k > self.n_axes else k - 1
+
+    def take(self) -> list[tuple[int | None, float]]:
+        """The bound changes asked for since the last call."""
+        with self._lock:
+            out, self._factors = self._factors, []
+        return out
+
+
+def scale_bounds(loop: ClosedLoop, axis: int | None, factor: float) -> list[str]:
+    """Multiply the stiffness bound of ``axis`` (None: every axis) by ``factor``; messages."""
+    notes = []
+    for j, ax in enumerate(loop.axes):
+        if axis is not None and j != axis:
+            continue
+        k = getattr(ax.controller.params, "k_max_n_per_m", None)
+        if k is None:
+            notes.append(f"{loop.names[j]}: controller {ax.controller.name!r} has no stiffness bound")
+            continue
+        change_axis_params(loop, j, {"k_max_n_per_m": float(k) * factor})
+        notes.append(f"{loop.names[j]}: K_max {loop.k_max[j]:.4g}")
+    return notes
+
+
+def look_through_front_camera(cam: mujoco.MjvCamera, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Point the viewer's free camera (still turnable with the mouse) as the model's ``front``
+    camera looks: same eye and direction, the look-at point where the view meets the model's
+    centre plane. Unchanged if the model has no ``front`` camera."""
+    cam_id = camera_of(model)
+    if cam_id < 0:
+        return
+    mujoco.mj_forward(model, data)
+    eye = data.cam_xpos[cam_id].copy()
+    forward = -data.cam_xmat[cam_id].reshape(3, 3)[:, 2]  # a camera looks along its -z
+    centre = data.xipos[1:].mean(axis=0) if model.nbody > 1 else np.zeros(3)
+    dist = max(float(np.dot(centre - eye, forward)), 0.1)
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = eye + dist * forward
+    cam.distance = dist
+    cam.azimuth = math.degrees(math.atan2(forward[1], forward[0]))
+    cam.elevation = math.degrees(math.asin(max(-1.0, min(1.0, forward[2]))))
+
+
+def _overlay(loop: ClosedLoop, t: float, keys: Keys, rtf: float, perturb_n: float) -> tuple:
+    axes = "all axes" if keys.axis is None else loop.names[keys.axis]
+    left = ["time", "real time", "state"] + [f"{n} K_max" for n in loop.names] + ["mouse force", "keys"]
+    right = [f"{t:.2f} s", f"{rtf:.2f}x", "paused" if keys.paused else "running"]
+    right += [f"{k:.4g}" if math.isfinite(k) else "-" for k in loop.k_max]
+    right += [f"{perturb_n:.1f} N", f"Up/Down: K_max x or / {BOUND_STEP:g} ({axes}); 1-9, 0: axis; Space: pause"]
+    return (mujoco.mjtFontScale.mjFONTSCALE_150, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT,
+            "\n".join(left), "\n".join(right))
+
+
+def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: int = 0,
+              x0: Sequence[float] | None = None, fast_hz: float = 1000.0,
+              duration_s: float | None = None, realtime: float = 1.0,
+              launch: Callable | None = None,
+              on_frame: Callable[[object, ViewStats], None] | None = None,
+              show_ui: bool = True) -> ViewStats:
+    """Run the closed loop in the passive viewer until its window closes (or ``duration_s``).
+
+    Parameters
+    ----------
+    plant, axes, events, seed, x0, fast_hz : as for ``run_loop``.
+    duration_s : stop after this many simulated seconds (None: until the window is closed).
+    realtime : simulated seconds per wall second (1 = real time).
+    launch : the viewer factory (default ``mujoco.viewer.launch_passive``).
+    on_frame : called as ``on_frame(handle, stats)`` after every viewer sync.
+    show_ui : show the viewer's side panels.
+    """
+    if not (realtime > 0 and math.isfinite(realtime)):
+        raise ValueError(f"realtime = {realtime}: must be a positive finite number")
+    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration_s = {duration_s}: must be a positive finite number")
+    if launch is None:
+        import mujoco.viewer
+
+        launch = mujoco.viewer.launch_passive
+    model, data = plant.model, plant.data
+    loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz, keep_diagnostics=False)
+    tick = loop.start(np.random.default_rng(seed), x0)
+    sub, advance = loop.substeps, plant.advance
+    keys = Keys(len(axes))
+    stats = ViewStats()
+    n_end = None if duration_s is None else int(round(duration_s * fast_hz))
+    i = 0
+    before = set(threading.enumerate())
+    with launch(model, data, key_callback=keys, show_left_ui=show_ui, show_right_ui=show_ui) as handle:
+        with handle.lock():
+            look_through_front_camera(handle.cam, model, data)
+        wall0 = time.perf_counter()
+        clock_i, clock_wall = 0, wall0  # the tick that is due at wall time clock_wall
+        while handle.is_running() and (n_end is None or i < n_end):
+            frame_start = time.perf_counter()
+            for axis, factor in keys.take():
+                for note in scale_bounds(loop, axis, factor):
+                    print(f"pneuarm view: {note}", flush=True)
+            if keys.paused:
+                clock_i, clock_wall = i, frame_start
+            else:
+                due = clock_i + int((frame_start - clock_wall) * realtime * fast_hz)
+                if due - i > MAX_LAG_S * fast_hz:  # slower than real time: do not catch up
+                    clock_i, clock_wall = i, frame_start
+                    due = i + int(FRAME_S * realtime * fast_hz)
+                if n_end is not None:
+                    due = min(due, n_end)
+                with handle.lock():  # the viewer draws between, never during, substeps
+                    while i < due:
+                        advance(sub, tick(i))
+                        i += 1
+            pert = float(np.linalg.norm(data.xfrc_applied[:, :3], axis=1).max()) if model.nbody else 0.0
+            stats.max_perturb_n = max(stats.max_perturb_n, pert)
+            stats.sim_s = i / fast_hz
+            stats.wall_s = time.perf_counter() - wall0
+            handle.set_texts(_overlay(loop, stats.sim_s, keys, stats.real_time_factor, pert))
+            handle.sync()  # applies the mouse perturbation to data.xfrc_applied
+            stats.frames += 1
+            if on_frame is not None:
+                on_frame(handle, stats)
+            rest = FRAME_S - (time.perf_counter() - frame_start)
+            if rest > 0:
+                time.sleep(rest)
+        stats.bounds = [float(k) for k in loop.k_max]
+    # the window's thread tears down its GL context after the handle closes: wait for it, or
+    # GLFW's exit handler terminates under it (a segfault at interpreter exit)
+    for thread in set(threading.enumerate()) - before:
+        thread.join(timeout=10.0)
+    return stats

@@ -1,0 +1,154 @@
+"""``pneuarm view``: the closed loop in MuJoCo's passive viewer, its keys and mouse force."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneuarm.scenarios.run import build_run
+from pneuarm.scenarios.schema import load_scenario
+from pneuarm.sim.events import Push
+from pneuarm.sim.loop import run_loop
+from pneuarm.sim.viewer import KEY_0, KEY_DOWN, KEY_SPACE, KEY_UP, Keys, view_loop
+
+ROOT = Path(__file__).resolve().parents[1]
+PULL_N = np.array([6.0, 0.0, -4.0])  # on link5, world frame
+
+
+class FakeViewer:
+    """The passive viewer's handle without a window: ``sync`` does what the viewer's does with
+    a mouse pull held on ``body`` (writes its force into ``xfrc_applied``); keys are pressed
+    through the callback ``launch`` was given."""
+
+    def __init__(self, model, data, body: int | None, keys_at: dict[int, int], frames: int = 10**9):
+        self.model, self.data, self.body, self.keys_at = model, data, body, keys_at
+        self.frames = frames  # the window is closed after this many frames
+        self.frame = 0
+        self.texts = None
+        import mujoco
+
+        self.cam = mujoco.MjvCamera()
+
+    def __call__(self, model, data, *, key_callback, show_left_ui, show_right_ui):
+        self.key_callback = key_callback
+        return self
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def is_running(self):
+        return self.frame < self.frames
+
+    def lock(self):
+        import contextlib
+
+        return contextlib.nullcontext()
+
+    def set_texts(self, texts):
+        self.texts = texts
+
+    def sync(self):
+        if self.body is not None:
+            self.data.xfrc_applied[self.body, :3] = PULL_N
+        if self.frame in self.keys_at:
+            self.key_callback(self.keys_at[self.frame])
+        self.frame += 1
+
+
+def _arm_run(sets=()):
+    return build_run(load_scenario("arm-track", ["joints.theta13.reference.amplitude_deg=0", *sets]))
+
+
+def test_a_mouse_pull_acts_on_the_arm_as_a_push():
+    """A pull held on link5 (the viewer's xfrc_applied at the body's centre of mass) moves the
+    arm as a Push of the same force at link5's push site (its centre of mass) through the same
+    loop; the plant's substeps keep the viewer's force (nothing overwrites xfrc_applied)."""
+    duration = 0.4
+    plant, axes, events, x0 = _arm_run()
+    fake = FakeViewer(plant.model, plant.data, plant.model.body("link5").id, {})
+    stats = view_loop(plant, axes, events=events, x0=x0, duration_s=duration, launch=fake,
+                      realtime=5.0)
+    assert stats.sim_s == pytest.approx(duration) and stats.max_perturb_n == pytest.approx(np.linalg.norm(PULL_N))
+    viewed = plant.data.qpos.copy()
+    plant2, axes2, events2, x02 = _arm_run()
+    push = Push("link5", -1.0, 10.0, tuple(PULL_N), ramp_s=0.0)
+    trace = run_loop(plant2, axes2, duration, events=[*events2, push], x0=x02)
+    plant3, axes3, events3, x03 = _arm_run()
+    still = run_loop(plant3, axes3, duration, events=events3, x0=x03)
+    moved = abs(trace["theta35"][-1] - still["theta35"][-1])
+    assert moved > np.radians(0.5), np.degrees(moved)  # the pull deflects the joint
+    # equal but for where the force acts between ticks (the viewer's at every substep, the
+    # push's at the tick's site position): within 1 % of the deflection
+    np.testing.assert_allclose(viewed, plant2.data.qpos, atol=0.01 * moved)
+
+
+def test_keys_scale_the_stiffness_bound_and_pause():
+    plant, axes, events, x0 = _arm_run()
+    k0 = [ax.controller.params.k_max_n_per_m for ax in axes]
+    keys = {1: KEY_UP, 2: KEY_0 + 2, 3: KEY_DOWN, 4: KEY_DOWN, 5: KEY_SPACE}
+    fake = FakeViewer(plant.model, plant.data, None, keys, frames=12)
+    stats = view_loop(plant, axes, events=events, x0=x0, duration_s=1.0, launch=fake)
+    # Up on both axes, then axis 2 selected and divided twice: k13 x 1.5, k35 / 1.5
+    np.testing.assert_allclose(stats.bounds, [k0[0] * 1.5, k0[1] / 1.5])
+    np.testing.assert_allclose([ax.controller.params.k_max_n_per_m for ax in axes], stats.bounds)
+    assert stats.frames == 12 and stats.sim_s < 0.6  # paused from frame 5 (at most 0.1 s a frame)
+    assert "paused" in fake.texts[3]  # the overlay says so
+    k = Keys(2)
+    k(KEY_0 + 9)  # no axis 9: all axes
+    assert k.axis is None
+
+
+def _start_xvfb():
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        pytest.skip("no virtual display: Xvfb is not installed (Debian package xvfb; not pip-installable)")
+    read, write = os.pipe()
+    proc = subprocess.Popen([xvfb, "-displayfd", str(write), "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+                            pass_fds=(write,), stderr=subprocess.DEVNULL)
+    os.close(write)
+    with os.fdopen(read) as f:
+        display = ":" + f.readline().strip()
+    return proc, display
+
+
+def test_view_under_a_virtual_display_shows_the_arm(tmp_path):
+    """``pneuarm view`` runs 2 s of arm-track in a window on Xvfb: its screenshot shows the
+    arm (the links' blue), the Up key (xdotool, where installed) raises the bound."""
+    from PIL import ImageGrab
+
+    xvfb, display = _start_xvfb()
+    try:
+        env = dict(os.environ, DISPLAY=display, PYTHONPATH=str(ROOT))
+        view = subprocess.Popen([sys.executable, "-m", "pneuarm.cli", "view", "--duration", "2", "--no-ui"],
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        best, pressed = None, False
+        xdotool = shutil.which("xdotool")
+        while view.poll() is None:
+            time.sleep(0.5)
+            shot = np.asarray(ImageGrab.grab(xdisplay=display), float)
+            blue = np.sum((shot[..., 2] > 150) & (shot[..., 0] < 110) & (shot[..., 1] < 150))
+            if best is None or blue > best[0]:
+                best = (blue, shot.std())
+            if xdotool and not pressed and blue > 0:
+                pressed = subprocess.run([xdotool, "search", "--name", "MuJoCo", "windowfocus", "--sync",
+                                          "key", "Up"], env=env, capture_output=True).returncode == 0
+        out, err = view.communicate(timeout=30)
+    finally:
+        xvfb.terminate()
+        xvfb.wait()
+    assert view.returncode == 0, err
+    assert "viewed 2.00 s of arm-track" in out
+    blue, std = best
+    assert std > 10.0 and blue > 200, best  # not blank: the arm's links are on screen
+    if pressed:
+        assert "theta13: K_max 1500" in out, out
