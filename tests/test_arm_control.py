@@ -215,14 +215,13 @@ def test_arm_recording_has_every_entity(tmp_path):
     rows = rrd_entity_rows(tmp_path / "recording.rrd")
     for entity in ("/joints/theta13_deg", "/pistons/stroke_mm", "/pressures/cylinder1_bar",
                    "/valves/voltage_v", "/forces/piston1_n", "/forces/interaction_n",
-                   "/bounds/k_max"):
+                   "/bounds/k_max_nm_per_rad"):
         assert rows[entity] == 3001  # 1 kHz for 3 s (+ the static series names)
-    for entity in ("/arm/link3", "/arm/link5", "/arm/cylinder1/rod", "/arm/cylinder2/barrel",
-                   "/arm/hand"):
-        assert rows[entity] == 151  # 50 Hz frames (+ static style)
+    for body in ("link3", "link5", "piston2b", "barrel4a"):  # the MJCF's bodies
+        assert rows[f"/arm/bodies/{body}"] == 150  # 50 Hz poses
     for joint in ("theta13", "theta35"):
         assert rows[f"/mpc/{joint}/band_nm"] == 301  # every 100 Hz MPC step
-        assert rows[f"/mpc/{joint}/plan"] == 30  # predicted horizon at 10 Hz
+        assert sum(e.startswith(f"/mpc/{joint}/plan/") for e in rows) == 30  # horizons at 10 Hz
         assert f"/mpc/{joint}/active" in rows
 
 

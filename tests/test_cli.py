@@ -15,8 +15,8 @@ def test_run_writes_metrics_and_recording(tmp_path, capsys):
         assert key in metrics
     assert metrics["duration_s"] == pytest.approx(2.0)
     rows = rrd_entity_rows(tmp_path / "recording.rrd")
-    assert rows["/position/piston_mm"] >= 2000  # 1 kHz for 2 s
-    assert "/pressure/chambers_bar" in rows and "/world/cart" in rows
+    assert rows["/pistons/position_mm"] >= 2000  # 1 kHz for 2 s
+    assert "/pressures/chambers_bar" in rows and "/world/bodies/cart" in rows
     assert "rmse_mm" in capsys.readouterr().out
 
 

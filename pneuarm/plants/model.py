@@ -23,8 +23,8 @@ from pneuarm.sim.record import EntityTable
 
 RECORDING = EntityTable(
     app_id="pneuarm-model", view="world", view_name="model plant",
-    series={"position/piston_mm": (("x", "x_ref"), ("x", "reference"), 1e3),
-            "force/piston_n": (("x_f", "x_f_ref"), ("force", "force reference"), 1.0)})
+    series={"pistons/position_mm": (("x", "x_ref"), ("x", "reference"), 1e3, "piston position (mm)"),
+            "forces/piston_n": (("x_f", "x_f_ref"), ("force", "force reference"), 1.0, "piston force (N)")})
 
 
 class ModelPlant:

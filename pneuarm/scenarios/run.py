@@ -25,14 +25,14 @@ def run_scenario(scn: ScenarioSpec, out_dir: Path | None = None, *, record: bool
     signal at 1 kHz as ``trace.parquet``) to ``out_dir``; with ``video``, film the run to that
     .mp4 file at ``fps`` (``pneuarm.sim.render``; its frame count and wall time in
     ``metrics["video"]``)."""
-    metrics, run, plant = simulate_scenario(scn, video=video, fps=fps)
+    metrics, run, plant, poses = _simulate(scn, video, fps, out_dir is not None and record)
     if out_dir is not None:
         from pneuarm.sim.record import write_parquet, write_rerun
 
         out_dir = Path(out_dir)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         if record:
-            write_rerun(run, plant, out_dir / "recording.rrd")
+            write_rerun(run, plant, out_dir / "recording.rrd", poses)
         if trace:
             write_parquet(run.data, out_dir / "trace.parquet",
                           {"scenario": scn.name, "seed": scn.seed, "units": "SI (m, rad, Pa, N, V)"})
@@ -43,16 +43,35 @@ def simulate_scenario(scn: ScenarioSpec, *, video: Path | None = None,
                       fps: float | None = None) -> tuple[dict[str, Any], Trace, Any]:
     """(metrics, trace, plant) of one run of the scenario through the one loop (filmed to the
     .mp4 ``video`` at ``fps`` if given)."""
+    metrics, run, plant, _ = _simulate(scn, video, fps, False)
+    return metrics, run, plant
+
+
+def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: bool):
+    """(metrics, trace, plant, body poses or None): the run, filmed and its body poses kept
+    (for the recording's geometry) on request."""
     plant, axes, events, x0 = build_run(scn)
     metrics_of = PLANTS[scn.plant][1]
-    camera = None
+    hooks: list = []
+    camera = body_poses = None
     if video is not None:  # before the run: a missing OpenGL fails here
         from pneuarm.sim.render import DEFAULT_FPS, VideoRecorder
 
         camera = VideoRecorder(plant, video, DEFAULT_FPS if fps is None else fps)
+        hooks.append(camera.on_control)
+    if poses and hasattr(plant, "model"):  # a plant with a MuJoCo model: draw its geoms
+        from pneuarm.sim.record import BodyPoses
+
+        body_poses = BodyPoses(plant)
+        hooks.append(body_poses.on_control)
+
+    def on_control(axis: int, t: float) -> None:
+        for hook in hooks:
+            hook(axis, t)
+
     try:
         run = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
-                       on_control=None if camera is None else camera.on_control)
+                       on_control=on_control if hooks else None)
     except BaseException:
         if camera is not None:
             camera.abort()
@@ -61,7 +80,7 @@ def simulate_scenario(scn: ScenarioSpec, *, video: Path | None = None,
     if camera is not None:
         metrics["video"] = {"file": str(camera.close()), "frames": camera.frames,
                             "fps": camera.fps, "render_s": camera.render_s}
-    return metrics, run, plant
+    return metrics, run, plant, body_poses
 
 
 def build_run(scn: ScenarioSpec):

@@ -65,35 +65,24 @@ FRAME_SITES = ("A", "B", "end_effector", "P", "R", "S", "U", "piston1_site", "pi
                "push_link3", "push_link5")
 _LOOP_SUFFIXES = ("_ref", "_u", "_f_ref", "_cmd", "_k_max")
 EXTRA_COLUMNS = ("push_n", "contact_n", "hand_x", "hand_y", "hand_z", "ee_x", "ee_y", "ee_z")
-_BAR, _ROD, _STEEL = (190, 190, 200), (230, 140, 40), (90, 90, 90)
 RECORDING = EntityTable(
-    app_id="pneuarm-arm", view="arm", view_name="CRR arm",
-    series={  # entity -> (trace columns, names, scale)
-        "joints/theta13_deg": (("theta13", "theta13_ref"), ("θ13", "reference"), 180 / math.pi),
-        "joints/theta35_deg": (("theta35", "theta35_ref"), ("θ35", "reference"), 180 / math.pi),
-        "pistons/stroke_mm": (("theta13_stroke", "theta35_stroke"), ("piston 1", "piston 2"), 1e3),
-        "pressures/cylinder1_bar": (("theta13_p_a", "theta13_p_b"), ("cap (a)", "rod (b)"), 1e-5),
-        "pressures/cylinder2_bar": (("theta35_p_a", "theta35_p_b"), ("cap (a)", "rod (b)"), 1e-5),
-        "valves/voltage_v": (("theta13_u", "theta35_u"), ("valve 1", "valve 2"), 1.0),
-        "forces/piston1_n": (("theta13_f", "theta13_f_ref"), ("pressure force", "reference"), 1.0),
-        "forces/piston2_n": (("theta35_f", "theta35_f_ref"), ("pressure force", "reference"), 1.0),
-        "forces/joint_torque_nm": (("theta13_cmd", "theta35_cmd"), ("τ13", "τ35"), 1.0),
-        "forces/interaction_n": (("push_n", "contact_n"), ("push", "hand contact"), 1.0),
-        "bounds/k_max": (("theta13_k_max", "theta35_k_max"), ("θ13 K_max", "θ35 K_max"), 1.0),
+    app_id="pneuarm-arm", view="arm", view_name="CRR arm (from the MJCF's geoms)",
+    series={  # entity -> (trace columns, names, scale, view title)
+        "joints/theta13_deg": (("theta13", "theta13_ref"), ("θ13", "reference"), 180 / math.pi, "joint angle θ13 (deg)"),
+        "joints/theta35_deg": (("theta35", "theta35_ref"), ("θ35", "reference"), 180 / math.pi, "joint angle θ35 (deg)"),
+        "pistons/stroke_mm": (("theta13_stroke", "theta35_stroke"), ("piston 1", "piston 2"), 1e3, "piston strokes (mm)"),
+        "pressures/cylinder1_bar": (("theta13_p_a", "theta13_p_b"), ("cap (a)", "rod (b)"), 1e-5, "cylinder 1 chamber pressures (bar abs.)"),
+        "pressures/cylinder2_bar": (("theta35_p_a", "theta35_p_b"), ("cap (a)", "rod (b)"), 1e-5, "cylinder 2 chamber pressures (bar abs.)"),
+        "valves/voltage_v": (("theta13_u", "theta35_u"), ("valve 1", "valve 2"), 1.0, "valve voltages (V)"),
+        "forces/piston1_n": (("theta13_f", "theta13_f_ref"), ("pressure force", "reference"), 1.0, "piston 1 force (N)"),
+        "forces/piston2_n": (("theta35_f", "theta35_f_ref"), ("pressure force", "reference"), 1.0, "piston 2 force (N)"),
+        "forces/joint_torque_nm": (("theta13_cmd", "theta35_cmd"), ("τ13", "τ35"), 1.0, "joint torque commands (N m)"),
+        "forces/interaction_n": (("push_n", "contact_n"), ("push", "hand contact"), 1.0, "interaction forces on the arm (N)"),
+        "bounds/k_max_nm_per_rad": (("theta13_k_max", "theta35_k_max"), ("θ13 K_max", "θ35 K_max"), 1.0, "stiffness bounds K_max (N m/rad)"),
     },
     tabs={"motion": 5, "valves & forces": 6},
-    strips={  # 3-D strips through the frame sites
-        "arm/link3": (("A", "B"), (60, 110, 200)),
-        "arm/link5": (("B", "end_effector"), (60, 110, 200)),
-        "arm/crank3": (("A", "R", "S"), _STEEL),
-        "arm/lever5": (("B", "U"), _STEEL),
-        "arm/cylinder1/barrel": (("P", "piston1_site"), _BAR),
-        "arm/cylinder1/rod": (("piston1_site", "R"), _ROD),
-        "arm/cylinder2/barrel": (("S", "piston2_site"), _BAR),
-        "arm/cylinder2/rod": (("piston2_site", "U"), _ROD),
-    },
-    points={"arm/hand": (("hand_x", "hand_y", "hand_z"), 0.02, (230, 160, 110))},
-    pushes="arm/pushes", side_by_side=False)
+    pushes="arm/pushes", side_by_side=False,
+    show_if_event={"hand": "Impact"})  # the hand waits out of reach: drawn only in runs with strikes
 
 
 def arm_actuators(arm: ArmParams, actuator: ActuatorParams) -> tuple[ActuatorParams, ActuatorParams]:

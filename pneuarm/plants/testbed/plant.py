@@ -37,20 +37,15 @@ TESTBED_XML = MODELS_DIR / "testbed_1dof.xml"
 RANGE_MARGIN_M = 0.0034
 
 RECORDING = EntityTable(
-    app_id="pneuarm-testbed", view="world", view_name="testbed",
-    series={  # entity -> (trace columns, series names, scale to display units)
-        "position/piston_mm": (("x", "x_ref"), ("x", "reference"), 1e3),
-        "pressure/chambers_bar": (("x_p_a", "x_p_b"), ("cap (a)", "rod (b)"), 1e-5),
-        "valve/voltage_v": (("x_u", "x_spool"), ("command", "spool"), 1.0),
-        "force/piston_n": (("x_f", "x_f_ref"), ("pressure force", "force reference"), 1.0),
-        "force/interaction_n": (("f_interaction",), ("stinger",), 1.0),
-        "flow/mass_flow_g_per_s": (("x_mdot_a", "x_mdot_b"), ("into a", "into b"), 1e3),
-    },
-    # 3-D: the cart moves along x on its rail; the shaker beside it
-    static_boxes={"world/rail": ((0.15, 0, 0.02), (0.25, 0.03, 0.01), (128, 128, 128))},
-    boxes={"world/cart": ((("x", 0.0), (None, 0.0), (None, 0.08)), (0.04, 0.04, 0.03), (50, 100, 200)),
-           "world/shaker": ((("shaker_x", 0.2), (None, 0.0), (None, 0.08)), (0.03, 0.03, 0.03), (70, 70, 70))},
-    box_stride=10)
+    app_id="pneuarm-testbed", view="world", view_name="testbed (from the MJCF's geoms)",
+    series={  # entity -> (trace columns, series names, scale to display units, view title)
+        "pistons/position_mm": (("x", "x_ref"), ("x", "reference"), 1e3, "cart (piston) position (mm)"),
+        "pressures/chambers_bar": (("x_p_a", "x_p_b"), ("cap (a)", "rod (b)"), 1e-5, "chamber pressures (bar abs.)"),
+        "valves/voltage_v": (("x_u", "x_spool"), ("command", "spool"), 1.0, "valve voltage and spool (V)"),
+        "forces/piston_n": (("x_f", "x_f_ref"), ("pressure force", "force reference"), 1.0, "piston force (N)"),
+        "forces/interaction_n": (("f_interaction",), ("stinger",), 1.0, "stinger force (N)"),
+        "flows/mass_flow_g_per_s": (("x_mdot_a", "x_mdot_b"), ("into a", "into b"), 1e3, "mass flows into the chambers (g/s)"),
+    })
 
 
 def build_testbed_mjcf(p: TestbedParams) -> mjcf.RootElement:
