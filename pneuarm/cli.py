@@ -229,14 +229,24 @@ def cmd_params(args) -> int:
     if args.markdown:
         print(ov.parameters_markdown())
         return 0
+    import shutil
+    import textwrap
+
+    from pneuarm.labels import number
+
+    width = min(100, shutil.get_terminal_size((100, 24)).columns)
     for i, plant in enumerate([args.plant] if args.plant else list(ov.PLANTS)):
-        rows = [(k, ov.toml_literal(key.default), key.unit, key.doc)
-                for k, key in ov.plant_keys(plant).items()
-                if not args.assumed or "assumed" in key.doc]
         if i:
             print()
         print(f"# {plant}: pneuarm run --scenario {ov.EXAMPLE_SCENARIO[plant]} --set KEY=VALUE")
-        print(_table(rows, ("key", "value", "unit", "source")))
+        for k, key in ov.plant_keys(plant).items():
+            if args.assumed and "assumed" not in key.doc:
+                continue
+            value = key.default
+            text = number(value) if isinstance(value, float) else ov.toml_literal(value)
+            unit = "" if key.unit in ("", "-") else f" {key.unit}"
+            print(f"{k} = {text}{unit}")
+            print(textwrap.fill(key.doc, width, initial_indent="    ", subsequent_indent="    "))
     return 0
 
 
@@ -306,9 +316,11 @@ def cmd_sweep(args) -> int:
         raise ValueError(f"--workers {args.workers}: must be >= 0 (0 runs in this process)")
     out = _check_out(f"runs/sweep-{Path(args.file).stem}" if args.out is None else args.out)
     args.resume_hint = out
-    path = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, out_dir=_make_out(out),
-                     retry_failed=args.retry_failed)
-    print(f"wrote {getattr(path, 'results_path', path)}")
+    s = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, out_dir=_make_out(out),
+                  retry_failed=args.retry_failed)
+    retried = f", {s.retried} run again after a worker died" if s.retried else ""
+    print(f"{sweep.name}: ran {s.ran} of {s.total} runs in {s.wall_s:.1f} s "
+          f"({s.skipped} already recorded, {s.failed} failed{retried}); wrote {s.results_path}")
     return 0
 
 

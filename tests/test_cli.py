@@ -101,3 +101,34 @@ def test_switching_a_joint_controller_keeps_only_its_parameters():
     assert ax.controller_params.ki_n_per_m_s == type(ax.controller_params)().ki_n_per_m_s
     v2 = load_scenario("arm-track", ["joints.theta35.controller=mpc-v2"])
     assert v2.axes["theta35"].controller_params.k_max_n_per_m == 1000.0  # shared by v1 and v2
+
+
+def test_sweep_ends_with_a_readable_line(tmp_path, capsys):
+    (tmp_path / "sw.toml").write_text('name = "t"\nseed = 0\nexperiments = ["sine"]\n'
+                                      'operating_points = [0]\n[experiment.sine]\nduration_s = 1.0\n'
+                                      '[[controllers]]\nname = "pid"\n[controllers.grid]\n'
+                                      'kp_n_per_m = [3000.0, 6000.0]\n')
+    argv = ["sweep", str(tmp_path / "sw.toml"), "--out", str(tmp_path / "out"), "--workers", "0"]
+    assert main(argv) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("t: ran 2 of 2 runs in ") and "(0 already recorded, 0 failed)" in last
+    assert last.endswith(str(tmp_path / "out" / "results.parquet")) and "SweepSummary" not in last
+    assert main(argv) == 0  # again: everything is recorded
+    assert "t: ran 0 of 2 runs" in capsys.readouterr().out
+
+
+def test_params_fit_100_columns_with_rounded_floats(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "100")
+    assert main(["params"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert max(len(line) for line in lines) <= 100
+    assert "plant.arm.cylinder1.bore_m = 0.0269875 m" in lines  # not 0.026987499999999998
+    import re
+
+    for line in lines:
+        if " = " in line and not line.startswith(" "):
+            value = line.split(" = ", 1)[1].split(" ")[0]
+            if not re.fullmatch(r"-?[0-9.]+(e[-+]?[0-9]+)?", value):
+                continue  # strings, booleans, lists
+            digits = re.sub(r"e.*$", "", value).replace(".", "").replace("-", "").lstrip("0")
+            assert len(digits) <= 7, line  # at most 6 significant digits (+ a trailing 0)

@@ -157,6 +157,22 @@ def test_combination_plot_filters_and_hulls(tmp_path):
     pq.write_table(table, tmp_path / "r.parquet")
     png = plot(tmp_path / "r.parquet", "rmse_mm", "stiffness_n_per_m", tmp_path / "p.png")
     assert png.stat().st_size > 5000 and png.read_bytes()[:4] == b"\x89PNG"
+    import matplotlib
+
+    with matplotlib.rc_context({"svg.fonttype": "none"}):  # text as text: the labels readable
+        svg = plot(tmp_path / "r.parquet", "rmse_mm", "stiffness_n_per_m", tmp_path / "p.svg").read_text()
+    assert "RMS tracking error (mm)" in svg and "stiffness (N/m)" in svg and "stiffness_n_per_m" not in svg
+
+
+def test_labels_name_the_quantity_and_unit():
+    from pneuarm.labels import label, number
+
+    assert label("bandwidth_hz") == "position bandwidth (Hz)"
+    assert label("damping_ns_per_m") == "damping (N s/m)"
+    assert label("nrmsve") == "normalised RMS velocity error nRMSvE (-)"
+    assert label("some_new_metric_s") == "some new metric (s)"
+    assert number(0.026987499999999998) == "0.0269875" and number(1000.0) == "1000.0"
+    assert number(1.8e-06) == "1.8e-06" and float(number(5e-05)) == 5e-05
 
 
 def test_sweep_examples_parse():

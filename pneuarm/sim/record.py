@@ -25,6 +25,8 @@ import pyarrow.parquet as pq
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pneuarm.labels import split_unit
+
 TIMELINE = "sim_time"
 
 PLAN_HZ = 10.0
@@ -57,19 +59,10 @@ class EntityTable:
     """MuJoCo body name -> event class name: draw the body only in runs with such an event"""
 
 
-UNIT_SUFFIXES = {"deg": "deg", "rad": "rad", "mm": "mm", "m": "m", "bar": "bar", "pa": "Pa",
-                 "v": "V", "n": "N", "nm": "N m", "g_per_s": "g/s", "us": "µs",
-                 "n_per_m": "N/m", "nm_per_rad": "N m/rad", "s": "s"}
-"""Entity-name suffixes and the units they stand for (the view titles)."""
-
-
 def view_title(entity: str) -> str:
     """A readable title from an entity path: ``forces/piston1_n`` -> "piston1 (N)"."""
-    leaf = entity.rstrip("/").split("/")[-1]
-    for suffix in sorted(UNIT_SUFFIXES, key=len, reverse=True):
-        if leaf.endswith("_" + suffix):
-            return f"{leaf[: -len(suffix) - 1].replace('_', ' ')} ({UNIT_SUFFIXES[suffix]})"
-    return leaf.replace("_", " ")
+    stem, unit = split_unit(entity.rstrip("/").split("/")[-1])
+    return f"{stem.replace('_', ' ')} ({unit})" if unit else stem.replace("_", " ")
 
 
 def open_recording(app_id: str, path: Path) -> rr.RecordingStream:

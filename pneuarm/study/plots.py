@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from pneuarm.experiments.metrics import NRMSVE_BOUND
+from pneuarm.labels import label
 
 
 def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | None = NRMSVE_BOUND,
@@ -145,10 +146,10 @@ def plot(results_path: str | Path | list[str | Path], x: str, y: str, out_png: s
         ax.set_yscale("log")
     if log_x:
         ax.set_xscale("log")
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
+    ax.set_xlabel(label(x))
+    ax.set_ylabel(label(y))
     bound = "" if nrmsve_bound is None else f", nRMSvE <= {nrmsve_bound:g}"
-    ax.set_title(title or f"{y} vs {x}{bound}")
+    ax.set_title(title or f"{label(y).split(' (')[0]} vs {label(x).split(' (')[0]}{bound}")
     ax.grid(True, alpha=0.3)
     ax.legend(title="controller", fontsize="small" if len(groups) > 6 else None)
     fig.tight_layout()
