@@ -2,7 +2,7 @@
 
 Each notebook runs in a fresh kernel on this interpreter (a kernel spec written to a temporary
 JUPYTER_PATH, so no installed kernel or network is needed), in a temporary working directory,
-with ``PNEUARM_NOTEBOOK_MODE=short``. About 45 s for the three here.
+with ``PNEUARM_NOTEBOOK_MODE=short``; outputs go to ``outputs/`` there.
 """
 
 from __future__ import annotations
@@ -69,5 +69,9 @@ def test_notebook_runs_in_short_mode(name, kernel_path, tmp_path, monkeypatch):
     assert "mode: short" in text
     images = [o for o in outputs if o.output_type == "display_data" and "image/png" in o.data]
     assert len(images) >= len(FIGURES[name])
-    written = {p.name for p in (tmp_path / "figures").glob("*.png") if p.stat().st_size > 10_000}
+    out = tmp_path / "outputs"  # the notebooks' (git-ignored) output folder
+    written = {p.name for p in (out / "figures").glob("*.png") if p.stat().st_size > 10_000}
     assert FIGURES[name] <= written
+    if name == "03_arm.ipynb":  # Fig. 58: the strike on the MPC arm is softer than on stiff PID
+        peak = json.loads((out / "03_fig58_peaks.json").read_text())
+        assert peak["arm-impacts"] < 0.8 * peak["arm-impacts-pid"], peak
