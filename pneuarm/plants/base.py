@@ -11,6 +11,11 @@ any plant the same way:
 
 Events act through the plant's own API (``set_push``, ``set_hand``, the testbed's shaker);
 see ``pneuarm.sim.events``.
+
+A plant that steps a MuJoCo model also exposes it as ``model`` and ``data``
+(``mujoco.MjModel``, ``mujoco.MjData``): ``pneuarm run --video`` (``pneuarm.sim.render``),
+``pneuarm view`` (``pneuarm.sim.viewer``) and the recording's geometry read them (its camera
+``front``, if it has one, frames videos and the viewer); nothing in the loop needs them.
 """
 
 from __future__ import annotations
