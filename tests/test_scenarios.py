@@ -46,13 +46,13 @@ def _listed(argv, capsys) -> list[tuple[str, str]]:
     assert main(argv) == 0
     out = capsys.readouterr().out
     rows = []
+    # pneuarm params: "KEY = VALUE UNIT" at the line start (the source text below, indented);
+    # pneuarm controllers: "  KEY = VALUE [UNIT]"
+    pattern = r"^((?:plant|sensors)\.\S+) = (\S+)" if argv[0] == "params" else r"^\s+(\S+) = (\S+)"
     for line in out.splitlines():
-        m = re.match(r"^\s+(\S+) = (\S+)", line)  # pneuarm controllers
+        m = re.match(pattern, line)
         if m:
             rows.append((m.group(1), m.group(2)))
-        elif re.match(r"^(plant|sensors)\.\S+\s", line):  # pneuarm params
-            key, value = line.split()[:2]
-            rows.append((key, value))
     return rows
 
 
