@@ -38,7 +38,12 @@ class FakeViewer:
 
     def __call__(self, model, data, *, key_callback, show_left_ui, show_right_ui):
         self.key_callback = key_callback
+        self.sync_pull()  # the pull is held from the start (the loop has reset the plant)
         return self
+
+    def sync_pull(self):
+        if self.body is not None:
+            self.data.xfrc_applied[self.body, :3] = PULL_N
 
     def __enter__(self):
         return self
@@ -58,8 +63,7 @@ class FakeViewer:
         self.texts = texts
 
     def sync(self):
-        if self.body is not None:
-            self.data.xfrc_applied[self.body, :3] = PULL_N
+        self.sync_pull()
         if self.frame in self.keys_at:
             self.key_callback(self.keys_at[self.frame])
         self.frame += 1
