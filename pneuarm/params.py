@@ -248,6 +248,8 @@ class FrictionParams(ParamSet):
     exponent: float = param(5.0, "-", "§3.2.2: Stribeck exponent i", 0.0, lo_open=True)
     v_stribeck_m_per_s: float = param(0.1, "m/s", "§3.2.2: sliding speed coefficient v_S", 0.0, lo_open=True)
     k_tanh_s_per_m: float = param(1580.0, "s/m", "§3.2.2: tanh slope k_tanh (40 s/in)", 0.0, lo_open=True)
+    pressure_gain: float = param(0.0, "-", "realism (0 = none): seal friction (all of eq. 12) scaled by 1 + g (p_mean - p_mid)/p_mid, p_mean the mean chamber pressure, p_mid = (P_S + P_E)/2 where the centred valve holds the chambers; not in the hardware preset: no measured value for the Bimba PFC seals (the thesis's fits, §3.2.2, give no pressure dependence)", -1.0, 1.0)
+    stroke_gain: float = param(0.0, "-", "realism (0 = none): seal friction scaled by 1 + g (2 x/L - 1) along the stroke (rod-bearing side load growing towards one end); not in the hardware preset: no source gives a value", -1.0, 1.0)
 
     @classmethod
     def older_fit(cls) -> FrictionParams:

@@ -344,3 +344,33 @@ def test_ablation_effects_are_the_presets_own_values():
                 union.update(single)
         # every preset value is in exactly one effect, except the load cell nothing reads
         assert set(preset) - set(union) <= {"sensors.force_noise_n"}
+
+
+def test_pressure_and_stroke_dependent_friction_scale_the_kernels_seal_friction():
+    from pneuarm.plants import kernel
+    from pneuarm.pneumatics.cylinder import friction_scale, friction_slope
+
+    for gains, x in (({"pressure_gain": 0.5}, 0.0254), ({"stroke_gain": 0.3}, 0.04)):
+        p = TestbedParams().replace(actuator={"friction": gains})
+        plant, ideal = Testbed(p), Testbed()
+        for pl in (plant, ideal):
+            pl.reset([x], np.random.default_rng(0))
+            pl.states[0, STATE_P_A] += 1e5  # raise the mean chamber pressure
+            pl.data.qvel[pl._v_cart] = 0.02
+        c = plant.const
+        expected = friction_scale(plant.states[0], x, c)
+        p_mid = 0.5 * (c.p_s + c.p_e)
+        p_mean = 0.5 * (plant.states[0, STATE_P_A] + plant.states[0, STATE_P_B])
+        analytic = (1 + 0.5 * (p_mean - p_mid) / p_mid) if "pressure_gain" in gains else (1 + 0.3 * (2 * x / c.stroke - 1))
+        assert analytic != 1.0
+        assert expected == pytest.approx(analytic, rel=1e-12)
+        for pl in (plant, ideal):
+            kernel.pneumatics_substep(pl.data.qpos, pl.data.qvel, pl.data.ctrl, pl.model.dof_damping,
+                                      pl.states, kernel.const_rows(pl.consts), np.array([c.u_off]),
+                                      np.array([pl._q_cart]), np.array([pl._v_cart]),
+                                      np.array([pl.model.actuator("piston_force").id]), DT)
+        d, d0 = plant.model.dof_damping[plant._v_cart], ideal.model.dof_damping[ideal._v_cart]
+        assert d0 == pytest.approx(friction_slope(0.02, c))
+        # the kernel scales with the pressures after the substep's flows (the state it acts from)
+        assert d / d0 == pytest.approx(friction_scale(plant.states[0], x, c), rel=1e-12)
+        assert d / d0 == pytest.approx(analytic, rel=1e-3)

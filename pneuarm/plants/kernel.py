@@ -36,6 +36,7 @@ from pneuarm.pneumatics.cylinder import (
     compress,
     describe_violation,
     friction_force,
+    friction_scale,
     friction_slope,
 )
 
@@ -66,14 +67,14 @@ def _const(row) -> ActuatorConst:
                          row[15], row[16], row[17], row[18], row[19], row[20], row[21], row[22],
                          row[23], row[24], row[25], row[26], row[27], row[28], row[29],
                          row[30], row[31], row[32], row[33], row[34], row[35], row[36],
-                         row[37])
+                         row[37], row[38], row[39])
 
 
 def const_rows(consts: tuple) -> np.ndarray:
     """Actuator constants as a float array, one row per actuator: numba dispatches an array
     argument in well under a microsecond, a tuple of NamedTuples in several."""
     if (ActuatorConst._fields[5] != "isothermal" or ActuatorConst._fields[13] != "underlapped"
-            or len(ActuatorConst._fields) != 38):
+            or len(ActuatorConst._fields) != 40):
         raise RuntimeError("ActuatorConst changed: update _const")
     return np.array([[float(v) for v in c] for c in consts])
 
@@ -178,8 +179,13 @@ def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
         v = qvel[dadr[i]]
         f = actuator_substep(states[i], x, u_cmd[i], c, dt)
         slope = max(friction_slope(v, c), 0.0)
+        fr = friction_force(v, c)
+        if c.fric_kp != 0.0 or c.fric_kx != 0.0:  # realism: pressure/stroke-dependent seals
+            k = friction_scale(states[i], x, c)
+            slope *= k
+            fr *= k
         dof_damping[dadr[i]] = slope
-        ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
+        ctrl[cadr[i]] = f - (fr - slope * v)
 
 
 class Stepper:
@@ -297,10 +303,16 @@ def advance_transmission(m_addr, d_addr, n, dt, qpos, qvel, act_length, act_velo
             c = _const(const_rows[i])
             a = aadr[i]
             v = act_velocity[a]
-            f = actuator_substep(states[i], act_length[a] - length0[i], u_cmd[i], c, dt)
+            x = act_length[a] - length0[i]
+            f = actuator_substep(states[i], x, u_cmd[i], c, dt)
             slope = max(friction_slope(v, c), 0.0)
+            fr = friction_force(v, c)
+            if c.fric_kp != 0.0 or c.fric_kx != 0.0:  # realism: pressure/stroke-dependent seals
+                k = friction_scale(states[i], x, c)
+                slope *= k
+                fr *= k
             biasprm[a, 2] = -slope
-            ctrl[cadr[i]] = f - (friction_force(v, c) - slope * v)
+            ctrl[cadr[i]] = f - (fr - slope * v)
         _mj_step2(m_addr, d_addr)
         _mj_step1(m_addr, d_addr)
         for j in range(qpos.shape[0]):

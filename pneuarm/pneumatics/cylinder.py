@@ -70,6 +70,8 @@ class ActuatorConst(NamedTuple):
     spool_rate: float
     droop: float
     heat_tau: float
+    fric_kp: float
+    fric_kx: float
 
 
 def actuator_const(p: ActuatorParams) -> ActuatorConst:
@@ -108,6 +110,7 @@ def actuator_const(p: ActuatorParams) -> ActuatorConst:
         a_flow=v.plant_area_max_m2 or v.area_max_m2, dead_band=v.dead_band_v,
         hysteresis=v.hysteresis_v, spool_rate=v.spool_rate_v_per_s,
         droop=c.supply_droop_pa_s_per_kg, heat_tau=g.heat_time_constant_s,
+        fric_kp=f.pressure_gain, fric_kx=f.stroke_gain,
     )
 
 
@@ -146,6 +149,20 @@ def friction_slope(v: float, c: ActuatorConst) -> float:
         d_stribeck = -(c.f_s - c.f_c) * e * c.fric_i * (av / c.v_s) ** (c.fric_i - 1.0) / c.v_s
         d_stribeck *= 1.0 if v > 0.0 else -1.0
     return stribeck * c.k_tanh * (1.0 - th * th) + d_stribeck * th + c.c_v
+
+
+@njit(cache=True)
+def friction_scale(s: np.ndarray, x: float, c: ActuatorConst) -> float:
+    """Factor on the seal friction of eq. 12 for the realism options ``fric_kp`` (mean chamber
+    pressure against the centred valve's mid pressure) and ``fric_kx`` (along the stroke);
+    1 when both are 0, never negative."""
+    scale = 1.0
+    if c.fric_kp != 0.0:
+        p_mid = 0.5 * (c.p_s + c.p_e)
+        scale += c.fric_kp * (0.5 * (s[STATE_P_A] + s[STATE_P_B]) - p_mid) / p_mid
+    if c.fric_kx != 0.0:
+        scale += c.fric_kx * (2.0 * x / c.stroke - 1.0)
+    return max(scale, 0.0)
 
 
 @njit(cache=True)
