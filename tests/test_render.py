@@ -61,3 +61,19 @@ def test_fps_out_of_range_and_without_video(tmp_path, capsys):
     assert "--fps 120.0: must be between 30 and 60" in capsys.readouterr().err
     assert main(["run", "--fps", "40"]) == 2
     assert "only with --video" in capsys.readouterr().err
+
+
+def test_pushes_are_drawn_while_they_act(tmp_path):
+    """arm-push-link5's first push (9 N along +x from 5 s), moved to 0.2 s: red arrow pixels in
+    the frames while it acts, none before."""
+    import dataclasses
+
+    spec = load_scenario("arm-push-link5", ["duration_s=0.4"])
+    push = next(e for e in spec.events if hasattr(e, "force_n"))
+    spec = dataclasses.replace(spec, events=(dataclasses.replace(push, start_s=0.2, ramp_s=0.02),))
+    path = tmp_path / "push.mp4"
+    simulate_scenario(spec, video=path, fps=50.0)
+    _, frames = read_video(path)
+    f = frames.astype(int)
+    red = ((f[..., 0] > 150) & (f[..., 1] < 90) & (f[..., 2] < 90)).sum(axis=(1, 2))
+    assert len(frames) == 20 and red[:11].max() < 20 and red[11:].min() > 100, red  # from 0.22 s

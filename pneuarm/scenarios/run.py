@@ -57,7 +57,7 @@ def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: b
     if video is not None:  # before the run: a missing OpenGL fails here
         from pneuarm.sim.render import DEFAULT_FPS, VideoRecorder
 
-        camera = VideoRecorder(plant, video, DEFAULT_FPS if fps is None else fps)
+        camera = VideoRecorder(plant, video, DEFAULT_FPS if fps is None else fps, events=events)
         hooks.append(camera.on_control)
     if poses and hasattr(plant, "model"):  # a plant with a MuJoCo model: draw its geoms
         from pneuarm.sim.record import BodyPoses

@@ -5,7 +5,8 @@ plants built from a user's MJCF) can be filmed. The camera is the model's ``fron
 when it has one, else MuJoCo's free camera framed by the model's extent. Frames are taken in
 the loop's ``on_control`` hook at the first controller tick of the first axis at or after each
 frame time k / fps, so a frame shows the state the controllers saw (exact frame times when the
-controller rate is a multiple of ``fps``: 50 fps at the usual 100 Hz). Rendering reads the
+controller rate is a multiple of ``fps``: 50 fps at the usual 100 Hz); pushes are drawn as
+arrows at their sites (``add_push_arrows``). Rendering reads the
 model and data and writes neither: a run filmed equals the run unfilmed (tests/test_render.py).
 Headless: ``pneuarm`` selects ``MUJOCO_GL=egl`` unless the variable is set.
 
@@ -42,6 +43,35 @@ def offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco
     except Exception as exc:  # noqa: BLE001  (no OpenGL: FatalError, GLError, ImportError)
         raise ValueError(f"offscreen rendering is not available (MUJOCO_GL="
                          f"{os.environ.get('MUJOCO_GL', '')!r}): {type(exc).__name__}: {exc}") from None
+
+
+PUSH_M_PER_N = 0.01  # connector length per newton (MuJoCo draws the arrow about half of it)
+PUSH_RGBA = np.array([0.86, 0.16, 0.16, 1.0], np.float32)
+
+
+def add_push_arrows(scene: mujoco.MjvScene, model: mujoco.MjModel, data: mujoco.MjData,
+                    events, t: float) -> int:
+    """Draw every push active at ``t`` as a red arrow along its force, in length proportional
+    to it, pointing at its site ``push_<link>``, into ``scene`` (after ``update_scene``);
+    returns the number drawn. Pushes act through ``qfrc_applied``, which MuJoCo's own drawing
+    does not show."""
+    drawn = 0
+    for ev in events:
+        if not (hasattr(ev, "force_n") and hasattr(ev, "magnitude")) or scene.ngeom >= scene.maxgeom:
+            continue
+        s = ev.magnitude(float(t))
+        site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"push_{getattr(ev, 'link', '')}")
+        if s <= 0 or site < 0:
+            continue
+        tip = data.site_xpos[site].copy()
+        tail = tip - PUSH_M_PER_N * s * np.asarray(ev.force_n, float)  # the arrow ends at the site
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3),
+                            np.eye(3).ravel(), PUSH_RGBA)
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, 0.006, tail, tip)
+        scene.ngeom += 1
+        drawn += 1
+    return drawn
 
 
 def check_video_path(path: str | Path, flag: str = "--video") -> Path:
@@ -82,10 +112,11 @@ class VideoRecorder:
     """
 
     def __init__(self, plant, path: str | Path, fps: float = DEFAULT_FPS, *,
-                 height: int = 480, width: int = 640) -> None:
+                 height: int = 480, width: int = 640, events=()) -> None:
         import imageio_ffmpeg
 
         self.plant, self.path, self.fps = plant, check_video_path(path), check_fps(fps, "fps")
+        self.events = tuple(events)  # pushes among them are drawn as arrows
         self.renderer = offscreen_renderer(plant.model, height, width)
         self.camera = camera_of(plant.model)
         self.frames = 0
@@ -96,9 +127,10 @@ class VideoRecorder:
             codec="libx264", quality=7, macro_block_size=8, ffmpeg_log_level="error")
         self._writer.send(None)  # starts ffmpeg
 
-    def frame(self) -> np.ndarray:
-        """The current state of the plant as an RGB image (height, width, 3)."""
+    def frame(self, t: float = 0.0) -> np.ndarray:
+        """The plant's current state, and the pushes active at ``t``, as an RGB image."""
         self.renderer.update_scene(self.plant.data, camera=self.camera)
+        add_push_arrows(self.renderer.scene, self.plant.model, self.plant.data, self.events, t)
         return self.renderer.render()
 
     def on_control(self, axis: int, t: float) -> None:
@@ -108,7 +140,7 @@ class VideoRecorder:
         import time
 
         t0 = time.perf_counter()
-        self._writer.send(np.ascontiguousarray(self.frame()))
+        self._writer.send(np.ascontiguousarray(self.frame(t)))
         self.frames += 1
         self.render_s += time.perf_counter() - t0
 

@@ -9,6 +9,7 @@ wall clock, while the viewer draws ``plant.data``:
   force on that body: ``viewer.sync()`` writes MuJoCo's perturbation spring into
   ``data.xfrc_applied``, which the plant's substeps (``mj_step``) apply and never overwrite,
   so the pull is felt through the controllers' compliance; the pull and its force are shown;
+- the scenario's pushes are drawn as arrows at their sites;
 - keys: Space pauses and resumes; Up / Down multiply / divide the stiffness bound
   ``k_max_n_per_m`` of every axis controller that has one by ``BOUND_STEP`` (as a
   ``BoundChange`` event does); 1-9 select one axis for Up / Down, 0 all axes.
@@ -29,7 +30,7 @@ import numpy as np
 
 from pneuarm.sim.events import change_axis_params
 from pneuarm.sim.loop import AxisLoop, ClosedLoop
-from pneuarm.sim.render import camera_of
+from pneuarm.sim.render import add_push_arrows, camera_of
 
 BOUND_STEP = 1.5  # factor of one Up / Down key press on the stiffness bound
 FRAME_S = 1.0 / 60.0  # the viewer is synced at about 60 Hz
@@ -185,6 +186,11 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
             stats.sim_s = i / fast_hz
             stats.wall_s = time.perf_counter() - wall0
             handle.set_texts(_overlay(loop, stats.sim_s, keys, stats.real_time_factor, pert))
+            scene = getattr(handle, "user_scn", None)
+            if scene is not None:  # the scenario's pushes as arrows
+                with handle.lock():
+                    scene.ngeom = 0
+                    add_push_arrows(scene, model, data, events, stats.sim_s)
             handle.sync()  # applies the mouse perturbation to data.xfrc_applied
             stats.frames += 1
             if on_frame is not None:
