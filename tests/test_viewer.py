@@ -156,3 +156,16 @@ def test_view_under_a_virtual_display_shows_the_arm(tmp_path):
     assert std > 10.0 and blue > 200, best  # not blank: the arm's links are on screen
     if pressed:
         assert "theta13: K_max 1500" in out, out
+
+
+def test_view_without_a_display_or_with_bad_options_exits_2(monkeypatch, capsys):
+    from pneuarm.cli import main
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", "--duration", "1"]) == 2
+    assert "no display (DISPLAY is not set)" in capsys.readouterr().err
+    assert main(["view", "--realtime", "0"]) == 2
+    assert "--realtime 0.0: must be > 0" in capsys.readouterr().err
+    assert main(["view", "--scenario", "nope"]) == 2
+    assert "unknown scenario 'nope'" in capsys.readouterr().err
