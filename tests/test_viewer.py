@@ -137,7 +137,11 @@ def test_view_under_a_virtual_display_shows_the_arm(tmp_path):
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         best, pressed = None, False
         xdotool = shutil.which("xdotool")
+        deadline = time.monotonic() + 300.0  # 2 s of arm time; generous for a loaded machine
         while view.poll() is None:
+            if time.monotonic() > deadline:
+                view.kill()
+                pytest.fail("pneuarm view did not end within 300 s")
             time.sleep(0.5)
             shot = np.asarray(ImageGrab.grab(xdisplay=display), float)
             blue = np.sum((shot[..., 2] > 150) & (shot[..., 0] < 110) & (shot[..., 1] < 150))
