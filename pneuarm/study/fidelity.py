@@ -248,6 +248,21 @@ def bounds_table() -> str:
     return "\n".join(lines)
 
 
+def fig59_table() -> str:
+    """Fig. 59: θ13 over most of its range with three link-5 pushes (``arm-range-pushes``),
+    on the ideal plant and with the datasheet valve area."""
+    lines = ["| plant | RMSE θ13 / θ35 deg | max deflection θ13 / θ35 deg | θ13 range deg | min moment arm mm |",
+             "|---|---|---|---|---|"]
+    for effect in ("ideal", "datasheet valve area"):
+        m, tr = _arm("arm-range-pushes", effect_values("arm", effect), 25.0, trace=True)
+        j = m["joints"]
+        th = np.degrees(tr["theta13"])
+        lines.append(f"| {effect} | {j['theta13']['rmse_deg']:.2f} / {j['theta35']['rmse_deg']:.2f} | "
+                     f"{j['theta13']['max_deflection_deg']:.1f} / {j['theta35']['max_deflection_deg']:.1f} | "
+                     f"{th.min():.1f}-{th.max():.1f} | {m['min_moment_arm_mm']:.1f} |")
+    return "\n".join(lines)
+
+
 # panels of the figure: (row, metric, label, thesis band (lo, hi) in the metric's unit)
 FIGURE_PANELS = (
     ("imp_bw", "bandwidth_hz", "impedance k = 2000: bandwidth, Hz", (0.0, 1.0)),
@@ -294,10 +309,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from-results", type=Path, nargs="*", default=None, metavar="JSON",
                     help="tabulate (and draw) earlier results.json files instead of running")
     ap.add_argument("--bounds", action="store_true", help="only the Fig. 56 table: link-3 push vs the θ13 bound")
+    ap.add_argument("--fig59", action="store_true", help="only the Fig. 59 table: θ13 over its range, three pushes")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     if args.bounds:
         print(bounds_table())
+        return 0
+    if args.fig59:
+        print(fig59_table())
         return 0
     if args.from_results:
         results: dict[str, dict[str, Any]] = {}
