@@ -16,6 +16,9 @@ A plant that steps a MuJoCo model also exposes it as ``model`` and ``data``
 (``mujoco.MjModel``, ``mujoco.MjData``): ``pneuarm run --video`` (``pneuarm.sim.render``),
 ``pneuarm view`` (``pneuarm.sim.viewer``) and the recording's geometry read them (its camera
 ``front``, if it has one, frames videos and the viewer); nothing in the loop needs them.
+
+A plant may carry ``timing`` (``pneuarm.params.TimingParams``): the loop then delays its
+controllers' outputs (docs/fidelity.md); without it the loop is the ideal one.
 """
 
 from __future__ import annotations
