@@ -263,6 +263,31 @@ def fig59_table() -> str:
     return "\n".join(lines)
 
 
+def tet_table(duration_s: float = 6.0) -> str:
+    """§6.4.4: controller time per 100 Hz tick (both joints' whole steps) with one MPC
+    (``arm-mpc-pid``: MPC on θ13, PID on θ35) and with two (``arm-track``)."""
+    from pneuarm.scenarios.run import build_arm_run
+    from pneuarm.scenarios.schema import load_scenario
+    from pneuarm.sim.loop import run_loop
+
+    lines = ["| scenario | MPCs | mean ms | p99 ms | max ms |", "|---|---|---|---|---|"]
+    for name, n_mpc in (("arm-mpc-pid", 1), ("arm-track", 2)):
+        scn = load_scenario(name, [f"duration_s={duration_s}"])
+        plant, axes, events, x0 = build_arm_run(scn)
+        spent: list[float] = []
+        for ax in axes:
+            def timed(*a, _step=ax.adapter.step, _spent=spent, **k):
+                t0 = time.perf_counter()
+                out = _step(*a, **k)
+                _spent.append(time.perf_counter() - t0)
+                return out
+            ax.adapter.step = timed
+        run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
+        tick_ms = 1e3 * np.asarray(spent).reshape(-1, len(axes)).sum(axis=1)  # both joints step together
+        lines.append(f"| {name} | {n_mpc} | {tick_ms.mean():.2f} | {np.percentile(tick_ms, 99):.2f} | {tick_ms.max():.2f} |")
+    return "\n".join(lines)
+
+
 # panels of the figure: (row, metric, label, thesis band (lo, hi) in the metric's unit)
 FIGURE_PANELS = (
     ("imp_bw", "bandwidth_hz", "impedance k = 2000: bandwidth, Hz", (0.0, 1.0)),
@@ -310,6 +335,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="tabulate (and draw) earlier results.json files instead of running")
     ap.add_argument("--bounds", action="store_true", help="only the Fig. 56 table: link-3 push vs the θ13 bound")
     ap.add_argument("--fig59", action="store_true", help="only the Fig. 59 table: θ13 over its range, three pushes")
+    ap.add_argument("--tet", action="store_true", help="only §6.4.4's controller time per tick, one vs two MPCs")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     if args.bounds:
@@ -317,6 +343,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.fig59:
         print(fig59_table())
+        return 0
+    if args.tet:
+        print(tet_table())
         return 0
     if args.from_results:
         results: dict[str, dict[str, Any]] = {}
