@@ -154,7 +154,7 @@ def test_view_under_a_virtual_display_shows_the_arm(tmp_path):
     finally:
         xvfb.terminate()
         xvfb.wait()
-    assert view.returncode == 0, err
+    assert view.returncode == 0, (out, err)
     assert "viewed 2.00 s of arm-track" in out
     blue, std = best
     assert std > 10.0 and blue > 200, best  # not blank: the arm's links are on screen

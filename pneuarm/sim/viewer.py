@@ -185,6 +185,8 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
             stats.max_perturb_n = max(stats.max_perturb_n, pert)
             stats.sim_s = i / fast_hz
             stats.wall_s = time.perf_counter() - wall0
+            if not handle.is_running():  # closed while the loop stepped
+                break
             handle.set_texts(_overlay(loop, stats.sim_s, keys, stats.real_time_factor, pert))
             scene = getattr(handle, "user_scn", None)
             if scene is not None:  # the scenario's pushes as arrows
