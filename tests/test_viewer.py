@@ -122,6 +122,14 @@ def _start_xvfb():
     os.close(write)
     with os.fdopen(read) as f:
         display = ":" + f.readline().strip()
+    from PIL import ImageGrab
+
+    for _ in range(50):  # until the server takes connections (GLFW failed to start once)
+        try:
+            ImageGrab.grab(xdisplay=display)
+            break
+        except OSError:
+            time.sleep(0.2)
     return proc, display
 
 
@@ -169,6 +177,9 @@ def test_view_without_a_display_or_with_bad_options_exits_2(monkeypatch, capsys)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["view", "--duration", "1"]) == 2
     assert "no display (DISPLAY is not set)" in capsys.readouterr().err
+    monkeypatch.setenv("DISPLAY", ":59999")  # no X server there: GLFW cannot start
+    assert main(["view", "--duration", "1"]) == 2
+    assert "cannot open a window on DISPLAY=':59999'" in capsys.readouterr().err
     assert main(["view", "--realtime", "0"]) == 2
     assert "--realtime 0.0: must be > 0" in capsys.readouterr().err
     assert main(["view", "--scenario", "nope"]) == 2

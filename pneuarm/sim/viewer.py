@@ -20,6 +20,7 @@ The viewer's own keys keep working (its Space toggles its own, unused pause flag
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -146,8 +147,13 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
     if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s = {duration_s}: must be a positive finite number")
     if launch is None:
+        import glfw
         import mujoco.viewer
 
+        # the viewer's thread would end the process (mju_error) if GLFW cannot start: check here
+        if not glfw.init():
+            raise ValueError(f"cannot open a window on DISPLAY={os.environ.get('DISPLAY', '')!r} "
+                             "(GLFW does not start there)")
         launch = mujoco.viewer.launch_passive
     model, data = plant.model, plant.data
     loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz, keep_diagnostics=False)
