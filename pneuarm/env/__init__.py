@@ -2,7 +2,9 @@
 
 ``load(task_name, **kwargs)`` gives the ``dm_env`` environment of a task (``TASK_NAMES``);
 importing this package registers the Gymnasium ids ``pneuarm/ArmTracking-v0`` and
-``pneuarm/ArmReaching-v0`` (``pneuarm.env.gym_env``).
+``pneuarm/ArmReaching-v0`` (``pneuarm.env.gym_env``) and ``pneuarm/ScenarioTracking-v0``, any
+scenario's plant (testbed, arm, a custom robot) driven by per-axis efforts
+(``pneuarm.env.scenario_env``).
 """
 
 from pneuarm.env.arm_env import (
@@ -17,10 +19,13 @@ from pneuarm.env.arm_env import (
     make_env,
 )
 from pneuarm.env.gym_env import ENV_IDS, ArmGymEnv, register_envs
+from pneuarm.env.scenario_env import ENV_ID as SCENARIO_ENV_ID
+from pneuarm.env.scenario_env import ScenarioGymEnv, register_env
 from pneuarm.env.suite import TASK_NAMES, load
 
 register_envs()
+register_env()
 
-__all__ = ["ACTIONS", "ENV_IDS", "TASK_NAMES", "ArmEntity", "ArmGymEnv", "ArmTaskParams",
+__all__ = ["ACTIONS", "ENV_IDS", "SCENARIO_ENV_ID", "ScenarioGymEnv", "TASK_NAMES", "ArmEntity", "ArmGymEnv", "ArmTaskParams",
            "JointTracking", "PneumaticArmTask", "Reaching", "ReachingParams", "TrackingParams",
            "load", "make_env", "register_envs"]

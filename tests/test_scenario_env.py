@@ -1,0 +1,85 @@
+"""The Gymnasium environment over any scenario's plant (testbed, arm, custom robots)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import pneuarm.env  # noqa: F401  (registers the ids)
+from pneuarm.env.scenario_env import OBS_PER_AXIS, ScenarioGymEnv
+from pneuarm.scenarios.run import build_run
+from pneuarm.scenarios.schema import load_scenario
+from pneuarm.sim.loop import run_loop
+
+K = len(OBS_PER_AXIS)
+
+
+@pytest.mark.parametrize("scenario", ["testbed-sine", "arm-track", "pendulum-hold", "leg-hold"])
+def test_check_env_on_every_kind_of_plant(scenario):
+    env = gym.make("pneuarm/ScenarioTracking-v0", scenario=scenario, sets=["duration_s=0.2"])
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (K * len(env.unwrapped.plant.axes),)
+    done, n = False, 0
+    while not done:
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        assert np.all(np.isfinite(obs)) and reward <= 0.0
+        done, n = terminated or truncated, n + 1
+    assert truncated and not terminated and n == 20  # 0.2 s at 100 Hz
+
+
+def test_same_seed_same_episode_and_the_action_is_the_axis_effort():
+    def rollout(seed):
+        env = ScenarioGymEnv("pendulum-hold", sets=["duration_s=0.5"])
+        env.reset(seed=seed)
+        rng = np.random.default_rng(3)
+        return np.array([env.step(env.action_space.sample() * 0 + rng.uniform(-1, 1, 1)
+                                  * env.action_space.high)[0] for _ in range(50)])
+    a, b = rollout(0), rollout(0)
+    np.testing.assert_array_equal(a, b)
+    # a positive torque on the shoulder turns it the positive way, a negative one the other
+    env = ScenarioGymEnv("pendulum-hold", sets=["duration_s=0.5"])
+    q0 = env.reset(seed=0)[0][0]
+    up = [env.step(env.action_space.high * 0.5)[0][0] for _ in range(20)][-1]
+    env.reset(seed=0)
+    down = [env.step(env.action_space.low * 0.5)[0][0] for _ in range(20)][-1]
+    assert up > q0 + 0.01 and down < q0 - 0.01
+
+
+def test_the_env_is_the_loop():
+    """Replaying the actions of the scenario's own controllers through the env reproduces
+    `pneuarm run`'s trajectory: the env drives the same ClosedLoop, adapters and plant."""
+    scn = load_scenario("pendulum-hold", ["duration_s=0.5"])
+    plant, axes, events, x0 = build_run(scn)
+    efforts: list[list[float]] = [[] for _ in axes]
+
+    # the scenario's controllers at 100 Hz; record each control step's effort (before ff)
+    for j, ax in enumerate(axes):
+        step = ax.controller.step
+
+        def wrapped(t, y, ref, step=step, j=j):
+            v = step(t, y, ref)
+            efforts[j].append(float(v))
+            return v
+        ax.controller.step = wrapped
+    trace = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
+                     keep_diagnostics=False)
+    env = ScenarioGymEnv("pendulum-hold", sets=["duration_s=0.5"], effort_limit=[1e6])
+    env.reset(seed=scn.seed)
+    q = []
+    for k in range(len(efforts[0])):
+        obs = env.step([efforts[0][k]])[0]
+        q.append(obs[0])
+    name = plant.axes[0].name
+    np.testing.assert_allclose(q, trace[name][9::10][:len(q)], rtol=0, atol=1e-12)
+
+
+def test_bad_arguments_name_the_field():
+    with pytest.raises(ValueError, match="effort_limit"):
+        ScenarioGymEnv("pendulum-hold", effort_limit=[1.0, 2.0])
+    with pytest.raises(ValueError, match="rate_hz|control_hz"):
+        ScenarioGymEnv("pendulum-hold", control_hz=0.0)
+    with pytest.raises(ValueError, match="nope"):
+        ScenarioGymEnv("nope")
