@@ -99,10 +99,24 @@ def test_hard_band_stays_feasible():
     assert m["mpc_band_violation_steps"] <= m["mpc_band_unreachable_steps"]
 
 
-def test_solver_failure_falls_back():
-    """A solver that cannot finish (DAQP capped at one iteration): the shifted plan, then the
-    saturated LQR law, drive the loop; failures and fallbacks are counted, nothing raises."""
+def test_a_failed_daqp_step_is_rescued_by_piqp():
+    """DAQP capped at one iteration fails; PIQP solves the same QP (mpc_solver_rescues) and the
+    loop tracks as with DAQP uncapped: no failure, no fallback."""
     ctrl = make_controller("mpc-v1", {"daqp_iter_limit": 1})
+    trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 1.0)
+    m = trace.run_metrics[0]
+    assert m["mpc_solver_rescues"] > 50 and m["mpc_solver_failures"] == 0
+    assert m["mpc_fallback_steps"] == 0
+    free = simulate(Testbed(), make_controller("mpc-v1", {}), Sine(0.025, 0.01, 1.0), 1.0)
+    err = lambda tr: float(np.sqrt(np.mean((tr["x"] - tr["x_ref"]) ** 2)))  # noqa: E731
+    assert err(trace) < 1.2 * err(free) + 1e-4
+
+
+def test_solver_failure_falls_back():
+    """Solvers that cannot finish (DAQP and its PIQP rescue capped at one iteration): the
+    shifted plan, then the saturated LQR law, drive the loop; failures and fallbacks are
+    counted, nothing raises."""
+    ctrl = make_controller("mpc-v1", {"daqp_iter_limit": 1, "max_iter": 1})
     trace = simulate(Testbed(), ctrl, Sine(0.025, 0.01, 1.0), 1.0)
     m = trace.run_metrics[0]
     assert m["mpc_steps"] == 100

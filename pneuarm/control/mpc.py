@@ -98,7 +98,7 @@ class MPCParams(ParamSet):
     daqp_iter_limit: int = param(1000, "-", "assumed: DAQP iteration cap (a capped solve falls back)", 1, 100000)
     hessian_reg: float = param(1e-10, "-", "SPEC.md (DAQP): added to the diagonal of the QP Hessian normalised to unit max diagonal, for every solver (an input weight R + hessian_reg / cost scale); a DAQP solve that fails on the near-singular R = 0 Hessian is retried once with 1e-7 (mpc_solver_retries; docs/mpc.md)", 0.0, 1e-3)
     eps_abs: float = param(1e-7, "-", "assumed: PIQP absolute tolerance (see docs/mpc.md for the timing/accuracy trade)", 1e-12, 1e-2)
-    max_iter: int = param(60, "-", "assumed: PIQP iteration cap (a capped solve falls back)", 1, 1000)
+    max_iter: int = param(60, "-", "assumed: PIQP iteration cap, of solver = piqp and of the PIQP rescue of failed DAQP steps (a capped solve falls back)", 1, 1000)
     reuse_preconditioner: bool = param(True, "-", "PIQP 0.7 preconditioner_reuse_on_update (measured in docs/mpc.md)", choices=(False, True))
     use_pressure_force: bool = param(True, "-", "assumed: the estimator measures F from the chamber pressures (eq. 9) besides x", choices=(False, True))
     kf_sigma_x_m: float = param(2e-5, "m", "assumed: position noise the Kalman filter expects", 0.0, lo_open=True)

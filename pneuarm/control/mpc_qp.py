@@ -479,6 +479,7 @@ class CondensedMPC:
             self._retry_reg = retry_reg
             self._retry_model = None
             self._rescue_solver = None
+            self._rescue_settings = (eps_abs, eps_rel, max_iter)  # the PIQP settings
         self.retried = self.rescued = False
 
     # ----------------------------------------------------------------------------------------
@@ -584,6 +585,7 @@ class CondensedMPC:
             s = self._rescue_solver = piqp.DenseSolver()
             s.settings.verbose = False
             s.settings.compute_timings = False
+            s.settings.eps_abs, s.settings.eps_rel, s.settings.max_iter = self._rescue_settings
         bl = np.where(self._bl <= -DAQP_INF, -np.inf, self._bl)
         bu = np.where(self._bu >= DAQP_INF, np.inf, self._bu)
         n = self.nvar
