@@ -168,6 +168,21 @@ def _report(report, code, index, value, chamber) -> int:
 
 
 @njit(cache=True)
+def piston_drive(state, x, v, u_cmd, c, dt):
+    """Valve and chambers of one substep at stroke ``x`` (§3.1), then the motor command: the
+    pressure force less the seal friction (eq. 12) linearised about ``v``, whose slope the
+    caller integrates implicitly (a dof damping or a velocity bias). Returns (command, slope)."""
+    f = actuator_substep(state, x, u_cmd, c, dt)
+    slope = max(friction_slope(v, c), 0.0)
+    fr = friction_force(v, c)
+    if c.fric_kp != 0.0 or c.fric_kx != 0.0:  # realism: pressure/stroke-dependent seals
+        k = friction_scale(state, x, c)
+        slope *= k
+        fr *= k
+    return f - (fr - slope * v), slope
+
+
+@njit(cache=True)
 def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd, qadr, dadr,
                        cadr, dt):
     """The pneumatics of one substep, before its ``mj_step``: valve and chambers (§3.1), the
@@ -175,17 +190,8 @@ def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
     piston's ``dof_damping``. Also the body of the dm-control environment's ``before_substep``."""
     for i in range(const_rows.shape[0]):
         c = _const(const_rows[i])
-        x = qpos[qadr[i]]
-        v = qvel[dadr[i]]
-        f = actuator_substep(states[i], x, u_cmd[i], c, dt)
-        slope = max(friction_slope(v, c), 0.0)
-        fr = friction_force(v, c)
-        if c.fric_kp != 0.0 or c.fric_kx != 0.0:  # realism: pressure/stroke-dependent seals
-            k = friction_scale(states[i], x, c)
-            slope *= k
-            fr *= k
-        dof_damping[dadr[i]] = slope
-        ctrl[cadr[i]] = f - (fr - slope * v)
+        ctrl[cadr[i]], dof_damping[dadr[i]] = piston_drive(states[i], qpos[qadr[i]],
+                                                           qvel[dadr[i]], u_cmd[i], c, dt)
 
 
 class Stepper:
@@ -302,17 +308,9 @@ def advance_transmission(m_addr, d_addr, n, dt, qpos, qvel, act_length, act_velo
         for i in range(const_rows.shape[0]):
             c = _const(const_rows[i])
             a = aadr[i]
-            v = act_velocity[a]
-            x = act_length[a] - length0[i]
-            f = actuator_substep(states[i], x, u_cmd[i], c, dt)
-            slope = max(friction_slope(v, c), 0.0)
-            fr = friction_force(v, c)
-            if c.fric_kp != 0.0 or c.fric_kx != 0.0:  # realism: pressure/stroke-dependent seals
-                k = friction_scale(states[i], x, c)
-                slope *= k
-                fr *= k
+            ctrl[cadr[i]], slope = piston_drive(states[i], act_length[a] - length0[i],
+                                                act_velocity[a], u_cmd[i], c, dt)
             biasprm[a, 2] = -slope
-            ctrl[cadr[i]] = f - (fr - slope * v)
         _mj_step2(m_addr, d_addr)
         _mj_step1(m_addr, d_addr)
         for j in range(qpos.shape[0]):
