@@ -20,7 +20,6 @@ quietly.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
@@ -266,8 +265,7 @@ def cmd_bench(args) -> int:
     elif args.what == "mpc":
         from pneuarm.bench.mpc import bench_mpc
 
-        r = bench_mpc(out)
-        print(json.dumps(r, indent=2))
+        bench_mpc(out)  # prints its phases and a summary table as it goes
     elif args.what == "sweep":
         from pneuarm.bench.sim import write_bench_json
         from pneuarm.bench.sweep import bench_sweep
@@ -283,7 +281,13 @@ def cmd_bench(args) -> int:
         from pneuarm.bench.arm import bench_arm
 
         r = bench_arm(out)
-        print(json.dumps(r, indent=2))
+        print(f"arm main job ({r['scenario']}, {r['sim_seconds']:g} s):")
+        print(f"  with recording:    {r['real_time_factor']:.2f}x real time")
+        print(f"  without recording: {r['real_time_factor_no_record']:.2f}x real time "
+              f"(recording costs {100 * r['recording_cost']:.0f} %)")
+        print(f"  bare mj_step of the arm model, same run: {r['bare_real_time_factor']:.1f}x real time; "
+              f"cost ratio main job / bare: {r['bare_real_time_factor'] / r['real_time_factor']:.2f}")
+        print(f"  MPC solve median {r['mpc_solve_us_median']:.0f} us, p99 {r['mpc_solve_us_p99']:.0f} us")
     print(f"wrote {out / 'bench.json'}")
     return 0
 
