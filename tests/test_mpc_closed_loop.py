@@ -164,3 +164,19 @@ def test_cascaded_v2_holds_the_bound_under_the_release_push(k_max):
     m = run_experiment("release", "mpc-v2", {"controller.k_max_n_per_m": k_max,
                                              "controller.friction": "cascaded"}).metrics
     assert m["perturbation_stiffness_n_per_m"] == pytest.approx(k_max, rel=0.05)
+
+
+@pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
+def test_testbed_scenario_under_mpc_writes_its_metrics(name, tmp_path):
+    """`pneuarm run --scenario testbed-sine --set controller=mpc-v1` wrote no metrics: a counter
+    was a numpy integer (a sum of numpy booleans), which JSON refuses."""
+    import json
+
+    from pneuarm.scenarios.run import run_scenario
+    from pneuarm.scenarios.schema import load_scenario
+
+    scn = load_scenario("testbed-sine", ["duration_s=0.5", f'controller="{name}"'])
+    run_scenario(scn, tmp_path, record=False)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["mpc_steps"] == 50 and metrics["mpc_fallback_steps"] == 0
+    assert metrics["rmse_mm"] < 5.0

@@ -541,15 +541,17 @@ class _ImpedanceBoundedMPC(Controller):
 
     def run_metrics(self) -> dict[str, Any]:
         s = np.asarray(self.solve_us) if self.solve_us else np.zeros(1)
-        out = dict(mpc_steps=self.n_steps, mpc_infeasible_steps=self.n_infeasible,
-                   mpc_fallback_steps=self.n_fallback, mpc_solver_failures=self.n_solver_fail,
-                   mpc_band_violation_steps=self.n_band_violation,
-                   mpc_band_unreachable_steps=self.n_band_unreachable,
-                   mpc_solver_retries=self.n_retries, mpc_solver_rescues=self.n_rescues,
-                   mpc_solve_us_median=float(np.median(s)),
-                   mpc_solve_us_p99=float(np.percentile(s, 99)), mpc_k_u=self.k_u,
-                   mpc_k_x=self.k_x)
-        out.update({f"mpc_slack_steps_{k}": v for k, v in self.n_soft.items()})
+        counts = dict(mpc_steps=self.n_steps, mpc_infeasible_steps=self.n_infeasible,
+                      mpc_fallback_steps=self.n_fallback, mpc_solver_failures=self.n_solver_fail,
+                      mpc_band_violation_steps=self.n_band_violation,
+                      mpc_band_unreachable_steps=self.n_band_unreachable,
+                      mpc_solver_retries=self.n_retries, mpc_solver_rescues=self.n_rescues,
+                      mpc_k_u=self.k_u, mpc_k_x=self.k_x,
+                      **{f"mpc_slack_steps_{k}": v for k, v in self.n_soft.items()})
+        # plain ints: the counters add numpy booleans (a comparison of numpy floats), and the
+        # metrics go to JSON
+        out: dict[str, Any] = {k: int(v) for k, v in counts.items()}
+        out.update(mpc_solve_us_median=float(np.median(s)), mpc_solve_us_p99=float(np.percentile(s, 99)))
         return out
 
 
