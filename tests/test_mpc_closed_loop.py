@@ -180,3 +180,22 @@ def test_testbed_scenario_under_mpc_writes_its_metrics(name, tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["mpc_steps"] == 50 and metrics["mpc_fallback_steps"] == 0
     assert metrics["rmse_mm"] < 5.0
+
+
+def test_fig44_friction_compensation_on_the_unconstrained_pneumatic_mpc():
+    """§5.4.1.3, Fig. 44: on the pneumatic testbed with the impedance band out of the way
+    (K_max 1e6 N/m, B_max 1e4 N s/m), friction compensation pays and the cascade is best.
+    Measured (1 Hz, 15 mm, 4 s): RMSE none 0.38, additive 0.13, cascaded 0.11 mm."""
+    from pneuarm.scenarios.run import simulate_scenario
+    from pneuarm.scenarios.schema import load_scenario
+
+    rmse = {}
+    for fr in ("none", "additive", "cascaded"):
+        scn = load_scenario("testbed-sine", ["duration_s=4", 'controller="mpc-v1"',
+                                             "controller.k_max_n_per_m=1e6",
+                                             "controller.b_max_ns_per_m=1e4",
+                                             f'controller.friction="{fr}"'])
+        m, _, _ = simulate_scenario(scn)
+        assert m["mpc_fallback_steps"] == 0
+        rmse[fr] = m["rmse_mm"]
+    assert rmse["cascaded"] < rmse["additive"] < 0.5 * rmse["none"]
