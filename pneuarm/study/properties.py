@@ -48,6 +48,7 @@ from pneuarm.scenarios.schema import PISTON_UNIT_OPTIONS
 from pneuarm.sim import references
 from pneuarm.sim.events import BoundChange, Impact, Push, Shaker
 from pneuarm.sim.loop import AxisLoop, run_loop
+from pneuarm.study.sweep import exit_with_parent
 
 DURATION_S = 1.5
 TAIL_S = 0.3  # runaway is judged over the last TAIL_S; every event ends before it
@@ -376,7 +377,10 @@ def run_cases(cases: Iterable[Case], workers: int = 1, progress: bool = False,
         it = map(run_case, cases)
         pool = None
     else:
-        pool = ProcessPoolExecutor(workers, mp_context=get_context("forkserver"))
+        # spawned by this process (not a forkserver), so they die with it, kill -9 included:
+        # a killed forkserver run left its server and both workers running
+        pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
+                                   initializer=exit_with_parent, initargs=(os.getpid(),))
         it = pool.map(run_case, cases, chunksize=4)
     try:
         for k, res in enumerate(it, 1):

@@ -489,8 +489,8 @@ _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 _STARTUP_FAILURES = 3  # workers that die before they are ready, in a row: give up
 
 
-def _exit_with_parent(parent_pid: int) -> None:
-    """End this worker process when the sweep process that started it ends (kill -9 included)."""
+def exit_with_parent(parent_pid: int) -> None:
+    """End this worker process when the process that started it ends (kill -9 included)."""
     if sys.platform.startswith("linux"):
         # the kernel kills us with the parent, even while C code holds the GIL; it fires when
         # the parent *thread* that spawned us exits: the one iterating the sweep, which outlives us
@@ -509,7 +509,7 @@ def _exit_with_parent(parent_pid: int) -> None:
 def _worker_main(conn: Any, parent_pid: int) -> None:
     """A sweep worker: announce the pid, then run each spec received and send back its row."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it stops us itself
-    _exit_with_parent(parent_pid)
+    exit_with_parent(parent_pid)
     conn.send(os.getpid())
     while True:
         try:
