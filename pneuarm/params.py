@@ -353,32 +353,26 @@ class TimingParams(ParamSet):
 PRESETS = ("ideal", "hardware")
 """Named plant configurations (``plant.preset``): 'ideal' is the thesis's own simulation."""
 
+# the valve, gas and timing values both plants share (the same valve, air and rig on both)
+_HARDWARE_SHARED = {"actuator.valve.plant_area_max_m2": AREA_MAX_DATASHEET_M2,
+                    "actuator.valve.hysteresis_v": 0.04,
+                    "actuator.valve.spool_rate_v_per_s": 3730.0,
+                    "actuator.gas.heat_time_constant_s": 0.9,
+                    "timing.control_delay_periods": 1}
+_HARDWARE_SENSORS = {"position_quantum_m": 6.2e-6, "position_noise_m": 3e-6,
+                     "pressure_noise_pa": 500.0, "pressure_offset_pa": 1700.0,
+                     "pressure_cutoff_hz": 160.0}
 HARDWARE_PRESET: dict[str, dict[str, dict[str, Any]]] = {
     # plant -> scope ("plant" | "sensors") -> dotted key -> value. Every value is sourced in its
     # field's metadata ("hardware preset: ..."), none is fitted to a thesis result.
     "testbed": {
-        "plant": {"actuator.valve.plant_area_max_m2": AREA_MAX_DATASHEET_M2,
-                  "actuator.valve.hysteresis_v": 0.04,
-                  "actuator.valve.spool_rate_v_per_s": 3730.0,
-                  "actuator.cylinder.supply_droop_pa_s_per_kg": 1.5e7,
-                  "actuator.gas.heat_time_constant_s": 0.9,
-                  "timing.control_delay_periods": 1},
-        "sensors": {"position_quantum_m": 6.2e-6, "position_noise_m": 3e-6,
-                    "pressure_noise_pa": 500.0, "pressure_quantum_pa": 210.0,
-                    "pressure_offset_pa": 1700.0, "pressure_cutoff_hz": 160.0,
-                    "force_noise_n": 0.1},
+        "plant": {**_HARDWARE_SHARED, "actuator.cylinder.supply_droop_pa_s_per_kg": 1.5e7},
+        "sensors": {**_HARDWARE_SENSORS, "pressure_quantum_pa": 210.0, "force_noise_n": 0.1},
     },
     "arm": {
-        "plant": {"actuator.valve.plant_area_max_m2": AREA_MAX_DATASHEET_M2,
-                  "actuator.valve.hysteresis_v": 0.04,
-                  "actuator.valve.spool_rate_v_per_s": 3730.0,
-                  "arm.cylinder1.supply_droop_pa_s_per_kg": 1.5e7,
-                  "arm.cylinder2.supply_droop_pa_s_per_kg": 1.5e7,
-                  "actuator.gas.heat_time_constant_s": 0.9,
-                  "timing.control_delay_periods": 1},
-        "sensors": {"position_quantum_m": 6.2e-6, "position_noise_m": 3e-6,
-                    "pressure_noise_pa": 500.0, "pressure_offset_pa": 1700.0,
-                    "pressure_cutoff_hz": 160.0},
+        "plant": {**_HARDWARE_SHARED, "arm.cylinder1.supply_droop_pa_s_per_kg": 1.5e7,
+                  "arm.cylinder2.supply_droop_pa_s_per_kg": 1.5e7},
+        "sensors": dict(_HARDWARE_SENSORS),
     },
 }
 
