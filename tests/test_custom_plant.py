@@ -15,6 +15,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from fake_viewer import FakeViewer
 
 from pneuarm.cli import main
 from pneuarm.plants.custom.plant import CustomPlant
@@ -572,39 +573,6 @@ def test_the_valve_and_chamber_realism_options_reach_a_custom_robot(tmp_path):
     assert not np.allclose(ideal["shoulder_p_a"], realistic["shoulder_p_a"], rtol=1e-6)
 
 
-class _Window:
-    """MuJoCo's passive viewer without a window (``pneuarm.sim.viewer.view_loop``'s ``launch``):
-    each frame a mouse pull of ``pull_n`` (world frame) held on ``body``, as the viewer writes it."""
-
-    def __init__(self, data, body: int, pull_n, frames: int = 10**9):
-        self.data, self.body, self.pull_n, self.frames, self.frame = data, body, pull_n, frames, 0
-        self.cam = mujoco.MjvCamera()
-
-    def __call__(self, model, data, *, key_callback, show_left_ui, show_right_ui):
-        return self
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def is_running(self):
-        return self.frame < self.frames
-
-    def lock(self):
-        import contextlib
-
-        return contextlib.nullcontext()
-
-    def set_texts(self, texts):
-        pass
-
-    def sync(self):
-        self.data.xfrc_applied[self.body, :3] = self.pull_n
-        self.frame += 1
-
-
 @pytest.mark.parametrize("scenario, body, pull", [("pendulum-hold", "arm", (0.0, 0.0, -6.0)),
                                                   ("leg-hold", "shank", (-6.0, 0.0, 0.0))])
 def test_pneuarm_view_runs_a_custom_robot_and_a_mouse_pull_deflects_it(scenario, body, pull):
@@ -615,7 +583,7 @@ def test_pneuarm_view_runs_a_custom_robot_and_a_mouse_pull_deflects_it(scenario,
 
     pull = np.array(pull)
     plant, axes, events, x0 = build_run(load_scenario(scenario, ["duration_s=2"]))
-    window = _Window(plant.data, plant.model.body(body).id, pull)
+    window = FakeViewer(plant.model, plant.data, plant.model.body(body).id, {}, pull_n=pull)
     stats = view_loop(plant, axes, events=(), x0=x0, duration_s=0.6, launch=window, realtime=5.0)
     assert stats.sim_s == pytest.approx(0.6) and stats.max_perturb_n == pytest.approx(6.0)
     ref = np.array([ax.reference(0.6) for ax in axes])

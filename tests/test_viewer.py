@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fake_viewer import PULL_N, FakeViewer
 
 from pneuarm.scenarios.run import build_run
 from pneuarm.scenarios.schema import load_scenario
@@ -19,54 +20,6 @@ from pneuarm.sim.loop import run_loop
 from pneuarm.sim.viewer import KEY_0, KEY_DOWN, KEY_SPACE, KEY_UP, Keys, view_loop
 
 ROOT = Path(__file__).resolve().parents[1]
-PULL_N = np.array([6.0, 0.0, -4.0])  # on link5, world frame
-
-
-class FakeViewer:
-    """The passive viewer's handle without a window: ``sync`` does what the viewer's does with
-    a mouse pull held on ``body`` (writes its force into ``xfrc_applied``); keys are pressed
-    through the callback ``launch`` was given."""
-
-    def __init__(self, model, data, body: int | None, keys_at: dict[int, int], frames: int = 10**9):
-        self.model, self.data, self.body, self.keys_at = model, data, body, keys_at
-        self.frames = frames  # the window is closed after this many frames
-        self.frame = 0
-        self.texts = None
-        import mujoco
-
-        self.cam = mujoco.MjvCamera()
-
-    def __call__(self, model, data, *, key_callback, show_left_ui, show_right_ui):
-        self.key_callback = key_callback
-        self.sync_pull()  # the pull is held from the start (the loop has reset the plant)
-        return self
-
-    def sync_pull(self):
-        if self.body is not None:
-            self.data.xfrc_applied[self.body, :3] = PULL_N
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def is_running(self):
-        return self.frame < self.frames
-
-    def lock(self):
-        import contextlib
-
-        return contextlib.nullcontext()
-
-    def set_texts(self, texts):
-        self.texts = texts
-
-    def sync(self):
-        self.sync_pull()
-        if self.frame in self.keys_at:
-            self.key_callback(self.keys_at[self.frame])
-        self.frame += 1
 
 
 def _arm_run(sets=()):
