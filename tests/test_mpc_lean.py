@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
-from pneuarm.bench.mpc import BenchReference, run_model_loop
+from pneuarm.bench.mpc import bench_reference, run_model_loop
 from pneuarm.control import daqp_c
 from pneuarm.control.base import make_controller
 
@@ -89,7 +89,7 @@ def test_compiled_step_builds_the_qp_of_the_formulas(name, overrides):
     the first move equals quadprog's on the QP the solver was given."""
     ctrl = make_controller(name, overrides)
     p = ctrl.params
-    ref = BenchReference()
+    ref = bench_reference(1.5)
     state = {"prev_plan": None, "steps": 0, "adm_rows": 0, "unreachable": 0}
     step = ctrl.step
 

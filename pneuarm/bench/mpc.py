@@ -29,20 +29,17 @@ import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
 from pneuarm.control.base import make_controller
 from pneuarm.control.mpc import MPCParams
 from pneuarm.plants.model import ModelPlant
+from pneuarm.sim.references import Sine, Steps, Sum
+
+BENCH_STEP_PERIOD_S = 1.5
 
 
-class BenchReference:
-    """1 Hz sine of 8 mm about 22 mm with a 4 mm square step every 1.5 s (excites constraints)."""
-
-    def __call__(self, t):
-        if not np.ndim(t):
-            return 0.022 + 0.008 * math.sin(2 * math.pi * t) + 0.004 * (math.floor(t / 1.5) % 2)
-        tt = np.asarray(t, float)
-        return 0.022 + 0.008 * np.sin(2 * np.pi * tt) + 0.004 * (np.floor(tt / 1.5) % 2)
-
-    def derivatives(self, t: float) -> tuple[float, float, float]:
-        w = 2 * math.pi
-        return (self(t), 0.008 * w * math.cos(w * t), -0.008 * w * w * math.sin(w * t))
+def bench_reference(duration_s: float) -> Sum:
+    """1 Hz sine of 8 mm about 22 mm plus a 4 mm square step every 1.5 s (excites the
+    constraints), with levels for ``duration_s`` and 1 s of horizon beyond (then held)."""
+    n = math.ceil((duration_s + 1.0) / BENCH_STEP_PERIOD_S) + 1
+    return Sum((Sine(0.022, 0.008, 1.0), Steps(tuple(0.004 * (i % 2) for i in range(n)),
+                                                 BENCH_STEP_PERIOD_S)))
 
 
 def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
@@ -56,7 +53,7 @@ def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
     ``record_qp``, the QP of every step and
     the controller's solution of it (``sols``; None where it failed)."""
     plant = plant or ModelPlant()
-    ref = ref or BenchReference()
+    ref = ref or bench_reference(duration_s)
     plant.reset([x0_m])
     controller.reset(plant.info(0, dt_s))
     substeps = int(round(dt_s * plant.substeps_per_s))
