@@ -16,6 +16,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
+_INT64_END = 9223372036854775808.0  # 2**63: numpy's float -> int cast is INT64_MIN from here
+
 
 def _check_finite(ref) -> None:
     """ValueError naming the first non-finite numeric field of the dataclass ``ref``."""
@@ -132,14 +134,25 @@ class Steps:
                 raise ValueError(f"Steps.levels_v[{i}] = {v!r}: must be finite")
         if not (math.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"Steps.period_s = {self.period_s!r}: must be finite and > 0 s")
+        levels = np.array(self.levels_v, float)
+        levels.flags.writeable = False
+        object.__setattr__(self, "_levels", levels)
 
     def __call__(self, t):
-        idx = np.clip((np.asarray(t, float) // self.period_s).astype(int), 0, len(self.levels_v) - 1)
-        out = np.asarray(self.levels_v, float)[idx]
-        return out if np.ndim(t) else float(out)
+        if not np.ndim(t):
+            return self._level(float(t))
+        idx = (np.asarray(t, float) // self.period_s).astype(int)
+        return self._levels[np.minimum(np.maximum(idx, 0), len(self._levels) - 1)]  # np.clip, faster
+
+    def _level(self, t: float) -> float:
+        """The scalar call without numpy's overhead: Python's float // is numpy's floor
+        division, and an index numpy's int cast makes INT64_MIN (NaN, beyond 2**63) clips to 0."""
+        q = t // self.period_s
+        i = min(int(q), len(self._levels) - 1) if 0.0 <= q < _INT64_END else 0
+        return float(self._levels[i])
 
     def derivatives(self, t: float) -> tuple[float, float, float]:
-        return float(self(t)), 0.0, 0.0
+        return self._level(float(t)), 0.0, 0.0
 
 
 
@@ -187,7 +200,6 @@ class Sum:
 #   CHIRP: bias_m, amplitude_m, f0_hz, f1_hz, duration_s, t0_s | STEPS: period_s, levels...
 # --------------------------------------------------------------------------------------------
 CONSTANT, SINE, CHIRP, STEPS = 0, 1, 2, 3
-_INT64_END = 9223372036854775808.0  # 2**63: numpy's float -> int cast is INT64_MIN from here
 
 
 def _term(ref) -> list[float] | None:
