@@ -155,7 +155,6 @@ class Steps:
         return self._level(float(t)), 0.0, 0.0
 
 
-
 @dataclass(frozen=True)
 class Sum:
     """The parts' values (and derivatives) added in order, e.g. a sine plus level steps.
