@@ -53,11 +53,7 @@ from pneuarm.control.mpc_qp import (
     zoh_discretize,
 )
 from pneuarm.params import ParamSet, param
-from pneuarm.pneumatics.cylinder import (
-    actuator_const,
-    force_rate_terms,
-    friction_force,
-)
+from pneuarm.pneumatics.cylinder import actuator_const, force_rate_terms, stribeck_tanh
 
 FORCE_LOOP_OMEGA_N_RAD_S = 2.0 * math.pi * 45.0  # App. B.2: wf = 2*pi*45
 FORCE_LOOP_ZETA = 0.5  # App. B.2: zf = 0.5
@@ -118,48 +114,74 @@ class MPCParams(ParamSet):
             raise ValueError(f"controller.kf_sigma_x_m = {self.kf_sigma_x_m}: must be > 0 m")
 
 
+# The step's scalars live in three arrays the compiled kernels read and write (no per-step
+# tuples): ``io`` (the measurement and the reference's derivatives in, the step's results out),
+# ``st`` (the controller's state between steps) and ``cnt`` (its counters).
+I_X, I_PA, I_PB, I_V, I_F, I_R0, I_RD0, I_RDD0, I_DU_LO, I_DU_HI, I_KF = range(11)
+(O_F, O_U, O_BAND, O_LO, O_HI, O_VHAT, O_DHAT, O_COMP, O_FLAG, O_ITERS, O_SOLVE_US, O_FINITE,
+ O_SMAX, O_INFEASIBLE) = range(11, 25)
+IO_SIZE = 25
+S_E_INT, S_U_PREV, S_F_APPLIED, S_HAS_PLAN, S_PLAN_AGE, S_STARTED = range(6)
+C_STEPS, C_INFEASIBLE, C_BAND_VIOLATION, C_BAND_UNREACHABLE, C_SOFT = range(5)  # C_SOFT + j: group j
+# par: the step's constants
+(P_DT, P_CLAMP, P_K, P_B, P_M, P_MASS, P_U_MIN, P_U_MAX, P_TOL, P_AREA_A, P_AREA_B, P_P_ATM,
+ P_PRESSURE_FORCE, P_DIST_MODE, P_FRICTION, P_FRIC_REF_VEL, P_F_C, P_F_S, P_V_S, P_FRIC_I,
+ P_K_TANH, P_C_V) = range(22)
+PAR_SIZE = 22
+
+
 @njit(cache=True)
-def _prepare_step(kf_m, kf_w, kf_next, do_kf, u_applied, x_m, f_meas, v_meas, r, r0, rd0,
-                  rdd0, e_int, u_prev, du_lo, du_hi, par, dist_mode, z0, offsets, y_ref,
-                  band_lo, band_hi, lim_lo, lim_hi, reach_up):
+def _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo,
+                  band_hi, lim_lo, lim_hi, reach_up):
     """Estimator step, integral error, the step's data and the band and limit rows (eq. 65).
 
     ``kf_w = [s, u, y]`` (the estimator's state, input and measurement, ``kf_m`` its one-step
-    map); ``v_meas`` a measured velocity used in place of the estimate (NaN: none); ``r`` the
-    reference at steps -1..N+2; ``par = [dt, integral clamp, K_max, B_max,
-    M_max, mass, u_min, u_max]``; ``dist_mode`` 0: D_k left as written, 1: D_k = 0 (the first
-    cascade solve), 2: D_k = the estimated disturbance. Writes ``z0``, ``offsets``, ``y_ref``
-    and the groups' bounds in place; returns (e_I, f_band, lo, hi, band out of reach,
-    estimated velocity, estimated disturbance force).
+    map, stepped if ``io[I_KF]``; the first step starts it at the measurement); ``r`` the
+    reference at steps -1..N+2; ``par[P_DIST_MODE]`` 0: D_k left as written, 1: D_k = 0 (the
+    first cascade solve), 2: D_k = the estimated disturbance. Writes ``z0``, ``offsets``,
+    ``y_ref``, the groups' bounds, the integral error and ``io``'s band, bounds and estimates.
     """
-    if do_kf:  # predict with the input of the last period, correct with y = [x, (F)]
-        kf_w[5] = u_applied
+    x_m = io[I_X]
+    f_meas = io[I_F]
+    if not math.isfinite(f_meas):  # eq. 9 from the chamber pressures
+        a_a, a_b = par[P_AREA_A], par[P_AREA_B]
+        f_meas = io[I_PA] * a_a - io[I_PB] * a_b - par[P_P_ATM] * (a_a - a_b)
+    if st[S_STARTED] == 0.0:  # at rest at the first measurement
+        kf_w[:5] = 0.0
+        kf_w[0] = x_m
+        kf_w[2] = f_meas if par[P_PRESSURE_FORCE] != 0.0 else 0.0
+        st[S_STARTED] = 1.0
+    elif io[I_KF] != 0.0:  # predict with the input of the last period, correct with y = [x, (F)]
+        kf_w[5] = st[S_F_APPLIED]
         kf_w[6] = x_m
         if kf_w.shape[0] > 7:
             kf_w[7] = f_meas
         np.dot(kf_m, kf_w, kf_next)
         kf_w[:5] = kf_next
     v_hat, f_hat, fd_hat, d_hat = kf_w[1], kf_w[2], kf_w[3], kf_w[4]
-    if math.isfinite(v_meas):  # the rig's velocity signal (differentiated position,
-        v_hat = v_meas         # SensorParams.velocity): the hardware's, §4.2.6, §5.4.2
-    dt, lim, k_max, b_max, m_max, mass, u_min, u_max = par[0], par[1], par[2], par[3], par[4], \
-        par[5], par[6], par[7]
-    e_int = min(max(e_int + dt * (r0 - x_m), -lim), lim)  # integral clamping (§5.3.3)
+    if math.isfinite(io[I_V]):  # the rig's velocity signal (differentiated position,
+        v_hat = io[I_V]         # SensorParams.velocity): the hardware's, §4.2.6, §5.4.2
+    r0, rd0, rdd0 = io[I_R0], io[I_RD0], io[I_RDD0]
+    lim, u_min, u_max = par[P_CLAMP], par[P_U_MIN], par[P_U_MAX]
+    e_int = min(max(st[S_E_INT] + par[P_DT] * (r0 - x_m), -lim), lim)  # integral clamping (§5.3.3)
+    st[S_E_INT] = e_int
+    u_prev = st[S_U_PREV]
     z0[0], z0[1], z0[2], z0[3], z0[4], z0[5] = x_m, v_hat, f_hat, fd_hat, e_int, u_prev
     n = offsets.shape[0]
     for k in range(n):
         offsets[k, 0] = r[k + 1]
         y_ref[k, 0] = r[k + 2]
-    if dist_mode == 2:
+    dist_mode = par[P_DIST_MODE]
+    if dist_mode == 2.0:
         offsets[:, 1] = d_hat
-    elif dist_mode == 1:
+    elif dist_mode == 1.0:
         offsets[:, 1] = 0.0
     # Force band from the impedance of the current error (eq. 65).
-    acc_hat = (f_hat + d_hat) / mass
-    f_band = abs(k_max * (r0 - x_m) + b_max * (rd0 - v_hat) + m_max * (rdd0 - acc_hat))
-    lo, hi = max(-f_band, u_min), min(f_band, u_max)
+    acc_hat = (f_hat + d_hat) / par[P_MASS]
+    f_band = abs(par[P_K] * (r0 - x_m) + par[P_B] * (rd0 - v_hat) + par[P_M] * (rdd0 - acc_hat))
     # The band the rate bound can reach (§5.3.2 hard, eq. 65 intersected with it): a band out
     # of reach is relaxed to the reachable edge, so the hard set is never empty.
+    du_lo, du_hi = io[I_DU_LO], io[I_DU_HI]
     unreachable = -f_band > u_prev + du_hi or f_band < u_prev + du_lo
     if unreachable:
         up, dn = u_prev + du_hi, u_prev + du_lo
@@ -171,7 +193,9 @@ def _prepare_step(kf_m, kf_w, kf_next, do_kf, u_applied, x_m, f_meas, v_meas, r,
         band_hi[:] = f_band
     lim_lo[:] = min(u_min, u_prev)
     lim_hi[:] = max(u_max, u_prev)
-    return e_int, f_band, lo, hi, unreachable, v_hat, d_hat
+    cnt[C_BAND_UNREACHABLE] += unreachable
+    io[O_BAND], io[O_LO], io[O_HI] = f_band, max(-f_band, u_min), min(f_band, u_max)
+    io[O_VHAT], io[O_DHAT] = v_hat, d_hat
 
 
 @njit(cache=True)
@@ -194,42 +218,82 @@ def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, inf, lo, hi):
 
 
 @njit(cache=True)
-def _prepare_qp(kf_m, kf_w, kf_next, do_kf, u_applied, x_m, f_meas, v_meas, r, r0, rd0, rdd0,
-                e_int, u_prev, du_lo, du_hi, par, dist_mode, z0, offsets, y_ref, band_lo, band_hi,
+def _prepare_qp(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo, band_hi,
                 lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2, table, gather, bounds,
-                adm, psi_map, plan_rows, z_row, psi, ze, inf, adm_lo, adm_hi):
+                adm, psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, adm_lo, adm_hi):
     """One compiled call for the whole QP of a step (no dual mode): :func:`_prepare_step`,
     the QP data (``CondensedMPC.build``: ``out = fused w``), v2's admittance bounds (if
-    ``adm``) and the solver's bounds (``gather_bounds``); returns what ``_prepare_step`` does."""
-    res = _prepare_step(kf_m, kf_w, kf_next, do_kf, u_applied, x_m, f_meas, v_meas, r, r0, rd0,
-                        rdd0, e_int, u_prev, du_lo, du_hi, par, dist_mode, z0, offsets, y_ref,
-                        band_lo, band_hi, lim_lo, lim_hi, reach_up)
+    ``adm``; signs from the previous plan if it is the last step's, else from the affine
+    prediction) and the solver's bounds (``gather_bounds``)."""
+    _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo,
+                  band_hi, lim_lo, lim_hi, reach_up)
     np.dot(fused, w, out)
     if adm:
-        _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, inf, adm_lo, adm_hi)
+        fresh_plan = st[S_HAS_PLAN] != 0.0 and st[S_PLAN_AGE] == 0.0
+        _admittance_bounds(psi_map, r, prev_rows if fresh_plan else aff_rows, z_row, psi, ze,
+                           inf, adm_lo, adm_hi)
     gather_bounds(lohi, g2, table, gather, bounds)
-    return res
 
 
 @njit(cache=True)
-def _solve_step(kf_m, kf_w, kf_next, do_kf, u_applied, x_m, f_meas, v_meas, r, r0, rd0, rdd0,
-                e_int, u_prev, du_lo, du_hi, par, dist_mode, z0, offsets, y_ref, band_lo, band_hi,
-                lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2, table, gather, bounds,
-                adm, psi_map, plan_rows, z_row, psi, ze, inf, adm_lo, adm_hi, work, prob, res,
-                res_i32, x, ts, fresh, cold, y, su, nvn, z_aff, z):
-    """:func:`_prepare_qp`, DAQP's hot-started C solve (``daqp_c.solve_into``) and the plan
-    (``mpc_qp.plan``) in one compiled call; returns ``_prepare_qp``'s values, then the exit
-    flag, iterations, solve µs, whether the solution is finite and its largest slack."""
-    res_qp = _prepare_qp(kf_m, kf_w, kf_next, do_kf, u_applied, x_m, f_meas, v_meas, r, r0,
-                         rd0, rdd0, e_int, u_prev, du_lo, du_hi, par, dist_mode, z0, offsets, y_ref,
-                         band_lo, band_hi, lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2,
-                         table, gather, bounds, adm, psi_map, plan_rows, z_row, psi, ze, inf,
-                         adm_lo, adm_hi)
+def _finish(io, st, cnt, par, ok, dv, fallback, infeasible, y, slack_idx, z, prev_v, prev_z):
+    """The step's input from its solution (``ok``: Δu = y[0]; else ``dv`` of a fallback, then
+    clipped to the band) and its bookkeeping: soft-constraint counts, the plan kept for the
+    next step, the rate and force limits, the additive friction compensation (eq. 94:
+    F_d,act = F_d - F_frict); returns the force reference sent to the plant."""
+    tol = par[P_TOL]
+    if ok:
+        dv = y[0]
+        if slack_idx.shape[0] and io[O_SMAX] > tol:
+            infeasible = True
+            for j in range(slack_idx.shape[0]):
+                cnt[C_SOFT + j] += y[slack_idx[j]] > tol
+        prev_v[:] = y[:prev_v.shape[0]]
+        prev_z[:] = z
+        st[S_HAS_PLAN], st[S_PLAN_AGE] = 1.0, 0.0
+    cnt[C_STEPS] += 1
+    cnt[C_INFEASIBLE] += infeasible
+    u_min, u_max, lo, hi = par[P_U_MIN], par[P_U_MAX], io[O_LO], io[O_HI]
+    u = st[S_U_PREV] + dv
+    if fallback:
+        u = min(max(u, lo), hi)
+    u = min(max(u, u_min), u_max)
+    st[S_U_PREV] = u
+    cnt[C_BAND_VIOLATION] += u > hi + tol or u < lo - tol
+    comp = 0.0
+    if par[P_FRICTION] == 1.0:  # additive (eq. 94)
+        v_f = io[I_RD0] if par[P_FRIC_REF_VEL] != 0.0 else io[O_VHAT]
+        comp = stribeck_tanh(v_f, par[P_F_C], par[P_F_S], par[P_V_S], par[P_FRIC_I],
+                             par[P_K_TANH], par[P_C_V])
+    f_out = min(max(u + comp, u_min), u_max)
+    st[S_F_APPLIED] = f_out
+    io[O_F], io[O_U], io[O_COMP], io[O_INFEASIBLE] = f_out, u, comp, infeasible
+    return f_out
+
+
+@njit(cache=True)
+def _lean_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo, band_hi,
+               lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2, table, gather, bounds, adm,
+               psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, adm_lo, adm_hi, work, prob,
+               res, res_i32, x, ts, fresh, cold, y, su, nvn, z_aff, z, slack_idx, prev_v,
+               prev_z):
+    """The whole step in one compiled call: :func:`_prepare_qp`, DAQP's hot-started C solve
+    (``daqp_c.solve_into``), the plan (``mpc_qp.plan``) and, if the solve succeeded,
+    :func:`_finish`. Returns whether it did; else the exit flag and the QP are left for the
+    caller's retry, rescue or fallback."""
+    _prepare_qp(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo, band_hi,
+                lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2, table, gather, bounds, adm,
+                psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, adm_lo, adm_hi)
     flag, iters, solve_us = solve_into(work, prob, res, res_i32, x, ts, fresh, cold, y)
+    io[O_FLAG], io[O_ITERS], io[O_SOLVE_US] = flag, iters, solve_us
     finite, s_max = False, 0.0
     if flag > 0:
         finite, s_max = plan(su, y, nvn, z_aff, z)
-    return res_qp + (flag, iters, solve_us, finite, s_max)
+    io[O_FINITE], io[O_SMAX] = finite, s_max
+    if not finite:
+        return False
+    _finish(io, st, cnt, par, True, 0.0, False, False, y, slack_idx, z, prev_v, prev_z)
+    return True
 
 
 class _KalmanEstimator:
@@ -384,21 +448,41 @@ class _ImpedanceBoundedMPC(Controller):
         self._yref_pos = self.qp.y_ref[:, 0]
         self._reach_up = p.du_max_n * np.arange(n)  # what the rate bound reaches after step 0
         self._reach_dn = -self._reach_up
-        self._started = False
-        self.e_int = 0.0
-        self.u_prev = 0.0  # MPC input state (without additive compensation)
-        self.f_applied = 0.0  # last force reference sent to the plant
+        self._st = np.zeros(6)  # e_I, u_prev (without the additive compensation), the force
+        # reference last sent, has a plan, the plan's age, started: see the S_* indices
+        self._cnt = np.zeros(C_SOFT + len(self._soft_groups), np.int64)
+        self._io = np.zeros(IO_SIZE)
+        self._slack_idx = np.array([self.qp._group_rows[g][1] for g in self._soft_groups],
+                                   dtype=np.intp)
         self.prev_v = np.zeros(n)
         self.prev_z = np.zeros((n + 1, nz))
-        self.has_plan = False
-        self.plan_age = 0
-        self.n_steps = self.n_infeasible = self.n_fallback = self.n_solver_fail = 0
-        self.n_band_violation = self.n_band_unreachable = self.n_retries = self.n_rescues = 0
-        self.n_soft = dict.fromkeys(self._soft_groups, 0)
+        self.n_fallback = self.n_solver_fail = self.n_retries = self.n_rescues = 0
         self.solve_us: list[float] = []
-        self._last: tuple = ()
+        self._last_t = math.nan
+        self._fallback_kind = ""
         self._d_fric: np.ndarray | None = None
         self._bind()
+
+    # The state and counters the compiled step keeps in ``_st`` / ``_cnt``.
+    e_int = property(lambda self: float(self._st[S_E_INT]),
+                     lambda self, v: self._st.__setitem__(S_E_INT, v), doc="integral error, m s")
+    u_prev = property(lambda self: float(self._st[S_U_PREV]),
+                      lambda self, v: self._st.__setitem__(S_U_PREV, v),
+                      doc="the MPC's input state (without the additive compensation), N")
+    f_applied = property(lambda self: float(self._st[S_F_APPLIED]),
+                         lambda self, v: self._st.__setitem__(S_F_APPLIED, v),
+                         doc="the force reference last sent to the plant, N")
+    has_plan = property(lambda self: bool(self._st[S_HAS_PLAN]))
+    plan_age = property(lambda self: int(self._st[S_PLAN_AGE]))
+    n_steps = property(lambda self: int(self._cnt[C_STEPS]))
+    n_infeasible = property(lambda self: int(self._cnt[C_INFEASIBLE]))
+    n_band_violation = property(lambda self: int(self._cnt[C_BAND_VIOLATION]))
+    n_band_unreachable = property(lambda self: int(self._cnt[C_BAND_UNREACHABLE]))
+
+    @property
+    def n_soft(self) -> dict[str, int]:
+        """Steps whose slack of each soft group exceeded ``infeasible_tol_n``."""
+        return {g: int(self._cnt[C_SOFT + j]) for j, g in enumerate(self._soft_groups)}
 
     # ----------------------------------------------------------------------------------------
     def dual_mode_horizons(self, box: np.ndarray = B2_LP_BOX) -> tuple[int, int]:
@@ -422,151 +506,142 @@ class _ImpedanceBoundedMPC(Controller):
         """Force of friction on the cart over the horizon, N (opposes v; eq. 12 with the
         cascade's smoothing, ``cascade_smoothing_m_per_s``)."""
         c = self._cascade_friction
-        fric = friction_force.py_func  # eq. 12 itself; numba's dispatch costs more here
-        return np.array([-fric(vi, c) for vi in v.tolist()])
+        fric = stribeck_tanh.py_func  # eq. 12 itself; numba's dispatch costs more here
+        return np.array([-fric(vi, c.f_c, c.f_s, c.v_s, c.fric_i, c.k_tanh, c.c_v)
+                         for vi in v.tolist()])
 
     def _bind(self) -> None:
         """Views and constants of the step's kernels (after reset, and after update_plant
-        restored the plan arrays)."""
+        restored the state and plan arrays)."""
         p: MPCParams = self.params
-        n, qp = self.n, self.qp
-        self._par = np.array([self.dt, p.integral_clamp_m_s, p.k_max_n_per_m, p.b_max_ns_per_m,
-                              p.m_max_kg, self.mass, self.u_min, self.u_max])
-        self._dist_mode = 2 if p.disturbance_model == "estimate" else \
+        n, qp, c = self.n, self.qp, self.act
+        par = np.zeros(PAR_SIZE)
+        par[:P_TOL + 1] = (self.dt, p.integral_clamp_m_s, p.k_max_n_per_m, p.b_max_ns_per_m,
+                           p.m_max_kg, self.mass, self.u_min, self.u_max, p.infeasible_tol_n)
+        par[P_AREA_A:P_P_ATM + 1] = c.area_a, c.area_b, c.p_atm
+        par[P_PRESSURE_FORCE] = p.use_pressure_force
+        par[P_DIST_MODE] = 2 if p.disturbance_model == "estimate" else \
             1 if p.friction == "cascaded" else 0
-        band, limit = self.cons["band"], self.cons["limit"]
-        self._rows = (band.lo, band.hi, limit.lo, limit.hi, self._reach_up)
+        par[P_FRICTION] = ("none", "additive", "cascaded").index(p.friction)
+        par[P_FRIC_REF_VEL] = p.friction_velocity == "reference"
+        par[P_F_C:] = c.f_c, c.f_s, c.v_s, c.fric_i, c.k_tanh, c.c_v
+        self._par = par
         self._fixed_rate = p.rate_limit == "fixed"
+        if self._fixed_rate:
+            self._io[I_DU_LO], self._io[I_DU_HI] = -p.du_max_n, p.du_max_n
         self._plan_dt = self.dt * np.arange(n + 1)
         kf = self.kf
-        self._kf_arrays = (kf._m, kf._w, kf._next)
-        self._qp_arrays = qp.kernel_data()
-        self._plan_arrays = (qp.y, qp.su, qp.nvn, qp.z_aff, qp.z.reshape(-1))
-        self._one_call = not p.dual_mode and p.friction != "cascaded"
+        self._head = (self._io, self._st, self._cnt, par, kf._m, kf._w, kf._next)
+        band, limit = self.cons["band"], self.cons["limit"]
+        self._rows = (qp.z0, qp.offsets, qp.y_ref, band.lo, band.hi, limit.lo, limit.hi,
+                      self._reach_up)
         if self.admittance:
             con = self.cons["admittance"]
-            self._adm = (self._psi_map, self._z_row, self._psi, self._ze, qp.inf, con.lo, con.hi)
-            self._prev_rows = self.prev_z[2:n + 1]  # the shifted previous plan z_1..z_{N-1}
-            self._aff_rows = qp.z_aff.reshape(n + 1, -1)[1:n]
+            # signs from the shifted previous plan z_1..z_{N-1}, else from the affine prediction
+            adm = (True, self._psi_map, self.prev_z[2:n + 1], qp.z_aff.reshape(n + 1, -1)[1:n],
+                   self._z_row, self._psi, self._ze, qp.inf, con.lo, con.hi)
         else:  # placeholders of the kernel's admittance arguments
             e1, e2 = np.zeros(1), np.zeros((1, 1))
-            self._adm = (e2, e1, e1, e1, qp.inf, e1, e1)
-            self._prev_rows = self._aff_rows = e2
+            adm = (False, e2, e2, e2, e1, e1, e1, qp.inf, e1, e1)
+        self._qp_args = self._rows + qp.kernel_data() + adm
+        self._tail = (qp.y, qp.su, qp.nvn, qp.z_aff, qp.z.reshape(-1), self._slack_idx,
+                      self.prev_v, self.prev_z.reshape(-1))
+        self._lean = not p.dual_mode and p.friction != "cascaded"
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
-        p: MPCParams = self.params
-        qp = self.qp
-        if math.isfinite(y.f_n):
-            f_meas = y.f_n
-        else:  # eq. 9 inline: numba's dispatch of the constants tuple costs more than this
-            c = self.act
-            f_meas = y.p_a_pa * c.area_a - y.p_b_pa * c.area_b - c.p_atm * (c.area_a - c.area_b)
-        kf = self.kf
-        do_kf = self._started
-        if not do_kf:
-            kf.reset(y.x_m, f_meas if p.use_pressure_force else 0.0)
-            self._started = True
+        qp, io = self.qp, self._io
+        io[I_X], io[I_PA], io[I_PB], io[I_V], io[I_F] = y.x_m, y.p_a_pa, y.p_b_pa, \
+            y.v_m_per_s, y.f_n
+        io[I_KF] = 1.0
         np.add(self._t_idx, t, out=self._t_buf)
         r = np.asarray(ref(self._t_buf), float)  # steps -1..N+2
-        r0, rd0, rdd0 = ref.derivatives(t)
-        u_prev = self.u_prev
-        if self._fixed_rate:
-            du_lo, du_hi = -p.du_max_n, p.du_max_n
-        else:  # the valve's reach from the current state (App. B.1)
-            if do_kf:
-                kf.step(self.f_applied, y.x_m, f_meas)
-                do_kf = False
-            v_est = y.v_m_per_s if math.isfinite(y.v_m_per_s) else kf.state.item(1)
-            du_lo, du_hi = self.du_bounds = self._model_rate_bounds(y, v_est, kf.state.item(3))
+        r0, rd0, rdd0 = io[I_R0], io[I_RD0], io[I_RDD0] = ref.derivatives(t)
+        self._last_t = t
+        self._d_fric = None
+        if not self._fixed_rate:  # the valve's reach from the current state (App. B.1)
+            self._estimate(y)
+            v_est = y.v_m_per_s if math.isfinite(y.v_m_per_s) else self.kf.state.item(1)
+            du_lo, du_hi = self.du_bounds = self._model_rate_bounds(y, v_est,
+                                                                    self.kf.state.item(3))
+            io[I_DU_LO], io[I_DU_HI] = du_lo, du_hi
             qp.set_input_bounds(0, du_lo, du_hi)
         d = qp.direct
-        solved = False
-        if d is not None and self._one_call:  # QP and DAQP's C solve in one compiled call
-            psi_map, z_row, psi, ze, inf, adm_lo, adm_hi = self._adm
-            rows = self._prev_rows if self.has_plan and self.plan_age == 0 else self._aff_rows
-            (self.e_int, f_band, lo, hi, unreachable, v_hat, d_hat, flag, iters, solve_us,
-             finite, s_max) = _solve_step(
-                *self._kf_arrays, do_kf, self.f_applied, y.x_m, f_meas, y.v_m_per_s, r, r0,
-                rd0, rdd0, self.e_int, u_prev, du_lo, du_hi, self._par, self._dist_mode, qp.z0,
-                qp.offsets, qp.y_ref, *self._rows, *self._qp_arrays, self.admittance,
-                psi_map, rows, z_row, psi, ze, inf, adm_lo, adm_hi, *d.handle, d.fresh,
-                qp.cold, *self._plan_arrays)
-            ok = qp.finish_direct(flag, iters, solve_us, finite, s_max)
-            solved = True
-        elif p.dual_mode:  # the terminal rows need the band before the QP data is formed
-            self.e_int, f_band, lo, hi, unreachable, v_hat, d_hat = _prepare_step(
-                *self._kf_arrays, do_kf, self.f_applied, y.x_m, f_meas, y.v_m_per_s, r, r0,
-                rd0, rdd0, self.e_int, u_prev, du_lo, du_hi, self._par, self._dist_mode, qp.z0,
-                qp.offsets, qp.y_ref, *self._rows)
-            self._set_terminal(r, lo, hi)
+        if d is not None and self._lean:  # the whole step in one compiled call
+            fresh = d.fresh
+            if _lean_step(*self._head, r, *self._qp_args, *d.handle, fresh, qp.cold,
+                          *self._tail):
+                if fresh:
+                    d.fresh = False
+                qp.book_direct(int(io[O_FLAG]), int(io[O_ITERS]), io[O_SOLVE_US], io[O_SMAX])
+                self.solve_us.append(io[O_SOLVE_US])
+                self._fallback_kind = ""
+                return io[O_F]
+            # a failed or non-finite solve: the retry and rescue, then the fallback below
+            ok = qp.finish_direct(int(io[O_FLAG]), int(io[O_ITERS]), io[O_SOLVE_US],
+                                  bool(io[O_FINITE]), io[O_SMAX])
+            total_us = qp.solve_us
+        else:
+            ok, total_us = self._solve(r)
+        self.n_retries += qp.retried
+        self.n_rescues += qp.rescued
+        self.solve_us.append(total_us)
+        io[O_SOLVE_US] = total_us
+        dv, fallback, infeasible = 0.0, "", False
+        if ok:
+            io[O_SMAX] = qp.max_slack()
+        else:
+            dv, fallback, infeasible = self._fallback(r0, rd0, rdd0)
+        self._fallback_kind = fallback
+        return _finish(*self._head[:4], ok, dv, bool(fallback), infeasible, qp.y,
+                       self._slack_idx, qp.z.reshape(-1), self.prev_v, self.prev_z.reshape(-1))
+
+    def _estimate(self, y: Measurement) -> None:
+        """The estimator's step in Python (before the valve's reach is computed from it)."""
+        io, st = self._io, self._st
+        f_meas = y.f_n
+        if not math.isfinite(f_meas):  # eq. 9
+            c = self.act
+            f_meas = y.p_a_pa * c.area_a - y.p_b_pa * c.area_b - c.p_atm * (c.area_a - c.area_b)
+        if st[S_STARTED] == 0.0:
+            self.kf.reset(y.x_m, f_meas if self.params.use_pressure_force else 0.0)
+            st[S_STARTED] = 1.0
+        else:
+            self.kf.step(self.f_applied, y.x_m, f_meas)
+        io[I_KF] = 0.0
+
+    def _solve(self, r: np.ndarray) -> tuple[bool, float]:
+        """The QP of a step the lean kernel does not cover (dual mode, the cascade, PIQP,
+        ``daqp.Model``, the first DAQP solve), formed and solved; returns (ok, solve µs)."""
+        p: MPCParams = self.params
+        qp, io = self.qp, self._io
+        if p.dual_mode:  # the terminal rows need the band before the QP data is formed
+            _prepare_step(*self._head, r, *self._rows)
+            self._set_terminal(r, io[O_LO], io[O_HI])
             qp.build()
             if self.admittance:
                 self._set_admittance(r)
             bounds_ready = False
         else:
-            psi_map, z_row, psi, ze, inf, adm_lo, adm_hi = self._adm
-            rows = self._prev_rows if self.has_plan and self.plan_age == 0 else self._aff_rows
-            self.e_int, f_band, lo, hi, unreachable, v_hat, d_hat = _prepare_qp(
-                *self._kf_arrays, do_kf, self.f_applied, y.x_m, f_meas, y.v_m_per_s, r, r0,
-                rd0, rdd0, self.e_int, u_prev, du_lo, du_hi, self._par, self._dist_mode, qp.z0,
-                qp.offsets, qp.y_ref, *self._rows, *self._qp_arrays, self.admittance,
-                psi_map, rows, z_row, psi, ze, inf, adm_lo, adm_hi)
+            _prepare_qp(*self._head, r, *self._qp_args)
             bounds_ready = True
-        self.n_band_unreachable += unreachable
-        # Solve (cascaded: twice, §5.4.1).
-        total_us = 0.0
-        self._d_fric = None
-        if not solved and p.friction == "cascaded":
-            n = self.n
-            if p.cascade_guess == "shifted" and self.has_plan:
-                v_pred = np.r_[self.prev_z[2:n + 1, 1], self.prev_z[n, 1]]
-            else:
-                qp.solve(bounds_ready)
-                total_us = qp.solve_us
-                v_pred = qp.z[:n, 1] if qp.ok else np.full(n, v_hat)
-            self._d_fric = self._friction_on_cart(v_pred)
-            self._off_dist[:] = self._d_fric  # eq. 77: D_k
-            if self._dist_mode == 2:
-                self._off_dist += d_hat
-            qp.build()
-            ok = qp.solve()
-        elif not solved:
-            ok = qp.solve(bounds_ready)
-        total_us += qp.solve_us
-        self.n_retries += qp.retried
-        self.n_rescues += qp.rescued
-        self.n_steps += 1
-        self.solve_us.append(total_us)
-        fallback = ""
-        infeasible = False
-        if ok:
-            dv = qp.y.item(0)
-            if qp.n_slack and qp.max_slack() > p.infeasible_tol_n:
-                infeasible = True
-                for name in self._soft_groups:
-                    self.n_soft[name] += qp.slack(name) > p.infeasible_tol_n
-            self.prev_v[:] = qp.v[:, 0]
-            self.prev_z[:] = qp.z
-            self.has_plan, self.plan_age = True, 0
+        if p.friction != "cascaded":
+            return qp.solve(bounds_ready), qp.solve_us
+        # Cascaded friction compensation: solved twice (§5.4.1), the second time with the
+        # first solution's friction forces over the horizon as the disturbance D_k (eq. 77).
+        n, total_us = self.n, 0.0
+        if p.cascade_guess == "shifted" and self.has_plan:
+            v_pred = np.r_[self.prev_z[2:n + 1, 1], self.prev_z[n, 1]]
         else:
-            dv, fallback, infeasible = self._fallback(r0, rd0, rdd0)
-        self.n_infeasible += infeasible
-        u = u_prev + dv
-        if fallback:
-            u = min(max(u, lo), hi)
-        u = min(max(u, self.u_min), self.u_max)
-        self.u_prev = u
-        tol = p.infeasible_tol_n
-        self.n_band_violation += u > hi + tol or u < lo - tol
-        # Additive friction compensation (eq. 94): F_d,act = F_d - F_frict.
-        comp = 0.0
-        if p.friction == "additive":
-            v_f = rd0 if p.friction_velocity == "reference" else v_hat
-            comp = friction_force.py_func(v_f, self.act)
-        f_out = min(max(u + comp, self.u_min), self.u_max)
-        self.f_applied = f_out
-        self._last = (t, total_us, infeasible, fallback, f_band, u, comp, v_hat, d_hat)
-        return f_out
+            qp.solve(bounds_ready)
+            total_us = qp.solve_us
+            v_pred = qp.z[:n, 1] if qp.ok else np.full(n, io[O_VHAT])
+        self._d_fric = self._friction_on_cart(v_pred)
+        self._off_dist[:] = self._d_fric  # eq. 77: D_k
+        if self._par[P_DIST_MODE] == 2.0:
+            self._off_dist += io[O_DHAT]
+        qp.build()
+        ok = qp.solve()
+        return ok, total_us + qp.solve_us
 
     def _fallback(self, r0: float, rd0: float, rdd0: float) -> tuple[float, str, bool]:
         """Δu of a step the solver failed: the shifted previous plan, else the saturated
@@ -575,7 +650,7 @@ class _ImpedanceBoundedMPC(Controller):
         qp = self.qp
         infeasible = qp.infeasible
         self.n_solver_fail += 0 if infeasible else 1
-        self.plan_age += 1
+        self._st[S_PLAN_AGE] += 1.0
         self.n_fallback += 1
         if self.has_plan and self.plan_age < self.n:  # shifted previous plan
             return float(self.prev_v[self.plan_age]), "shifted_plan", infeasible
@@ -591,8 +666,8 @@ class _ImpedanceBoundedMPC(Controller):
         a2 = u - Z z >= -psi for sigma = +1, a1 >= psi and a2 <= -psi for sigma = -1: bounds
         on fixed rows, so the constraint matrix never changes.
         """
-        psi_map, z_row, psi, ze, inf, lo, hi = self._adm
-        rows = self._prev_rows if self.has_plan and self.plan_age == 0 else self._aff_rows
+        _, psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, lo, hi = self._qp_args[-10:]
+        rows = prev_rows if self.has_plan and self.plan_age == 0 else aff_rows
         _admittance_bounds(psi_map, r, rows, z_row, psi, ze, inf, lo, hi)
 
     def _set_terminal(self, r: np.ndarray, lo: float, hi: float) -> None:
@@ -653,10 +728,8 @@ class _ImpedanceBoundedMPC(Controller):
     def update_plant(self, plant: PlantInfo) -> None:
         """Set the QP up again for a changed plant model (e.g. an arm joint's inertia from
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
-        keep = ("kf", "e_int", "u_prev", "f_applied", "prev_v", "prev_z", "has_plan",
-                "plan_age", "n_steps", "n_infeasible", "n_fallback", "n_solver_fail",
-                "n_band_violation", "n_band_unreachable", "n_retries", "n_rescues", "n_soft", "solve_us",
-                "_started")
+        keep = ("kf", "_st", "_cnt", "_io", "prev_v", "prev_z", "n_fallback", "n_solver_fail",
+                "n_retries", "n_rescues", "solve_us", "_last_t", "_fallback_kind")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
         for k, v in saved.items():
@@ -665,14 +738,14 @@ class _ImpedanceBoundedMPC(Controller):
 
     def diagnostics(self) -> dict[str, Any]:
         """The last step's solve, band, estimates and plan (built on request, not per step)."""
-        if not self._last:
+        if math.isnan(self._last_t):
             return {}
-        t, total_us, infeasible, fallback, f_band, u, comp, v_hat, d_hat = self._last
-        qp = self.qp
+        io, qp = self._io, self.qp
         ok = qp.ok
-        d = dict(solve_us=total_us, status=qp.status, iterations=qp.iterations,
-                 infeasible=infeasible, fallback=fallback, f_band_n=f_band, u_mpc_n=u,
-                 f_friction_comp_n=comp, v_est_m_per_s=v_hat, d_est_n=d_hat)
+        d = dict(solve_us=io[O_SOLVE_US], status=qp.status, iterations=qp.iterations,
+                 infeasible=bool(io[O_INFEASIBLE]), fallback=self._fallback_kind,
+                 f_band_n=io[O_BAND], u_mpc_n=io[O_U], f_friction_comp_n=io[O_COMP],
+                 v_est_m_per_s=io[O_VHAT], d_est_n=io[O_DHAT])
         for name, act in qp.active().items():
             d["active_" + name] = act and ok
         for name in self._soft_groups:
@@ -683,7 +756,7 @@ class _ImpedanceBoundedMPC(Controller):
         else:
             d["plan_x_m"] = np.full(self.n + 1, math.nan)
             d["plan_u_n"] = np.full(self.n, math.nan)
-        d["plan_t_s"] = t + self._plan_dt
+        d["plan_t_s"] = self._last_t + self._plan_dt
         if self._d_fric is not None:
             d["plan_friction_n"] = self._d_fric
         return d

@@ -716,6 +716,16 @@ class CondensedMPC:
         self._s_max = s_max
         return ok
 
+    def book_direct(self, flag: int, iterations: int, solve_us: float, s_max: float) -> None:
+        """Book a compiled caller's successful solve (``flag > 0``, finite, planned): what
+        :meth:`finish_direct` does for it, without the failure paths."""
+        self.iterations = iterations
+        self.retried = self.rescued = self.infeasible = self._cold = False
+        self.status = _DAQP_STATUS.get(flag) or f"DAQP_{flag}"
+        self.solve_us = solve_us
+        self.ok = True
+        self._s_max = s_max
+
     def _rescue_piqp(self) -> tuple[bool, np.ndarray]:
         """The same QP solved cold by PIQP (dense), when both DAQP solves failed."""
         s = self._rescue_solver

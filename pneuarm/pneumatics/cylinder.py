@@ -151,8 +151,15 @@ def pneumatic_force(p_a: float, p_b: float, c: ActuatorConst) -> float:
 @njit(cache=True)
 def friction_force(v: float, c: ActuatorConst) -> float:
     """Stribeck-tanh friction opposing the velocity, N (eq. 12); the piston feels -F."""
-    stribeck = c.f_c + (c.f_s - c.f_c) * math.exp(-((abs(v) / c.v_s) ** c.fric_i))
-    return stribeck * math.tanh(c.k_tanh * v) + c.c_v * v
+    return stribeck_tanh(v, c.f_c, c.f_s, c.v_s, c.fric_i, c.k_tanh, c.c_v)
+
+
+@njit(cache=True)
+def stribeck_tanh(v: float, f_c: float, f_s: float, v_s: float, fric_i: float, k_tanh: float,
+                  c_v: float) -> float:
+    """Eq. 12 on its coefficients (:func:`friction_force`, for callers without the constants)."""
+    stribeck = f_c + (f_s - f_c) * math.exp(-((abs(v) / v_s) ** fric_i))
+    return stribeck * math.tanh(k_tanh * v) + c_v * v
 
 
 @njit(cache=True)
