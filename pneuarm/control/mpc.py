@@ -36,7 +36,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg as sla
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference, register
 from pneuarm.control.daqp_c import solve_into
@@ -126,13 +127,93 @@ C_STEPS, C_INFEASIBLE, C_BAND_VIOLATION, C_BAND_UNREACHABLE, C_SOFT = range(5)  
 # par: the step's constants
 (P_DT, P_CLAMP, P_K, P_B, P_M, P_MASS, P_U_MIN, P_U_MAX, P_TOL, P_AREA_A, P_AREA_B, P_P_ATM,
  P_PRESSURE_FORCE, P_DIST_MODE, P_FRICTION, P_FRIC_REF_VEL, P_F_C, P_F_S, P_V_S, P_FRIC_I,
- P_K_TANH, P_C_V) = range(22)
-PAR_SIZE = 22
+ P_K_TANH, P_C_V, P_INF, P_ADM) = range(24)
+PAR_SIZE = 24
+
+
+@structref.register
+class _StepDataType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class _StepData(structref.StructRefProxy):
+    """Every array a step's kernels work on, passed as one argument (numba unboxes one
+    struct instead of some fifty arrays: about 7 µs of the step on this machine)."""
+
+
+structref.define_boxing(_StepDataType, _StepData)
+_F1, _F2 = types.float64[::1], types.float64[:, ::1]
+_I1 = types.intp[::1]
+# name: type; the arrays are the controller's, the QP's and DAQP's own (views, not copies)
+STEP_FIELDS = dict(
+    io=_F1, st=_F1, cnt=types.int64[::1], par=_F1,
+    kf_m=_F2, kf_w=_F1, kf_next=_F1,  # the estimator (_KalmanEstimator)
+    r=_F1,  # the reference at steps -1..N+2
+    z0=_F1, offsets=_F2, y_ref=_F2, w=_F1,  # the step's data (views of w)
+    band_lo=_F1, band_hi=_F1, lim_lo=_F1, lim_hi=_F1, adm_lo=_F1, adm_hi=_F1,  # views of lohi
+    reach_up=_F1, lohi=_F1,
+    fused=_F2, out=_F1, g2=_F1, table=_F1, gather=_I1, bounds=_F1,  # CondensedMPC.kernel_data
+    psi_map=_F2, prev_rows=_F2, aff_rows=_F2, z_row=_F1, psi=_F1, ze=_F1,  # v2's admittance
+    daqp=types.int64[::1], res_i32=types.int32[::1], x=_F1, ts=types.int64[::1],  # DirectModel
+    y=_F1, su=_F2, z_aff=_F1, z=_F1,  # the solution and the plan
+    slack_idx=_I1, prev_v=_F1, prev_z=_F1)
+_STEP_TYPE = _StepDataType(list(STEP_FIELDS.items()))
+@njit(cache=True)
+def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, w, band_lo,
+               band_hi, lim_lo, lim_hi, adm_lo, adm_hi, reach_up, lohi, fused, out, g2, table,
+               gather, bounds, psi_map, prev_rows, aff_rows, z_row, psi, ze, daqp, res_i32, x,
+               ts, y, su, z_aff, z, slack_idx, prev_v, prev_z):
+    """A :class:`_StepData` of the arrays in ``STEP_FIELDS`` (C-contiguous, as typed)."""
+    k = structref.new(_STEP_TYPE)
+    k.io = io
+    k.st = st
+    k.cnt = cnt
+    k.par = par
+    k.kf_m = kf_m
+    k.kf_w = kf_w
+    k.kf_next = kf_next
+    k.r = r
+    k.z0 = z0
+    k.offsets = offsets
+    k.y_ref = y_ref
+    k.w = w
+    k.band_lo = band_lo
+    k.band_hi = band_hi
+    k.lim_lo = lim_lo
+    k.lim_hi = lim_hi
+    k.adm_lo = adm_lo
+    k.adm_hi = adm_hi
+    k.reach_up = reach_up
+    k.lohi = lohi
+    k.fused = fused
+    k.out = out
+    k.g2 = g2
+    k.table = table
+    k.gather = gather
+    k.bounds = bounds
+    k.psi_map = psi_map
+    k.prev_rows = prev_rows
+    k.aff_rows = aff_rows
+    k.z_row = z_row
+    k.psi = psi
+    k.ze = ze
+    k.daqp = daqp
+    k.res_i32 = res_i32
+    k.x = x
+    k.ts = ts
+    k.y = y
+    k.su = su
+    k.z_aff = z_aff
+    k.z = z
+    k.slack_idx = slack_idx
+    k.prev_v = prev_v
+    k.prev_z = prev_z
+    return k
 
 
 @njit(cache=True)
-def _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo,
-                  band_hi, lim_lo, lim_hi, reach_up):
+def _prepare_step(k):
     """Estimator step, integral error, the step's data and the band and limit rows (eq. 65).
 
     ``kf_w = [s, u, y]`` (the estimator's state, input and measurement, ``kf_m`` its one-step
@@ -141,6 +222,7 @@ def _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, 
     first cascade solve), 2: D_k = the estimated disturbance. Writes ``z0``, ``offsets``,
     ``y_ref``, the groups' bounds, the integral error and ``io``'s band, bounds and estimates.
     """
+    io, st, par, kf_w = k.io, k.st, k.par, k.kf_w
     x_m = io[I_X]
     f_meas = io[I_F]
     if not math.isfinite(f_meas):  # eq. 9 from the chamber pressures
@@ -156,8 +238,8 @@ def _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, 
         kf_w[6] = x_m
         if kf_w.shape[0] > 7:
             kf_w[7] = f_meas
-        np.dot(kf_m, kf_w, kf_next)
-        kf_w[:5] = kf_next
+        np.dot(k.kf_m, kf_w, k.kf_next)
+        kf_w[:5] = k.kf_next
     v_hat, f_hat, fd_hat, d_hat = kf_w[1], kf_w[2], kf_w[3], kf_w[4]
     if math.isfinite(io[I_V]):  # the rig's velocity signal (differentiated position,
         v_hat = io[I_V]         # SensorParams.velocity): the hardware's, §4.2.6, §5.4.2
@@ -166,11 +248,12 @@ def _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, 
     e_int = min(max(st[S_E_INT] + par[P_DT] * (r0 - x_m), -lim), lim)  # integral clamping (§5.3.3)
     st[S_E_INT] = e_int
     u_prev = st[S_U_PREV]
+    z0 = k.z0
     z0[0], z0[1], z0[2], z0[3], z0[4], z0[5] = x_m, v_hat, f_hat, fd_hat, e_int, u_prev
-    n = offsets.shape[0]
-    for k in range(n):
-        offsets[k, 0] = r[k + 1]
-        y_ref[k, 0] = r[k + 2]
+    r, offsets, y_ref = k.r, k.offsets, k.y_ref
+    for i in range(offsets.shape[0]):
+        offsets[i, 0] = r[i + 1]
+        y_ref[i, 0] = r[i + 2]
     dist_mode = par[P_DIST_MODE]
     if dist_mode == 2.0:
         offsets[:, 1] = d_hat
@@ -183,17 +266,18 @@ def _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, 
     # of reach is relaxed to the reachable edge, so the hard set is never empty.
     du_lo, du_hi = io[I_DU_LO], io[I_DU_HI]
     unreachable = -f_band > u_prev + du_hi or f_band < u_prev + du_lo
+    band_lo, band_hi, reach_up = k.band_lo, k.band_hi, k.reach_up
     if unreachable:
         up, dn = u_prev + du_hi, u_prev + du_lo
-        for k in range(band_lo.shape[0]):
-            band_lo[k] = min(reach_up[k] + up, -f_band)
-            band_hi[k] = max(-reach_up[k] + dn, f_band)
+        for i in range(band_lo.shape[0]):
+            band_lo[i] = min(reach_up[i] + up, -f_band)
+            band_hi[i] = max(-reach_up[i] + dn, f_band)
     else:
         band_lo[:] = -f_band
         band_hi[:] = f_band
-    lim_lo[:] = min(u_min, u_prev)
-    lim_hi[:] = max(u_max, u_prev)
-    cnt[C_BAND_UNREACHABLE] += unreachable
+    k.lim_lo[:] = min(u_min, u_prev)
+    k.lim_hi[:] = max(u_max, u_prev)
+    k.cnt[C_BAND_UNREACHABLE] += unreachable
     io[O_BAND], io[O_LO], io[O_HI] = f_band, max(-f_band, u_min), min(f_band, u_max)
     io[O_VHAT], io[O_DHAT] = v_hat, d_hat
 
@@ -218,38 +302,38 @@ def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, inf, lo, hi):
 
 
 @njit(cache=True)
-def _prepare_qp(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo, band_hi,
-                lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2, table, gather, bounds,
-                adm, psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, adm_lo, adm_hi):
+def _prepare_qp(k):
     """One compiled call for the whole QP of a step (no dual mode): :func:`_prepare_step`,
-    the QP data (``CondensedMPC.build``: ``out = fused w``), v2's admittance bounds (if
-    ``adm``; signs from the previous plan if it is the last step's, else from the affine
-    prediction) and the solver's bounds (``gather_bounds``)."""
-    _prepare_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo,
-                  band_hi, lim_lo, lim_hi, reach_up)
-    np.dot(fused, w, out)
-    if adm:
+    the QP data (``CondensedMPC.build``: ``out = fused w``), v2's admittance bounds (signs
+    from the previous plan if it is the last step's, else from the affine prediction) and the
+    solver's bounds (``gather_bounds``)."""
+    _prepare_step(k)
+    np.dot(k.fused, k.w, k.out)
+    st = k.st
+    if k.par[P_ADM] != 0.0:
         fresh_plan = st[S_HAS_PLAN] != 0.0 and st[S_PLAN_AGE] == 0.0
-        _admittance_bounds(psi_map, r, prev_rows if fresh_plan else aff_rows, z_row, psi, ze,
-                           inf, adm_lo, adm_hi)
-    gather_bounds(lohi, g2, table, gather, bounds)
+        _admittance_bounds(k.psi_map, k.r, k.prev_rows if fresh_plan else k.aff_rows, k.z_row,
+                           k.psi, k.ze, k.par[P_INF], k.adm_lo, k.adm_hi)
+    gather_bounds(k.lohi, k.g2, k.table, k.gather, k.bounds)
 
 
 @njit(cache=True)
-def _finish(io, st, cnt, par, ok, dv, fallback, infeasible, y, slack_idx, z, prev_v, prev_z):
+def _finish(k, ok, dv, fallback, infeasible):
     """The step's input from its solution (``ok``: Δu = y[0]; else ``dv`` of a fallback, then
     clipped to the band) and its bookkeeping: soft-constraint counts, the plan kept for the
     next step, the rate and force limits, the additive friction compensation (eq. 94:
     F_d,act = F_d - F_frict); returns the force reference sent to the plant."""
+    io, st, cnt, par, y = k.io, k.st, k.cnt, k.par, k.y
     tol = par[P_TOL]
     if ok:
         dv = y[0]
+        slack_idx = k.slack_idx
         if slack_idx.shape[0] and io[O_SMAX] > tol:
             infeasible = True
             for j in range(slack_idx.shape[0]):
                 cnt[C_SOFT + j] += y[slack_idx[j]] > tol
-        prev_v[:] = y[:prev_v.shape[0]]
-        prev_z[:] = z
+        k.prev_v[:] = y[:k.prev_v.shape[0]]
+        k.prev_z[:] = k.z
         st[S_HAS_PLAN], st[S_PLAN_AGE] = 1.0, 0.0
     cnt[C_STEPS] += 1
     cnt[C_INFEASIBLE] += infeasible
@@ -272,27 +356,23 @@ def _finish(io, st, cnt, par, ok, dv, fallback, infeasible, y, slack_idx, z, pre
 
 
 @njit(cache=True)
-def _lean_step(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo, band_hi,
-               lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2, table, gather, bounds, adm,
-               psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, adm_lo, adm_hi, work, prob,
-               res, res_i32, x, ts, fresh, cold, y, su, nvn, z_aff, z, slack_idx, prev_v,
-               prev_z):
+def _lean_step(k, fresh, cold):
     """The whole step in one compiled call: :func:`_prepare_qp`, DAQP's hot-started C solve
     (``daqp_c.solve_into``), the plan (``mpc_qp.plan``) and, if the solve succeeded,
     :func:`_finish`. Returns whether it did; else the exit flag and the QP are left for the
     caller's retry, rescue or fallback."""
-    _prepare_qp(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, band_lo, band_hi,
-                lim_lo, lim_hi, reach_up, fused, w, out, lohi, g2, table, gather, bounds, adm,
-                psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, adm_lo, adm_hi)
-    flag, iters, solve_us = solve_into(work, prob, res, res_i32, x, ts, fresh, cold, y)
+    _prepare_qp(k)
+    io, daqp = k.io, k.daqp
+    flag, iters, solve_us = solve_into(daqp[0], daqp[1], daqp[2], k.res_i32, k.x, k.ts, fresh,
+                                       cold, k.y)
     io[O_FLAG], io[O_ITERS], io[O_SOLVE_US] = flag, iters, solve_us
     finite, s_max = False, 0.0
     if flag > 0:
-        finite, s_max = plan(su, y, nvn, z_aff, z)
+        finite, s_max = plan(k.su, k.y, k.su.shape[1], k.z_aff, k.z)
     io[O_FINITE], io[O_SMAX] = finite, s_max
     if not finite:
         return False
-    _finish(io, st, cnt, par, True, 0.0, False, False, y, slack_idx, z, prev_v, prev_z)
+    _finish(k, True, 0.0, False, False)
     return True
 
 
@@ -452,6 +532,7 @@ class _ImpedanceBoundedMPC(Controller):
         # reference last sent, has a plan, the plan's age, started: see the S_* indices
         self._cnt = np.zeros(C_SOFT + len(self._soft_groups), np.int64)
         self._io = np.zeros(IO_SIZE)
+        self._r = np.zeros(n + 4)  # the reference at steps -1..N+2
         self._slack_idx = np.array([self.qp._group_rows[g][1] for g in self._soft_groups],
                                    dtype=np.intp)
         self.prev_v = np.zeros(n)
@@ -511,8 +592,8 @@ class _ImpedanceBoundedMPC(Controller):
                          for vi in v.tolist()])
 
     def _bind(self) -> None:
-        """Views and constants of the step's kernels (after reset, and after update_plant
-        restored the state and plan arrays)."""
+        """The step's constants and the struct of the arrays its kernels work on (after
+        reset, and after update_plant restored the state and plan arrays)."""
         p: MPCParams = self.params
         n, qp, c = self.n, self.qp, self.act
         par = np.zeros(PAR_SIZE)
@@ -524,29 +605,40 @@ class _ImpedanceBoundedMPC(Controller):
             1 if p.friction == "cascaded" else 0
         par[P_FRICTION] = ("none", "additive", "cascaded").index(p.friction)
         par[P_FRIC_REF_VEL] = p.friction_velocity == "reference"
-        par[P_F_C:] = c.f_c, c.f_s, c.v_s, c.fric_i, c.k_tanh, c.c_v
+        par[P_F_C:P_C_V + 1] = c.f_c, c.f_s, c.v_s, c.fric_i, c.k_tanh, c.c_v
+        par[P_INF], par[P_ADM] = qp.inf, self.admittance
         self._par = par
         self._fixed_rate = p.rate_limit == "fixed"
         if self._fixed_rate:
             self._io[I_DU_LO], self._io[I_DU_HI] = -p.du_max_n, p.du_max_n
         self._plan_dt = self.dt * np.arange(n + 1)
-        kf = self.kf
-        self._head = (self._io, self._st, self._cnt, par, kf._m, kf._w, kf._next)
-        band, limit = self.cons["band"], self.cons["limit"]
-        self._rows = (qp.z0, qp.offsets, qp.y_ref, band.lo, band.hi, limit.lo, limit.hi,
-                      self._reach_up)
+        self._lean = not p.dual_mode and p.friction != "cascaded"
+        kf, band, limit = self.kf, self.cons["band"], self.cons["limit"]
+        fused, w, out, lohi, g2, table, gather, bounds = qp.kernel_data()
+        e1, e2 = np.zeros(1), np.zeros((1, 1))
         if self.admittance:
             con = self.cons["admittance"]
             # signs from the shifted previous plan z_1..z_{N-1}, else from the affine prediction
-            adm = (True, self._psi_map, self.prev_z[2:n + 1], qp.z_aff.reshape(n + 1, -1)[1:n],
-                   self._z_row, self._psi, self._ze, qp.inf, con.lo, con.hi)
-        else:  # placeholders of the kernel's admittance arguments
-            e1, e2 = np.zeros(1), np.zeros((1, 1))
-            adm = (False, e2, e2, e2, e1, e1, e1, qp.inf, e1, e1)
-        self._qp_args = self._rows + qp.kernel_data() + adm
-        self._tail = (qp.y, qp.su, qp.nvn, qp.z_aff, qp.z.reshape(-1), self._slack_idx,
-                      self.prev_v, self.prev_z.reshape(-1))
-        self._lean = not p.dual_mode and p.friction != "cascaded"
+            adm = (con.lo, con.hi, self._psi_map, self.prev_z[2:n + 1],
+                   qp.z_aff.reshape(n + 1, -1)[1:n], self._z_row, self._psi, self._ze)
+        else:  # placeholders
+            adm = (e1, e1, e2, e2, e2, e1, e1, e1)
+        adm_lo, adm_hi, psi_map, prev_rows, aff_rows, z_row, psi, ze = adm
+        self._adm_py = (psi_map, prev_rows, aff_rows, z_row, psi, ze, qp.inf, adm_lo, adm_hi)
+        d = qp.direct
+        if d is not None:
+            work, prob, res, res_i32, x, ts = d.handle
+            daqp = np.array([work, prob, res], np.int64)
+        else:  # before DAQP's C model is set up (its first solve): placeholders
+            daqp, res_i32, x, ts = np.zeros(3, np.int64), np.zeros(1, np.int32), e1, \
+                np.zeros(4, np.int64)
+        self._k_direct = d
+        self._k = _step_data(
+            self._io, self._st, self._cnt, par, kf._m, kf._w, kf._next, self._r, qp.z0,
+            qp.offsets, qp.y_ref, w, band.lo, band.hi, limit.lo, limit.hi, adm_lo, adm_hi,
+            self._reach_up, lohi, fused, out, g2, table, gather, bounds, psi_map, prev_rows,
+            aff_rows, z_row, psi, ze, daqp, res_i32, x, ts, qp.y, qp.su, qp.z_aff,
+            qp.z.reshape(-1), self._slack_idx, self.prev_v, self.prev_z.reshape(-1))
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         qp, io = self.qp, self._io
@@ -554,7 +646,7 @@ class _ImpedanceBoundedMPC(Controller):
             y.v_m_per_s, y.f_n
         io[I_KF] = 1.0
         np.add(self._t_idx, t, out=self._t_buf)
-        r = np.asarray(ref(self._t_buf), float)  # steps -1..N+2
+        self._r[:] = ref(self._t_buf)  # steps -1..N+2
         r0, rd0, rdd0 = io[I_R0], io[I_RD0], io[I_RDD0] = ref.derivatives(t)
         self._last_t = t
         self._d_fric = None
@@ -567,9 +659,10 @@ class _ImpedanceBoundedMPC(Controller):
             qp.set_input_bounds(0, du_lo, du_hi)
         d = qp.direct
         if d is not None and self._lean:  # the whole step in one compiled call
+            if d is not self._k_direct:
+                self._bind()  # DAQP's C model was set up by the first solve
             fresh = d.fresh
-            if _lean_step(*self._head, r, *self._qp_args, *d.handle, fresh, qp.cold,
-                          *self._tail):
+            if _lean_step(self._k, fresh, qp.cold):
                 if fresh:
                     d.fresh = False
                 qp.book_direct(int(io[O_FLAG]), int(io[O_ITERS]), io[O_SOLVE_US], io[O_SMAX])
@@ -581,7 +674,7 @@ class _ImpedanceBoundedMPC(Controller):
                                   bool(io[O_FINITE]), io[O_SMAX])
             total_us = qp.solve_us
         else:
-            ok, total_us = self._solve(r)
+            ok, total_us = self._solve()
         self.n_retries += qp.retried
         self.n_rescues += qp.rescued
         self.solve_us.append(total_us)
@@ -592,8 +685,7 @@ class _ImpedanceBoundedMPC(Controller):
         else:
             dv, fallback, infeasible = self._fallback(r0, rd0, rdd0)
         self._fallback_kind = fallback
-        return _finish(*self._head[:4], ok, dv, bool(fallback), infeasible, qp.y,
-                       self._slack_idx, qp.z.reshape(-1), self.prev_v, self.prev_z.reshape(-1))
+        return _finish(self._k, ok, dv, bool(fallback), infeasible)
 
     def _estimate(self, y: Measurement) -> None:
         """The estimator's step in Python (before the valve's reach is computed from it)."""
@@ -609,20 +701,20 @@ class _ImpedanceBoundedMPC(Controller):
             self.kf.step(self.f_applied, y.x_m, f_meas)
         io[I_KF] = 0.0
 
-    def _solve(self, r: np.ndarray) -> tuple[bool, float]:
+    def _solve(self) -> tuple[bool, float]:
         """The QP of a step the lean kernel does not cover (dual mode, the cascade, PIQP,
         ``daqp.Model``, the first DAQP solve), formed and solved; returns (ok, solve µs)."""
         p: MPCParams = self.params
-        qp, io = self.qp, self._io
+        qp, io, r = self.qp, self._io, self._r
         if p.dual_mode:  # the terminal rows need the band before the QP data is formed
-            _prepare_step(*self._head, r, *self._rows)
+            _prepare_step(self._k)
             self._set_terminal(r, io[O_LO], io[O_HI])
             qp.build()
             if self.admittance:
                 self._set_admittance(r)
             bounds_ready = False
         else:
-            _prepare_qp(*self._head, r, *self._qp_args)
+            _prepare_qp(self._k)
             bounds_ready = True
         if p.friction != "cascaded":
             return qp.solve(bounds_ready), qp.solve_us
@@ -666,7 +758,7 @@ class _ImpedanceBoundedMPC(Controller):
         a2 = u - Z z >= -psi for sigma = +1, a1 >= psi and a2 <= -psi for sigma = -1: bounds
         on fixed rows, so the constraint matrix never changes.
         """
-        _, psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, lo, hi = self._qp_args[-10:]
+        psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, lo, hi = self._adm_py
         rows = prev_rows if self.has_plan and self.plan_age == 0 else aff_rows
         _admittance_bounds(psi_map, r, rows, z_row, psi, ze, inf, lo, hi)
 
@@ -728,7 +820,7 @@ class _ImpedanceBoundedMPC(Controller):
     def update_plant(self, plant: PlantInfo) -> None:
         """Set the QP up again for a changed plant model (e.g. an arm joint's inertia from
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
-        keep = ("kf", "_st", "_cnt", "_io", "prev_v", "prev_z", "n_fallback", "n_solver_fail",
+        keep = ("kf", "_st", "_cnt", "_io", "_r", "prev_v", "prev_z", "n_fallback", "n_solver_fail",
                 "n_retries", "n_rescues", "solve_us", "_last_t", "_fallback_kind")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
