@@ -55,6 +55,7 @@ from pneuarm.control.mpc_qp import (
 )
 from pneuarm.params import ParamSet, param
 from pneuarm.pneumatics.cylinder import actuator_const, force_rate_terms, stribeck_tanh
+from pneuarm.sim.references import kernel_spec, spec_derivatives, spec_samples
 
 FORCE_LOOP_OMEGA_N_RAD_S = 2.0 * math.pi * 45.0  # App. B.2: wf = 2*pi*45
 FORCE_LOOP_ZETA = 0.5  # App. B.2: zf = 0.5
@@ -118,10 +119,10 @@ class MPCParams(ParamSet):
 # The step's scalars live in three arrays the compiled kernels read and write (no per-step
 # tuples): ``io`` (the measurement and the reference's derivatives in, the step's results out),
 # ``st`` (the controller's state between steps) and ``cnt`` (its counters).
-I_X, I_PA, I_PB, I_V, I_F, I_R0, I_RD0, I_RDD0, I_DU_LO, I_DU_HI, I_KF = range(11)
+I_T, I_X, I_PA, I_PB, I_V, I_F, I_R0, I_RD0, I_RDD0, I_DU_LO, I_DU_HI, I_KF = range(12)
 (O_F, O_U, O_BAND, O_LO, O_HI, O_VHAT, O_DHAT, O_COMP, O_FLAG, O_ITERS, O_SOLVE_US, O_FINITE,
- O_SMAX, O_INFEASIBLE) = range(11, 25)
-IO_SIZE = 25
+ O_SMAX, O_INFEASIBLE) = range(12, 26)
+IO_SIZE = 26
 S_E_INT, S_U_PREV, S_F_APPLIED, S_HAS_PLAN, S_PLAN_AGE, S_STARTED = range(6)
 C_STEPS, C_INFEASIBLE, C_BAND_VIOLATION, C_BAND_UNREACHABLE, C_SOFT = range(5)  # C_SOFT + j: group j
 # par: the step's constants
@@ -149,7 +150,8 @@ _I1 = types.intp[::1]
 STEP_FIELDS = dict(
     io=_F1, st=_F1, cnt=types.int64[::1], par=_F1,
     kf_m=_F2, kf_w=_F1, kf_next=_F1,  # the estimator (_KalmanEstimator)
-    r=_F1,  # the reference at steps -1..N+2
+    spec=_F1, t_idx=_F1, r=_F1,  # the reference's compiled form (pneuarm.sim.references,
+    # empty: evaluated in Python), the offsets of its samples and the samples, steps -1..N+2
     z0=_F1, offsets=_F2, y_ref=_F2, w=_F1,  # the step's data (views of w)
     band_lo=_F1, band_hi=_F1, lim_lo=_F1, lim_hi=_F1, adm_lo=_F1, adm_hi=_F1,  # views of lohi
     reach_up=_F1, lohi=_F1,
@@ -160,10 +162,10 @@ STEP_FIELDS = dict(
     slack_idx=_I1, prev_v=_F1, prev_z=_F1)
 _STEP_TYPE = _StepDataType(list(STEP_FIELDS.items()))
 @njit(cache=True)
-def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, w, band_lo,
-               band_hi, lim_lo, lim_hi, adm_lo, adm_hi, reach_up, lohi, fused, out, g2, table,
-               gather, bounds, psi_map, prev_rows, aff_rows, z_row, psi, ze, daqp, res_i32, x,
-               ts, y, su, z_aff, z, slack_idx, prev_v, prev_z):
+def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, spec, t_idx, r, z0, offsets, y_ref, w,
+               band_lo, band_hi, lim_lo, lim_hi, adm_lo, adm_hi, reach_up, lohi, fused, out, g2,
+               table, gather, bounds, psi_map, prev_rows, aff_rows, z_row, psi, ze, daqp,
+               res_i32, x, ts, y, su, z_aff, z, slack_idx, prev_v, prev_z):
     """A :class:`_StepData` of the arrays in ``STEP_FIELDS`` (C-contiguous, as typed)."""
     k = structref.new(_STEP_TYPE)
     k.io = io
@@ -173,6 +175,8 @@ def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, r, z0, offsets, y_ref, w, 
     k.kf_m = kf_m
     k.kf_w = kf_w
     k.kf_next = kf_next
+    k.spec = spec
+    k.t_idx = t_idx
     k.r = r
     k.z0 = z0
     k.offsets = offsets
@@ -218,11 +222,17 @@ def _prepare_step(k):
 
     ``kf_w = [s, u, y]`` (the estimator's state, input and measurement, ``kf_m`` its one-step
     map, stepped if ``io[I_KF]``; the first step starts it at the measurement); ``r`` the
-    reference at steps -1..N+2; ``par[P_DIST_MODE]`` 0: D_k left as written, 1: D_k = 0 (the
+    reference at steps -1..N+2 (and ``io``'s derivatives), from ``spec`` if it is not empty;
+    ``par[P_DIST_MODE]`` 0: D_k left as written, 1: D_k = 0 (the
     first cascade solve), 2: D_k = the estimated disturbance. Writes ``z0``, ``offsets``,
     ``y_ref``, the groups' bounds, the integral error and ``io``'s band, bounds and estimates.
     """
     io, st, par, kf_w = k.io, k.st, k.par, k.kf_w
+    spec = k.spec
+    if spec.shape[0]:  # a built-in reference, evaluated here
+        t = io[I_T]
+        spec_samples(spec, t, k.t_idx, k.r)
+        io[I_R0], io[I_RD0], io[I_RDD0] = spec_derivatives(spec, t)
     x_m = io[I_X]
     f_meas = io[I_F]
     if not math.isfinite(f_meas):  # eq. 9 from the chamber pressures
@@ -533,6 +543,8 @@ class _ImpedanceBoundedMPC(Controller):
         self._cnt = np.zeros(C_SOFT + len(self._soft_groups), np.int64)
         self._io = np.zeros(IO_SIZE)
         self._r = np.zeros(n + 4)  # the reference at steps -1..N+2
+        self._ref: Reference | None = None  # the reference of the last step, its compiled
+        self._spec, self._ref_py = np.zeros(0), True  # form (empty: none), evaluated in Python
         self._slack_idx = np.array([self.qp._group_rows[g][1] for g in self._soft_groups],
                                    dtype=np.intp)
         self.prev_v = np.zeros(n)
@@ -634,7 +646,8 @@ class _ImpedanceBoundedMPC(Controller):
                 np.zeros(4, np.int64)
         self._k_direct = d
         self._k = _step_data(
-            self._io, self._st, self._cnt, par, kf._m, kf._w, kf._next, self._r, qp.z0,
+            self._io, self._st, self._cnt, par, kf._m, kf._w, kf._next, self._spec,
+            self._t_idx, self._r, qp.z0,
             qp.offsets, qp.y_ref, w, band.lo, band.hi, limit.lo, limit.hi, adm_lo, adm_hi,
             self._reach_up, lohi, fused, out, g2, table, gather, bounds, psi_map, prev_rows,
             aff_rows, z_row, psi, ze, daqp, res_i32, x, ts, qp.y, qp.su, qp.z_aff,
@@ -644,10 +657,13 @@ class _ImpedanceBoundedMPC(Controller):
         qp, io = self.qp, self._io
         io[I_X], io[I_PA], io[I_PB], io[I_V], io[I_F] = y.x_m, y.p_a_pa, y.p_b_pa, \
             y.v_m_per_s, y.f_n
-        io[I_KF] = 1.0
-        np.add(self._t_idx, t, out=self._t_buf)
-        self._r[:] = ref(self._t_buf)  # steps -1..N+2
-        r0, rd0, rdd0 = io[I_R0], io[I_RD0], io[I_RDD0] = ref.derivatives(t)
+        io[I_T], io[I_KF] = t, 1.0
+        if ref is not self._ref:
+            self._set_reference(ref)
+        if self._ref_py:  # a reference without a compiled form (else the kernels evaluate it)
+            np.add(self._t_idx, t, out=self._t_buf)
+            self._r[:] = ref(self._t_buf)  # steps -1..N+2
+            io[I_R0], io[I_RD0], io[I_RDD0] = ref.derivatives(t)
         self._last_t = t
         self._d_fric = None
         if not self._fixed_rate:  # the valve's reach from the current state (App. B.1)
@@ -683,9 +699,21 @@ class _ImpedanceBoundedMPC(Controller):
         if ok:
             io[O_SMAX] = qp.max_slack()
         else:
-            dv, fallback, infeasible = self._fallback(r0, rd0, rdd0)
+            dv, fallback, infeasible = self._fallback(io[I_R0], io[I_RD0], io[I_RDD0])
         self._fallback_kind = fallback
         return _finish(self._k, ok, dv, bool(fallback), infeasible)
+
+    def _set_reference(self, ref: Reference) -> None:
+        """Evaluate ``ref`` in the kernels if it has a compiled form (the built-in references
+        of pneuarm.sim.references: the same numbers, bit for bit), else in Python."""
+        spec = kernel_spec(ref)
+        self._ref, self._ref_py = ref, spec is None
+        spec = np.zeros(0) if spec is None else spec
+        if spec.shape == self._spec.shape:
+            self._spec[:] = spec
+        else:
+            self._spec = spec
+            self._bind()
 
     def _estimate(self, y: Measurement) -> None:
         """The estimator's step in Python (before the valve's reach is computed from it)."""
@@ -820,7 +848,7 @@ class _ImpedanceBoundedMPC(Controller):
     def update_plant(self, plant: PlantInfo) -> None:
         """Set the QP up again for a changed plant model (e.g. an arm joint's inertia from
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
-        keep = ("kf", "_st", "_cnt", "_io", "_r", "prev_v", "prev_z", "n_fallback", "n_solver_fail",
+        keep = ("kf", "_st", "_cnt", "_io", "_r", "_ref", "_spec", "_ref_py", "prev_v", "prev_z", "n_fallback", "n_solver_fail",
                 "n_retries", "n_rescues", "solve_us", "_last_t", "_fallback_kind")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
