@@ -159,3 +159,44 @@ def test_compiled_step_builds_the_qp_of_the_formulas(name, overrides):
     assert run["metrics"]["mpc_fallback_steps"] == 0
     if ctrl.admittance:
         assert state["adm_rows"] > 0  # rows with sigma = -1 were checked too
+
+
+class _PythonOnly:
+    """The same reference without a compiled form: the MPC evaluates it in Python."""
+
+    def __init__(self, ref):
+        self.ref = ref
+
+    def __call__(self, t):
+        return self.ref(t)
+
+    def derivatives(self, t):
+        return self.ref.derivatives(t)
+
+
+@pytest.mark.parametrize("name,overrides", CASES[:2] + [("mpc-v1", {"rate_limit": "model"})])
+def test_compiled_reference_equals_python_reference(name, overrides):
+    """A built-in reference is evaluated inside the step's kernel from its compiled form; the
+    closed loop equals the one with the same reference evaluated in Python, bit for bit."""
+    from pneuarm.control.mpc import kernel_spec
+
+    ref = bench_reference(2.0)
+    assert kernel_spec(ref) is not None and kernel_spec(_PythonOnly(ref)) is None
+    runs = []
+    for r in (ref, _PythonOnly(ref)):
+        ctrl = make_controller(name, overrides)
+        run = run_model_loop(ctrl, 2.0, ref=r)
+        runs.append((run["f_ref"], ctrl.diagnostics()["plan_x_m"], ctrl._ref_py))
+    assert [r[2] for r in runs] == [False, True]  # the two paths were taken
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_step_data_factory_matches_its_fields():
+    """The kernels' struct is built positionally: the factory's parameters are the fields."""
+    import inspect
+
+    from pneuarm.control import mpc
+
+    params = list(inspect.signature(mpc._step_data.py_func).parameters)
+    assert params == list(mpc.STEP_FIELDS)
