@@ -29,7 +29,7 @@ import pneuarm.control.mpc  # noqa: F401  (registers mpc-v1, mpc-v2)
 from pneuarm.control.base import make_controller
 from pneuarm.control.mpc import MPCParams
 from pneuarm.plants.model import ModelPlant
-from pneuarm.sim.references import Sine, Steps, Sum
+from pneuarm.sim.references import Sine, Steps, Sum, kernel_spec, spec_derivatives, spec_samples
 
 BENCH_STEP_PERIOD_S = 1.5
 
@@ -49,7 +49,9 @@ def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
     thread CPU time of every ``controller.step`` (µs, ``step_us``, ``step_cpu_us``: the CPU
     time leaves out the time the thread waits for a core on a loaded machine), the time of the
     reference evaluations a step makes (``ref_us``: the horizon's samples and the
-    derivatives, evaluated again after the step; part of ``step_us``) and, with
+    derivatives, evaluated again after the step as the step evaluates them: a built-in
+    reference by its compiled form, called here from Python, so the figure includes two
+    dispatches the step does not pay; part of ``step_us``) and, with
     ``record_qp``, the QP of every step and
     the controller's solution of it (``sols``; None where it failed)."""
     plant = plant or ModelPlant()
@@ -65,6 +67,7 @@ def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
     step_cpu_us = np.zeros(n)
     ref_us = np.zeros(n)
     horizon_s = dt_s * np.arange(-1, controller.params.horizon + 3)  # the MPC's samples
+    spec, r_buf = kernel_spec(ref), np.zeros(len(horizon_s))
     qps, sols = [], []
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
     for i in range(n):
@@ -74,10 +77,13 @@ def run_model_loop(controller, duration_s: float, dt_s: float = 0.01,
         f[i] = controller.step(t[i], y, ref)
         step_us[i] = (clock() - t0) * 1e-3
         step_cpu_us[i] = (cpu() - c0) * 1e-3
-        t_h = t[i] + horizon_s
         t0 = clock()
-        ref(t_h)
-        ref.derivatives(t[i])
+        if spec is not None:
+            spec_samples(spec, t[i], horizon_s, r_buf)
+            spec_derivatives(spec, t[i])
+        else:
+            ref(t[i] + horizon_s)
+            ref.derivatives(t[i])
         ref_us[i] = (clock() - t0) * 1e-3  # the reference's share of the step, evaluated again
         x[i] = y.x_m
         if record_qp:
