@@ -200,3 +200,27 @@ def test_step_data_factory_matches_its_fields():
 
     params = list(inspect.signature(mpc._step_data.py_func).parameters)
     assert params == list(mpc.STEP_FIELDS)
+
+
+@pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
+def test_warm_start_study_shifts_each_group_by_one_stage(name):
+    """bench mpc's shifted working set: every bound maps to the same group's bound one stage
+    later (the last stage to none), and DAQP solves the recorded QPs to the same first move
+    either way."""
+    from pneuarm.bench.mpc import shifted_rows, warm_starts
+
+    ctrl = make_controller(name, {"friction": "additive"})
+    run = run_model_loop(ctrl, 0.6, record_qp=True)
+    qp = ctrl.qp
+    src = shifted_rows(qp)
+    assert len(src) == qp.nvar + qp.n_ineq
+    # one "none" per stage-0 successor: the last Δu and each group block's last stage
+    blocks = sum((2 if c.soft else 1) * c.f_z.shape[0] for c in qp.constraints)
+    assert np.sum(src < 0) == qp.nv + blocks
+    rows = np.r_[np.eye(qp.nvar), qp.g]
+    mapped = src >= 0
+    # a row and its successor constrain the same kind of quantity: the same slack column
+    np.testing.assert_array_equal(rows[mapped][:, qp.nvn:], rows[src[mapped]][:, qp.nvn:])
+    out = warm_starts(run["qps"], qp)
+    assert out["keep"]["failures"] == 0
+    assert out["shift"]["max_du0_dev_from_keep_n"] < 1e-8

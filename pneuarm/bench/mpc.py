@@ -267,6 +267,64 @@ class _ClarabelCold:
 PEERS = (_QuadprogExact, _DaqpHot, _PiqpDense, _OsqpWarm, _ClarabelCold)
 
 
+def shifted_rows(qp) -> np.ndarray:
+    """Per DAQP bound of ``qp`` (a ``CondensedMPC``: simple bounds, then each group's rows,
+    a soft group's twice), the bound one stage later in the same group (-1: none)."""
+    nv, nvn, nvar = qp.nv, qp.nvn, qp.nvar
+    src = list(range(nv, nvn)) + [-1] * nv + list(range(nvn, nvar))
+    row = nvar
+    for con in qp.constraints:
+        r_, ns = con.f_z.shape[0], len(con.steps)
+        for _ in range(2 if con.soft else 1):
+            src += [row + (i + 1) * r_ + j if i + 1 < ns else -1 for i in range(ns)
+                    for j in range(r_)]
+            row += ns * r_
+    return np.array(src)
+
+
+def warm_starts(qps: list[dict[str, np.ndarray]], qp) -> dict[str, dict[str, float]]:
+    """DAQP on the recorded QP sequence with the working set of the previous step kept as it
+    is (the controller's hot start) and shifted by one stage (each row takes the state of the
+    same row one step later, as the plan is shifted; given to DAQP as its ``sense``): active
+    -set iterations, the update + solve time through ``daqp.Model`` and the largest
+    difference of the first move from the kept one's."""
+    import daqp
+
+    src = shifted_rows(qp)
+    out, first = {}, None
+    for mode in ("keep", "shift"):
+        m = daqp.Model()
+        m.settings = {"eps_prox": 0.0, "iter_limit": 1000}
+        its, us, du0, fails, lam = [], [], [], 0, None
+        for k, q in enumerate(qps):
+            bu, bl = np.r_[q["x_u"], q["h_u"]], np.r_[q["x_l"], q["h_l"]]
+            t0 = time.perf_counter_ns()
+            if k == 0:
+                m.setup(q["P"], q["c"], q["G"], bu, bl)
+            elif mode == "keep" or lam is None:
+                m.update(f=q["c"], bupper=bu, blower=bl)
+            else:  # DAQP's sense: 1 active (upper), 3 active at the lower bound
+                shifted = np.where(src >= 0, lam[np.maximum(src, 0)], 0.0)
+                sense = np.where(shifted > 0, 1, np.where(shifted < 0, 3, 0)).astype(np.int32)
+                m.update(f=q["c"], bupper=bu, blower=bl, sense=sense)
+            x, _, flag, info = m.solve()
+            us.append((time.perf_counter_ns() - t0) * 1e-3)
+            its.append(info["iterations"])
+            ok = flag > 0
+            fails += not ok
+            lam = np.array(info["lam"]) if ok else None
+            du0.append(x[0] if ok else math.nan)
+        du0 = np.array(du0)
+        first = du0 if first is None else first
+        out[mode] = dict(iterations_median=float(np.median(its)),
+                         iterations_p90=float(np.percentile(its, 90)),
+                         iterations_p99=float(np.percentile(its, 99)),
+                         us_median=float(np.median(us)), us_p99=float(np.percentile(us, 99)),
+                         max_du0_dev_from_keep_n=float(np.nanmax(np.abs(du0 - first))),
+                         failures=int(fails))
+    return out
+
+
 def compare_solvers(qps: list[dict[str, np.ndarray]], progress=None) -> dict[str, dict[str, float]]:
     """Every solver of ``PEERS`` on the same QP sequence, interleaved QP by QP (so load
     changes hit all alike); time per QP (µs, the solver calls only: data conversion is done
@@ -363,10 +421,10 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
     progress(f"[bench mpc] warm-up done ({time.perf_counter() - wall0:.1f} s)")
     for name in ("mpc-v1", "mpc-v2"):
         entry: dict[str, Any] = {}
-        loops = {}
+        loops, ctrls = {}, {}
         for label, ov in LOOPS.items():
             t0 = time.perf_counter()
-            ctrl = make_controller(name, {"friction": "additive", **ov})
+            ctrl = ctrls[label] = make_controller(name, {"friction": "additive", **ov})
             run = run_model_loop(ctrl, steps * 0.01, record_qp=True)
             loops[label] = run
             s = run["step_us"]
@@ -394,6 +452,7 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
                                                       / entry["step_us_median_daqp_python"])
         t0 = time.perf_counter()
         entry["solvers"] = compare_solvers(loops["default"]["qps"][:qp_steps], progress)
+        entry["warm_start"] = warm_starts(loops["default"]["qps"], ctrls["default"].qp)
         progress(f"[bench mpc] {name}: {qp_steps} recorded QPs by {len(PEERS)} solvers "
                  f"({time.perf_counter() - t0:.1f} s)")
         variants[name] = entry
@@ -426,6 +485,12 @@ def summary_table(result: dict[str, Any]) -> list[str]:
                          f"{c['slack_steps']}, fallback {c['fallback_steps']}, first move vs exact "
                          f"<= {c['max_du0_dev_from_exact_n']:.1e} N, max |F - F_default| "
                          f"{c['max_f_dev_from_default_n']:.2e} N")
+    for v, e in result["variants"].items():
+        for mode, w in e.get("warm_start", {}).items():
+            lines.append(f"  {v}: DAQP working set {mode:5s}: iterations median "
+                         f"{w['iterations_median']:.0f}, p90 {w['iterations_p90']:.0f}, p99 "
+                         f"{w['iterations_p99']:.0f}; {w['us_median']:.1f} us median, p99 "
+                         f"{w['us_p99']:.1f}; failures {w['failures']}")
     lines.append(f"  {'variant':7s} {'solver':9s} {'median us':>10s} {'p99 us':>9s} "
                  f"{'max|du0-exact| N':>17s} {'failures':>8s}")
     for v, e in result["variants"].items():
