@@ -83,3 +83,34 @@ def test_bad_arguments_name_the_field():
         ScenarioGymEnv("pendulum-hold", control_hz=0.0)
     with pytest.raises(ValueError, match="nope"):
         ScenarioGymEnv("nope")
+
+
+@pytest.mark.parametrize("scenario", ["testbed-sine", "arm-track", "leg-hold"])
+def test_compiled_ticks_equal_python_ticks(scenario):
+    """The ticks of an action run in compiled code (ClosedLoop.run_ticks) give the episode of
+    the all-Python ticks bit for bit, past the scenario's duration too (the record grows)."""
+    episodes = []
+    for compiled in (True, False):
+        env = ScenarioGymEnv(scenario, sets=["duration_s=0.1"], compiled=compiled)
+        env.reset(seed=2)
+        rng = np.random.default_rng(5)
+        out = [np.r_[o, r] for o, r, *_ in (env.step(rng.uniform(-0.3, 0.3, env.action_space.shape)
+                                                     * env.action_space.high) for _ in range(14))]
+        episodes.append(np.array(out))
+        assert (env.compiled_ticks > 100) == compiled  # the path named was taken
+    np.testing.assert_array_equal(episodes[0], episodes[1])
+    assert np.ptp(episodes[0][:, 0]) > 0  # it moved
+
+
+def test_bound_changes_of_the_scenario_are_left_out():
+    """leg-hold halves the knee's stiffness bound at 4.5 s: a change of the controller the
+    agent replaces, left out (it ended the episode in a ValueError before); its pushes stay."""
+    env = ScenarioGymEnv("leg-hold", sets=["duration_s=4.7"])
+    assert [type(e).__name__ for e in env.dropped_events] == ["BoundChange"]
+    assert env.events  # the foot pushes
+    env.reset(seed=0)
+    done, n = False, 0
+    while not done:
+        _, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape))
+        done, n = terminated or truncated, n + 1
+    assert truncated and not terminated and n == 470

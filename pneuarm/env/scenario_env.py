@@ -36,16 +36,22 @@ from pneuarm.env.arm_env import HeldAction, HeldActionParams
 from pneuarm.invariants import SimulationDiverged
 from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B
 from pneuarm.sim.adapters import JointAdapter
-from pneuarm.sim.loop import AxisLoop, ClosedLoop
+from pneuarm.sim.events import BoundChange
+from pneuarm.sim.loop import AxisLoop, ClosedLoop, TickRecord
 
 ENV_ID = "pneuarm/ScenarioTracking-v0"
 FAST_HZ = 1000.0  # the loop's fast tick (force loops, events)
+FRAME_HZ = 50.0  # the 3-D frames of the plant's sites the loop keeps (as run_loop's default)
 OBS_PER_AXIS = ("position", "velocity", "p_a_bar", "p_b_bar", "reference")
 
 
 class ScenarioGymEnv(gym.Env):
     """The plant of scenario ``scenario`` (a name or a .toml path, with ``sets`` overrides)
     driven by an agent's per-axis efforts.
+
+    The scenario's events act on the plant as in ``pneuarm run`` (pushes, strikes, the
+    shaker), except its bound changes (``dropped_events``): they retune the scenario's
+    controllers, which the agent replaces.
 
     Parameters
     ----------
@@ -54,17 +60,23 @@ class ScenarioGymEnv(gym.Env):
     effort_limit : per-axis bound of the action (N or N m); default: each axis's scenario
         controller's ``f_max_n`` or ``force_limit_n`` if it has one, else the actuator's
         supply force times its moment arm at the start.
+    compiled : run the ticks of an action in compiled code where the loop allows it
+        (``ClosedLoop.run_ticks``); False runs every tick in Python. The numbers are equal.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, scenario: str = "pendulum-hold", sets: Sequence[str] = (),
-                 control_hz: float = 100.0, effort_limit: Sequence[float] | None = None) -> None:
+                 control_hz: float = 100.0, effort_limit: Sequence[float] | None = None,
+                 compiled: bool = True) -> None:
         from pneuarm.scenarios.run import build_run
         from pneuarm.scenarios.schema import load_scenario
 
         self.spec_ = load_scenario(scenario, list(sets))
-        self.plant, axes, self.events, self.x0 = build_run(self.spec_)
+        self.plant, axes, events, self.x0 = build_run(self.spec_)
+        # the scenario's bound changes retune the controllers the agent replaces: left out
+        self.dropped_events = [e for e in events if isinstance(e, BoundChange)]
+        self.events = [e for e in events if not isinstance(e, BoundChange)]
         held = HeldActionParams(rate_hz=float(control_hz))
         self.held: list[HeldAction] = []
         loops = []
@@ -90,8 +102,12 @@ class ScenarioGymEnv(gym.Env):
         n_obs = len(OBS_PER_AXIS) * len(loops)
         self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), np.float64)
         self.spans = np.array([ax.hi - ax.lo for ax in self.plant.axes])
+        self.compiled = bool(compiled)  # the ticks between actions in compiled code where the
+        # loop allows it (ClosedLoop.run_ticks; False: every tick in Python, the same numbers)
+        self._rec = TickRecord(self.plant, len(loops), self.n_steps * self.ticks_per_step,
+                               FAST_HZ, FRAME_HZ)
         self._tick = None
-        self._i = 0
+        self._i = self.compiled_ticks = 0  # ticks since reset, of them run compiled
 
     def _default_limits(self, axes: Sequence[AxisLoop]) -> list[float]:
         out = []
@@ -123,7 +139,7 @@ class ScenarioGymEnv(gym.Env):
         for c in self.held:
             c.value = 0.0
         self._tick = self.loop.start(np.random.default_rng(rng_seed), self.x0)
-        self._i = 0
+        self._i = self.compiled_ticks = 0
         self._last_obs = self._obs()
         return self._last_obs, {}
 
@@ -135,11 +151,12 @@ class ScenarioGymEnv(gym.Env):
         for c, v in zip(self.held, a):
             c.value = float(v)
         info: dict[str, Any] = {}
+        end = self._i + self.ticks_per_step
+        if end > len(self._rec.rows):  # stepped past the scenario's duration
+            self._rec = TickRecord(self.plant, len(self.axes), 2 * end, FAST_HZ, FRAME_HZ)
         try:
-            for _ in range(self.ticks_per_step):
-                self._tick(self._i)
-                self.plant.advance(self.loop.substeps, self.loop.u)
-                self._i += 1
+            self.compiled_ticks += self.loop.run_ticks(self._i, end, self._rec, self.compiled)
+            self._i = end
         except SimulationDiverged as exc:
             self._tick = None
             info["invariant"] = str(exc)

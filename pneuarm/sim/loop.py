@@ -73,6 +73,19 @@ def rate_divisor(slow_hz: float, fast_hz: float, what: str) -> int:
     return int(round(div))
 
 
+class TickRecord:
+    """Where ``ClosedLoop.run_ticks`` writes tick ``i``'s row: the plant's trace row
+    (``rows[i]``), the loop's columns (``loop[m, i]``, ``LOOP_COLUMNS``) and, every
+    ``frame_div`` ticks, the 3-D frame of the plant's sites."""
+
+    def __init__(self, plant, n_axes: int, n_ticks: int, fast_hz: float, frame_hz: float) -> None:
+        self.rows = np.empty((n_ticks, len(plant.state_columns)))
+        self.loop = np.empty((len(LOOP_COLUMNS), n_ticks, n_axes))
+        self.frame_div = max(int(round(fast_hz / frame_hz)), 1)
+        n_frames = (n_ticks + self.frame_div - 1) // self.frame_div if plant.frame_sites else 0
+        self.frames = np.empty((n_frames, len(plant.frame_sites), 3))
+
+
 class ClosedLoop:
     """The per-tick logic of the loop on one plant, shared by ``run_loop`` and the environment.
 
@@ -254,6 +267,42 @@ class ClosedLoop:
         self._event_ticks = ticks
         return tick
 
+    def run_ticks(self, i: int, n: int, rec: TickRecord, compiled: bool = True) -> int:
+        """Ticks ``i .. n - 1`` (after ``start``): each tick's ``head``, then either the ticks
+        up to the next controller tick in compiled code (``compiled_span``) or the Python
+        ``tail`` and the plant's substeps; the rows go to ``rec``. Returns how many ticks ran
+        compiled."""
+        plant, sub, u, f_ref, cmd, k_max = (self.plant, self.substeps, self.u, self.f_ref,
+                                            self.cmd, self.k_max)
+        advance, trace_row, head, tail = plant.advance, plant.trace_row, self.head, self.tail
+        buf, frames, frame_div = rec.rows, rec.frames, rec.frame_div
+        u_buf, f_ref_buf, cmd_buf, k_max_buf = rec.loop
+        span = self.compiled_span if compiled else lambda i, n: None
+        n_compiled = 0
+        while i < n:
+            ys = head(i)
+            block = span(i, n)
+            if block is not None:  # up to the next controller tick in compiled code
+                k, ct = block
+                self.run_compiled(ct, i, k, buf, u_buf, frame_div, frames)
+                f_ref_buf[i:i + k] = f_ref
+                cmd_buf[i:i + k] = cmd
+                k_max_buf[i:i + k] = k_max
+                i += k
+                n_compiled += k
+                continue
+            tail(i, ys)
+            advance(sub, u)
+            buf[i] = trace_row()
+            u_buf[i] = u
+            f_ref_buf[i] = f_ref
+            cmd_buf[i] = cmd
+            k_max_buf[i] = k_max
+            if i % frame_div == 0 and len(frames):
+                frames[i // frame_div] = plant.site_positions()
+            i += 1
+        return n_compiled
+
     def compiled_span(self, i: int, n: int):
         """After ``head(i)``: (k, the plant's ``CompiledTicks``) if ticks ``i .. i + k - 1`` may run
         compiled (``run_compiled``): up to the next controller tick, the next tick an event
@@ -325,42 +374,12 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
     loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz,
                       keep_diagnostics=keep_diagnostics, on_control=on_control)
     loop.start(np.random.default_rng(seed), x0)
-    sub, names, n_ax = loop.substeps, loop.names, len(axes)
-    u, f_ref, cmd, k_max = loop.u, loop.f_ref, loop.cmd, loop.k_max
+    names, n_ax = loop.names, len(axes)
     n = int(round(duration_s * fast_hz))
-    n_state = len(plant.state_columns)
-    buf = np.empty((n, n_state))
-    loop_buf = np.empty((len(LOOP_COLUMNS), n, n_ax))
-    u_buf, f_ref_buf, cmd_buf, k_max_buf = loop_buf
-    frame_div = max(int(round(fast_hz / frame_hz)), 1)
-    frames = np.empty(((n + frame_div - 1) // frame_div if plant.frame_sites else 0,
-                       len(plant.frame_sites), 3))
-    advance, trace_row, head, tail = plant.advance, plant.trace_row, loop.head, loop.tail
-    span = loop.compiled_span if compiled else lambda i, n: None
+    rec = TickRecord(plant, n_ax, n, fast_hz, frame_hz)
+    buf, frames, frame_div = rec.rows, rec.frames, rec.frame_div
     wall0 = time.perf_counter()
-    i = n_compiled = 0
-    while i < n:
-        ys = head(i)
-        block = span(i, n)
-        if block is not None:  # up to the next controller tick in compiled code
-            k, ct = block
-            loop.run_compiled(ct, i, k, buf, u_buf, frame_div, frames)
-            f_ref_buf[i:i + k] = f_ref
-            cmd_buf[i:i + k] = cmd
-            k_max_buf[i:i + k] = k_max
-            i += k
-            n_compiled += k
-            continue
-        tail(i, ys)
-        advance(sub, u)
-        buf[i] = trace_row()
-        u_buf[i] = u
-        f_ref_buf[i] = f_ref
-        cmd_buf[i] = cmd
-        k_max_buf[i] = k_max
-        if i % frame_div == 0 and len(frames):
-            frames[i // frame_div] = plant.site_positions()
-        i += 1
+    n_compiled = loop.run_ticks(0, n, rec, compiled)
     wall = time.perf_counter() - wall0
     # the row at tick i holds the time at its start and the state at its end: shift the time so
     # that every row is one instant (t, state at t + dt) -> (t + dt, ...)
@@ -368,7 +387,7 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
     data: dict[str, np.ndarray] = {"t": t_end}
     state_cols = {name: buf[:, k] for k, name in enumerate(plant.state_columns)}
     for j, name in enumerate(names):
-        loop_cols = {name + suf: loop_buf[m, :, j] for m, suf in enumerate(LOOP_COLUMNS)}
+        loop_cols = {name + suf: rec.loop[m, :, j] for m, suf in enumerate(LOOP_COLUMNS)}
         loop_cols[name + "_ref"] = np.asarray(axes[j].reference(t_end), float)
         for suf in AXIS_COLUMNS:
             col = name + suf
