@@ -27,26 +27,53 @@ def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: f
     return n * model.opt.timestep / (time.perf_counter() - t0)
 
 
-def replay_stepping_rtf(plant, trace, x0) -> float:
-    """Simulated seconds per wall second of a plain Python loop of ``mj_step`` that replays a
-    run: the plant reset at ``x0``, every fast tick its piston motors set to the run's
-    pressure forces at that tick (``<axis>_f``), then the tick's substeps.
+# PD on each piston's stroke of the tracked baseline (N/m, N s/m): stiff enough to hold the
+# run's motion to a fraction of a mm on the testbed and on the arm's pistons
+TRACK_KP_N_PER_M, TRACK_KD_NS_PER_M = 2.0e4, 300.0
 
-    The same model along the same motion: a model at rest steps 1.1-1.5x cheaper than a moving
-    one (measured 6.5 against 9.6 us per testbed step), so a baseline at rest flatters MuJoCo.
+
+def tracked_stepping_rtf(plant, trace, x0) -> tuple[float, float, float]:
+    """Bare ``mj_step`` of the plant's model along the run's own motion: the plant reset at
+    ``x0``, every fast tick each piston motor set to the run's pressure force at that tick
+    (``<axis>_f``) plus a PD correction towards the run's piston stroke (``<axis>_stroke``,
+    the motor's joint), then the tick's substeps in a plain Python loop.
+
+    The forces alone do not reproduce the motion (they leave out the friction the plant
+    applies each substep, and an open-loop replay drifts): on the testbed such a replay ran
+    from end stop to end stop, its limit constraint active in half of the substeps (measured
+    2026-12-16), which made bare stepping dearer than along the run's motion. The PD costs a
+    few µs of Python per tick, against the tick's 5 substeps.
+
+    Returns (simulated seconds per wall second, the largest deviation from the run's strokes
+    in m, the mean number of active constraints after each tick).
     """
     model, data = plant.model, plant.data
     motors = [model.actuator(name).id for name in plant.piston_motors]
+    joints = [int(model.actuator_trnid[a, 0]) for a in motors]
+    qadr = [int(model.jnt_qposadr[j]) for j in joints]
+    dadr = [int(model.jnt_dofadr[j]) for j in joints]
     forces = np.stack([trace[ax.name + "_f"] for ax in plant.axes], axis=1)
+    strokes = np.stack([trace[ax.name + "_stroke"] for ax in plant.axes], axis=1)
+    rates = np.gradient(strokes, trace.dt_s, axis=0)
     substeps = int(round(trace.dt_s / model.opt.timestep))
     plant.reset(x0, np.random.default_rng(0))
-    step = mujoco.mj_step
+    step, kp, kd = mujoco.mj_step, TRACK_KP_N_PER_M, TRACK_KD_NS_PER_M
+    qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
+    axes = list(zip(motors, qadr, dadr))
+    rows = list(zip(forces.tolist(), strokes.tolist(), rates.tolist()))
+    got = np.empty_like(strokes)
+    nefc = 0
     t0 = time.perf_counter()
-    for row in forces:
-        data.ctrl[motors] = row
+    for k, (f, s_run, v_run) in enumerate(rows):  # scalars only: the PD's Python stays small
+        for j, (a, qa, da) in enumerate(axes):
+            ctrl[a] = f[j] + kp * (s_run[j] - qpos[qa]) + kd * (v_run[j] - qvel[da])
         for _ in range(substeps):
             step(model, data)
-    return len(forces) * trace.dt_s / (time.perf_counter() - t0)
+        nefc += data.nefc
+        got[k] = qpos[qadr]
+    rtf = len(forces) * trace.dt_s / (time.perf_counter() - t0)
+    dev = float(np.max(np.abs(got - strokes)))
+    return rtf, dev, nefc / len(forces)
 
 
 def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
@@ -74,7 +101,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     bare = []
     rtf_hw = []
     rtf_py = []
-    replay = []
+    tracked = []
     for _ in range(repeats):  # interleaved, best of n: robust to other load on the machine
         trace = simulate(plant, make_controller(), reference, sim_seconds)
         rtf.append(trace.real_time_factor)
@@ -82,7 +109,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         rtf_py.append(simulate(plant, make_controller(), reference, sim_seconds,
                                compiled=False).real_time_factor)
         rtf_hw.append(simulate(hw_plant, make_controller(), reference, sim_seconds).real_time_factor)
-        replay.append(replay_stepping_rtf(plant, trace, [float(reference(0.0))]))
+        tracked.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))]))
         plant.reset([0.0254], np.random.default_rng(0))
         bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
                                       plant.model.actuator("piston_force").id, 0.0))
@@ -92,9 +119,11 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "real_time_factor": max(rtf),
         "bare_real_time_factor": max(bare),
         "cost_ratio": max(bare) / max(rtf),
-        # against bare mj_step replaying this run's piston forces (the same motion)
-        "replay_real_time_factor": max(replay),
-        "cost_ratio_replay": max(replay) / max(rtf),
+        # against bare mj_step along this run's motion (tracked_stepping_rtf)
+        "tracked_real_time_factor": max(r[0] for r in tracked),
+        "cost_ratio_tracked": max(r[0] for r in tracked) / max(rtf),
+        "tracked_max_stroke_dev_mm": 1e3 * max(r[1] for r in tracked),
+        "tracked_mean_active_constraints": max(r[2] for r in tracked),
         "substep_us": 1e6 / (max(rtf) * plant.substeps_per_s),
         "bare_substep_us": 1e6 / (max(bare) * plant.substeps_per_s),
         "python_loop_real_time_factor": max(rtf_py),
