@@ -260,9 +260,10 @@ def cmd_bench(args) -> int:
         print(f"bare mj_step loop, same model:                  {r['bare_real_time_factor']:.1f}x real time "
               f"({r['bare_substep_us']:.2f} us per substep)")
         print(f"cost ratio co-simulation / bare: {r['cost_ratio']:.2f}")
-        print(f"bare mj_step along this run's motion (within {r['tracked_max_stroke_dev_mm']:.2f} mm): "
-              f"{r['tracked_real_time_factor']:.1f}x real time; cost ratio co-simulation / it: "
-              f"{r['cost_ratio_tracked']:.2f}")
+        print(f"mj_step with a PD per tick along this run's motion (within "
+              f"{r['tracked_max_stroke_dev_mm']:.2f} mm) / held still: {r['tracked_real_time_factor']:.1f}x"
+              f" / {r['still_real_time_factor']:.1f}x real time (motion costs MuJoCo "
+              f"{r['bare_moving_over_still']:.2f}x)")
         print(f"the same loop with every 1 kHz tick in Python: {r['python_loop_real_time_factor']:.1f}x "
               f"real time; compiled ticks ({100 * r['compiled_tick_fraction']:.0f} % of them) "
               f"{r['compiled_speedup']:.2f}x faster")
@@ -293,9 +294,10 @@ def cmd_bench(args) -> int:
               f"(recording costs {100 * r['recording_cost']:.0f} %)")
         print(f"  bare mj_step of the arm model, same run: {r['bare_real_time_factor']:.1f}x real time; "
               f"cost ratio main job / bare: {r['cost_ratio']:.2f}")
-        print(f"  bare mj_step along the run's motion (within {r['tracked_max_stroke_dev_mm']:.2f} mm): "
-              f"{r['tracked_real_time_factor']:.1f}x real time; cost ratio main job / it: "
-              f"{r['cost_ratio_tracked']:.2f}")
+        print(f"  mj_step with a PD per tick along the run's motion (within "
+              f"{r['tracked_max_stroke_dev_mm']:.2f} mm) / held still: {r['tracked_real_time_factor']:.1f}x"
+              f" / {r['still_real_time_factor']:.1f}x real time (motion costs MuJoCo "
+              f"{r['bare_moving_over_still']:.2f}x)")
         print(f"  every 1 kHz tick in Python: {r['python_loop_real_time_factor']:.2f}x real time; "
               f"compiled ticks ({100 * r['compiled_tick_fraction']:.0f} % of them) "
               f"{r['compiled_speedup']:.2f}x faster")

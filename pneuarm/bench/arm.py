@@ -16,7 +16,12 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     Recording costs the time to write the .rrd after the run (the trace is in memory either
     way); the ratio ``recording_cost`` is that time over the simulation's.
     """
-    from pneuarm.bench.sim import bare_stepping_rtf, tracked_stepping_rtf, write_bench_json
+    from pneuarm.bench.sim import (
+        bare_stepping_rtf,
+        motion_cost,
+        tracked_stepping_rtf,
+        write_bench_json,
+    )
     from pneuarm.scenarios.run import build_run, simulate_scenario
     from pneuarm.scenarios.schema import load_scenario
     from pneuarm.sim.loop import run_loop
@@ -24,7 +29,7 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
 
     scn = load_scenario("arm-track", [f"duration_s={sim_seconds!r}"])
     simulate_scenario(load_scenario("arm-track", ["duration_s=0.2"]))  # compile the kernel
-    no_rec, with_rec, bare, write_s, python_loop, tracked = [], [], [], [], [], []
+    no_rec, with_rec, bare, write_s, python_loop, tracked, still = [], [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
             plant, axes, events, x0 = build_run(scn)  # every 1 kHz tick in Python
@@ -38,8 +43,9 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
             no_rec.append(sim_seconds / wall)
             with_rec.append(sim_seconds / (wall + w))
             write_s.append(w)
-            tracked.append(tracked_stepping_rtf(plant, trace, x0 if x0 is not None else
-                                                [float(ax.reference(0.0)) for ax in axes]))
+            start = x0 if x0 is not None else [float(ax.reference(0.0)) for ax in axes]
+            tracked.append(tracked_stepping_rtf(plant, trace, start))
+            still.append(tracked_stepping_rtf(plant, trace, start, still=True))
             plant.reset((0.7, -2.0), np.random.default_rng(0))
             bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
                                           plant.model.actuator("piston1_force").id, 0.0))
@@ -49,11 +55,7 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "real_time_factor": max(with_rec), "real_time_factor_no_record": max(no_rec),
         "bare_real_time_factor": max(bare), "recording_cost": write_s[best] * no_rec[best] / sim_seconds,
         "cost_ratio": max(bare) / max(with_rec),  # the main job with recording / bare mj_step
-        # against bare mj_step along this run's motion (bench.sim.tracked_stepping_rtf)
-        "tracked_real_time_factor": max(r[0] for r in tracked),
-        "cost_ratio_tracked": max(r[0] for r in tracked) / max(with_rec),
-        "tracked_max_stroke_dev_mm": 1e3 * max(r[1] for r in tracked),
-        "tracked_mean_active_constraints": max(r[2] for r in tracked),
+        **motion_cost(tracked, still),
         "python_loop_real_time_factor": max(python_loop),
         "compiled_speedup": max(no_rec) / max(python_loop),
         "compiled_tick_fraction": trace.compiled_ticks / len(trace["t"]),

@@ -27,25 +27,26 @@ def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: f
     return n * model.opt.timestep / (time.perf_counter() - t0)
 
 
-# PD on each piston's stroke of the tracked baseline (N/m, N s/m): stiff enough to hold the
+# PD on each piston's stroke of the tracked stepping (N/m, N s/m): stiff enough to hold the
 # run's motion to a fraction of a mm on the testbed and on the arm's pistons
 TRACK_KP_N_PER_M, TRACK_KD_NS_PER_M = 2.0e4, 300.0
 
 
-def tracked_stepping_rtf(plant, trace, x0) -> tuple[float, float, float]:
-    """Bare ``mj_step`` of the plant's model along the run's own motion: the plant reset at
+def tracked_stepping_rtf(plant, trace, x0, still: bool = False) -> tuple[float, float, float]:
+    """A plain Python loop of ``mj_step`` along the run's own motion: the plant reset at
     ``x0``, every fast tick each piston motor set to the run's pressure force at that tick
     (``<axis>_f``) plus a PD correction towards the run's piston stroke (``<axis>_stroke``,
-    the motor's joint), then the tick's substeps in a plain Python loop.
+    the motor's joint), then the tick's substeps. ``still``: the same loop holding the
+    strokes at their start with no force (the model at rest, the same Python per tick).
 
-    The forces alone do not reproduce the motion (they leave out the friction the plant
-    applies each substep, and an open-loop replay drifts): on the testbed such a replay ran
-    from end stop to end stop, its limit constraint active in half of the substeps (measured
-    2026-12-16), which made bare stepping dearer than along the run's motion. The PD costs a
-    few µs of Python per tick, against the tick's 5 substeps.
+    It answers whether MuJoCo steps the moving model dearer than the one at rest (the
+    ``bare_stepping_rtf`` baseline): the two loops differ only in the motion. (A replay of the
+    forces alone is not the run's motion: it leaves out the friction the plant applies and
+    drifts; on the testbed it ran end stop to end stop, its limit constraint active in half
+    of the substeps, measured 2026-12-16.)
 
-    Returns (simulated seconds per wall second, the largest deviation from the run's strokes
-    in m, the mean number of active constraints after each tick).
+    Returns (simulated seconds per wall second, the largest deviation from the strokes
+    followed in m, the mean number of active constraints after each tick).
     """
     model, data = plant.model, plant.data
     motors = [model.actuator(name).id for name in plant.piston_motors]
@@ -54,9 +55,15 @@ def tracked_stepping_rtf(plant, trace, x0) -> tuple[float, float, float]:
     dadr = [int(model.jnt_dofadr[j]) for j in joints]
     forces = np.stack([trace[ax.name + "_f"] for ax in plant.axes], axis=1)
     strokes = np.stack([trace[ax.name + "_stroke"] for ax in plant.axes], axis=1)
+    if still:
+        forces, strokes = np.zeros_like(forces), np.broadcast_to(strokes[0], strokes.shape)
     rates = np.gradient(strokes, trace.dt_s, axis=0)
     substeps = int(round(trace.dt_s / model.opt.timestep))
     plant.reset(x0, np.random.default_rng(0))
+    if still:  # at the start's strokes, at rest
+        data.qpos[qadr] = strokes[0]
+        data.qvel[:] = 0.0
+        mujoco.mj_forward(model, data)
     step, kp, kd = mujoco.mj_step, TRACK_KP_N_PER_M, TRACK_KD_NS_PER_M
     qpos, qvel, ctrl = data.qpos, data.qvel, data.ctrl
     axes = list(zip(motors, qadr, dadr))
@@ -72,8 +79,7 @@ def tracked_stepping_rtf(plant, trace, x0) -> tuple[float, float, float]:
         nefc += data.nefc
         got[k] = qpos[qadr]
     rtf = len(forces) * trace.dt_s / (time.perf_counter() - t0)
-    dev = float(np.max(np.abs(got - strokes)))
-    return rtf, dev, nefc / len(forces)
+    return rtf, float(np.max(np.abs(got - strokes))), nefc / len(forces)
 
 
 def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
@@ -101,7 +107,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     bare = []
     rtf_hw = []
     rtf_py = []
-    tracked = []
+    tracked, still = [], []
     for _ in range(repeats):  # interleaved, best of n: robust to other load on the machine
         trace = simulate(plant, make_controller(), reference, sim_seconds)
         rtf.append(trace.real_time_factor)
@@ -110,6 +116,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
                                compiled=False).real_time_factor)
         rtf_hw.append(simulate(hw_plant, make_controller(), reference, sim_seconds).real_time_factor)
         tracked.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))]))
+        still.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))], still=True))
         plant.reset([0.0254], np.random.default_rng(0))
         bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
                                       plant.model.actuator("piston_force").id, 0.0))
@@ -119,11 +126,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "real_time_factor": max(rtf),
         "bare_real_time_factor": max(bare),
         "cost_ratio": max(bare) / max(rtf),
-        # against bare mj_step along this run's motion (tracked_stepping_rtf)
-        "tracked_real_time_factor": max(r[0] for r in tracked),
-        "cost_ratio_tracked": max(r[0] for r in tracked) / max(rtf),
-        "tracked_max_stroke_dev_mm": 1e3 * max(r[1] for r in tracked),
-        "tracked_mean_active_constraints": max(r[2] for r in tracked),
+        **motion_cost(tracked, still),
         "substep_us": 1e6 / (max(rtf) * plant.substeps_per_s),
         "bare_substep_us": 1e6 / (max(bare) * plant.substeps_per_s),
         "python_loop_real_time_factor": max(rtf_py),
@@ -134,6 +137,17 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     }
     write_bench_json(out_dir, result)
     return result
+
+
+def motion_cost(tracked: list[tuple], still: list[tuple]) -> dict[str, float]:
+    """The bench's entries of ``tracked_stepping_rtf`` along the run's motion and held still:
+    the cost of the moving model over the one at rest (1: motion costs MuJoCo nothing)."""
+    return {"tracked_real_time_factor": max(r[0] for r in tracked),
+            "still_real_time_factor": max(r[0] for r in still),
+            "bare_moving_over_still": max(r[0] for r in still) / max(r[0] for r in tracked),
+            "tracked_max_stroke_dev_mm": 1e3 * max(r[1] for r in tracked),
+            "tracked_mean_active_constraints": max(r[2] for r in tracked),
+            "still_mean_active_constraints": max(r[2] for r in still)}
 
 
 def write_bench_json(out_dir: Path | None, result: dict[str, Any]) -> None:
