@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 
-def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 2) -> dict[str, Any]:
+def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
     """arm-track with both MPCs, with and without the Rerun recording, and bare ``mj_step``.
 
     Recording costs the time to write the .rrd after the run (the trace is in memory either
@@ -55,6 +55,7 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "real_time_factor": max(with_rec), "real_time_factor_no_record": max(no_rec),
         "bare_real_time_factor": max(bare), "recording_cost": write_s[best] * no_rec[best] / sim_seconds,
         "cost_ratio": max(bare) / max(with_rec),  # the main job with recording / bare mj_step
+        "cost_ratio_per_repeat": [b / r for b, r in zip(bare, with_rec)],  # as bench sim's
         **motion_cost(tracked, still),
         "python_loop_real_time_factor": max(python_loop),
         "compiled_speedup": max(no_rec) / max(python_loop),

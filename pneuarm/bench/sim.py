@@ -126,6 +126,9 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "real_time_factor": max(rtf),
         "bare_real_time_factor": max(bare),
         "cost_ratio": max(bare) / max(rtf),
+        # each repeat's own ratio (its run and its bare stepping minutes apart at most): less
+        # exposed to the machine's speed drifting between repeats than the best of each
+        "cost_ratio_per_repeat": [b / r for b, r in zip(bare, rtf)],
         **motion_cost(tracked, still),
         "substep_us": 1e6 / (max(rtf) * plant.substeps_per_s),
         "bare_substep_us": 1e6 / (max(bare) * plant.substeps_per_s),
