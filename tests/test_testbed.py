@@ -182,3 +182,25 @@ def test_bad_inputs_raise_named_errors(testbed):
     with pytest.raises(ValueError, match="rate_hz"):
         simulate(testbed, make_controller("pid", {"rate_hz": 333.0}), Sine(0.02, 0.01, 1.0), 0.1)
     assert math.isfinite(testbed.x_m)
+
+
+def test_bench_baseline_follows_the_runs_motion():
+    """bench sim's check that MuJoCo's cost does not depend on the motion steps the model
+    along the run's own strokes (no end stop touched), and the held-still loop stays still; a
+    replay of the forces alone would leave the run's range (it ran end stop to end stop)."""
+    from pneuarm.bench.sim import tracked_stepping_rtf
+    from pneuarm.control.base import registry
+    from pneuarm.plants.testbed.plant import Testbed
+    from pneuarm.scenarios.schema import TESTBED_SCENARIO, load_scenario
+    from pneuarm.sim.loop import simulate
+
+    scn = load_scenario(TESTBED_SCENARIO)
+    plant = Testbed(scn.plant_params, scn.sensors)
+    ax = scn.axes["x"]
+    trace = simulate(plant, registry()[ax.controller](ax.controller_params), ax.reference, 2.0)
+    x0 = [float(ax.reference(0.0))]
+    _, dev, nefc = tracked_stepping_rtf(plant, trace, x0)
+    assert dev < 1e-3 and nefc == 0.0
+    assert np.ptp(trace["x_stroke"]) > 0.01  # it did move
+    _, dev_still, nefc_still = tracked_stepping_rtf(plant, trace, x0, still=True)
+    assert dev_still < 1e-6 and nefc_still == 0.0
