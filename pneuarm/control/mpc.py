@@ -848,8 +848,9 @@ class _ImpedanceBoundedMPC(Controller):
     def update_plant(self, plant: PlantInfo) -> None:
         """Set the QP up again for a changed plant model (e.g. an arm joint's inertia from
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
-        keep = ("kf", "_st", "_cnt", "_io", "_r", "_ref", "_spec", "_ref_py", "prev_v", "prev_z", "n_fallback", "n_solver_fail",
-                "n_retries", "n_rescues", "solve_us", "_last_t", "_fallback_kind")
+        keep = ("kf", "_st", "_cnt", "_io", "_r", "_ref", "_spec", "_ref_py", "prev_v", "prev_z",
+                "n_fallback", "n_solver_fail", "n_retries", "n_rescues", "solve_us", "_last_t",
+                "_fallback_kind")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
         for k, v in saved.items():
