@@ -547,6 +547,9 @@ class _ImpedanceBoundedMPC(Controller):
         self._spec, self._ref_py = np.zeros(0), True  # form (empty: none), evaluated in Python
         self._slack_idx = np.array([self.qp._group_rows[g][1] for g in self._soft_groups],
                                    dtype=np.intp)
+        self._diag_active = ["active_" + name for name in self.qp._names]  # diagnostics' keys
+        self._diag_slack = [("slack_" + g, int(j)) for g, j in zip(self._soft_groups,
+                                                                    self._slack_idx)]
         self.prev_v = np.zeros(n)
         self.prev_z = np.zeros((n + 1, nz))
         self.n_fallback = self.n_solver_fail = self.n_retries = self.n_rescues = 0
@@ -861,19 +864,21 @@ class _ImpedanceBoundedMPC(Controller):
         """The last step's solve, band, estimates and plan (built on request, not per step)."""
         if math.isnan(self._last_t):
             return {}
-        io, qp = self._io, self.qp
+        qp, io = self.qp, self._io.tolist()
         ok = qp.ok
         d = dict(solve_us=io[O_SOLVE_US], status=qp.status, iterations=qp.iterations,
                  infeasible=bool(io[O_INFEASIBLE]), fallback=self._fallback_kind,
                  f_band_n=io[O_BAND], u_mpc_n=io[O_U], f_friction_comp_n=io[O_COMP],
                  v_est_m_per_s=io[O_VHAT], d_est_n=io[O_DHAT])
-        for name, act in qp.active().items():
-            d["active_" + name] = act and ok
-        for name in self._soft_groups:
-            d["slack_" + name] = qp.slack(name) if ok else math.nan
+        for key, act in zip(self._diag_active, qp.active_flags()):
+            d[key] = act and ok
+        y = qp.y.tolist()
+        for key, j in self._diag_slack:
+            d[key] = y[j] if ok else math.nan
         if ok:
-            d["plan_x_m"] = qp.z[:, 0].copy()
-            d["plan_u_n"] = qp.z[1:, self.model.i_u].copy()
+            z = qp.z
+            d["plan_x_m"] = z[:, 0].copy()
+            d["plan_u_n"] = z[1:, self.model.i_u].copy()
         else:
             d["plan_x_m"] = np.full(self.n + 1, math.nan)
             d["plan_u_n"] = np.full(self.n, math.nan)

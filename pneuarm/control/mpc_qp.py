@@ -805,9 +805,13 @@ class CondensedMPC:
 
     def active(self, tol: float = 1e-6) -> dict[str, bool]:
         """Per group: is any row at a bound in the last solution (for diagnostics)."""
+        return dict(zip(self._names, self.active_flags(tol)))
+
+    def active_flags(self, tol: float = 1e-6) -> list[bool]:
+        """:meth:`active`'s values in the groups' order (``constraints``)."""
         _active_rows(self._gv_d, self._y_v, self._g_aff, self._lo_d, self._hi_d, self.y,
                      self._act_starts, self._act_slack, tol, self._act_g, self._act_out)
-        return dict(zip(self._names, self._act_out.tolist()))
+        return self._act_out.tolist()
 
     def predict(self, z0: np.ndarray, offsets: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Predicted (N+1) x nz states for a given input sequence v (N x nv) (overwrites the
