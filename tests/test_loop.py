@@ -179,6 +179,20 @@ def test_pushes_run_compiled_and_equal_the_python_ticks(name, duration):
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
 
 
+@pytest.mark.parametrize("name", ["arm-impacts", "arm-impacts-pid"])
+def test_hand_strikes_run_in_python_and_the_rest_compiled(name):
+    """A strike of the hand (4.0 s) moves it every tick in Python, the contact force traced;
+    the ticks before and after it, the hand parked (where it does not collide), run compiled.
+    The trace equals the all-Python loop's bit for bit."""
+    fast, slow = _scenario_traces(name, ("duration_s=4.6",))
+    assert fast["contact_n"].max() > 5.0  # the strike is in the run
+    strike = fast["hand_x"] != fast["hand_x"][0]
+    assert 0 < strike.sum() < 0.2 * len(fast["t"])
+    assert fast.compiled_ticks >= 0.9 * (len(fast["t"]) - strike.sum())
+    for col in slow.data:
+        assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
+
+
 def test_two_links_pushed_at_once_compiled_as_in_python():
     """Overlapping pushes on link 5 (first) and link 3: the compiled pushes sum and apply them
     as the Python ticks do (same order), bit for bit; the summed magnitude is traced."""

@@ -124,8 +124,9 @@ class Impact:
     ``approach_m + overtravel_m`` (past where the link was at the start), returns, and then
     withdraws out of reach (``park_hand``): a hand left standing where the strike began would
     be struck again by the arm swinging back (389 N against the θ35 end stop in arm-impacts,
-    2 s after the 7 s strike had ended). The contact force depends on how the arm gives way:
-    its impedance.
+    2 s after the 7 s strike had ended). Parked, the hand does not collide, so the ticks
+    between strikes run compiled (``next_busy``). The contact force depends on how the arm
+    gives way: its impedance.
     """
 
     link: str
@@ -171,6 +172,11 @@ class Impact:
                         plant.park_hand()
                         done.add(k)
 
+        def next_busy(t: float) -> float:  # the hand moves every tick of a strike: Python
+            return min((max(imp.start_s, t) for k, imp in enumerate(impacts) if k not in done),
+                       default=math.inf)
+
+        tick.next_busy = next_busy
         return tick
 
 

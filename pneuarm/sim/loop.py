@@ -15,8 +15,8 @@ writes it to Rerun (.rrd) and Parquet.
 (``pneuarm.sim.compiled``, ``ClosedLoop.compiled_span``): each tick's ``head`` (measure, events,
 controllers) is Python at a controller tick; the rest of that tick and the following ticks up
 to the next controller tick (force loops, substeps, trace) are one compiled call. Ticks that
-need Python (a strike, the shaker engaging or releasing, noisy sensors, output timing) run
-through ``tail`` one by one; pushes and the shaker's commands run in the compiled ticks
+need Python (a strike, while the hand moves; the shaker engaging or releasing, noisy sensors,
+output timing) run through ``tail`` one by one; pushes and the shaker's commands run in the compiled ticks
 (``pneuarm.sim.events.PushProgram``, ``CtrlProgram``).
 """
 

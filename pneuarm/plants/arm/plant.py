@@ -160,6 +160,7 @@ class ArmPlant:
         self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
         self._qp = [m.joint(p).qposadr[0] for p in PISTONS]
         self._hand_geom = m.geom("hand").id
+        self._hand_contype = int(m.geom_contype[self._hand_geom])
         self._hand_mocap = m.body("hand").mocapid[0]
         self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
         self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
@@ -189,7 +190,7 @@ class ArmPlant:
                 self._theta_of_stroke.append((grid, np.asarray(fn(grid, self.arm), float)))
         self._ee_site = m.site("end_effector").id
         self._frame_ids = [m.site(name).id for name in FRAME_SITES]
-        self.hand_m = HAND_PARK.copy()
+        self.park_hand()
         self.push_force_n = 0.0
         self.track_contact = False
         # trace_row()'s columns gathered in compiled code (compiled_ticks)
@@ -248,8 +249,7 @@ class ArmPlant:
                 self.states[i, STATE_P_A] = c.p_atm
                 self.states[i, 1] = c.p_atm * (c.v_dead_a + c.area_a * stroke) / (c.r_gas * c.t_supply)
             self.u_cmd[i] = c.u_off
-        self.data.mocap_pos[self._hand_mocap] = HAND_PARK
-        self.hand_m = HAND_PARK.copy()
+        self.park_hand()
         self.pushes = {}
         self._pushed = False
         self.push_force_n = 0.0
@@ -293,13 +293,20 @@ class ArmPlant:
                               self._push_body[link], d.qfrc_applied)
 
     def park_hand(self) -> None:
-        """Withdraw the hand out of the arm's reach (where it waits before a strike)."""
-        self.set_hand(HAND_PARK.copy())
+        """Withdraw the hand out of the arm's reach (where it waits before a strike); parked,
+        it does not collide, so that its contact force is 0 by construction (and the ticks can
+        run compiled)."""
+        self.data.mocap_pos[self._hand_mocap] = HAND_PARK
+        self.hand_m = HAND_PARK.copy()
+        self.model.geom_contype[self._hand_geom] = 0
+        self.hand_parked = True
 
     def set_hand(self, pos_world_m: np.ndarray) -> None:
         """Move the mocap hand (it moves kinematically; contact pushes the arm)."""
         self.data.mocap_pos[self._hand_mocap] = pos_world_m
         self.hand_m = pos_world_m
+        self.model.geom_contype[self._hand_geom] = self._hand_contype
+        self.hand_parked = False
         self.track_contact = True
 
     def contact_force_n(self) -> float:
@@ -335,9 +342,10 @@ class ArmPlant:
 
     def compiled_ticks(self) -> CompiledTicks | None:
         """The compiled loop's view of the arm (pneuarm.sim.compiled), or None while its ticks
-        need Python: sensors with noise, quantisation or dynamics; a hand whose contact force
-        is traced. (Pushes run compiled: the loop hands over its Push program.)"""
-        if not self._ideal_sensors or self.track_contact:
+        need Python: sensors with noise, quantisation or dynamics; a hand out of its park
+        (its contact force is traced; parked, it does not collide). (Pushes run compiled: the
+        loop hands over its Push program.)"""
+        if not self._ideal_sensors or not self.hand_parked:
             return None
         c = self._compiled.constants  # contact force (no hand traced), hand position; the
         c[19], c[20:23] = 0.0, self.hand_m  # push force (18) is the runner's, per tick
