@@ -217,11 +217,37 @@ def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, spec, t_idx, r, z0, offset
 
 
 @njit(cache=True)
+def _estimate(k):
+    """The estimator's step: ``kf_w = [s, u, y]`` (its state, input and measurement,
+    ``kf_m`` its one-step map) predicted with the input of the last period and corrected with
+    y = [x, (F from the chamber pressures, eq. 9)]; the first step starts it at rest at the
+    measurement. Clears ``io[I_KF]`` (done for this step)."""
+    io, st, par, kf_w = k.io, k.st, k.par, k.kf_w
+    x_m = io[I_X]
+    f_meas = io[I_F]
+    if not math.isfinite(f_meas):  # eq. 9 from the chamber pressures
+        a_a, a_b = par[P_AREA_A], par[P_AREA_B]
+        f_meas = io[I_PA] * a_a - io[I_PB] * a_b - par[P_P_ATM] * (a_a - a_b)
+    if st[S_STARTED] == 0.0:  # at rest at the first measurement
+        kf_w[:5] = 0.0
+        kf_w[0] = x_m
+        kf_w[2] = f_meas if par[P_PRESSURE_FORCE] != 0.0 else 0.0
+        st[S_STARTED] = 1.0
+    else:
+        kf_w[5] = st[S_F_APPLIED]
+        kf_w[6] = x_m
+        if kf_w.shape[0] > 7:
+            kf_w[7] = f_meas
+        np.dot(k.kf_m, kf_w, k.kf_next)
+        kf_w[:5] = k.kf_next
+    io[I_KF] = 0.0
+
+
+@njit(cache=True)
 def _prepare_step(k):
     """Estimator step, integral error, the step's data and the band and limit rows (eq. 65).
 
-    ``kf_w = [s, u, y]`` (the estimator's state, input and measurement, ``kf_m`` its one-step
-    map, stepped if ``io[I_KF]``; the first step starts it at the measurement); ``r`` the
+    :func:`_estimate` unless it ran already this step (``io[I_KF]`` clear); ``r`` the
     reference at steps -1..N+2 (and ``io``'s derivatives), from ``spec`` if it is not empty;
     ``par[P_DIST_MODE]`` 0: D_k left as written, 1: D_k = 0 (the
     first cascade solve), 2: D_k = the estimated disturbance. Writes ``z0``, ``offsets``,
@@ -233,23 +259,9 @@ def _prepare_step(k):
         t = io[I_T]
         spec_samples(spec, t, k.t_idx, k.r)
         io[I_R0], io[I_RD0], io[I_RDD0] = spec_derivatives(spec, t)
+    if io[I_KF] != 0.0:
+        _estimate(k)
     x_m = io[I_X]
-    f_meas = io[I_F]
-    if not math.isfinite(f_meas):  # eq. 9 from the chamber pressures
-        a_a, a_b = par[P_AREA_A], par[P_AREA_B]
-        f_meas = io[I_PA] * a_a - io[I_PB] * a_b - par[P_P_ATM] * (a_a - a_b)
-    if st[S_STARTED] == 0.0:  # at rest at the first measurement
-        kf_w[:5] = 0.0
-        kf_w[0] = x_m
-        kf_w[2] = f_meas if par[P_PRESSURE_FORCE] != 0.0 else 0.0
-        st[S_STARTED] = 1.0
-    elif io[I_KF] != 0.0:  # predict with the input of the last period, correct with y = [x, (F)]
-        kf_w[5] = st[S_F_APPLIED]
-        kf_w[6] = x_m
-        if kf_w.shape[0] > 7:
-            kf_w[7] = f_meas
-        np.dot(k.kf_m, kf_w, k.kf_next)
-        kf_w[:5] = k.kf_next
     v_hat, f_hat, fd_hat, d_hat = kf_w[1], kf_w[2], kf_w[3], kf_w[4]
     if math.isfinite(io[I_V]):  # the rig's velocity signal (differentiated position,
         v_hat = io[I_V]         # SensorParams.velocity): the hardware's, §4.2.6, §5.4.2
@@ -294,7 +306,7 @@ def _prepare_step(k):
 
 @njit(cache=True)
 def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, inf, lo, hi):
-    """Bounds of v2's admittance rows (eq. 67; see ``_ImpedanceBoundedMPC._set_admittance``).
+    """Bounds of v2's admittance rows (eq. 67; see :func:`_admittance`).
 
     ``plan_rows``: z_1..z_{N-1} of the shifted previous plan (or of the affine prediction);
     ``lo``/``hi`` the group's bounds, rows a1 = u + Z z and a2 = u - Z z interleaved per step.
@@ -312,6 +324,21 @@ def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, inf, lo, hi):
 
 
 @njit(cache=True)
+def _admittance(k):
+    """Bounds of v2's admittance rows |u_k| <= |Z e_k| with the sign frozen (eq. 67).
+
+    With sigma_k the sign of the predicted impedance force Ze_k = psi_k - Z z_k (from the
+    shifted previous plan if it is the last step's, else V = 0), |u| <= sigma Ze is
+    a1 = u + Z z <= psi and a2 = u - Z z >= -psi for sigma = +1, a1 >= psi and a2 <= -psi for
+    sigma = -1: bounds on fixed rows, so the constraint matrix never changes.
+    """
+    st = k.st
+    fresh_plan = st[S_HAS_PLAN] != 0.0 and st[S_PLAN_AGE] == 0.0
+    _admittance_bounds(k.psi_map, k.r, k.prev_rows if fresh_plan else k.aff_rows, k.z_row,
+                       k.psi, k.ze, k.par[P_INF], k.adm_lo, k.adm_hi)
+
+
+@njit(cache=True)
 def _prepare_qp(k):
     """One compiled call for the whole QP of a step (no dual mode): :func:`_prepare_step`,
     the QP data (``CondensedMPC.build``: ``out = fused w``), v2's admittance bounds (signs
@@ -319,11 +346,8 @@ def _prepare_qp(k):
     solver's bounds (``gather_bounds``)."""
     _prepare_step(k)
     np.dot(k.fused, k.w, k.out)
-    st = k.st
     if k.par[P_ADM] != 0.0:
-        fresh_plan = st[S_HAS_PLAN] != 0.0 and st[S_PLAN_AGE] == 0.0
-        _admittance_bounds(k.psi_map, k.r, k.prev_rows if fresh_plan else k.aff_rows, k.z_row,
-                           k.psi, k.ze, k.par[P_INF], k.adm_lo, k.adm_hi)
+        _admittance(k)
     gather_bounds(k.lohi, k.g2, k.table, k.gather, k.bounds)
 
 
@@ -390,7 +414,7 @@ class _KalmanEstimator:
     """Steady-state Kalman filter on [x, v, F, Fdot, d] (eq. 60 plus a random-walk force d).
 
     One step is one matrix-vector product: ``s+ = (I - L C) A s + (I - L C) b u + L y`` on the
-    preallocated vector ``[s, u, y]``.
+    preallocated vector ``[s, u, y]`` (:func:`_estimate`).
     """
 
     def __init__(self, mass_kg: float, p: MPCParams, dt_s: float, measure_force: bool) -> None:
@@ -425,19 +449,6 @@ class _KalmanEstimator:
         self._y = self._w[6:]
         self.state = self._w[:5]
         self._next = np.zeros(5)
-
-    def reset(self, x_m: float, f_n: float) -> None:
-        self.state[:] = (x_m, 0.0, f_n, 0.0, 0.0)
-
-    def step(self, u_prev_n: float, x_m: float, f_n: float) -> np.ndarray:
-        """Predict with the input applied over the last period, correct with y = [x, (F)]."""
-        self._w[5] = u_prev_n
-        self._y[0] = x_m
-        if len(self._y) > 1:
-            self._y[1] = f_n
-        np.dot(self._m, self._w, out=self._next)
-        self.state[:] = self._next
-        return self.state
 
 
 class _ImpedanceBoundedMPC(Controller):
@@ -533,11 +544,8 @@ class _ImpedanceBoundedMPC(Controller):
         self.kf = _KalmanEstimator(self.mass, p, dt, p.use_pressure_force)
         self._t_idx = dt * np.arange(-1, n + 3)  # reference samples at steps -1..N+2
         self._t_buf = np.zeros(n + 4)
-        self._off_ref = self.qp.offsets[:, 0]
         self._off_dist = self.qp.offsets[:, 1]
-        self._yref_pos = self.qp.y_ref[:, 0]
         self._reach_up = p.du_max_n * np.arange(n)  # what the rate bound reaches after step 0
-        self._reach_dn = -self._reach_up
         self._st = np.zeros(6)  # e_I, u_prev (without the additive compensation), the force
         # reference last sent, has a plan, the plan's age, started: see the S_* indices
         self._cnt = np.zeros(C_SOFT + len(self._soft_groups), np.int64)
@@ -639,7 +647,6 @@ class _ImpedanceBoundedMPC(Controller):
         else:  # placeholders
             adm = (e1, e1, e2, e2, e2, e1, e1, e1)
         adm_lo, adm_hi, psi_map, prev_rows, aff_rows, z_row, psi, ze = adm
-        self._adm_py = (psi_map, prev_rows, aff_rows, z_row, psi, ze, qp.inf, adm_lo, adm_hi)
         d = qp.direct
         if d is not None:
             work, prob, res, res_i32, x, ts = d.handle
@@ -670,7 +677,7 @@ class _ImpedanceBoundedMPC(Controller):
         self._last_t = t
         self._d_fric = None
         if not self._fixed_rate:  # the valve's reach from the current state (App. B.1)
-            self._estimate(y)
+            _estimate(self._k)  # before the valve's reach is computed from it
             v_est = y.v_m_per_s if math.isfinite(y.v_m_per_s) else self.kf.state.item(1)
             du_lo, du_hi = self.du_bounds = self._model_rate_bounds(y, v_est,
                                                                     self.kf.state.item(3))
@@ -718,20 +725,6 @@ class _ImpedanceBoundedMPC(Controller):
             self._spec = spec
             self._bind()
 
-    def _estimate(self, y: Measurement) -> None:
-        """The estimator's step in Python (before the valve's reach is computed from it)."""
-        io, st = self._io, self._st
-        f_meas = y.f_n
-        if not math.isfinite(f_meas):  # eq. 9
-            c = self.act
-            f_meas = y.p_a_pa * c.area_a - y.p_b_pa * c.area_b - c.p_atm * (c.area_a - c.area_b)
-        if st[S_STARTED] == 0.0:
-            self.kf.reset(y.x_m, f_meas if self.params.use_pressure_force else 0.0)
-            st[S_STARTED] = 1.0
-        else:
-            self.kf.step(self.f_applied, y.x_m, f_meas)
-        io[I_KF] = 0.0
-
     def _solve(self) -> tuple[bool, float]:
         """The QP of a step the lean kernel does not cover (dual mode, the cascade, PIQP,
         ``daqp.Model``, the first DAQP solve), formed and solved; returns (ok, solve µs)."""
@@ -742,7 +735,7 @@ class _ImpedanceBoundedMPC(Controller):
             self._set_terminal(r, io[O_LO], io[O_HI])
             qp.build()
             if self.admittance:
-                self._set_admittance(r)
+                _admittance(self._k)
             bounds_ready = False
         else:
             _prepare_qp(self._k)
@@ -780,18 +773,6 @@ class _ImpedanceBoundedMPC(Controller):
         z_ref = np.array([r0, rd0, self.mass * rdd0, 0.0, 0.0, self.mass * rdd0])
         dv = float(np.clip(self.k_lqr @ (qp.z0 - z_ref), -p.du_max_n, p.du_max_n)[0])
         return dv, "lqr", infeasible
-
-    def _set_admittance(self, r: np.ndarray) -> None:
-        """Bounds of the admittance rows |u_k| <= |Z e_k| with the sign frozen (eq. 67).
-
-        With sigma_k the sign of the predicted impedance force Ze_k = psi_k - Z z_k (from the
-        shifted previous plan, else V = 0), |u| <= sigma Ze is a1 = u + Z z <= psi and
-        a2 = u - Z z >= -psi for sigma = +1, a1 >= psi and a2 <= -psi for sigma = -1: bounds
-        on fixed rows, so the constraint matrix never changes.
-        """
-        psi_map, prev_rows, aff_rows, z_row, psi, ze, inf, lo, hi = self._adm_py
-        rows = prev_rows if self.has_plan and self.plan_age == 0 else aff_rows
-        _admittance_bounds(psi_map, r, rows, z_row, psi, ze, inf, lo, hi)
 
     def _set_terminal(self, r: np.ndarray, lo: float, hi: float) -> None:
         """Terminal reference state and constraints at N (eqs. 71-72); r holds steps -1..N+2."""
