@@ -168,6 +168,81 @@ def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, frac
     assert untimed[0] == untimed[1]
 
 
+def _count_runner_calls(monkeypatch) -> list[int]:
+    import pneuarm.sim.loop as loop_module
+
+    calls = [0]
+    runner = loop_module.RUNNERS["slider"]
+
+    def counted(*args):
+        calls[0] += 1
+        return runner(*args)
+
+    monkeypatch.setitem(loop_module.RUNNERS, "slider", counted)
+    return calls
+
+
+@pytest.mark.parametrize(("sets", "calls"), [
+    ((), 1),                          # the PID's ticks compiled: one call for the whole run
+    (("controller=lqt",), 200),       # a controller stepped in Python: a call per period
+    (("controller.rate_hz=250",), 1),
+])
+def test_position_pid_steps_in_the_compiled_ticks(monkeypatch, sets, calls):
+    """testbed-sine's position PID steps inside the compiled ticks (the same compiled step as
+    its Python ``step``, on the reference's compiled form): 2 s in one runner call, the trace
+    and the PID's final state equal the all-Python loop's bit for bit. A controller without a
+    compiled form ends the compiled ticks at each of its periods."""
+    from pneuarm.scenarios.run import build_run
+    from pneuarm.scenarios.schema import load_scenario
+
+    scn = load_scenario("testbed-sine", ["duration_s=2.0", *sets])
+    traces, states = [], []
+    for compiled in (True, False):
+        counter = _count_runner_calls(monkeypatch)
+        plant, axes, events, x0 = build_run(scn)
+        traces.append(run_loop(plant, axes, scn.duration_s, seed=scn.seed, x0=x0,
+                               compiled=compiled))
+        states.append(np.array(getattr(axes[0].controller, "state", [])))
+        assert counter[0] == (calls if compiled else 0)
+    fast, slow = traces
+    assert fast.compiled_ticks == len(fast["t"])
+    assert np.array_equal(states[0], states[1])
+    for col in slow.data:
+        assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
+    assert np.sqrt(np.mean((fast["x"] - fast["x_ref"]) ** 2)) < 2e-3  # it tracks the sine
+
+
+def test_position_pid_step_is_the_pid_of_section_4_2_1():
+    """The compiled PID step against the plain Python PID it replaced (filtered derivative,
+    saturation, conditional and clamped integral), on random positions and references that
+    saturate it now and then: equal bit for bit."""
+    from pneuarm.control.pid import position_pid_step
+
+    kp, ki, kd, fc, lim, dt = 6000.0, 30000.0, 80.0, 25.0, 250.0, 0.01
+    alpha = 1.0 - math.exp(-2 * math.pi * fc * dt)
+    g = np.array([kp, ki, kd, alpha, dt, lim])
+    z = np.array([0.0, math.nan, 0.0])
+    integral, prev_x, dx_filt = 0.0, None, 0.0
+    rng = np.random.default_rng(3)
+    saturated = 0
+    for _ in range(500):
+        x, r, r_dot = rng.normal(0.02, 0.02), rng.normal(0.02, 0.02), rng.normal(0.0, 0.1)
+        e = r - x
+        if prev_x is None:
+            prev_x = x
+        dx_filt += alpha * ((x - prev_x) / dt - dx_filt)
+        prev_x = x
+        f = kp * e + kd * (r_dot - dx_filt) + integral
+        f_sat = min(max(f, -lim), lim)
+        if f == f_sat or (e > 0) != (f > 0):
+            integral += ki * e * dt
+            integral = min(max(integral, -lim), lim)
+        saturated += f != f_sat
+        assert position_pid_step(g, z, r, r_dot, x) == f_sat
+        assert (z[0], z[1], z[2]) == (integral, prev_x, dx_filt)
+    assert 50 < saturated < 450
+
+
 @pytest.mark.parametrize(("name", "duration"), [("arm-push-link3", 7.0), ("pendulum-hold", 4.5)])
 def test_pushes_run_compiled_and_equal_the_python_ticks(name, duration):
     """A push (ramp, hold, ramp down, at the moving site) runs in the compiled ticks: every tick

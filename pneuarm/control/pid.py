@@ -6,6 +6,9 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+from numba import njit
+
 from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference, register
 from pneuarm.params import ParamSet, param
 
@@ -24,6 +27,32 @@ class PositionPIDParams(ParamSet):
     force_loop: str = param("pid", "-", "inner force loop (§4.2.2)", choices=("pid", "iol"))
 
 
+# PositionPID's gains (``gains``) and state (``state``) as arrays: the Python step and the
+# compiled loop's controller ticks (pneuarm.sim.compiled) run the same compiled function
+G_KP, G_KI, G_KD, G_ALPHA, G_DT, G_LIMIT = range(6)
+Z_INTEGRAL, Z_PREV_X, Z_DX = range(3)  # Z_PREV_X: NaN before the first step
+
+
+@njit(cache=True)
+def position_pid_step(g, z, r, r_dot, x) -> float:
+    """One step of the position PID on the position ``x`` against the reference ``r`` (rate
+    ``r_dot``): the force reference, saturated; ``z`` is updated in place. The derivative is
+    the filtered difference of the measured position; the integral is clamped and
+    integrates conditionally (anti-windup)."""
+    e = r - x
+    if math.isnan(z[Z_PREV_X]):
+        z[Z_PREV_X] = x
+    z[Z_DX] += g[G_ALPHA] * ((x - z[Z_PREV_X]) / g[G_DT] - z[Z_DX])
+    z[Z_PREV_X] = x
+    e_dot = r_dot - z[Z_DX]
+    f = g[G_KP] * e + g[G_KD] * e_dot + z[Z_INTEGRAL]
+    lim = g[G_LIMIT]
+    f_sat = min(max(f, -lim), lim)
+    if f == f_sat or (e > 0) != (f > 0):  # conditional integration (anti-windup)
+        z[Z_INTEGRAL] = min(max(z[Z_INTEGRAL] + g[G_KI] * e * g[G_DT], -lim), lim)
+    return f_sat
+
+
 @register("pid")
 class PositionPID(Controller):
     """Position PID on the measured position; integral clamped against windup."""
@@ -36,23 +65,14 @@ class PositionPID(Controller):
         super().reset(plant)
         p = self.params
         self.dt = plant.dt_s
-        self.integral = 0.0
-        self.prev_x = None
-        self.dx_filt = 0.0
-        self.alpha = 1.0 - math.exp(-2 * math.pi * p.derivative_cutoff_hz * self.dt)
+        alpha = 1.0 - math.exp(-2 * math.pi * p.derivative_cutoff_hz * self.dt)
+        self.gains = np.array([p.kp_n_per_m, p.ki_n_per_m_s, p.kd_ns_per_m, alpha, self.dt,
+                               p.force_limit_n])
+        self.state = np.array([0.0, math.nan, 0.0])
+
+    integral = property(lambda self: float(self.state[Z_INTEGRAL]), doc="integral term, N")
+    dx_filt = property(lambda self: float(self.state[Z_DX]), doc="filtered velocity, m/s")
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
-        p = self.params
         r, r_dot, _ = ref.derivatives(t)
-        e = r - y.x_m
-        if self.prev_x is None:
-            self.prev_x = y.x_m
-        self.dx_filt += self.alpha * ((y.x_m - self.prev_x) / self.dt - self.dx_filt)
-        self.prev_x = y.x_m
-        e_dot = r_dot - self.dx_filt
-        f = p.kp_n_per_m * e + p.kd_ns_per_m * e_dot + self.integral
-        f_sat = min(max(f, -p.force_limit_n), p.force_limit_n)
-        if f == f_sat or (e > 0) != (f > 0):  # conditional integration (anti-windup)
-            self.integral += p.ki_n_per_m_s * e * self.dt
-            self.integral = min(max(self.integral, -p.force_limit_n), p.force_limit_n)
-        return f_sat
+        return position_pid_step(self.gains, self.state, r, r_dot, y.x_m)

@@ -216,6 +216,10 @@ class CompiledTicks(NamedTuple):
     push_col: int  # the trace column of the summed push force (-1: none), written per tick
     qfrc_applied: np.ndarray  # the data's applied generalised forces (the pushes act there)
     springs: np.ndarray  # (n, 3) the SRC_SPRING tendons' stiffness, rest length, damping
+    # per axis: the qpos address of its reading with ideal sensors where that reading is the
+    # piston's own position (unit moment arm: a position PID may step in the compiled ticks,
+    # pneuarm.sim.loop.ClosedLoop._bind_controllers), else -1
+    axis_qpos: np.ndarray
 
 
 class Stepper:

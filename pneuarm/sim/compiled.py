@@ -8,6 +8,10 @@ only at the controller rate (``pneuarm.sim.loop.run_loop`` decides when it may: 
 controller due, no strike, no shaker switching, ideal sensors, no output timing; otherwise the
 tick is the Python one, and the two give the same trace bit for bit, tests/test_loop.py).
 
+A position PID (pneuarm.control.pid) on an axis that is its piston steps here too
+(``ClosedLoop._bind_controllers``): the same compiled step as its Python ``step``, on the
+reference's compiled form, so a testbed run under the PID needs no Python between events.
+
 A plant that supports it offers ``compiled_ticks()`` (a ``pneuarm.plants.kernel.CompiledTicks``:
 its kernel's arguments, which runner takes them, and how its trace row is gathered).
 ``run_ticks`` drives the slider-crank kernel (testbed, arm), ``run_transmission_ticks`` the
@@ -20,6 +24,7 @@ import numpy as np
 from numba import njit, types
 
 from pneuarm.control.force_loop import force_pid_step
+from pneuarm.control.pid import position_pid_step
 from pneuarm.plants.kernel import (
     SRC_AUX,
     SRC_QPOS,
@@ -31,8 +36,11 @@ from pneuarm.plants.kernel import (
     advance_transmission,
 )
 from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B
+from pneuarm.sim.references import spec_derivatives
 
 HOLD, FORCE_PID = 0, 1  # per axis: hold the input u, or run the force PID on f_ref
+# per axis: its controller steps in Python (the span ends before its next tick), or it is the
+PYTHON, POSITION_PID = 0, 1  # position PID (pneuarm.control.pid), stepped here as well
 # push state (PushProgram.state): a push acted at the last tick, qfrc_applied holds pushes,
 ACTIVE, PUSHED, MAGNITUDE = range(3)  # the summed push force (N)
 
@@ -94,9 +102,26 @@ def _apply_pushes(m_addr, d_addr, totals, on, sites, bodies, site_xpos, qfrc, st
 
 
 @njit(cache=True)
-def _inputs(i, mode, f_ref, pid_gains, pid_state, states, u_cmd, u_rows) -> None:
+def _controllers(i, fast_hz, qpos, ctl_kind, ctl_div, ctl_gains, ctl_state, ref_specs, axis_qpos,
+                 cmd, f_ref) -> None:
+    """Tick ``i``'s steps of the controllers compiled here (``ctl_kind``), each every
+    ``ctl_div[j]`` ticks as ``ClosedLoop.head`` steps it: the position PID on the ideal sensor's
+    reading (``qpos[axis_qpos[j]]``), against the reference's compiled form
+    (pneuarm.sim.references.spec_derivatives) at the tick's time; its command is the piston
+    force (the axis is the piston: unit moment arm, eq. 106)."""
+    for j in range(ctl_kind.shape[0]):
+        if ctl_kind[j] == POSITION_PID and i % ctl_div[j] == 0:
+            r, r_dot, _ = spec_derivatives(ref_specs[j], i / fast_hz)
+            cmd[j] = position_pid_step(ctl_gains[j], ctl_state[j], r, r_dot, qpos[axis_qpos[j]])
+            f_ref[j] = cmd[j]
+
+
+@njit(cache=True)
+def _inputs(i, mode, f_ref, pid_gains, pid_state, states, u_cmd, u_rows, cmd, f_ref_rows,
+            cmd_rows) -> None:
     """Tick ``i``'s per-axis inputs: the force PID (eq. 9 on the chambers' pressures, ideal
-    sensors) or the held input; recorded in ``u_rows[i]``."""
+    sensors) or the held input; recorded in ``u_rows[i]``, with the loop's force reference
+    and command (``f_ref_rows[i]``, ``cmd_rows[i]``)."""
     for j in range(mode.shape[0]):
         if mode[j] == FORCE_PID:
             g, z = pid_gains[j], pid_state[j]
@@ -104,6 +129,8 @@ def _inputs(i, mode, f_ref, pid_gains, pid_state, states, u_cmd, u_rows) -> None
                 f_ref[j], states[j, STATE_P_A], states[j, STATE_P_B], z[0], z[1], g[0], g[1],
                 g[2], g[3], g[4], g[5], g[6], g[7], g[8], g[9], g[10], g[11])
         u_rows[i, j] = u_cmd[j]
+        f_ref_rows[i, j] = f_ref[j]
+        cmd_rows[i, j] = cmd[j]
 
 
 @njit(cache=True)
@@ -145,14 +172,17 @@ def _record(i, sources, constants, qpos, qvel, states, site_xpos, aux, ten_lengt
 def _tick_start(k, i, m_addr, d_addr, ctrl, qpos, states, site_xpos, u_cmd, mode, f_ref,
                 pid_gains, pid_state, constants, u_rows, fast_hz, timing, vecs, norms, link_of,
                 totals, on, sites, bodies, qfrc, state, push_col, ctrl_index, ctrl_source,
-                ctrl_values) -> None:
-    """Tick ``i`` (the ``k``-th of a run) up to its substeps: the pushes and actuator commands
-    (from the second tick on: the first one's ran in Python, in the loop's head), the inputs,
-    the pushes applied and the traced push force."""
+                ctrl_values, cmd, f_ref_rows, cmd_rows, ctl) -> None:
+    """Tick ``i`` (the ``k``-th of a run) up to its substeps: the pushes, actuator commands and
+    compiled controllers (from the second tick on: the first one's ran in Python, in the
+    loop's head), the inputs, the pushes applied and the traced push force. ``ctl``: the
+    compiled controllers' (kind, divisor, gains, state, reference specs, sensor qpos)."""
     if k > 0:
         _push_tick(i / fast_hz, timing, vecs, norms, link_of, totals, on, state)
         _commands(k, ctrl, qpos, ctrl_index, ctrl_source, ctrl_values)
-    _inputs(i, mode, f_ref, pid_gains, pid_state, states, u_cmd, u_rows)
+        _controllers(i, fast_hz, qpos, ctl[0], ctl[1], ctl[2], ctl[3], ctl[4], ctl[5], cmd, f_ref)
+    _inputs(i, mode, f_ref, pid_gains, pid_state, states, u_cmd, u_rows, cmd, f_ref_rows,
+            cmd_rows)
     _apply_pushes(m_addr, d_addr, totals, on, sites, bodies, site_xpos, qfrc, state)
     if push_col >= 0:
         constants[push_col] = state[MAGNITUDE]
@@ -164,7 +194,7 @@ def run_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel, ctrl, dof_d
               normal, report, u_cmd, mode, f_ref, pid_gains, pid_state, sources, constants,
               rows, u_rows, frame_ids, frame_div, frames, fast_hz, timing, vecs, norms, link_of,
               totals, on, sites, bodies, qfrc, state, push_col, ctrl_index, ctrl_source,
-              ctrl_values, ten_length, ten_velocity, springs):
+              ctrl_values, ten_length, ten_velocity, springs, cmd, f_ref_rows, cmd_rows, ctl):
     """Fast ticks ``i0 .. i0 + n_ticks - 1`` on the slider-crank kernel (``advance``): per tick
     the pushes (``PushProgram``: timing, vectors, ..., ``state``) and actuator commands
     (``CtrlProgram``: ctrl_index, ...; both from the second tick on: the first one's ran in
@@ -177,7 +207,7 @@ def run_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel, ctrl, dof_d
         _tick_start(k, i, m_addr, d_addr, ctrl, qpos, states, site_xpos, u_cmd, mode, f_ref,
                     pid_gains, pid_state, constants, u_rows, fast_hz, timing, vecs, norms,
                     link_of, totals, on, sites, bodies, qfrc, state, push_col, ctrl_index,
-                    ctrl_source, ctrl_values)
+                    ctrl_source, ctrl_values, cmd, f_ref_rows, cmd_rows, ctl)
         code = advance(m_addr, d_addr, substeps, dt, qpos, qvel, ctrl, dof_damping, states,
                        const_rows, u_cmd, qadr, dadr, cadr, site_xpos, loops, loop_tol_m,
                        branches, branch_sign, normal, report)
@@ -195,7 +225,7 @@ def run_transmission_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel
                            sources, constants, rows, u_rows, frame_ids, frame_div, frames, fast_hz,
                            timing, vecs, norms, link_of, totals, on, sites, bodies, qfrc, state,
                            push_col, ctrl_index, ctrl_source, ctrl_values, ten_length,
-                           ten_velocity, springs):
+                           ten_velocity, springs, cmd, f_ref_rows, cmd_rows, ctl):
     """``run_ticks`` on the kernel of cylinders on any transmission (``advance_transmission``);
     the trace's ``SRC_AUX`` columns are the strokes."""
     for k in range(n_ticks):
@@ -203,7 +233,7 @@ def run_transmission_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel
         _tick_start(k, i, m_addr, d_addr, ctrl, qpos, states, site_xpos, u_cmd, mode, f_ref,
                     pid_gains, pid_state, constants, u_rows, fast_hz, timing, vecs, norms,
                     link_of, totals, on, sites, bodies, qfrc, state, push_col, ctrl_index,
-                    ctrl_source, ctrl_values)
+                    ctrl_source, ctrl_values, cmd, f_ref_rows, cmd_rows, ctl)
         code = advance_transmission(m_addr, d_addr, substeps, dt, qpos, qvel, act_length,
                                     act_velocity, ctrl, biasprm, states, const_rows, u_cmd, aadr,
                                     cadr, length0, strokes, report)

@@ -36,8 +36,9 @@ from pneuarm.invariants import SimulationDiverged
 from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.signals import AXIS_COLUMNS, Reference, Trace
 from pneuarm.sim.adapters import AxisAdapter
-from pneuarm.sim.compiled import FORCE_PID, HOLD, RUNNERS
+from pneuarm.sim.compiled import FORCE_PID, HOLD, POSITION_PID, PYTHON, RUNNERS
 from pneuarm.sim.events import CtrlProgram, PushProgram, schedules
+from pneuarm.sim.references import kernel_spec
 
 LOOP_COLUMNS = ("_u", "_f_ref", "_cmd", "_k_max")  # per axis, written by the loop (and "_ref")
 
@@ -188,6 +189,7 @@ class ClosedLoop:
                 if fl is not None:  # one state, stepped by ForcePID.step and by run_ticks
                     self._pid_state[j] = fl.state
                     fl.state = self._pid_state[j]
+        self._bind_controllers()
 
         def schedule(j: int, i: int) -> None:
             if p_over and trng.random() < p_over:
@@ -284,9 +286,7 @@ class ClosedLoop:
             block = span(i, n)
             if block is not None:  # up to the next controller tick in compiled code
                 k, ct = block
-                self.run_compiled(ct, i, k, buf, u_buf, frame_div, frames)
-                f_ref_buf[i:i + k] = f_ref
-                cmd_buf[i:i + k] = cmd
+                self.run_compiled(ct, i, k, rec)
                 k_max_buf[i:i + k] = k_max
                 i += k
                 n_compiled += k
@@ -303,6 +303,33 @@ class ClosedLoop:
             i += 1
         return n_compiled
 
+    def _bind_controllers(self) -> None:
+        """Which axes' controllers the compiled ticks step too (``self._ctl``, the runner's
+        ``ctl``): a position PID (pneuarm.control.pid) on an identity adapter, its output the
+        force reference, its reference with a compiled form, on an axis that the plant reads
+        as a qpos with ideal sensors (``CompiledTicks.axis_qpos``: the piston's own position,
+        unit moment arm), with no ``on_control`` callback; the others step in Python."""
+        from pneuarm.control.pid import PositionPID
+
+        n_ax = len(self.axes)
+        kind, gains, state = np.full(n_ax, PYTHON, np.int64), np.zeros((n_ax, 6)), np.zeros((n_ax, 3))
+        specs = [kernel_spec(ax.reference) for ax in self.axes]
+        ct = self.plant.compiled_ticks() if self._compiled_ok else None
+        qadr = np.full(n_ax, -1, np.int64) if ct is None else ct.axis_qpos.copy()
+        for j, ax in enumerate(self.axes):
+            c = ax.controller
+            if (type(c) is PositionPID and type(ax.adapter) is AxisAdapter and specs[j] is not None
+                    and qadr[j] >= 0 and self.on_control is None):
+                kind[j] = POSITION_PID
+                gains[j], state[j] = c.gains, c.state
+                c.state = state[j]  # one state, stepped by PositionPID.step and the runner
+        width = max([1] + [len(sp) for sp in specs if sp is not None])
+        spec_rows = np.zeros((n_ax, width))
+        for j, sp in enumerate(specs):
+            if kind[j] == POSITION_PID:
+                spec_rows[j, :len(sp)] = sp
+        self._ctl = (kind, np.array(self.divs, np.int64), gains, state, spec_rows, qadr)
+
     def compiled_span(self, i: int, n: int):
         """After ``head(i)``: (k, the plant's ``CompiledTicks``) if ticks ``i .. i + k - 1`` may run
         compiled (``run_compiled``): up to the next controller tick, the next tick an event
@@ -312,7 +339,8 @@ class ClosedLoop:
         ct = self.plant.compiled_ticks()
         if ct is None:
             return None
-        stop = min([n] + [(i // d + 1) * d for d in self.divs])
+        stop = min([n] + [(i // d + 1) * d for d, kind in zip(self.divs, self._ctl[0])
+                          if kind == PYTHON])
         t_next = (i + 1) / self.fast_hz
         for event_tick in self._event_ticks:  # conservative: a tick early is only slower
             if not hasattr(event_tick, "next_busy"):
@@ -322,11 +350,10 @@ class ClosedLoop:
                 stop = max(i + 1, math.floor(busy))
         return stop - i, ct
 
-    def run_compiled(self, ct, i: int, k: int, rows: np.ndarray, u_rows: np.ndarray,
-                     frame_div: int, frames: np.ndarray) -> None:
-        """Ticks ``i .. i + k - 1`` in compiled code, ``head(i)`` done: the pushes, force loops
-        or held inputs, the substeps, trace rows ``rows[i:i + k]``, inputs ``u_rows`` and
-        frames."""
+    def run_compiled(self, ct, i: int, k: int, rec: TickRecord) -> None:
+        """Ticks ``i .. i + k - 1`` in compiled code, ``head(i)`` done: the pushes, the compiled
+        controllers' ticks, force loops or held inputs, the substeps, and in ``rec`` the trace
+        rows, the loop's inputs, force references and commands, and the frames."""
         for j, mode in enumerate(self._mode):
             if mode == HOLD:
                 ct.u_cmd[j] = self._axis_input(j, None)
@@ -336,12 +363,14 @@ class ClosedLoop:
         if self._commanders:  # the shaker's commands over these ticks
             commands = self._commanders[0](np.arange(i, i + k) / self.fast_hz)
         d = self.plant.data
+        u_rows, f_ref_rows, cmd_rows = rec.loop[0], rec.loop[1], rec.loop[2]
         done = RUNNERS[ct.runner](i, k, self.substeps, *ct.kernel, ct.u_cmd, self._mode, self.f_ref,
-                                  self._pid_gains, self._pid_state, ct.sources, ct.constants, rows,
-                                  u_rows, ct.frame_ids, frame_div, frames, self.fast_hz,
-                                  *pushes.args(), ct.qfrc_applied, pushes.state, ct.push_col,
-                                  commands.index, commands.source, commands.values,
-                                  d.ten_length, d.ten_velocity, ct.springs)
+                                  self._pid_gains, self._pid_state, ct.sources, ct.constants,
+                                  rec.rows, u_rows, ct.frame_ids, rec.frame_div, rec.frames,
+                                  self.fast_hz, *pushes.args(), ct.qfrc_applied, pushes.state,
+                                  ct.push_col, commands.index, commands.source, commands.values,
+                                  d.ten_length, d.ten_velocity, ct.springs, self.cmd,
+                                  f_ref_rows, cmd_rows, self._ctl)
         pushes.store(self.plant)
         self.u[:] = ct.u_cmd
         if done < k:

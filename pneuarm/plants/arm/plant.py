@@ -203,7 +203,8 @@ class ArmPlant:
         self._compiled = CompiledTicks(self._advance, self._advance.kernel_args(self.states), "slider",
                                        self.u_cmd, np.array(sources, np.int64),
                                        np.zeros(len(sources)), np.array(self._frame_ids, np.int64),
-                                       18, self.data.qfrc_applied, np.zeros((0, 3)))
+                                       18, self.data.qfrc_applied, np.zeros((0, 3)),
+                                       np.full(2, -1, np.int64))  # joints: moment arms
 
     def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
         """A joint controller's design model at configuration ``at`` (rad; default the middle

@@ -138,7 +138,8 @@ class CustomPlant:
         self._compiled = CompiledTicks(self._advance, self._advance.kernel_args(self.states),
                                        "transmission", self.u_cmd, np.array(sources, np.int64),
                                        np.zeros(len(sources)), np.array(self._frame_ids, np.int64),
-                                       len(sources) - 1, self.data.qfrc_applied, np.zeros((0, 3)))
+                                       len(sources) - 1, self.data.qfrc_applied, np.zeros((0, 3)),
+                                       np.full(len(cyl), -1, np.int64))  # joints: moment arms
 
     @property
     def substeps_per_s(self) -> float:

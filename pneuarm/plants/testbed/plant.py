@@ -141,7 +141,8 @@ class Testbed:
         self._compiled = CompiledTicks(self._advance, self._advance.kernel_args(self.states), "slider",
                                        self.u_cmd, np.array(sources, np.int64),
                                        np.zeros(len(sources)), np.zeros(0, np.int64), -1,
-                                       self.data.qfrc_applied, self._springs)
+                                       self.data.qfrc_applied, self._springs,
+                                       np.array([self._q_cart], np.int64))  # the cart: the piston
 
     def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
         """The controller's view of the cart (one axis; the same everywhere in the stroke)."""
