@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from numba import njit
 
 from pneuarm.params import ActuatorParams, GasParams, ValveParams
 from pneuarm.pneumatics.cylinder import (
@@ -29,7 +30,13 @@ from pneuarm.pneumatics.orifice import (
     flow_function,
     orifice_mass_flow,
 )
-from pneuarm.pneumatics.valve import equivalent_area, port_pressures, voltage_for_area
+from pneuarm.pneumatics.valve import (
+    equivalent_area,
+    port_pressures,
+    segment_depth,
+    segment_fraction,
+    voltage_for_area,
+)
 
 GAS = GasParams()
 K, R, RCR = GAS.k, GAS.r_j_per_kg_k, GAS.critical_ratio
@@ -85,6 +92,59 @@ C = actuator_const(ActuatorParams())
 C_OVER = actuator_const(ActuatorParams(valve=ValveParams(model="overlapped")))
 C_ISO = actuator_const(ActuatorParams(gas=GasParams(thermo="isothermal"), valve=ValveParams(model="overlapped")))
 DT = 2e-4
+
+
+@njit
+def _plain_bisection_voltage(area, u_off, u_min, u_max, a_max):
+    """voltage_for_area as it was: 60 halvings, each evaluating the segment map."""
+    if area >= a_max:
+        return u_max
+    if area <= -a_max:
+        return u_min
+    target = abs(area) / a_max
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if segment_fraction(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    s = 0.5 * (lo + hi)
+    return u_off + s * (u_max - u_off) if area >= 0.0 else u_off - s * (u_off - u_min)
+
+
+@njit
+def _both_inverses(areas, a_max, out):
+    for i in range(areas.shape[0]):
+        out[i, 0] = _plain_bisection_voltage(areas[i], 5.25, 0.0, 10.0, a_max)
+        out[i, 1] = voltage_for_area(areas[i], 5.25, 0.0, 10.0, a_max)
+
+
+def test_area_inverse_skips_only_the_halvings_it_may():
+    """voltage_for_area skips evaluating the segment map where the exact inverse decides the
+    halving: its voltages equal the plain bisection's bit for bit, on openings from 1e-20 of
+    the port to full (log-uniform, uniform, within 1e-17 of full, subnormal), both signs."""
+    rng = np.random.default_rng(7)
+    fraction = np.concatenate([10 ** rng.uniform(-20, 0, 100_000), rng.uniform(0, 1, 100_000),
+                               1 - 10 ** rng.uniform(-17, -1, 20_000), np.arange(1, 100) * 5e-324,
+                               [0.0, 0.5, 1.0]])
+    a_max = C.a_max
+    areas = fraction * a_max * np.where(rng.random(fraction.size) < 0.5, -1.0, 1.0)
+    out = np.empty((areas.size, 2))
+    _both_inverses(areas, a_max, out)
+    assert np.array_equal(out[:, 0], out[:, 1])
+
+
+def test_segment_depth_inverts_the_segment_map():
+    """segment_depth is the exact inverse of eq. 11's segment map: the half port at half depth,
+    and the map of the inverse back to the fraction to round-off where the map is
+    well-conditioned (away from the port's edges, where the map itself cancels)."""
+    assert segment_depth(0.5) == pytest.approx(0.5, abs=2e-16)
+    assert segment_depth(0.0) == 0.0 and segment_depth(1.0) == 1.0
+    for f in np.concatenate([10 ** np.linspace(-3, -0.01, 300), 1 - 10 ** np.linspace(-6, -0.5, 100)]):
+        assert segment_fraction(segment_depth(f)) == pytest.approx(f, rel=1e-12)
+    for h in (1e-6, 1e-9, 1e-12):  # small depths: the map ~ 16 h^1.5 / (3 pi) (leading term)
+        assert segment_depth(16.0 / (3.0 * math.pi) * h ** 1.5) == pytest.approx(h, rel=2e-6)
 
 
 def test_area_inverse_round_trips_and_saturates():

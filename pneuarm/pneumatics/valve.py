@@ -45,22 +45,76 @@ def equivalent_area(u: float, u_off: float, u_min: float, u_max: float, a_max: f
 
 
 @njit(cache=True)
+def segment_depth(fraction: float) -> float:
+    """Inverse of ``segment_fraction``: the depth h in [0, 1] uncovering ``fraction`` of the port.
+
+    With theta the segment's central angle, fraction = (theta - sin theta) / (2 pi) (eq. 11:
+    acos(1 - 2h) = theta / 2) and h = sin^2(theta / 4). Kepler's equation theta - sin theta = M
+    is solved by Newton's method from theta = (6 M)^(1/3), on M <= pi (the other half by the
+    symmetry M(2 pi - theta) = 2 pi - M(theta)); near 0 the series of theta - sin theta and
+    2 sin^2(theta / 2) for 1 - cos theta keep full relative precision. Six iterations reach
+    the root to round-off from this start (tests/test_pneumatics.py).
+    """
+    if fraction <= 0.0:
+        return 0.0
+    if fraction >= 1.0:
+        return 1.0
+    m = 2.0 * math.pi * fraction
+    mirror = m > math.pi
+    if mirror:
+        m = 2.0 * math.pi - m
+    theta = (6.0 * m) ** (1.0 / 3.0)
+    for _ in range(6):
+        if theta < 1e-2:  # theta - sin theta without cancellation (next term < 1e-20 relative)
+            t2 = theta * theta
+            g = theta * t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0 * (1.0 - t2 / 72.0)))
+        else:
+            g = theta - math.sin(theta)
+        half = math.sin(0.5 * theta)
+        step = (g - m) / (2.0 * half * half)  # Newton: d(theta - sin theta) = 1 - cos theta
+        theta -= step
+        if abs(step) <= 1e-16 * theta:
+            break
+    if mirror:
+        theta = 2.0 * math.pi - theta
+    q = math.sin(0.25 * theta)
+    return min(max(q * q, 0.0), 1.0)
+
+
+# segment_fraction's rounding decides a comparison with a target only within this many
+# (double) epsilons, scaled by 1 / slope, of the exact crossing; x64 for safety (six more
+# evaluations in voltage_for_area; x8 gave the same results on 3.5 million targets)
+_DECIDE_EPS = 64.0 * 2.220446049250313e-16
+
+
+@njit(cache=True)
 def voltage_for_area(area: float, u_off: float, u_min: float, u_max: float,
                      a_max: float) -> float:
     """Inverse of ``equivalent_area`` (§3.4.1): the voltage giving A_eq = area.
 
     Saturates at u_min/u_max outside +-a_max. Bisection on the monotone segment map (60
     halvings: exact to 1e-18 of the opening), robust where the derivative vanishes at u_off.
+    The halvings whose comparison the exact inverse (``segment_depth``) decides beyond
+    doubt skip evaluating the map: those far from the crossing, some 45 of the 60 at
+    mid-range openings. The result is the plain bisection's bit for bit
+    (tests/test_pneumatics.py), in about half of its time.
     """
     if area >= a_max:
         return u_max
     if area <= -a_max:
         return u_min
     target = abs(area) / a_max
+    h = segment_depth(target)
+    # where the map's rounding (~eps relative to its terms, which are ~sqrt(h) and ~sqrt(1 - h)
+    # at the ends) may flip a comparison: eps over its slope (4 sin(phi) / pi, phi = acos(1 - 2h))
+    band = _DECIDE_EPS * (1.0 + 1.0 / (4.0 * h * (1.0 - h) + 1e-300)) + 1e-300
+    below, above = h - band, h + band
     lo, hi = 0.0, 1.0
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if segment_fraction(mid) < target:
+        if mid == lo or mid == hi:  # below the doubles' spacing: the rest would change nothing
+            break
+        if mid < below or (mid <= above and segment_fraction(mid) < target):
             lo = mid
         else:
             hi = mid
