@@ -259,8 +259,10 @@ def cmd_bench(args) -> int:
               f"({r['substep_us']:.2f} us per 5 kHz substep)")
         print(f"bare mj_step loop, same model:                  {r['bare_real_time_factor']:.1f}x real time "
               f"({r['bare_substep_us']:.2f} us per substep)")
-        print(f"cost ratio co-simulation / bare: {r['cost_ratio']:.2f} (best of each; per repeat "
-              f"{', '.join(f'{x:.2f}' for x in r['cost_ratio_per_repeat'])})")
+        print(f"cost ratio co-simulation / bare: {r['cost_ratio']:.2f} (median of the runs, each "
+              f"against bare stepping just before and after it: "
+              f"{', '.join(f'{x:.2f}' for x in r['cost_ratio_per_repeat'])}; best of each "
+              f"{r['cost_ratio_best_of_each']:.2f})")
         print(f"mj_step with a PD per tick along this run's motion (within "
               f"{r['tracked_max_stroke_dev_mm']:.2f} mm) / held still: {r['tracked_real_time_factor']:.1f}x"
               f" / {r['still_real_time_factor']:.1f}x real time (motion costs MuJoCo "
@@ -294,8 +296,10 @@ def cmd_bench(args) -> int:
         print(f"  without recording: {r['real_time_factor_no_record']:.2f}x real time "
               f"(recording costs {100 * r['recording_cost']:.0f} %)")
         print(f"  bare mj_step of the arm model, same run: {r['bare_real_time_factor']:.1f}x real time; "
-              f"cost ratio main job / bare: {r['cost_ratio']:.2f} (best of each; per repeat "
-              f"{', '.join(f'{x:.2f}' for x in r['cost_ratio_per_repeat'])})")
+              f"cost ratio main job / bare: {r['cost_ratio']:.2f} (median of the runs, each against "
+              f"bare stepping just before and after it: "
+              f"{', '.join(f'{x:.2f}' for x in r['cost_ratio_per_repeat'])}; best of each "
+              f"{r['cost_ratio_best_of_each']:.2f}; without recording {r['cost_ratio_no_record']:.2f})")
         print(f"  mj_step with a PD per tick along the run's motion (within "
               f"{r['tracked_max_stroke_dev_mm']:.2f} mm) / held still: {r['tracked_real_time_factor']:.1f}x"
               f" / {r['still_real_time_factor']:.1f}x real time (motion costs MuJoCo "

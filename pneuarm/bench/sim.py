@@ -82,7 +82,16 @@ def tracked_stepping_rtf(plant, trace, x0, still: bool = False) -> tuple[float, 
     return rtf, float(np.max(np.abs(got - strokes))), nefc / len(forces)
 
 
-def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 3) -> dict[str, Any]:
+def bracketing(bare: list[tuple[float, float]], runs: list[float]) -> dict[str, Any]:
+    """The cost ratios of runs each bracketed by bare stepping just before and just after it:
+    per repeat, the mean of its two bare real-time factors over the run's. This machine's speed
+    drifts by up to +-25 % within seconds (the same loop, measured 2026-12-16), so a run is
+    compared with the baseline of its own moment; ``cost_ratio`` is their median."""
+    per = [0.5 * (b0 + b1) / r for (b0, b1), r in zip(bare, runs)]
+    return {"cost_ratio": float(np.median(per)), "cost_ratio_per_repeat": per}
+
+
+def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 5) -> dict[str, Any]:
     """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping,
     vs the same loop with every tick in Python, and with ``plant.preset = "hardware"`` (whose
     noisy sensors and output timing keep every tick in Python) vs the ideal plant."""
@@ -108,30 +117,34 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     rtf_hw = []
     rtf_py = []
     tracked, still = [], []
-    for _ in range(repeats):  # interleaved, best of n: robust to other load on the machine
+    motor = plant.model.actuator("piston_force").id
+
+    def bare_now() -> float:  # a quarter of the run's simulated time, at rest
+        plant.reset([0.0254], np.random.default_rng(0))
+        return bare_stepping_rtf(plant.model, plant.data, 0.25 * sim_seconds, motor, 0.0)
+
+    for _ in range(repeats):  # interleaved, each run bracketed by bare stepping
+        before = bare_now()
         trace = simulate(plant, make_controller(), reference, sim_seconds)
         rtf.append(trace.real_time_factor)
+        bare.append((before, bare_now()))
         # the same loop with every 1 kHz tick in Python (pneuarm.sim.compiled off)
         rtf_py.append(simulate(plant, make_controller(), reference, sim_seconds,
                                compiled=False).real_time_factor)
         rtf_hw.append(simulate(hw_plant, make_controller(), reference, sim_seconds).real_time_factor)
         tracked.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))]))
         still.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))], still=True))
-        plant.reset([0.0254], np.random.default_rng(0))
-        bare.append(bare_stepping_rtf(plant.model, plant.data, sim_seconds,
-                                      plant.model.actuator("piston_force").id, 0.0))
+    best_bare = max(max(b) for b in bare)
     result = {
         "scenario": scn.name,
         "sim_seconds": sim_seconds,
         "real_time_factor": max(rtf),
-        "bare_real_time_factor": max(bare),
-        "cost_ratio": max(bare) / max(rtf),
-        # each repeat's own ratio (its run and its bare stepping minutes apart at most): less
-        # exposed to the machine's speed drifting between repeats than the best of each
-        "cost_ratio_per_repeat": [b / r for b, r in zip(bare, rtf)],
+        "bare_real_time_factor": best_bare,
+        **bracketing(bare, rtf),  # cost_ratio: the median of the bracketed repeats
+        "cost_ratio_best_of_each": best_bare / max(rtf),
         **motion_cost(tracked, still),
         "substep_us": 1e6 / (max(rtf) * plant.substeps_per_s),
-        "bare_substep_us": 1e6 / (max(bare) * plant.substeps_per_s),
+        "bare_substep_us": 1e6 / (best_bare * plant.substeps_per_s),
         "python_loop_real_time_factor": max(rtf_py),
         "compiled_speedup": max(rtf) / max(rtf_py),  # compiled ticks vs all-Python ticks
         "compiled_tick_fraction": trace.compiled_ticks / len(trace["t"]),
