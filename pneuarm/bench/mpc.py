@@ -383,6 +383,31 @@ LOOPS = {"default": {}, "daqp_python": {"daqp_interface": "python"}, "piqp": {"s
          "reg_1e-7": {"hessian_reg": 1e-7}}
 
 
+# When issue 14 set the step goals (40 / 60 us median, 150 us p99; main at f949f03), this
+# machine type ran bare mj_step of the testbed at 63.5x real time (3.15 us per 5 kHz substep)
+# and the PIQP step of v1 / v2 at 167 / 287 us median. The goals are absolute times; the
+# bench measures the same bare stepping now, in the same process, to say how fast this
+# machine is against then (the testbed model has gained its end stops and shaker since).
+ISSUE_BARE_SUBSTEP_US = 1e6 / (63.5 * 5000.0)
+GOAL_STEP_US = {"mpc-v1": 40.0, "mpc-v2": 60.0}
+GOAL_STEP_P99_US = 150.0
+
+
+def machine_speed(seconds: float = 4.0, repeats: int = 3) -> float:
+    """The bare ``mj_step`` Python loop of the testbed at rest (``bench.sim.bare_stepping_rtf``),
+    in us per substep: the best of ``repeats``."""
+    from pneuarm.bench.sim import bare_stepping_rtf
+    from pneuarm.plants.testbed.plant import Testbed
+
+    plant = Testbed()
+    best = 0.0
+    for _ in range(repeats):
+        plant.reset([0.0254], np.random.default_rng(0))
+        best = max(best, bare_stepping_rtf(plant.model, plant.data, seconds,
+                                           plant.model.actuator("piston_force").id, 0.0))
+    return 1e6 / (best * plant.substeps_per_s)
+
+
 def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
               progress=print) -> dict[str, Any]:
     """MPC step time (whole ``controller.step``) and QP solvers on the recorded QPs.
@@ -419,13 +444,18 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
     gc.collect()
     gc.freeze()
     progress(f"[bench mpc] warm-up done ({time.perf_counter() - wall0:.1f} s)")
+    bare_us: dict[str, list[float]] = {}
     for name in ("mpc-v1", "mpc-v2"):
         entry: dict[str, Any] = {}
         loops, ctrls = {}, {}
         for label, ov in LOOPS.items():
             t0 = time.perf_counter()
             ctrl = ctrls[label] = make_controller(name, {"friction": "additive", **ov})
+            if label == "default":  # the machine's speed just before and after the run
+                bare_us[name] = [machine_speed()]
             run = run_model_loop(ctrl, steps * 0.01, record_qp=True)
+            if label == "default":
+                bare_us[name].append(machine_speed())
             loops[label] = run
             s = run["step_us"]
             entry[f"step_us_median{'' if label == 'default' else '_' + label}"] = float(np.median(s))
@@ -457,6 +487,16 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
                  f"({time.perf_counter() - t0:.1f} s)")
         variants[name] = entry
     gc.unfreeze()
+    # > 1: this machine is slower now than when the goals were set (per variant: the bare
+    # stepping just before and after its default run)
+    slow = {v: float(np.mean(b)) / ISSUE_BARE_SUBSTEP_US for v, b in bare_us.items()}
+    result["machine_speed"] = dict(
+        bare_testbed_substep_us=bare_us, issue_bare_substep_us=ISSUE_BARE_SUBSTEP_US,
+        slowdown_vs_issue=slow,
+        # the step times scaled to the machine speed of then (an estimate: one workload's ratio)
+        step_us_median_at_issue_speed={v: e["step_us_median"] / slow[v] for v, e in variants.items()},
+        step_us_p99_at_issue_speed={v: e["step_us_p99"] / slow[v] for v, e in variants.items()},
+        goal_step_us_median=GOAL_STEP_US, goal_step_us_p99=GOAL_STEP_P99_US)
     result["variants"] = variants
     result["load_avg_1min_end"] = os.getloadavg()[0]
     result["wall_s"] = time.perf_counter() - wall0
@@ -485,6 +525,18 @@ def summary_table(result: dict[str, Any]) -> list[str]:
                          f"{c['slack_steps']}, fallback {c['fallback_steps']}, first move vs exact "
                          f"<= {c['max_du0_dev_from_exact_n']:.1e} N, max |F - F_default| "
                          f"{c['max_f_dev_from_default_n']:.2e} N")
+    m = result.get("machine_speed")
+    if isinstance(m, dict):
+        at = m["step_us_median_at_issue_speed"]
+        at99 = m["step_us_p99_at_issue_speed"]
+        lines.append("  this machine's bare testbed stepping around each default run, against "
+                     f"{m['issue_bare_substep_us']:.2f} us per substep when the goals were set: "
+                     + ", ".join(f"{v} {np.mean(b):.2f} us ({m['slowdown_vs_issue'][v]:.2f}x)"
+                                 for v, b in m["bare_testbed_substep_us"].items())
+                     + "; scaled to that speed the step median is "
+                     + ", ".join(f"{v} {at[v]:.1f} us (goal {m['goal_step_us_median'][v]:.0f})" for v in at)
+                     + ", p99 " + ", ".join(f"{v} {at99[v]:.1f} us" for v in at99)
+                     + f" (goal {m['goal_step_us_p99']:.0f})")
     for v, e in result["variants"].items():
         for mode, w in e.get("warm_start", {}).items():
             lines.append(f"  {v}: DAQP working set {mode:5s}: iterations median "
