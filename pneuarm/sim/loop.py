@@ -14,7 +14,9 @@ writes it to Rerun (.rrd) and Parquet.
 ``run_loop`` runs the ticks between controller steps in compiled code where it may
 (``pneuarm.sim.compiled``, ``ClosedLoop.compiled_span``): each tick's ``head`` (measure, events,
 controllers) is Python at a controller tick; the rest of that tick and the following ticks up
-to the next controller tick (force loops, substeps, trace) are one compiled call. Ticks that
+to the next tick of a controller stepped in Python (force loops, substeps, trace; a position
+PID on its piston axis steps inside them, ``ClosedLoop._bind_controllers``) are one compiled
+call. Ticks that
 need Python (a strike, while the hand moves; the shaker engaging or releasing, noisy sensors,
 output timing) run through ``tail`` one by one; pushes and the shaker's commands run in the compiled ticks
 (``pneuarm.sim.events.PushProgram``, ``CtrlProgram``).
@@ -271,7 +273,7 @@ class ClosedLoop:
 
     def run_ticks(self, i: int, n: int, rec: TickRecord, compiled: bool = True) -> int:
         """Ticks ``i .. n - 1`` (after ``start``): each tick's ``head``, then either the ticks
-        up to the next controller tick in compiled code (``compiled_span``) or the Python
+        up to the next Python controller tick in compiled code (``compiled_span``) or the Python
         ``tail`` and the plant's substeps; the rows go to ``rec``. Returns how many ticks ran
         compiled."""
         plant, sub, u, f_ref, cmd, k_max = (self.plant, self.substeps, self.u, self.f_ref,
@@ -284,7 +286,7 @@ class ClosedLoop:
         while i < n:
             ys = head(i)
             block = span(i, n)
-            if block is not None:  # up to the next controller tick in compiled code
+            if block is not None:  # up to the next Python controller tick, compiled
                 k, ct = block
                 self.run_compiled(ct, i, k, rec)
                 k_max_buf[i:i + k] = k_max
@@ -332,7 +334,8 @@ class ClosedLoop:
 
     def compiled_span(self, i: int, n: int):
         """After ``head(i)``: (k, the plant's ``CompiledTicks``) if ticks ``i .. i + k - 1`` may run
-        compiled (``run_compiled``): up to the next controller tick, the next tick an event
+        compiled (``run_compiled``): up to the next tick of a controller stepped in Python
+        (the compiled PIDs step inside), the next tick an event
         acts, or ``n``. None when tick ``i`` needs the Python ``tail``."""
         if not self._compiled_ok:
             return None
