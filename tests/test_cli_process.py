@@ -87,7 +87,11 @@ def test_ctrl_c_exits_130_with_one_line(tmp_path, spawn):
                   "--out", str(out)])
     _wait_for(out.exists)  # validated and simulating
     time.sleep(0.5)
+    t0 = time.monotonic()
     err = _interrupt(proc)
+    # heard at once: the compiled ticks hand back to Python every 0.25 s of simulated time
+    # (one compiled call for the whole 600 s took 40 s to stop)
+    assert time.monotonic() - t0 < 10.0
     assert proc.returncode == 130, err
     assert err.strip().splitlines() == ["pneuarm: interrupted"]
 

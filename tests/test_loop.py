@@ -183,15 +183,16 @@ def _count_runner_calls(monkeypatch) -> list[int]:
 
 
 @pytest.mark.parametrize(("sets", "calls"), [
-    ((), 1),                          # the PID's ticks compiled: one call for the whole run
+    ((), 8),                          # the PID's ticks compiled: a call per COMPILED_SPAN_S
     (("controller=lqt",), 200),       # a controller stepped in Python: a call per period
-    (("controller.rate_hz=250",), 1),
+    (("controller.rate_hz=250",), 8),
 ])
 def test_position_pid_steps_in_the_compiled_ticks(monkeypatch, sets, calls):
     """testbed-sine's position PID steps inside the compiled ticks (the same compiled step as
-    its Python ``step``, on the reference's compiled form): 2 s in one runner call, the trace
-    and the PID's final state equal the all-Python loop's bit for bit. A controller without a
-    compiled form ends the compiled ticks at each of its periods."""
+    its Python ``step``, on the reference's compiled form): 2 s in 8 runner calls (0.25 s
+    each, so that Ctrl-C is heard), the trace and the PID's final state equal the all-Python
+    loop's bit for bit. A controller without a compiled form ends the compiled ticks at each
+    of its periods."""
     from pneuarm.scenarios.run import build_run
     from pneuarm.scenarios.schema import load_scenario
 

@@ -43,6 +43,10 @@ from pneuarm.sim.events import CtrlProgram, PushProgram, schedules
 from pneuarm.sim.references import kernel_spec
 
 LOOP_COLUMNS = ("_u", "_f_ref", "_cmd", "_k_max")  # per axis, written by the loop (and "_ref")
+# The longest run of compiled ticks, in simulated seconds: Python handles a signal (Ctrl-C)
+# only between compiled calls, and a testbed run under the compiled PID would otherwise be one
+# call (a 600 s run took 40 s to answer Ctrl-C); 0.25 s is ~10 ms of wall time there
+COMPILED_SPAN_S = 0.25
 
 
 @dataclass
@@ -331,19 +335,20 @@ class ClosedLoop:
             if kind[j] == POSITION_PID:
                 spec_rows[j, :len(sp)] = sp
         self._ctl = (kind, np.array(self.divs, np.int64), gains, state, spec_rows, qadr)
+        self._span_max = max(int(round(COMPILED_SPAN_S * self.fast_hz)), 1)
 
     def compiled_span(self, i: int, n: int):
         """After ``head(i)``: (k, the plant's ``CompiledTicks``) if ticks ``i .. i + k - 1`` may run
         compiled (``run_compiled``): up to the next tick of a controller stepped in Python
-        (the compiled PIDs step inside), the next tick an event
-        acts, or ``n``. None when tick ``i`` needs the Python ``tail``."""
+        (the compiled PIDs step inside), the next tick an event acts, ``COMPILED_SPAN_S`` on,
+        or ``n``. None when tick ``i`` needs the Python ``tail``."""
         if not self._compiled_ok:
             return None
         ct = self.plant.compiled_ticks()
         if ct is None:
             return None
-        stop = min([n] + [(i // d + 1) * d for d, kind in zip(self.divs, self._ctl[0])
-                          if kind == PYTHON])
+        stop = min([n, i + self._span_max] + [(i // d + 1) * d for d, kind in
+                                              zip(self.divs, self._ctl[0]) if kind == PYTHON])
         t_next = (i + 1) / self.fast_hz
         for event_tick in self._event_ticks:  # conservative: a tick early is only slower
             if not hasattr(event_tick, "next_busy"):
