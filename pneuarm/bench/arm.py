@@ -17,7 +17,7 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     way); the ratio ``recording_cost`` is that time over the simulation's.
     """
     from pneuarm.bench.sim import (
-        bare_stepping_rtf,
+        bare_at_rest_rtf,
         bracketing,
         motion_cost,
         tracked_stepping_rtf,
@@ -33,9 +33,7 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     no_rec, with_rec, bare, write_s, python_loop, tracked, still = [], [], [], [], [], [], []
 
     def bare_now(plant) -> float:  # a quarter of the run's simulated time, at rest
-        plant.reset((0.7, -2.0), np.random.default_rng(0))
-        return bare_stepping_rtf(plant.model, plant.data, 0.25 * sim_seconds,
-                                 plant.model.actuator("piston1_force").id, 0.0)
+        return bare_at_rest_rtf(plant, (0.7, -2.0), "piston1_force", 0.25 * sim_seconds)
 
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):

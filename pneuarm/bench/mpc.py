@@ -394,17 +394,13 @@ GOAL_STEP_P99_US = 150.0
 
 
 def machine_speed(seconds: float = 4.0, repeats: int = 3) -> float:
-    """The bare ``mj_step`` Python loop of the testbed at rest (``bench.sim.bare_stepping_rtf``),
+    """The bare ``mj_step`` Python loop of the testbed at rest (``bench.sim.bare_at_rest_rtf``),
     in us per substep: the best of ``repeats``."""
-    from pneuarm.bench.sim import bare_stepping_rtf
+    from pneuarm.bench.sim import bare_at_rest_rtf
     from pneuarm.plants.testbed.plant import Testbed
 
     plant = Testbed()
-    best = 0.0
-    for _ in range(repeats):
-        plant.reset([0.0254], np.random.default_rng(0))
-        best = max(best, bare_stepping_rtf(plant.model, plant.data, seconds,
-                                           plant.model.actuator("piston_force").id, 0.0))
+    best = max(bare_at_rest_rtf(plant, [0.0254], "piston_force", seconds) for _ in range(repeats))
     return 1e6 / (best * plant.substeps_per_s)
 
 

@@ -27,6 +27,13 @@ def bare_stepping_rtf(model: mujoco.MjModel, data: mujoco.MjData, sim_seconds: f
     return n * model.opt.timestep / (time.perf_counter() - t0)
 
 
+def bare_at_rest_rtf(plant, x0, motor: str, sim_seconds: float) -> float:
+    """``bare_stepping_rtf`` of ``plant``'s model reset at rest at ``x0`` (zero force on the
+    actuator ``motor``): the benches' baseline, timed just before and after each run."""
+    plant.reset(x0, np.random.default_rng(0))
+    return bare_stepping_rtf(plant.model, plant.data, sim_seconds, plant.model.actuator(motor).id, 0.0)
+
+
 # PD on each piston's stroke of the tracked stepping (N/m, N s/m): stiff enough to hold the
 # run's motion to a fraction of a mm on the testbed and on the arm's pistons
 TRACK_KP_N_PER_M, TRACK_KD_NS_PER_M = 2.0e4, 300.0
@@ -117,11 +124,9 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     rtf_hw = []
     rtf_py = []
     tracked, still = [], []
-    motor = plant.model.actuator("piston_force").id
 
     def bare_now() -> float:  # a quarter of the run's simulated time, at rest
-        plant.reset([0.0254], np.random.default_rng(0))
-        return bare_stepping_rtf(plant.model, plant.data, 0.25 * sim_seconds, motor, 0.0)
+        return bare_at_rest_rtf(plant, [0.0254], "piston_force", 0.25 * sim_seconds)
 
     for _ in range(repeats):  # interleaved, each run bracketed by bare stepping
         before = bare_now()

@@ -720,12 +720,11 @@ class CondensedMPC:
         """Book a compiled caller's successful solve (``flag > 0``, finite, planned): what
         :meth:`finish_direct` does for it, without the failure paths."""
         self.iterations = iterations
+        self.retried = self.rescued = self.infeasible = self._cold = False
         self.status = _DAQP_STATUS.get(flag) or f"DAQP_{flag}"
         self.solve_us = solve_us
+        self.ok = True
         self._s_max = s_max
-        if not self.ok or self._cold or self.retried or self.rescued or self.infeasible:
-            self.retried = self.rescued = self.infeasible = self._cold = False
-            self.ok = True
 
     def _rescue_piqp(self) -> tuple[bool, np.ndarray]:
         """The same QP solved cold by PIQP (dense), when both DAQP solves failed."""

@@ -10,7 +10,8 @@ tick is the Python one, and the two give the same trace bit for bit, tests/test_
 
 A position PID (pneuarm.control.pid) on an axis that is its piston steps here too
 (``ClosedLoop._bind_controllers``): the same compiled step as its Python ``step``, on the
-reference's compiled form, so a testbed run under the PID needs no Python between events.
+reference's compiled form, so a testbed run under the PID needs Python only at events and
+every ``pneuarm.sim.loop.COMPILED_SPAN_S`` (so that Ctrl-C is heard).
 
 A plant that supports it offers ``compiled_ticks()`` (a ``pneuarm.plants.kernel.CompiledTicks``:
 its kernel's arguments, which runner takes them, and how its trace row is gathered).

@@ -123,6 +123,7 @@ class ClosedLoop:
             raise ValueError(f"plant {plant.name!r} takes force references: controllers must output force")
         self.plant, self.axes, self.names, self.events = plant, list(axes), names, tuple(events)
         self.fast_hz, self.keep_diagnostics, self.on_control = fast_hz, keep_diagnostics, on_control
+        self._span_max = max(int(round(COMPILED_SPAN_S * fast_hz)), 1)  # ticks per compiled call
         n_ax = len(axes)
         self.cmd, self.f_ref, self.u = np.zeros(n_ax), np.full(n_ax, math.nan), np.zeros(n_ax)
         self.k_max = np.full(n_ax, math.nan)
@@ -335,7 +336,6 @@ class ClosedLoop:
             if kind[j] == POSITION_PID:
                 spec_rows[j, :len(sp)] = sp
         self._ctl = (kind, np.array(self.divs, np.int64), gains, state, spec_rows, qadr)
-        self._span_max = max(int(round(COMPILED_SPAN_S * self.fast_hz)), 1)
 
     def compiled_span(self, i: int, n: int):
         """After ``head(i)``: (k, the plant's ``CompiledTicks``) if ticks ``i .. i + k - 1`` may run
