@@ -213,6 +213,70 @@ def test_position_pid_steps_in_the_compiled_ticks(monkeypatch, sets, calls):
     assert np.sqrt(np.mean((fast["x"] - fast["x_ref"]) ** 2)) < 2e-3  # it tracks the sine
 
 
+def _assert_same_diagnostics(a, b) -> None:
+    """Every controller step's diagnostics equal (keys in order, values and their types; the
+    plans bit for bit), but the solve times."""
+    assert [len(axis) for axis in a.diagnostics] == [len(axis) for axis in b.diagnostics]
+    for axis_a, axis_b in zip(a.diagnostics, b.diagnostics):
+        for da, db in zip(axis_a, axis_b):
+            assert list(da) == list(db)
+            for key, va in da.items():
+                if key != "solve_us":
+                    vb = db[key]
+                    assert type(va) is type(vb), (da["t"], key)
+                    if isinstance(va, str):
+                        assert va == vb, (da["t"], key)
+                    else:
+                        assert np.array_equal(va, vb, equal_nan=True), (da["t"], key, va, vb)
+
+
+@pytest.mark.parametrize(("sets", "calls"), [
+    ((), 9),  # both MPCs compiled from their second step (the first sets DAQP up): a call
+    # of one period, then one per COMPILED_SPAN_S
+    # DAQP capped at 8 iterations: solves fail inside the compiled ticks and are finished in
+    # Python in the middle of their tick (θ13: DAQP's retry or PIQP's rescue; θ35, PIQP
+    # capped at 3 iterations too: the fallback)
+    (("joints.theta13.controller.daqp_iter_limit=8",
+      "joints.theta35.controller.daqp_iter_limit=8", "joints.theta35.controller.max_iter=3"),
+     None),
+    (("joints.theta13.feedforward=full",), 200),  # cross-joint terms: stepped in Python
+])
+def test_arm_mpcs_step_in_the_compiled_ticks(monkeypatch, sets, calls):
+    """arm-track's two MPCs step inside the compiled ticks (``lean_step_at`` through the
+    joint adapter, on the arm's compiled control state) once DAQP's C model is set up: 2 s
+    in 9 runner calls instead of 200; the trace, every step's diagnostics (but the solve
+    time) and the run metrics equal the all-Python loop's bit for bit, also when solves
+    fail inside the compiled ticks and are finished in Python."""
+    from pneuarm.scenarios.run import build_run
+    from pneuarm.scenarios.schema import load_scenario
+
+    scn = load_scenario("arm-track", ["duration_s=2.0", *sets])
+    traces, counts = [], []
+    for compiled in (True, False):
+        counter = _count_runner_calls(monkeypatch)
+        plant, axes, events, x0 = build_run(scn)
+        traces.append(run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
+                               compiled=compiled))
+        counts.append(counter[0])
+    fast, slow = traces
+    assert counts[1] == 0
+    if calls is not None:
+        assert counts[0] == calls
+    else:  # handed back at the failing ticks: a call after each
+        m13, m35 = fast.run_metrics
+        assert m13["mpc_solver_rescues"] > 10
+        assert m35["mpc_fallback_steps"] > 10
+        assert counts[0] > 100
+    assert fast.compiled_ticks >= 0.9 * len(fast["t"])
+    for col in slow.data:
+        assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
+    assert np.array_equal(fast.frames, slow.frames)
+    _assert_same_diagnostics(fast, slow)
+    untimed = [[{k: v for k, v in m.items() if "_us" not in k} for m in t.run_metrics] for t in traces]
+    assert untimed[0] == untimed[1]
+    assert len(fast.diagnostics[0]) == 200 and "plan_x_m" in fast.diagnostics[0][-1]
+
+
 def test_position_pid_step_is_the_pid_of_section_4_2_1():
     """The compiled PID step against the plain Python PID it replaced (filtered derivative,
     saturation, conditional and clamped integral), on random positions and references that

@@ -42,9 +42,12 @@ from numba.experimental import structref
 from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference, register
 from pneuarm.control.daqp_c import solve_into
 from pneuarm.control.mpc_qp import (
+    ACTIVE_TOL,
+    DAQP_STATUS,
     SOLVERS,
     CondensedMPC,
     StageConstraint,
+    active_rows,
     force_loop_model,
     gather_bounds,
     lqr_terminal,
@@ -159,15 +162,18 @@ STEP_FIELDS = dict(
     psi_map=_F2, prev_rows=_F2, aff_rows=_F2, z_row=_F1, psi=_F1, ze=_F1,  # v2's admittance
     daqp=types.int64[::1], res_i32=types.int32[::1], x=_F1, ts=types.int64[::1],  # DirectModel
     y=_F1, su=_F2, z_aff=_F1, z=_F1,  # the solution and the plan
-    slack_idx=_I1, prev_v=_F1, prev_z=_F1)
-_STEP_TYPE = _StepDataType(list(STEP_FIELDS.items()))
+    slack_idx=_I1, prev_v=_F1, prev_z=_F1,
+    gv_d=_F2, act_starts=_I1, act_slack=_I1, act_g=_F1,  # the active groups (diagnostics,
+    act_out=types.boolean[::1])  # CondensedMPC.active_data)
+STEP_TYPE = _StepDataType(list(STEP_FIELDS.items()))
 @njit(cache=True)
 def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, spec, t_idx, r, z0, offsets, y_ref, w,
                band_lo, band_hi, lim_lo, lim_hi, adm_lo, adm_hi, reach_up, lohi, fused, out, g2,
                table, gather, bounds, psi_map, prev_rows, aff_rows, z_row, psi, ze, daqp,
-               res_i32, x, ts, y, su, z_aff, z, slack_idx, prev_v, prev_z):
+               res_i32, x, ts, y, su, z_aff, z, slack_idx, prev_v, prev_z, gv_d, act_starts,
+               act_slack, act_g, act_out):
     """A :class:`_StepData` of the arrays in ``STEP_FIELDS`` (C-contiguous, as typed)."""
-    k = structref.new(_STEP_TYPE)
+    k = structref.new(STEP_TYPE)
     k.io = io
     k.st = st
     k.cnt = cnt
@@ -213,6 +219,11 @@ def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, spec, t_idx, r, z0, offset
     k.slack_idx = slack_idx
     k.prev_v = prev_v
     k.prev_z = prev_z
+    k.gv_d = gv_d
+    k.act_starts = act_starts
+    k.act_slack = act_slack
+    k.act_g = act_g
+    k.act_out = act_out
     return k
 
 
@@ -408,6 +419,42 @@ def _lean_step(k, fresh, cold):
         return False
     _finish(k, True, 0.0, False, False)
     return True
+
+
+@njit(cache=True)
+def lean_step_at(k, t, x, p_a, p_b, f_n, cold):
+    """``step`` of a controller stepped in compiled code (pneuarm.sim.compiled): the
+    measurement (no velocity signal; ``f_n`` NaN: eq. 9 from the pressures) at time ``t``, then
+    :func:`_lean_step` (DAQP's C model set up, not fresh). Returns whether the solve
+    succeeded; if not, the step is finished in Python (``finish_failed_lean``)."""
+    io = k.io
+    io[I_X], io[I_PA], io[I_PB], io[I_V], io[I_F] = x, p_a, p_b, math.nan, f_n
+    io[I_T], io[I_KF] = t, 1.0
+    return _lean_step(k, False, cold)
+
+
+# A compiled step's diagnostics row (``diagnostics_row``): its time, the adapter's
+# feedforward, then io, the groups' active flags, the decision y and the plan z
+D_T, D_FF, D_IO = 0, 1, 2
+
+
+@njit(cache=True)
+def diagnostics_row(k, row, t, ff) -> None:
+    """What ``diagnostics()`` reads of a successful step, into ``row`` (built into the
+    dict after the compiled ticks, ``book_compiled``): ``D_T``, ``D_FF``, io, the active
+    flags (``CondensedMPC.active_flags``), y, z."""
+    row[D_T], row[D_FF] = t, ff
+    a = D_IO + k.io.shape[0]
+    row[D_IO:a] = k.io
+    m_d = k.act_g.shape[0]
+    active_rows(k.gv_d, k.y[:k.su.shape[1]], k.g2[:m_d], k.lohi[:m_d], k.lohi[m_d:], k.y,
+                 k.act_starts, k.act_slack, ACTIVE_TOL, k.act_g, k.act_out)
+    for j in range(k.act_out.shape[0]):
+        row[a + j] = k.act_out[j]
+    a += k.act_out.shape[0]
+    row[a:a + k.y.shape[0]] = k.y
+    a += k.y.shape[0]
+    row[a:a + k.z.shape[0]] = k.z
 
 
 class _KalmanEstimator:
@@ -661,7 +708,8 @@ class _ImpedanceBoundedMPC(Controller):
             qp.offsets, qp.y_ref, w, band.lo, band.hi, limit.lo, limit.hi, adm_lo, adm_hi,
             self._reach_up, lohi, fused, out, g2, table, gather, bounds, psi_map, prev_rows,
             aff_rows, z_row, psi, ze, daqp, res_i32, x, ts, qp.y, qp.su, qp.z_aff,
-            qp.z.reshape(-1), self._slack_idx, self.prev_v, self.prev_z.reshape(-1))
+            qp.z.reshape(-1), self._slack_idx, self.prev_v, self.prev_z.reshape(-1),
+            *qp.active_data())
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         qp, io = self.qp, self._io
@@ -695,12 +743,24 @@ class _ImpedanceBoundedMPC(Controller):
                 self.solve_us.append(io[O_SOLVE_US])
                 self._fallback_kind = ""
                 return io[O_F]
-            # a failed or non-finite solve: the retry and rescue, then the fallback below
-            ok = qp.finish_direct(int(io[O_FLAG]), int(io[O_ITERS]), io[O_SOLVE_US],
-                                  bool(io[O_FINITE]), io[O_SMAX])
-            total_us = qp.solve_us
-        else:
-            ok, total_us = self._solve()
+            return self.finish_failed_lean(t)  # the retry and rescue, then the fallback
+        ok, total_us = self._solve()
+        return self._conclude(ok, total_us)
+
+    def finish_failed_lean(self, t: float) -> float:
+        """The rest of a step at ``t`` whose compiled solve failed or was not finite (here,
+        or in the compiled ticks: ``lean_step_at``): DAQP's retry and PIQP's rescue
+        (``CondensedMPC.finish_direct``), else the fallback; the force reference."""
+        io = self._io
+        self._last_t, self._d_fric = t, None
+        ok = self.qp.finish_direct(int(io[O_FLAG]), int(io[O_ITERS]), io[O_SOLVE_US],
+                                   bool(io[O_FINITE]), io[O_SMAX])
+        return self._conclude(ok, self.qp.solve_us)
+
+    def _conclude(self, ok: bool, total_us: float) -> float:
+        """A step's bookkeeping after a solve that was not the lean kernel's success, then
+        the fallback if it failed and :func:`_finish`; the force reference."""
+        qp, io = self.qp, self._io
         self.n_retries += qp.retried
         self.n_rescues += qp.rescued
         self.solve_us.append(total_us)
@@ -712,6 +772,60 @@ class _ImpedanceBoundedMPC(Controller):
             dv, fallback, infeasible = self._fallback(io[I_R0], io[I_RD0], io[I_RDD0])
         self._fallback_kind = fallback
         return _finish(self._k, ok, dv, bool(fallback), infeasible)
+
+    # ----------------------------------------------------------------------------------------
+    # Stepped in the compiled ticks (pneuarm.sim.loop.ClosedLoop._bind_controllers)
+    def compiled_ready(self, ref: Reference) -> bool:
+        """Can the compiled ticks step this controller on ``ref`` now (``lean_step_at``):
+        the lean kernel's configuration (DAQP's C API, no dual mode, no cascade, fixed rate
+        bound), its C model set up and solved once, ``ref`` the last step's and compiled."""
+        d = self.qp.direct
+        return (self._lean and self._fixed_rate and d is not None and d is self._k_direct
+                and not d.fresh and ref is self._ref and not self._ref_py)
+
+    def compiled_handle(self) -> tuple[_StepData, bool]:
+        """The step's struct and whether the next DAQP solve starts cold."""
+        return self._k, self.qp.cold
+
+    def diagnostics_width(self) -> int:
+        """The length of a ``diagnostics_row``."""
+        return D_IO + IO_SIZE + len(self._diag_active) + len(self.qp.y) + self.qp.z.size
+
+    def book_compiled(self, rows: np.ndarray, keep_diagnostics: bool) -> list[dict[str, Any]]:
+        """Book the successful steps the compiled ticks made (one ``diagnostics_row`` each,
+        in order): their solve times, the QP's status after the last (``book_direct``) and,
+        with ``keep_diagnostics``, each step's ``diagnostics()`` with its time and
+        feedforward (as the loop keeps them)."""
+        a = D_IO + IO_SIZE
+        n_act, n_y = len(self._diag_active), len(self.qp.y)
+        io_rows = rows[:, D_IO:a]
+        self.solve_us.extend(io_rows[:, O_SOLVE_US].tolist())
+        last = io_rows[-1]
+        self.qp.book_direct(int(last[O_FLAG]), int(last[O_ITERS]), last[O_SOLVE_US], last[O_SMAX])
+        self._last_t, self._d_fric, self._fallback_kind = float(rows[-1, D_T]), None, ""
+        if not keep_diagnostics:
+            return []
+        out = []
+        z_all = rows[:, a + n_act + n_y:].reshape(len(rows), self.n + 1, -1)
+        iu = self.model.i_u
+        for r, act, y, z in zip(rows.tolist(), rows[:, a:a + n_act].tolist(),
+                                rows[:, a + n_act:a + n_act + n_y].tolist(), z_all):
+            io = r[D_IO:a]
+            flag = int(io[O_FLAG])
+            d = dict(t=r[D_T], tau_ff=r[D_FF], solve_us=io[O_SOLVE_US],
+                     status=DAQP_STATUS.get(flag) or f"DAQP_{flag}", iterations=int(io[O_ITERS]),
+                     infeasible=bool(io[O_INFEASIBLE]), fallback="", f_band_n=io[O_BAND],
+                     u_mpc_n=io[O_U], f_friction_comp_n=io[O_COMP], v_est_m_per_s=io[O_VHAT],
+                     d_est_n=io[O_DHAT])
+            for key, flag_j in zip(self._diag_active, act):
+                d[key] = flag_j != 0.0
+            for key, j in self._diag_slack:
+                d[key] = y[j]
+            d["plan_x_m"] = z[:, 0].copy()
+            d["plan_u_n"] = z[1:, iu].copy()
+            d["plan_t_s"] = r[D_T] + self._plan_dt
+            out.append(d)
+        return out
 
     def _set_reference(self, ref: Reference) -> None:
         """Evaluate ``ref`` in the kernels if it has a compiled form (the built-in references

@@ -221,7 +221,7 @@ RETRY_REG = 1e-7
 DAQP_EXIT = {1: "optimal", 2: "soft_optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
              -4: "iteration_limit", -5: "nonconvex", -6: "overdetermined_initial",
              -7: "time_limit"}
-_DAQP_STATUS = {flag: f"DAQP_{name.upper()}" for flag, name in DAQP_EXIT.items()}
+DAQP_STATUS = {flag: f"DAQP_{name.upper()}" for flag, name in DAQP_EXIT.items()}
 
 
 @njit(cache=True)
@@ -252,8 +252,11 @@ def plan(su: np.ndarray, y: np.ndarray, nvn: int, z_aff: np.ndarray,
     return True, s_max
 
 
+ACTIVE_TOL = 1e-6  # a row within this (relative) of its bound is active (diagnostics)
+
+
 @njit(cache=True)
-def _active_rows(gv_d: np.ndarray, v: np.ndarray, g_aff: np.ndarray, lo_d: np.ndarray,
+def active_rows(gv_d: np.ndarray, v: np.ndarray, g_aff: np.ndarray, lo_d: np.ndarray,
                  hi_d: np.ndarray, y: np.ndarray, starts: np.ndarray, slack_idx: np.ndarray,
                  tol: float, g: np.ndarray, out: np.ndarray) -> None:
     """Per group j (rows ``starts[j]:starts[j + 1]``): is a row within ``tol`` (relative) of
@@ -668,7 +671,7 @@ class CondensedMPC:
             x, flag, it = self._retry_daqp()
             self.iterations += it
             self.retried = True
-        status = _DAQP_STATUS.get(flag)
+        status = DAQP_STATUS.get(flag)
         self.status = status if status is not None else f"DAQP_{flag}"
         self.infeasible = flag == -1
         ok = flag > 0
@@ -721,7 +724,7 @@ class CondensedMPC:
         :meth:`finish_direct` does for it, without the failure paths."""
         self.iterations = iterations
         self.retried = self.rescued = self.infeasible = self._cold = False
-        self.status = _DAQP_STATUS.get(flag) or f"DAQP_{flag}"
+        self.status = DAQP_STATUS.get(flag) or f"DAQP_{flag}"
         self.solve_us = solve_us
         self.ok = True
         self._s_max = s_max
@@ -802,13 +805,19 @@ class CondensedMPC:
             return 0.0
         return self._s_max if self.ok else float(self.y[self.nvn:].max())
 
-    def active(self, tol: float = 1e-6) -> dict[str, bool]:
+    def active(self, tol: float = ACTIVE_TOL) -> dict[str, bool]:
         """Per group: is any row at a bound in the last solution (for diagnostics)."""
         return dict(zip(self._names, self.active_flags(tol)))
 
-    def active_flags(self, tol: float = 1e-6) -> list[bool]:
+    def active_data(self) -> tuple[np.ndarray, ...]:
+        """What :meth:`active_flags` works on after the QP's data, for a compiled caller
+        (``active_rows``): the rows' map of V, the groups' row starts and slack indices,
+        and its two buffers (the rows' values, the flags)."""
+        return self._gv_d, self._act_starts, self._act_slack, self._act_g, self._act_out
+
+    def active_flags(self, tol: float = ACTIVE_TOL) -> list[bool]:
         """:meth:`active`'s values in the groups' order (``constraints``)."""
-        _active_rows(self._gv_d, self._y_v, self._g_aff, self._lo_d, self._hi_d, self.y,
+        active_rows(self._gv_d, self._y_v, self._g_aff, self._lo_d, self._hi_d, self.y,
                      self._act_starts, self._act_slack, tol, self._act_g, self._act_out)
         return self._act_out.tolist()
 

@@ -195,11 +195,39 @@ def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, const_rows, u_cmd,
                                                            qvel[dadr[i]], u_cmd[i], c, dt)
 
 
+@njit(cache=True)
+def joint_control_state(qpos, qvel, qj, dj, arm_table, g_ax0, g_ax1, g_table, out) -> None:
+    """A two-joint arm's control state (``ArmPlant.control_state``) into out = (θ, θ̇, ds/dθ,
+    g(θ)), each per joint: the joint angles and rates at qpos[qj], qvel[dj], the moment arms
+    interpolated in their tables (arm_table[k] = grid, arm), g bilinearly in its grid
+    (g_ax0 x g_ax1, g_table[i, j] = both joints' torques) clipped to the ranges (as
+    ``ArmPlant.moment_arms`` and ``gravity_torque``)."""
+    for k in range(2):
+        out[0, k] = qpos[qj[k]]
+        out[1, k] = qvel[dj[k]]
+        out[2, k] = np.interp(out[0, k], arm_table[k, 0], arm_table[k, 1])
+    idx = np.empty(2, np.int64)
+    frac = np.empty(2)
+    for k in range(2):
+        ax = g_ax0 if k == 0 else g_ax1
+        x = min(max(out[0, k], ax[0]), ax[-1])
+        i = min(int((x - ax[0]) / (ax[1] - ax[0])), len(ax) - 2)
+        idx[k], frac[k] = i, (x - ax[i]) / (ax[i + 1] - ax[i])
+    i, j, u, v = idx[0], idx[1], frac[0], frac[1]
+    for c in range(2):
+        out[3, c] = ((1 - u) * (1 - v) * g_table[i, j, c] + u * (1 - v) * g_table[i + 1, j, c]
+                     + (1 - u) * v * g_table[i, j + 1, c] + u * v * g_table[i + 1, j + 1, c])
+
+
 # How a plant's trace row is gathered in compiled code (pneuarm.sim.compiled): per column,
 SRC_CONST, SRC_QPOS, SRC_QVEL, SRC_STATE, SRC_SITE, SRC_AUX, SRC_SPRING = range(7)
 # constants[column] (refreshed by the plant), qpos[a], qvel[a], states[a, b], site_xpos[a, b],
 # the kernel's own per-actuator values (the transmission kernel's strokes)[a], and tendon a's
 # spring force k (length - l0) + c velocity with (k, l0, c) = springs[b] (refreshed).
+
+
+NO_JOINTS = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2, 2)), np.zeros(2),
+             np.zeros(2), np.zeros((2, 2, 2)))  # CompiledTicks.joints of a plant without
 
 
 class CompiledTicks(NamedTuple):
@@ -220,6 +248,10 @@ class CompiledTicks(NamedTuple):
     # piston's own position (unit moment arm: a position PID may step in the compiled ticks,
     # pneuarm.sim.loop.ClosedLoop._bind_controllers), else -1
     axis_qpos: np.ndarray
+    # a two-joint arm's control state in compiled code (``joint_control_state``'s qj, dj,
+    # arm_table, g_ax0, g_ax1, g_table: an MPC may step in the compiled ticks), else
+    # ``NO_JOINTS`` (the same types, qj empty)
+    joints: tuple = NO_JOINTS
 
 
 class Stepper:

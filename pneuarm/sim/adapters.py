@@ -43,6 +43,11 @@ class AxisAdapter:
         """The controller's command for this period."""
         return self.controller.step(t, y, ref)
 
+    def finish_failed(self, t: float, ctx: ControlState) -> float:
+        """The command of a step at ``t`` that the compiled ticks began and whose MPC solve
+        failed (pneuarm.sim.loop.ClosedLoop.run_compiled): finished by the controller."""
+        return self.controller.finish_failed_lean(t)
+
     def piston_force(self, effort: float, ctx: ControlState) -> float:
         """The piston force reference for the command ``effort`` (eq. 106 on a joint)."""
         return effort / ctx.moment_arms[self.j]
@@ -103,6 +108,13 @@ class JointAdapter(AxisAdapter):
         yj = y._replace(f_n=ctx.moment_arms[j] * f_piston - ff)
         self.tau_ff = ff
         return float(self.controller.step(t, yj, ref)) + ff
+
+    def finish_failed(self, t: float, ctx: ControlState) -> float:
+        """``AxisAdapter.finish_failed`` plus the gravity feedforward (the compiled ticks
+        step only adapters without the cross-joint terms or model updates)."""
+        ff = float(ctx.gravity[self.j]) if self.feedforward != "none" else 0.0
+        self.tau_ff = ff
+        return float(self.controller.finish_failed_lean(t)) + ff
 
     def _refresh(self, q: np.ndarray) -> None:
         """LTV: re-linearise the joint's inertia at the current configuration (controllers

@@ -8,10 +8,15 @@ only at the controller rate (``pneuarm.sim.loop.run_loop`` decides when it may: 
 controller due, no strike, no shaker switching, ideal sensors, no output timing; otherwise the
 tick is the Python one, and the two give the same trace bit for bit, tests/test_loop.py).
 
-A position PID (pneuarm.control.pid) on an axis that is its piston steps here too
-(``ClosedLoop._bind_controllers``): the same compiled step as its Python ``step``, on the
-reference's compiled form, so a testbed run under the PID needs Python only at events and
-every ``pneuarm.sim.loop.COMPILED_SPAN_S`` (so that Ctrl-C is heard).
+Controllers step here too (``ClosedLoop._bind_controllers``), the same compiled steps as their
+Python ``step``, on the reference's compiled form: a position PID (pneuarm.control.pid) on an
+axis that is its piston, and the arm's impedance-bounded MPCs (pneuarm.control.mpc,
+``lean_step_at``) through their joint adapters on the arm's compiled control state, once
+DAQP's C model is set up; each MPC step's diagnostics go to a row that Python turns into the
+step's dict after the call (``book_compiled``). A solve that fails hands its tick back to
+Python, which finishes the step (DAQP's retry, PIQP's rescue, the fallback) and the tick. So a
+testbed run under the PID, and the arm's main job, need Python only at events and every
+``pneuarm.sim.loop.COMPILED_SPAN_S`` (so that Ctrl-C is heard).
 
 A plant that supports it offers ``compiled_ticks()`` (a ``pneuarm.plants.kernel.CompiledTicks``:
 its kernel's arguments, which runner takes them, and how its trace row is gathered).
@@ -21,10 +26,13 @@ kernel of cylinders on any MuJoCo transmission (a user's robot).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, types
 
 from pneuarm.control.force_loop import force_pid_step
+from pneuarm.control.mpc import O_F, diagnostics_row, lean_step_at
 from pneuarm.control.pid import position_pid_step
 from pneuarm.plants.kernel import (
     SRC_AUX,
@@ -35,13 +43,18 @@ from pneuarm.plants.kernel import (
     SRC_STATE,
     advance,
     advance_transmission,
+    joint_control_state,
 )
 from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B
 from pneuarm.sim.references import spec_derivatives
 
 HOLD, FORCE_PID = 0, 1  # per axis: hold the input u, or run the force PID on f_ref
 # per axis: its controller steps in Python (the span ends before its next tick), or it is the
-PYTHON, POSITION_PID = 0, 1  # position PID (pneuarm.control.pid), stepped here as well
+# position PID (pneuarm.control.pid) or an MPC (pneuarm.control.mpc), stepped here as well
+PYTHON, POSITION_PID, MPC = 0, 1, 2
+# an MPC axis's adapter (ClosedLoop._ctl's adapt rows): a joint adapter's effort from the
+# pressures (else the measurement's: eq. 9 in the MPC), gravity fed forward, the cylinder's
+A_JOINT, A_GRAVITY, A_AREA_A, A_AREA_B, A_P_ATM = range(5)  # areas and the atmosphere
 # push state (PushProgram.state): a push acted at the last tick, qfrc_applied holds pushes,
 ACTIVE, PUSHED, MAGNITUDE = range(3)  # the summed push force (N)
 
@@ -103,18 +116,61 @@ def _apply_pushes(m_addr, d_addr, totals, on, sites, bodies, site_xpos, qfrc, st
 
 
 @njit(cache=True)
-def _controllers(i, fast_hz, qpos, ctl_kind, ctl_div, ctl_gains, ctl_state, ref_specs, axis_qpos,
-                 cmd, f_ref) -> None:
-    """Tick ``i``'s steps of the controllers compiled here (``ctl_kind``), each every
-    ``ctl_div[j]`` ticks as ``ClosedLoop.head`` steps it: the position PID on the ideal sensor's
-    reading (``qpos[axis_qpos[j]]``), against the reference's compiled form
-    (pneuarm.sim.references.spec_derivatives) at the tick's time; its command is the piston
-    force (the axis is the piston: unit moment arm, eq. 106)."""
-    for j in range(ctl_kind.shape[0]):
-        if ctl_kind[j] == POSITION_PID and i % ctl_div[j] == 0:
-            r, r_dot, _ = spec_derivatives(ref_specs[j], i / fast_hz)
-            cmd[j] = position_pid_step(ctl_gains[j], ctl_state[j], r, r_dot, qpos[axis_qpos[j]])
+def _controllers(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref) -> bool:
+    """Tick ``i``'s steps of the controllers compiled here (``ctl``: see ``ClosedLoop._ctl``),
+    each every ``div[j]`` ticks as ``ClosedLoop.head`` steps it.
+
+    A position PID reads the ideal sensor (``qpos[axis_qpos[j]]``) against the reference's
+    compiled form (pneuarm.sim.references.spec_derivatives); its command is the piston force
+    (the axis is the piston: unit moment arm, eq. 106). An MPC (pneuarm.control.mpc,
+    ``lean_step_at``) reads the joint angle and its cylinder's pressures with the arm's
+    control state (``joint_control_state``: moment arms, gravity), through the joint
+    adapter: the effort of eq. 9 through the moment arm less the gravity feedforward, the
+    torque its output plus the feedforward, the piston force that over the moment arm (eq.
+    106); its diagnostics go to a row of ``diag``.
+    Returns False to hand the tick back to Python: the state is not finite (nothing of the
+    tick ran; ``status`` = 1, -1), an MPC's solve failed (``status`` = 1, its axis: the
+    axes before it stepped) or its output is not finite (2, its axis)."""
+    kind, div, gains, state, specs, axis_qpos, joints, mpc = ctl
+    qj, dj, arm_table, g_ax0, g_ax1, g_table = joints
+    structs, slot, adapt, cold, diag, count, status, cs = mpc
+    t = i / fast_hz
+    have_cs = False
+    for j in range(kind.shape[0]):
+        if kind[j] == PYTHON or i % div[j] != 0:
+            continue
+        if kind[j] == POSITION_PID:
+            r, r_dot, _ = spec_derivatives(specs[j], t)
+            cmd[j] = position_pid_step(gains[j], state[j], r, r_dot, qpos[axis_qpos[j]])
             f_ref[j] = cmd[j]
+            continue
+        if not have_cs:  # the state every controller stepping now sees (ClosedLoop.head)
+            joint_control_state(qpos, qvel, qj, dj, arm_table, g_ax0, g_ax1, g_table, cs)
+            if not math.isfinite(cs[0].sum() + states.sum()):
+                status[0], status[1] = 1, -1
+                return False
+            have_cs = True
+        p_a, p_b = states[j, STATE_P_A], states[j, STATE_P_B]
+        a = adapt[j]
+        ff = cs[3, j] if a[A_GRAVITY] != 0.0 else 0.0
+        f_n = math.nan
+        if a[A_JOINT] != 0.0:  # JointAdapter.step: eq. 9 through the moment arm, less g
+            f_n = cs[2, j] * (p_a * a[A_AREA_A] - p_b * a[A_AREA_B]
+                              - a[A_P_ATM] * (a[A_AREA_A] - a[A_AREA_B])) - ff
+        k = structs[slot[j]]
+        if not lean_step_at(k, t, cs[0, j], p_a, p_b, f_n, cold[j] != 0):
+            status[0], status[1] = 1, j
+            return False
+        cold[j] = 0
+        effort = k.io[O_F] + ff
+        cmd[j] = effort
+        if not math.isfinite(effort):
+            status[0], status[1] = 2, j
+            return False
+        f_ref[j] = effort / cs[2, j]
+        diagnostics_row(k, diag[j, count[j]], t, ff)
+        count[j] += 1
+    return True
 
 
 @njit(cache=True)
@@ -170,23 +226,26 @@ def _record(i, sources, constants, qpos, qvel, states, site_xpos, aux, ten_lengt
 
 
 @njit(cache=True)
-def _tick_start(k, i, m_addr, d_addr, ctrl, qpos, states, site_xpos, u_cmd, mode, f_ref,
+def _tick_start(k, i, m_addr, d_addr, ctrl, qpos, qvel, states, site_xpos, u_cmd, mode, f_ref,
                 pid_gains, pid_state, constants, u_rows, fast_hz, timing, vecs, norms, link_of,
                 totals, on, sites, bodies, qfrc, state, push_col, ctrl_index, ctrl_source,
-                ctrl_values, cmd, f_ref_rows, cmd_rows, ctl) -> None:
-    """Tick ``i`` (the ``k``-th of a run) up to its substeps: the pushes, actuator commands and
-    compiled controllers (from the second tick on: the first one's ran in Python, in the
-    loop's head), the inputs, the pushes applied and the traced push force. ``ctl``: the
-    compiled controllers' (kind, divisor, gains, state, reference specs, sensor qpos)."""
+                ctrl_values, cmd, f_ref_rows, cmd_rows, ctl) -> bool:
+    """Tick ``i`` (the ``k``-th of a run) up to its substeps: the compiled controllers, the
+    pushes and actuator commands (from the second tick on: the first one's ran in Python, in
+    the loop's head), the inputs, the pushes applied and the traced push force. ``ctl``: the
+    compiled controllers (``_controllers``). Returns False, with nothing else of the tick
+    done, when the controllers hand the tick back to Python."""
     if k > 0:
+        if not _controllers(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref):
+            return False
         _push_tick(i / fast_hz, timing, vecs, norms, link_of, totals, on, state)
         _commands(k, ctrl, qpos, ctrl_index, ctrl_source, ctrl_values)
-        _controllers(i, fast_hz, qpos, ctl[0], ctl[1], ctl[2], ctl[3], ctl[4], ctl[5], cmd, f_ref)
     _inputs(i, mode, f_ref, pid_gains, pid_state, states, u_cmd, u_rows, cmd, f_ref_rows,
             cmd_rows)
     _apply_pushes(m_addr, d_addr, totals, on, sites, bodies, site_xpos, qfrc, state)
     if push_col >= 0:
         constants[push_col] = state[MAGNITUDE]
+    return True
 
 
 @njit(cache=True)
@@ -202,13 +261,16 @@ def run_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel, ctrl, dof_d
     Python), the inputs, the pushes applied, ``substeps`` physics substeps, the trace row
     ``rows[i]`` and input ``u_rows[i]``.
     Returns the number of ticks completed: fewer than ``n_ticks`` when an invariant broke in
-    the last one (its code in ``report[0]``)."""
+    the last one (its code in ``report[0]``) or the controllers handed the next one back to
+    Python (``_controllers``)."""
     for k in range(n_ticks):
         i = i0 + k
-        _tick_start(k, i, m_addr, d_addr, ctrl, qpos, states, site_xpos, u_cmd, mode, f_ref,
-                    pid_gains, pid_state, constants, u_rows, fast_hz, timing, vecs, norms,
-                    link_of, totals, on, sites, bodies, qfrc, state, push_col, ctrl_index,
-                    ctrl_source, ctrl_values, cmd, f_ref_rows, cmd_rows, ctl)
+        if not _tick_start(k, i, m_addr, d_addr, ctrl, qpos, qvel, states, site_xpos, u_cmd,
+                           mode, f_ref, pid_gains, pid_state, constants, u_rows, fast_hz, timing,
+                           vecs, norms, link_of, totals, on, sites, bodies, qfrc, state,
+                           push_col, ctrl_index, ctrl_source, ctrl_values, cmd, f_ref_rows,
+                           cmd_rows, ctl):
+            return k
         code = advance(m_addr, d_addr, substeps, dt, qpos, qvel, ctrl, dof_damping, states,
                        const_rows, u_cmd, qadr, dadr, cadr, site_xpos, loops, loop_tol_m,
                        branches, branch_sign, normal, report)
@@ -231,10 +293,12 @@ def run_transmission_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel
     the trace's ``SRC_AUX`` columns are the strokes."""
     for k in range(n_ticks):
         i = i0 + k
-        _tick_start(k, i, m_addr, d_addr, ctrl, qpos, states, site_xpos, u_cmd, mode, f_ref,
-                    pid_gains, pid_state, constants, u_rows, fast_hz, timing, vecs, norms,
-                    link_of, totals, on, sites, bodies, qfrc, state, push_col, ctrl_index,
-                    ctrl_source, ctrl_values, cmd, f_ref_rows, cmd_rows, ctl)
+        if not _tick_start(k, i, m_addr, d_addr, ctrl, qpos, qvel, states, site_xpos, u_cmd,
+                           mode, f_ref, pid_gains, pid_state, constants, u_rows, fast_hz, timing,
+                           vecs, norms, link_of, totals, on, sites, bodies, qfrc, state,
+                           push_col, ctrl_index, ctrl_source, ctrl_values, cmd, f_ref_rows,
+                           cmd_rows, ctl):
+            return k
         code = advance_transmission(m_addr, d_addr, substeps, dt, qpos, qvel, act_length,
                                     act_velocity, ctrl, biasprm, states, const_rows, u_cmd, aadr,
                                     cadr, length0, strokes, report)

@@ -15,8 +15,8 @@ writes it to Rerun (.rrd) and Parquet.
 (``pneuarm.sim.compiled``, ``ClosedLoop.compiled_span``): each tick's ``head`` (measure, events,
 controllers) is Python at a controller tick; the rest of that tick and the following ticks up
 to the next tick of a controller stepped in Python (force loops, substeps, trace; a position
-PID on its piston axis steps inside them, ``ClosedLoop._bind_controllers``) are one compiled
-call. Ticks that
+PID on its piston axis and the arm's MPCs step inside them, ``ClosedLoop._bind_controllers``)
+are one compiled call. Ticks that
 need Python (a strike, while the hand moves; the shaker engaging or releasing, noisy sensors,
 output timing) run through ``tail`` one by one; pushes and the shaker's commands run in the compiled ticks
 (``pneuarm.sim.events.PushProgram``, ``CtrlProgram``).
@@ -31,14 +31,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba.typed import List
 
 from pneuarm.control.base import Controller
 from pneuarm.control.force_loop import ForcePID, make_force_loop
+from pneuarm.control.mpc import D_FF, STEP_TYPE
 from pneuarm.invariants import SimulationDiverged
+from pneuarm.plants.kernel import NO_JOINTS
 from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.signals import AXIS_COLUMNS, Reference, Trace
 from pneuarm.sim.adapters import AxisAdapter
-from pneuarm.sim.compiled import FORCE_PID, HOLD, POSITION_PID, PYTHON, RUNNERS
+from pneuarm.sim.compiled import FORCE_PID, HOLD, MPC, POSITION_PID, PYTHON, RUNNERS
 from pneuarm.sim.events import CtrlProgram, PushProgram, schedules
 from pneuarm.sim.references import kernel_spec
 
@@ -219,8 +222,11 @@ class ClosedLoop:
                     keep.append(item)
             pending[j] = keep
 
-        def head(i: int) -> list:
-            """Tick ``i`` up to its inputs: measure, the events, the controllers due."""
+        def head(i: int, resume: int | None = None) -> list:
+            """Tick ``i`` up to its inputs: measure, the events, the controllers due.
+            ``resume``: the compiled ticks handed tick ``i`` back after the axes before
+            ``resume`` stepped and its MPC's solve failed (``run_compiled``): those are
+            skipped, its step is finished here."""
             nonlocal ctx
             t = i / fast_hz  # exact tick times (MuJoCo's clock accumulates rounding)
             ys = measure()
@@ -235,8 +241,13 @@ class ClosedLoop:
                     raise SimulationDiverged(f"non-finite state of {plant.name} at t = {t:.4f} s")
             for j in n_ax:
                 if stepping[j]:
-                    other = refs[1 - j].derivatives(t)[2] if needs_other_acc[j] else 0.0
-                    cmd[j] = adapters[j].step(t, ys[j], refs[j], ctx, other)
+                    if resume is not None and j <= resume:
+                        if j < resume:
+                            continue  # stepped in the compiled ticks
+                        cmd[j] = adapters[j].finish_failed(t, ctx)
+                    else:
+                        other = refs[1 - j].derivatives(t)[2] if needs_other_acc[j] else 0.0
+                        cmd[j] = adapters[j].step(t, ys[j], refs[j], ctx, other)
                     if not math.isfinite(cmd[j]):
                         raise SimulationDiverged(f"{names[j]} controller {controllers[j].name!r} "
                                                  f"returned {cmd[j]} at t = {t:.4f} s")
@@ -288,15 +299,17 @@ class ClosedLoop:
         u_buf, f_ref_buf, cmd_buf, k_max_buf = rec.loop
         span = self.compiled_span if compiled else lambda i, n: None
         n_compiled = 0
+        resume = None  # a tick the compiled ticks handed back (run_compiled)
         while i < n:
-            ys = head(i)
-            block = span(i, n)
+            ys = head(i, resume if resume is not None and resume >= 0 else None)
+            block = span(i, n) if resume is None else None
+            resume = None
             if block is not None:  # up to the next Python controller tick, compiled
                 k, ct = block
-                self.run_compiled(ct, i, k, rec)
-                k_max_buf[i:i + k] = k_max
-                i += k
-                n_compiled += k
+                done, resume = self.run_compiled(ct, i, k, rec)
+                k_max_buf[i:i + done] = k_max
+                i += done
+                n_compiled += done
                 continue
             tail(i, ys)
             advance(sub, u)
@@ -312,30 +325,61 @@ class ClosedLoop:
 
     def _bind_controllers(self) -> None:
         """Which axes' controllers the compiled ticks step too (``self._ctl``, the runner's
-        ``ctl``): a position PID (pneuarm.control.pid) on an identity adapter, its output the
-        force reference, its reference with a compiled form, on an axis that the plant reads
-        as a qpos with ideal sensors (``CompiledTicks.axis_qpos``: the piston's own position,
-        unit moment arm), with no ``on_control`` callback; the others step in Python."""
+        ``ctl``), with no ``on_control`` callback; the others step in Python.
+
+        A position PID (pneuarm.control.pid) on an identity adapter, its output the force
+        reference, its reference with a compiled form, on an axis that the plant reads as a
+        qpos with ideal sensors (``CompiledTicks.axis_qpos``: the piston's own position, unit
+        moment arm). An MPC (pneuarm.control.mpc) on a plant with a compiled control state
+        (``CompiledTicks.joints``: the arm), through an identity adapter or a joint adapter
+        without the cross-joint feedforward or model updates, with a force loop: in the spans
+        where ``compiled_ready`` (``_kind_now``, set by ``compiled_span``)."""
+        from pneuarm.control.mpc import _ImpedanceBoundedMPC
         from pneuarm.control.pid import PositionPID
+        from pneuarm.sim.adapters import JointAdapter
 
         n_ax = len(self.axes)
         kind, gains, state = np.full(n_ax, PYTHON, np.int64), np.zeros((n_ax, 6)), np.zeros((n_ax, 3))
         specs = [kernel_spec(ax.reference) for ax in self.axes]
         ct = self.plant.compiled_ticks() if self._compiled_ok else None
         qadr = np.full(n_ax, -1, np.int64) if ct is None else ct.axis_qpos.copy()
+        joints = NO_JOINTS if ct is None else ct.joints
+        adapt = np.zeros((n_ax, 5))
+        structs = List.empty_list(STEP_TYPE)
+        slot = np.full(n_ax, -1, np.int64)
+        rows, width = [0] * n_ax, 1
         for j, ax in enumerate(self.axes):
-            c = ax.controller
-            if (type(c) is PositionPID and type(ax.adapter) is AxisAdapter and specs[j] is not None
+            c, ad = ax.controller, ax.adapter
+            if (type(c) is PositionPID and type(ad) is AxisAdapter and specs[j] is not None
                     and qadr[j] >= 0 and self.on_control is None):
                 kind[j] = POSITION_PID
                 gains[j], state[j] = c.gains, c.state
                 c.state = state[j]  # one state, stepped by PositionPID.step and the runner
-        width = max([1] + [len(sp) for sp in specs if sp is not None])
-        spec_rows = np.zeros((n_ax, width))
+            elif (isinstance(c, _ImpedanceBoundedMPC) and len(joints[0]) and specs[j] is not None
+                  and self.on_control is None and self._mode[j] == FORCE_PID
+                  and (type(ad) is AxisAdapter
+                       or (type(ad) is JointAdapter and ad.feedforward in ("none", "gravity")
+                           and not ad.model_update_s))):
+                kind[j] = MPC
+                cyl = self.plant.consts[j]
+                adapt[j] = (type(ad) is JointAdapter, ad.feedforward == "gravity", cyl.area_a,
+                            cyl.area_b, cyl.p_atm)
+                slot[j] = len(structs)
+                structs.append(c.compiled_handle()[0])
+                rows[j] = self._span_max // self.divs[j] + 2
+                width = max(width, c.diagnostics_width())
+        spec_width = max([1] + [len(sp) for sp in specs if sp is not None])
+        spec_rows = np.zeros((n_ax, spec_width))
         for j, sp in enumerate(specs):
             if kind[j] == POSITION_PID:
                 spec_rows[j, :len(sp)] = sp
-        self._ctl = (kind, np.array(self.divs, np.int64), gains, state, spec_rows, qadr)
+        self._kind = kind  # what may step compiled; _kind_now: what does in this span
+        self._kind_now = kind.copy()
+        self._mpc = (structs, slot, adapt, np.zeros(n_ax, np.int64),
+                     np.zeros((n_ax, max(rows), width)), np.zeros(n_ax, np.int64),
+                     np.zeros(2, np.int64), np.zeros((4, max(n_ax, 2))))
+        self._ctl = (self._kind_now, np.array(self.divs, np.int64), gains, state, spec_rows, qadr,
+                     joints, self._mpc)
 
     def compiled_span(self, i: int, n: int):
         """After ``head(i)``: (k, the plant's ``CompiledTicks``) if ticks ``i .. i + k - 1`` may run
@@ -347,8 +391,13 @@ class ClosedLoop:
         ct = self.plant.compiled_ticks()
         if ct is None:
             return None
+        kind_now = self._kind_now
+        for j, kind in enumerate(self._kind):
+            if kind == MPC:
+                ready = self.axes[j].controller.compiled_ready(self.axes[j].reference)
+                kind_now[j] = MPC if ready else PYTHON
         stop = min([n, i + self._span_max] + [(i // d + 1) * d for d, kind in
-                                              zip(self.divs, self._ctl[0]) if kind == PYTHON])
+                                              zip(self.divs, kind_now) if kind == PYTHON])
         t_next = (i + 1) / self.fast_hz
         for event_tick in self._event_ticks:  # conservative: a tick early is only slower
             if not hasattr(event_tick, "next_busy"):
@@ -358,13 +407,22 @@ class ClosedLoop:
                 stop = max(i + 1, math.floor(busy))
         return stop - i, ct
 
-    def run_compiled(self, ct, i: int, k: int, rec: TickRecord) -> None:
+    def run_compiled(self, ct, i: int, k: int, rec: TickRecord) -> tuple[int, int | None]:
         """Ticks ``i .. i + k - 1`` in compiled code, ``head(i)`` done: the pushes, the compiled
         controllers' ticks, force loops or held inputs, the substeps, and in ``rec`` the trace
-        rows, the loop's inputs, force references and commands, and the frames."""
+        rows, the loop's inputs, force references and commands, and the frames. Returns how
+        many ticks ran, and None, or the axis whose MPC solve failed in the next tick (its
+        step is to be finished in Python, ``head``; -1: the whole tick is Python's)."""
         for j, mode in enumerate(self._mode):
             if mode == HOLD:
                 ct.u_cmd[j] = self._axis_input(j, None)
+        structs, slot, _, cold, diag, count, status, _ = self._mpc
+        for j in np.flatnonzero(self._kind_now == MPC):
+            handle, cold[j] = self.axes[j].controller.compiled_handle()
+            if structs[slot[j]] is not handle:  # rebound (bounds changed, C model set up)
+                structs[slot[j]] = handle
+        count[:] = 0
+        status[:] = 0
         pushes = self._push
         pushes.load(self.plant)
         commands = self._no_commands
@@ -381,8 +439,21 @@ class ClosedLoop:
                                   f_ref_rows, cmd_rows, self._ctl)
         pushes.store(self.plant)
         self.u[:] = ct.u_cmd
-        if done < k:
+        for j in np.flatnonzero(count):  # the MPC steps made in there: their bookkeeping
+            rows = diag[j, :count[j]]
+            ax = self.axes[j]
+            self.diagnostics[j].extend(ax.controller.book_compiled(rows, self.keep_diagnostics))
+            ax.adapter.tau_ff = float(rows[-1, D_FF])
+        if done == k:
+            return done, None
+        if not status[0]:
             raise ct.stepper.violation(int(ct.stepper.report[0]))
+        j = int(status[1])
+        if status[0] == 2:
+            t = (i + done) / self.fast_hz
+            raise SimulationDiverged(f"{self.names[j]} controller {self.axes[j].controller.name!r} "
+                                     f"returned {self.cmd[j]} at t = {t:.4f} s")
+        return done, j
 
 
 def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequence = (),

@@ -20,7 +20,6 @@ from collections.abc import Sequence
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from pneuarm.params import ActuatorParams, SensorParams, TimingParams
 from pneuarm.plants.arm import geometry as geo
@@ -36,6 +35,7 @@ from pneuarm.plants.kernel import (
     SRC_STATE,
     CompiledTicks,
     const_rows,
+    joint_control_state,
     make_advance,
     pneumatics_substep,
     sync_chambers,
@@ -177,7 +177,10 @@ class ArmPlant:
         self._g_axes = tuple(np.linspace(lo, hi, GRAVITY_TABLE_POINTS) for lo, hi in self.ranges)
         self._g_table = self.dynamics.gravity_grid(*self._g_axes)
         self._arm_table = np.array([[grid, arm] for grid, arm in self._arm_grid])  # (2, 2, n)
-        self._qj_arr, self._dj_arr = np.array(self._qj, np.int64), np.array(self._dj, np.int64)
+        self._joint_tables = (np.array(self._qj, np.int64), np.array(self._dj, np.int64),
+                              np.ascontiguousarray(self._arm_table, float),
+                              *(np.ascontiguousarray(a, float) for a in self._g_axes),
+                              np.ascontiguousarray(self._g_table, float))
         self.pushes: dict[str, np.ndarray] = {}
         self._force6 = np.zeros(6)
         self.axes = tuple(Axis(j, "rad", lo, hi, act)
@@ -204,7 +207,8 @@ class ArmPlant:
                                        self.u_cmd, np.array(sources, np.int64),
                                        np.zeros(len(sources)), np.array(self._frame_ids, np.int64),
                                        18, self.data.qfrc_applied, np.zeros((0, 3)),
-                                       np.full(2, -1, np.int64))  # joints: moment arms
+                                       np.full(2, -1, np.int64),  # joints: moment arms
+                                       self._joint_tables)
 
     def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
         """A joint controller's design model at configuration ``at`` (rad; default the middle
@@ -357,8 +361,7 @@ class ArmPlant:
         arms and gravity torques, once per controller tick (compiled: the same tables as
         ``moment_arms`` and ``gravity_torque``)."""
         out = np.empty((4, 2))
-        _control_state(self.data.qpos, self.data.qvel, self._qj_arr, self._dj_arr,
-                       self._arm_table, self._g_axes[0], self._g_axes[1], self._g_table, out)
+        joint_control_state(self.data.qpos, self.data.qvel, *self._joint_tables, out)
         if self._velocity.active:
             out[1] = self._velocity.v
         return ControlState(out[0], out[1], out[2], out[3])
@@ -455,24 +458,3 @@ class ArmPlant:
             out.append(Measurement(t=t, x_m=th, p_a_pa=p_a, p_b_pa=p_b, v_m_per_s=v))
         return out
 
-
-@njit(cache=True)
-def _control_state(qpos, qvel, qj, dj, arm_table, g_ax0, g_ax1, g_table, out) -> None:
-    """``ArmPlant.control_state`` into out = (θ, θ̇, ds/dθ, g(θ)), each per joint: the moment
-    arms interpolated in their tables, g bilinearly in its grid clipped to the ranges (as
-    ``moment_arms`` and ``gravity_torque``)."""
-    for k in range(2):
-        out[0, k] = qpos[qj[k]]
-        out[1, k] = qvel[dj[k]]
-        out[2, k] = np.interp(out[0, k], arm_table[k, 0], arm_table[k, 1])
-    idx = np.empty(2, np.int64)
-    frac = np.empty(2)
-    for k in range(2):
-        ax = g_ax0 if k == 0 else g_ax1
-        x = min(max(out[0, k], ax[0]), ax[-1])
-        i = min(int((x - ax[0]) / (ax[1] - ax[0])), len(ax) - 2)
-        idx[k], frac[k] = i, (x - ax[i]) / (ax[i + 1] - ax[i])
-    i, j, u, v = idx[0], idx[1], frac[0], frac[1]
-    for c in range(2):
-        out[3, c] = ((1 - u) * (1 - v) * g_table[i, j, c] + u * (1 - v) * g_table[i + 1, j, c]
-                     + (1 - u) * v * g_table[i, j + 1, c] + u * v * g_table[i + 1, j + 1, c])
