@@ -230,27 +230,31 @@ def _assert_same_diagnostics(a, b) -> None:
                         assert np.array_equal(va, vb, equal_nan=True), (da["t"], key, va, vb)
 
 
-@pytest.mark.parametrize(("sets", "calls"), [
-    ((), 9),  # both MPCs compiled from their second step (the first sets DAQP up): a call
-    # of one period, then one per COMPILED_SPAN_S
+@pytest.mark.parametrize(("name", "sets", "calls"), [
+    # both MPCs compiled from their second step (the first sets DAQP up): a call of one
+    # period, then one per COMPILED_SPAN_S
+    ("arm-track", (), 9),
     # DAQP capped at 8 iterations: solves fail inside the compiled ticks and are finished in
     # Python in the middle of their tick (θ13: DAQP's retry or PIQP's rescue; θ35, PIQP
     # capped at 3 iterations too: the fallback)
-    (("joints.theta13.controller.daqp_iter_limit=8",
-      "joints.theta35.controller.daqp_iter_limit=8", "joints.theta35.controller.max_iter=3"),
-     None),
-    (("joints.theta13.feedforward=full",), 200),  # cross-joint terms: stepped in Python
+    ("arm-track", ("joints.theta13.controller.daqp_iter_limit=8",
+                   "joints.theta35.controller.daqp_iter_limit=8",
+                   "joints.theta35.controller.max_iter=3"), None),
+    ("arm-track", ("joints.theta13.feedforward=full",), 200),  # cross-joint terms: Python
+    ("testbed-sine", ("controller=mpc-v1",), 9),  # the testbed: the cart is the piston
+    ("testbed-sine", ("controller=mpc-v2",), 9),
+    ("testbed-sine", ("controller=mpc-v1", "controller.dual_mode=true"), 200),  # not lean
 ])
-def test_arm_mpcs_step_in_the_compiled_ticks(monkeypatch, sets, calls):
-    """arm-track's two MPCs step inside the compiled ticks (``lean_step_at`` through the
-    joint adapter, on the arm's compiled control state) once DAQP's C model is set up: 2 s
+def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
+    """The MPCs step inside the compiled ticks (``lean_step_at``; on the arm through the
+    joint adapter and the arm's compiled control state) once DAQP's C model is set up: 2 s
     in 9 runner calls instead of 200; the trace, every step's diagnostics (but the solve
     time) and the run metrics equal the all-Python loop's bit for bit, also when solves
     fail inside the compiled ticks and are finished in Python."""
     from pneuarm.scenarios.run import build_run
     from pneuarm.scenarios.schema import load_scenario
 
-    scn = load_scenario("arm-track", ["duration_s=2.0", *sets])
+    scn = load_scenario(name, ["duration_s=2.0", *sets])
     traces, counts = [], []
     for compiled in (True, False):
         counter = _count_runner_calls(monkeypatch)

@@ -127,7 +127,8 @@ def _controllers(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref) -> bool:
     control state (``joint_control_state``: moment arms, gravity), through the joint
     adapter: the effort of eq. 9 through the moment arm less the gravity feedforward, the
     torque its output plus the feedforward, the piston force that over the moment arm (eq.
-    106); its diagnostics go to a row of ``diag``.
+    106); on an axis that is its piston (the testbed) it reads ``qpos[axis_qpos[j]]``, with
+    a unit moment arm; its diagnostics go to a row of ``diag``.
     Returns False to hand the tick back to Python: the state is not finite (nothing of the
     tick ran; ``status`` = 1, -1), an MPC's solve failed (``status`` = 1, its axis: the
     axes before it stepped) or its output is not finite (2, its axis)."""
@@ -145,8 +146,16 @@ def _controllers(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref) -> bool:
             f_ref[j] = cmd[j]
             continue
         if not have_cs:  # the state every controller stepping now sees (ClosedLoop.head)
-            joint_control_state(qpos, qvel, qj, dj, arm_table, g_ax0, g_ax1, g_table, cs)
-            if not math.isfinite(cs[0].sum() + states.sum()):
+            total = states.sum()
+            if qj.shape[0]:  # the arm's joints
+                joint_control_state(qpos, qvel, qj, dj, arm_table, g_ax0, g_ax1, g_table, cs)
+                total += cs[0].sum()
+            else:  # axes that are their pistons (the testbed): unit moment arms, no gravity
+                for a in range(axis_qpos.shape[0]):
+                    if axis_qpos[a] >= 0:
+                        cs[0, a], cs[2, a], cs[3, a] = qpos[axis_qpos[a]], 1.0, 0.0
+                        total += cs[0, a]
+            if not math.isfinite(total):
                 status[0], status[1] = 1, -1
                 return False
             have_cs = True

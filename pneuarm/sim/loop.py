@@ -330,10 +330,11 @@ class ClosedLoop:
         A position PID (pneuarm.control.pid) on an identity adapter, its output the force
         reference, its reference with a compiled form, on an axis that the plant reads as a
         qpos with ideal sensors (``CompiledTicks.axis_qpos``: the piston's own position, unit
-        moment arm). An MPC (pneuarm.control.mpc) on a plant with a compiled control state
-        (``CompiledTicks.joints``: the arm), through an identity adapter or a joint adapter
-        without the cross-joint feedforward or model updates, with a force loop: in the spans
-        where ``compiled_ready`` (``_kind_now``, set by ``compiled_span``)."""
+        moment arm). An MPC (pneuarm.control.mpc) with a force loop, on a plant with a
+        compiled control state (``CompiledTicks.joints``: the arm) through an identity
+        adapter or a joint adapter without the cross-joint feedforward or model updates, or
+        on an axis that is its piston (the testbed) through the identity: in the spans where
+        it is ``compiled_ready`` (``_kind_now``, set by ``compiled_span``)."""
         from pneuarm.control.mpc import _ImpedanceBoundedMPC
         from pneuarm.control.pid import PositionPID
         from pneuarm.sim.adapters import JointAdapter
@@ -355,11 +356,12 @@ class ClosedLoop:
                 kind[j] = POSITION_PID
                 gains[j], state[j] = c.gains, c.state
                 c.state = state[j]  # one state, stepped by PositionPID.step and the runner
-            elif (isinstance(c, _ImpedanceBoundedMPC) and len(joints[0]) and specs[j] is not None
+            elif (isinstance(c, _ImpedanceBoundedMPC) and specs[j] is not None and ct is not None
                   and self.on_control is None and self._mode[j] == FORCE_PID
-                  and (type(ad) is AxisAdapter
-                       or (type(ad) is JointAdapter and ad.feedforward in ("none", "gravity")
-                           and not ad.model_update_s))):
+                  and ((len(joints[0]) and (type(ad) is AxisAdapter or (
+                      type(ad) is JointAdapter and ad.feedforward in ("none", "gravity")
+                      and not ad.model_update_s)))
+                       or (not len(joints[0]) and qadr[j] >= 0 and type(ad) is AxisAdapter))):
                 kind[j] = MPC
                 cyl = self.plant.consts[j]
                 adapt[j] = (type(ad) is JointAdapter, ad.feedforward == "gravity", cyl.area_a,
