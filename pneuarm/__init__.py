@@ -24,6 +24,9 @@ def _key_numba_cache() -> None:
     stale machine code (found when a change of the actuator state left pneuarm.sim.compiled's
     cached ticks on the old layout). The folder is ``pneuarm-numba/<hash>`` in
     ``$NUMBA_CACHE_DIR`` or ``~/.cache``; without a writable one numba keeps its default.
+    The folder is set in ``$NUMBA_CACHE_DIR``, which subprocesses inherit (the CLI, sweep
+    workers, notebook kernels): they find the same root there, not a folder nested in it
+    (each nesting was a cold cache, a minute of compiling per process).
     """
     import sys
 
@@ -34,7 +37,10 @@ def _key_numba_cache() -> None:
         digest.update(path.read_bytes())
     numba = sys.modules.get("numba")
     user = numba.config.CACHE_DIR if numba is not None else os.environ.get("NUMBA_CACHE_DIR")
-    root = Path(user or Path.home() / ".cache") / "pneuarm-numba"
+    base = Path(user or Path.home() / ".cache")
+    if base.parent.name == "pneuarm-numba":  # set by pneuarm in a parent process, whose
+        base = base.parent.parent  # environment a subprocess inherits: the same root
+    root = base / "pneuarm-numba"
     folder = root / digest.hexdigest()[:16]
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -421,3 +421,13 @@ def test_numba_cache_is_keyed_by_every_source_file(tmp_path):
         dirs.append(Path(out.stdout.strip()))
     assert dirs[0].parent == dirs[1].parent == tmp_path / "c" / "pneuarm-numba"
     assert dirs[0] != dirs[1]
+    # a subprocess of a process that imported pneuarm inherits NUMBA_CACHE_DIR (set to the
+    # folder): it uses the same folder, not one nested in it (a cold cache each time)
+    child = ("import pneuarm, os, subprocess, sys; print(subprocess.run([sys.executable, '-c', "
+             "\"import pneuarm, os; print(os.environ['NUMBA_CACHE_DIR'])\"], capture_output=True,"
+             " text=True, check=True).stdout.strip())")
+    out = subprocess.run([sys.executable, "-c", child],
+                         env={**os.environ, "PYTHONPATH": str(tmp_path / "copy0"),
+                              "NUMBA_CACHE_DIR": str(tmp_path / "c")},
+                         capture_output=True, text=True, check=True, cwd=tmp_path / "copy0")
+    assert Path(out.stdout.strip()) == dirs[0]

@@ -328,9 +328,9 @@ class ClosedLoop:
         ``ctl``), with no ``on_control`` callback; the others step in Python.
 
         A position PID (pneuarm.control.pid) on an identity adapter, its output the force
-        reference, its reference with a compiled form, on an axis that the plant reads as a
-        qpos with ideal sensors (``CompiledTicks.axis_qpos``: the piston's own position, unit
-        moment arm). An MPC (pneuarm.control.mpc) with a force loop, on a plant with a
+        reference of a force loop (a held input would not follow it), its reference with a
+        compiled form, on an axis that the plant reads as a qpos with ideal sensors
+        (``CompiledTicks.axis_qpos``: the piston's own position, unit moment arm). An MPC (pneuarm.control.mpc) with a force loop, on a plant with a
         compiled control state (``CompiledTicks.joints``: the arm) through an identity
         adapter or a joint adapter without the cross-joint feedforward or model updates, or
         on an axis that is its piston (the testbed) through the identity: in the spans where
@@ -352,7 +352,7 @@ class ClosedLoop:
         for j, ax in enumerate(self.axes):
             c, ad = ax.controller, ax.adapter
             if (type(c) is PositionPID and type(ad) is AxisAdapter and specs[j] is not None
-                    and qadr[j] >= 0 and self.on_control is None):
+                    and qadr[j] >= 0 and self.on_control is None and self._mode[j] == FORCE_PID):
                 kind[j] = POSITION_PID
                 gains[j], state[j] = c.gains, c.state
                 c.state = state[j]  # one state, stepped by PositionPID.step and the runner
