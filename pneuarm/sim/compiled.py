@@ -116,15 +116,28 @@ def _apply_pushes(m_addr, d_addr, totals, on, sites, bodies, site_xpos, qfrc, st
 
 
 @njit(cache=True)
-def _controllers(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref) -> bool:
-    """Tick ``i``'s steps of the controllers compiled here (``ctl``: see ``ClosedLoop._ctl``),
-    each every ``div[j]`` ticks as ``ClosedLoop.head`` steps it.
+def _controllers(i, fast_hz, qpos, ctl_kind, ctl_div, ctl_gains, ctl_state, ref_specs, axis_qpos,
+                 cmd, f_ref) -> None:
+    """Tick ``i``'s steps of the position PIDs compiled here (``ctl_kind``), each every
+    ``ctl_div[j]`` ticks as ``ClosedLoop.head`` steps it: the PID on the ideal sensor's
+    reading (``qpos[axis_qpos[j]]``), against the reference's compiled form
+    (pneuarm.sim.references.spec_derivatives) at the tick's time; its command is the piston
+    force (the axis is the piston: unit moment arm, eq. 106)."""
+    for j in range(ctl_kind.shape[0]):
+        if ctl_kind[j] == POSITION_PID and i % ctl_div[j] == 0:
+            r, r_dot, _ = spec_derivatives(ref_specs[j], i / fast_hz)
+            cmd[j] = position_pid_step(ctl_gains[j], ctl_state[j], r, r_dot, qpos[axis_qpos[j]])
+            f_ref[j] = cmd[j]
 
-    A position PID reads the ideal sensor (``qpos[axis_qpos[j]]``) against the reference's
-    compiled form (pneuarm.sim.references.spec_derivatives); its command is the piston force
-    (the axis is the piston: unit moment arm, eq. 106). An MPC (pneuarm.control.mpc,
-    ``lean_step_at``) reads the joint angle and its cylinder's pressures with the arm's
-    control state (``joint_control_state``: moment arms, gravity), through the joint
+
+@njit(cache=True)
+def _mpcs(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref) -> bool:
+    """Tick ``i``'s steps of the MPCs compiled here (``ctl``: see ``ClosedLoop._ctl``), each
+    every ``div[j]`` ticks as ``ClosedLoop.head`` steps it (a plant's compiled controllers
+    are PIDs, ``_controllers``, or MPCs, not both: ``ClosedLoop._bind_controllers``).
+
+    An MPC (pneuarm.control.mpc, ``lean_step_at``) reads the joint angle and its cylinder's
+    pressures with the arm's control state (``joint_control_state``: moment arms, gravity), through the joint
     adapter: the effort of eq. 9 through the moment arm less the gravity feedforward, the
     torque its output plus the feedforward, the piston force that over the moment arm (eq.
     106); on an axis that is its piston (the testbed) it reads ``qpos[axis_qpos[j]]``, with
@@ -132,18 +145,13 @@ def _controllers(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref) -> bool:
     Returns False to hand the tick back to Python: the state is not finite (nothing of the
     tick ran; ``status`` = 1, -1), an MPC's solve failed (``status`` = 1, its axis: the
     axes before it stepped) or its output is not finite (2, its axis)."""
-    kind, div, gains, state, specs, axis_qpos, joints, mpc = ctl
+    kind, div, axis_qpos, joints, mpc = ctl[0], ctl[1], ctl[5], ctl[6], ctl[7]
     qj, dj, arm_table, g_ax0, g_ax1, g_table = joints
     structs, slot, adapt, cold, diag, count, status, cs = mpc
     t = i / fast_hz
     have_cs = False
     for j in range(kind.shape[0]):
-        if kind[j] == PYTHON or i % div[j] != 0:
-            continue
-        if kind[j] == POSITION_PID:
-            r, r_dot, _ = spec_derivatives(specs[j], t)
-            cmd[j] = position_pid_step(gains[j], state[j], r, r_dot, qpos[axis_qpos[j]])
-            f_ref[j] = cmd[j]
+        if kind[j] != MPC or i % div[j] != 0:
             continue
         if not have_cs:  # the state every controller stepping now sees (ClosedLoop.head)
             total = states.sum()
@@ -238,17 +246,21 @@ def _record(i, sources, constants, qpos, qvel, states, site_xpos, aux, ten_lengt
 def _tick_start(k, i, m_addr, d_addr, ctrl, qpos, qvel, states, site_xpos, u_cmd, mode, f_ref,
                 pid_gains, pid_state, constants, u_rows, fast_hz, timing, vecs, norms, link_of,
                 totals, on, sites, bodies, qfrc, state, push_col, ctrl_index, ctrl_source,
-                ctrl_values, cmd, f_ref_rows, cmd_rows, ctl) -> bool:
-    """Tick ``i`` (the ``k``-th of a run) up to its substeps: the compiled controllers, the
-    pushes and actuator commands (from the second tick on: the first one's ran in Python, in
-    the loop's head), the inputs, the pushes applied and the traced push force. ``ctl``: the
-    compiled controllers (``_controllers``). Returns False, with nothing else of the tick
-    done, when the controllers hand the tick back to Python."""
+                ctrl_values, cmd, f_ref_rows, cmd_rows, ctl, mpcs) -> bool:
+    """Tick ``i`` (the ``k``-th of a run) up to its substeps: the compiled MPCs, the pushes,
+    actuator commands and compiled PIDs (from the second tick on: the first one's ran in
+    Python, in the loop's head), the inputs, the pushes applied and the traced push force.
+    ``ctl``: the compiled controllers (``_mpcs``, ``_controllers``); ``mpcs``: None when no
+    MPC steps in these ticks (numba then compiles a runner without them: with the MPCs'
+    code in it the testbed's ticks under the PID took 1.18x as long). Returns False, with
+    nothing else of the tick done, when the MPCs hand the tick back to Python."""
     if k > 0:
-        if not _controllers(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref):
-            return False
+        if mpcs is not None:  # (None: no MPC steps here, and none is compiled in)
+            if not _mpcs(i, fast_hz, qpos, qvel, states, ctl, cmd, f_ref):
+                return False
         _push_tick(i / fast_hz, timing, vecs, norms, link_of, totals, on, state)
         _commands(k, ctrl, qpos, ctrl_index, ctrl_source, ctrl_values)
+        _controllers(i, fast_hz, qpos, ctl[0], ctl[1], ctl[2], ctl[3], ctl[4], ctl[5], cmd, f_ref)
     _inputs(i, mode, f_ref, pid_gains, pid_state, states, u_cmd, u_rows, cmd, f_ref_rows,
             cmd_rows)
     _apply_pushes(m_addr, d_addr, totals, on, sites, bodies, site_xpos, qfrc, state)
@@ -263,7 +275,8 @@ def run_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel, ctrl, dof_d
               normal, report, u_cmd, mode, f_ref, pid_gains, pid_state, sources, constants,
               rows, u_rows, frame_ids, frame_div, frames, fast_hz, timing, vecs, norms, link_of,
               totals, on, sites, bodies, qfrc, state, push_col, ctrl_index, ctrl_source,
-              ctrl_values, ten_length, ten_velocity, springs, cmd, f_ref_rows, cmd_rows, ctl):
+              ctrl_values, ten_length, ten_velocity, springs, cmd, f_ref_rows, cmd_rows, ctl,
+              mpcs):
     """Fast ticks ``i0 .. i0 + n_ticks - 1`` on the slider-crank kernel (``advance``): per tick
     the pushes (``PushProgram``: timing, vectors, ..., ``state``) and actuator commands
     (``CtrlProgram``: ctrl_index, ...; both from the second tick on: the first one's ran in
@@ -271,14 +284,14 @@ def run_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel, ctrl, dof_d
     ``rows[i]`` and input ``u_rows[i]``.
     Returns the number of ticks completed: fewer than ``n_ticks`` when an invariant broke in
     the last one (its code in ``report[0]``) or the controllers handed the next one back to
-    Python (``_controllers``)."""
+    Python (``_mpcs``)."""
     for k in range(n_ticks):
         i = i0 + k
         if not _tick_start(k, i, m_addr, d_addr, ctrl, qpos, qvel, states, site_xpos, u_cmd,
                            mode, f_ref, pid_gains, pid_state, constants, u_rows, fast_hz, timing,
                            vecs, norms, link_of, totals, on, sites, bodies, qfrc, state,
                            push_col, ctrl_index, ctrl_source, ctrl_values, cmd, f_ref_rows,
-                           cmd_rows, ctl):
+                           cmd_rows, ctl, mpcs):
             return k
         code = advance(m_addr, d_addr, substeps, dt, qpos, qvel, ctrl, dof_damping, states,
                        const_rows, u_cmd, qadr, dadr, cadr, site_xpos, loops, loop_tol_m,
@@ -297,7 +310,7 @@ def run_transmission_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel
                            sources, constants, rows, u_rows, frame_ids, frame_div, frames, fast_hz,
                            timing, vecs, norms, link_of, totals, on, sites, bodies, qfrc, state,
                            push_col, ctrl_index, ctrl_source, ctrl_values, ten_length,
-                           ten_velocity, springs, cmd, f_ref_rows, cmd_rows, ctl):
+                           ten_velocity, springs, cmd, f_ref_rows, cmd_rows, ctl, mpcs):
     """``run_ticks`` on the kernel of cylinders on any transmission (``advance_transmission``);
     the trace's ``SRC_AUX`` columns are the strokes."""
     for k in range(n_ticks):
@@ -306,7 +319,7 @@ def run_transmission_ticks(i0, n_ticks, substeps, m_addr, d_addr, dt, qpos, qvel
                            mode, f_ref, pid_gains, pid_state, constants, u_rows, fast_hz, timing,
                            vecs, norms, link_of, totals, on, sites, bodies, qfrc, state,
                            push_col, ctrl_index, ctrl_source, ctrl_values, cmd, f_ref_rows,
-                           cmd_rows, ctl):
+                           cmd_rows, ctl, mpcs):
             return k
         code = advance_transmission(m_addr, d_addr, substeps, dt, qpos, qvel, act_length,
                                     act_velocity, ctrl, biasprm, states, const_rows, u_cmd, aadr,

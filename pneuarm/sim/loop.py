@@ -375,11 +375,13 @@ class ClosedLoop:
         for j, sp in enumerate(specs):
             if kind[j] == POSITION_PID:
                 spec_rows[j, :len(sp)] = sp
+        if (kind == MPC).any():  # PIDs or MPCs (pneuarm.sim.compiled._mpcs): the MPCs
+            kind[kind == POSITION_PID] = PYTHON  # (a PID's axis has no other axis today)
         self._kind = kind  # what may step compiled; _kind_now: what does in this span
         self._kind_now = kind.copy()
         self._mpc = (structs, slot, adapt, np.zeros(n_ax, np.int64),
                      np.zeros((n_ax, max(rows), width)), np.zeros(n_ax, np.int64),
-                     np.zeros(2, np.int64), np.zeros((4, max(n_ax, 2))))
+                     np.zeros(3, np.int64), np.zeros((4, max(n_ax, 2))))
         self._ctl = (self._kind_now, np.array(self.divs, np.int64), gains, state, spec_rows, qadr,
                      joints, self._mpc)
 
@@ -409,6 +411,12 @@ class ClosedLoop:
                 stop = max(i + 1, math.floor(busy))
         return stop - i, ct
 
+    def _ctl_now(self, status: np.ndarray) -> tuple:
+        """The runner's ``ctl`` and ``mpcs``: without an MPC stepping in these ticks, the PIDs'
+        part alone and None (numba compiles that runner apart: passing the MPCs' arrays to
+        every tick made the testbed's compiled ticks under the PID 1.16x slower)."""
+        return (self._ctl, status) if status[2] else (self._ctl[:6], None)
+
     def run_compiled(self, ct, i: int, k: int, rec: TickRecord) -> tuple[int, int | None]:
         """Ticks ``i .. i + k - 1`` in compiled code, ``head(i)`` done: the pushes, the compiled
         controllers' ticks, force loops or held inputs, the substeps, and in ``rec`` the trace
@@ -425,6 +433,7 @@ class ClosedLoop:
                 structs[slot[j]] = handle
         count[:] = 0
         status[:] = 0
+        status[2] = (self._kind_now == MPC).any()  # the runner steps MPCs
         pushes = self._push
         pushes.load(self.plant)
         commands = self._no_commands
@@ -438,7 +447,7 @@ class ClosedLoop:
                                   self.fast_hz, *pushes.args(), ct.qfrc_applied, pushes.state,
                                   ct.push_col, commands.index, commands.source, commands.values,
                                   d.ten_length, d.ten_velocity, ct.springs, self.cmd,
-                                  f_ref_rows, cmd_rows, self._ctl)
+                                  f_ref_rows, cmd_rows, *self._ctl_now(status))
         pushes.store(self.plant)
         self.u[:] = ct.u_cmd
         for j in np.flatnonzero(count):  # the MPC steps made in there: their bookkeeping
