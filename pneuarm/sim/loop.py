@@ -330,11 +330,13 @@ class ClosedLoop:
         A position PID (pneuarm.control.pid) on an identity adapter, its output the force
         reference of a force loop (a held input would not follow it), its reference with a
         compiled form, on an axis that the plant reads as a qpos with ideal sensors
-        (``CompiledTicks.axis_qpos``: the piston's own position, unit moment arm). An MPC (pneuarm.control.mpc) with a force loop, on a plant with a
-        compiled control state (``CompiledTicks.joints``: the arm) through an identity
-        adapter or a joint adapter without the cross-joint feedforward or model updates, or
-        on an axis that is its piston (the testbed) through the identity: in the spans where
-        it is ``compiled_ready`` (``_kind_now``, set by ``compiled_span``)."""
+        (``CompiledTicks.axis_qpos``: the piston's own position, unit moment arm).
+
+        An MPC (pneuarm.control.mpc) with a force loop, on a plant with a compiled control
+        state (``CompiledTicks.joints``: the arm) through an identity adapter or a joint
+        adapter without the cross-joint feedforward or model updates, or on an axis that is
+        its piston (the testbed) through the identity: in the spans where it is
+        ``compiled_ready`` (``_kind_now``, set by ``compiled_span``)."""
         from pneuarm.control.mpc import _ImpedanceBoundedMPC
         from pneuarm.control.pid import PositionPID
         from pneuarm.sim.adapters import JointAdapter
@@ -427,10 +429,8 @@ class ClosedLoop:
             if mode == HOLD:
                 ct.u_cmd[j] = self._axis_input(j, None)
         structs, slot, _, cold, diag, count, status, _ = self._mpc
-        for j in np.flatnonzero(self._kind_now == MPC):
-            handle, cold[j] = self.axes[j].controller.compiled_handle()
-            if structs[slot[j]] is not handle:  # rebound (bounds changed, C model set up)
-                structs[slot[j]] = handle
+        for j in np.flatnonzero(self._kind_now == MPC):  # its struct now (rebound when its
+            structs[slot[j]], cold[j] = self.axes[j].controller.compiled_handle()  # bounds change)
         count[:] = 0
         status[:] = 0
         status[2] = (self._kind_now == MPC).any()  # the runner steps MPCs
