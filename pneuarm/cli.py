@@ -307,7 +307,10 @@ def cmd_bench(args) -> int:
         print(f"  every 1 kHz tick in Python: {r['python_loop_real_time_factor']:.2f}x real time; "
               f"compiled ticks ({100 * r['compiled_tick_fraction']:.0f} % of them) "
               f"{r['compiled_speedup']:.2f}x faster")
-        print(f"  MPC solve median {r['mpc_solve_us_median']:.0f} us, p99 {r['mpc_solve_us_p99']:.0f} us")
+        print(f"  MPC step in the compiled ticks (the whole step, both joints) median "
+              f"{r['mpc_step_in_loop_us_median']:.0f} us, p99 {r['mpc_step_in_loop_us_p99']:.0f} us; "
+              f"of it DAQP's update + solve median {r['mpc_solve_us_median']:.0f} us, p99 "
+              f"{r['mpc_solve_us_p99']:.0f} us")
     print(f"wrote {out / 'bench.json'}")
     return 0
 

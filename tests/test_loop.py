@@ -255,14 +255,22 @@ def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
     from pneuarm.scenarios.schema import load_scenario
 
     scn = load_scenario(name, ["duration_s=2.0", *sets])
-    traces, counts = [], []
+    traces, counts, ctrls = [], [], []
     for compiled in (True, False):
         counter = _count_runner_calls(monkeypatch)
         plant, axes, events, x0 = build_run(scn)
         traces.append(run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
                                compiled=compiled))
         counts.append(counter[0])
+        ctrls.append([ax.controller for ax in axes])
     fast, slow = traces
+    for fast_c, slow_c in zip(*ctrls):  # the lean kernel's own clock: one entry per step it
+        assert len(fast_c.kernel_us) == len(slow_c.kernel_us)  # made whole, in both loops
+        if calls == 9:  # every step lean but the first (DAQP's set-up): the kernel's time
+            kernel, solve = np.array(fast_c.kernel_us), np.array(fast_c.solve_us)
+            assert len(kernel) == len(solve) - 1 == 199  # contains its DAQP update + solve
+            assert np.all(kernel > solve[1:]) and np.all(kernel < 1e5)
+            assert fast_c.run_metrics()["mpc_kernel_us_median"] == np.median(kernel)
     assert counts[1] == 0
     if calls is not None:
         assert counts[0] == calls

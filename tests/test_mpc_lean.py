@@ -224,3 +224,22 @@ def test_warm_start_study_shifts_each_group_by_one_stage(name):
     out = warm_starts(run["qps"], qp)
     assert out["keep"]["failures"] == 0
     assert out["shift"]["max_du0_dev_from_keep_n"] < 1e-8
+
+
+@pytest.mark.parametrize("name", ["mpc-v1", "mpc-v2"])
+def test_kernel_clock_nests_inside_the_step_and_around_the_solve(name):
+    """The lean kernel's own clock (``O_KERNEL_US``, what the compiled ticks pay for a step):
+    one entry per step it made whole (all but the first, DAQP's set-up), each longer than its
+    DAQP update + solve and shorter than the whole ``controller.step`` timed around it from
+    Python; ``bench mpc``'s in-loop figure is the same clock in the compiled ticks."""
+    from pneuarm.bench.mpc import in_loop_step
+
+    ctrl = make_controller(name, {"friction": "additive"})
+    run = run_model_loop(ctrl, 0.5)
+    kernel, solve = np.array(ctrl.kernel_us), np.array(ctrl.solve_us)
+    assert len(kernel) == len(solve) - 1 == len(run["step_us"]) - 1
+    assert np.all(kernel > solve[1:])
+    assert np.all(kernel < run["step_us"][1:])
+    loop = in_loop_step(name, 0.3)
+    assert loop["compiled_tick_fraction"] > 0.8
+    assert loop["kernel_us_median"] > loop["solve_us_median"] > 0.0

@@ -69,6 +69,9 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "compiled_tick_fraction": trace.compiled_ticks / len(trace["t"]),
         "mpc_solve_us_median": metrics["mpc"]["solve_us_median"],
         "mpc_solve_us_p99": metrics["mpc"]["solve_us_p99"],
+        # both MPCs' whole step as the compiled ticks pay it (lean_step_at, no Python around it)
+        "mpc_step_in_loop_us_median": metrics["mpc"]["kernel_us_median"],
+        "mpc_step_in_loop_us_p99": metrics["mpc"]["kernel_us_p99"],
     }
     write_bench_json(out_dir, result)
     return result

@@ -3,13 +3,15 @@
 The controller runs closed loop for thousands of 100 Hz steps on the *model plant*: the
 force-loop-closed cylinder of eqs. 60-61 with Stribeck-tanh friction (eq. 12) integrated at
 5 kHz, and a 1 Hz sine reference plus steps (so the band and admittance constraints switch on
-and off). The whole ``controller.step`` is timed (what the loop pays), with the default solver
-(DAQP through its C API), with DAQP through ``daqp.Model`` and with PIQP; every step's
+and off). The whole ``controller.step`` is timed (what a Python loop pays), with the default
+solver (DAQP through its C API), with DAQP through ``daqp.Model`` and with PIQP; every step's
 first move is checked against quadprog's exact solution of its QP and the closed-loop metrics
 of the other runs are compared with the default run's.
 The first ``qp_steps`` QPs of the default run are solved again, in the same process, interleaved
 QP by QP, by DAQP (hot-started), PIQP, quadprog (the exact reference), OSQP (warm-started) and
-Clarabel. ``pneuarm bench mpc --out DIR`` writes ``DIR/bench.json``.
+Clarabel. Then each variant runs on the testbed in MuJoCo (``testbed-sine``'s plant, the same
+reference), stepped inside the compiled ticks as the simulation loop steps it; the step's own
+clock gives what that loop pays (``in_loop_step``). ``pneuarm bench mpc --out DIR`` writes ``DIR/bench.json``.
 """
 
 from __future__ import annotations
@@ -404,6 +406,35 @@ def machine_speed(seconds: float = 4.0, repeats: int = 3) -> float:
     return 1e6 / (best * plant.substeps_per_s)
 
 
+IN_LOOP_SCENARIO, IN_LOOP_S = "testbed-sine", 20.0
+
+
+def in_loop_step(name: str, duration_s: float) -> dict[str, Any]:
+    """The MPC step as the simulation loop pays it: the testbed on MuJoCo (``IN_LOOP_SCENARIO``:
+    the valve and chamber model at 5 kHz, the force loop at 1 kHz) under ``name`` with the
+    bench's configuration (additive friction compensation) and reference
+    (:func:`bench_reference`), for ``duration_s``; the controller is stepped inside the
+    compiled ticks (``lean_step_at``: no Python around it). The whole step's median and p99
+    by its own clock (``O_KERNEL_US``), DAQP's part, the RMSE."""
+    from pneuarm.scenarios.run import build_run
+    from pneuarm.scenarios.schema import load_scenario
+    from pneuarm.sim.loop import run_loop
+
+    scn = load_scenario(IN_LOOP_SCENARIO, [f"controller={name}", "controller.friction=additive",
+                                           f"duration_s={duration_s!r}"])
+    plant, axes, events, _ = build_run(scn)
+    axes[0].reference = ref = bench_reference(duration_s)
+    trace = run_loop(plant, axes, duration_s, events=events, seed=scn.seed,
+                     x0=[float(ref(0.0))], keep_diagnostics=False)
+    m = trace.run_metrics[0]
+    return dict(scenario=IN_LOOP_SCENARIO, duration_s=duration_s,
+                compiled_tick_fraction=trace.compiled_ticks / len(trace["t"]),
+                kernel_us_median=m["mpc_kernel_us_median"], kernel_us_p99=m["mpc_kernel_us_p99"],
+                solve_us_median=m["mpc_solve_us_median"], solve_us_p99=m["mpc_solve_us_p99"],
+                rmse_mm=1e3 * float(np.sqrt(np.mean((trace["x"] - trace["x_ref"]) ** 2))),
+                slack_steps=int(sum(v for k, v in m.items() if k.startswith("mpc_slack_steps"))))
+
+
 def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
               progress=print) -> dict[str, Any]:
     """MPC step time (whole ``controller.step``) and QP solvers on the recorded QPs.
@@ -437,6 +468,7 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
     for name in ("mpc-v1", "mpc-v2"):
         for ov in LOOPS.values():
             run_model_loop(make_controller(name, {"friction": "additive", **ov}), 0.5)
+        in_loop_step(name, 0.5)
     gc.collect()
     gc.freeze()
     progress(f"[bench mpc] warm-up done ({time.perf_counter() - wall0:.1f} s)")
@@ -465,6 +497,9 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
                              ref_us_median=float(np.median(run["ref_us"])),
                              solve_us_median=run["metrics"]["mpc_solve_us_median"],
                              solve_us_p99=run["metrics"]["mpc_solve_us_p99"],
+                             # the step's compiled kernel alone: what the compiled ticks pay
+                             kernel_us_median=run["metrics"]["mpc_kernel_us_median"],
+                             kernel_us_p99=run["metrics"]["mpc_kernel_us_p99"],
                              solver_interface=ctrl.qp.solver_interface)
             progress(f"[bench mpc] {name} closed loop, {label}: {steps} steps, step median "
                      f"{np.median(s):.1f} us, p99 {np.percentile(s, 99):.1f} us (CPU time "
@@ -481,6 +516,12 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
         entry["warm_start"] = warm_starts(loops["default"]["qps"], ctrls["default"].qp)
         progress(f"[bench mpc] {name}: {qp_steps} recorded QPs by {len(PEERS)} solvers "
                  f"({time.perf_counter() - t0:.1f} s)")
+        t0 = time.perf_counter()
+        entry["in_loop"] = in_loop_step(name, IN_LOOP_S)
+        progress(f"[bench mpc] {name} in the compiled ticks ({IN_LOOP_SCENARIO}'s plant, "
+                 f"{IN_LOOP_S:.0f} s): step median {entry['in_loop']['kernel_us_median']:.1f} us, "
+                 f"p99 {entry['in_loop']['kernel_us_p99']:.1f} us "
+                 f"({time.perf_counter() - t0:.1f} s)")
         variants[name] = entry
     gc.unfreeze()
     # > 1: this machine is slower now than when the goals were set (per variant: the bare
@@ -492,6 +533,13 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
         # the step times scaled to the machine speed of then (an estimate: one workload's ratio)
         step_us_median_at_issue_speed={v: e["step_us_median"] / slow[v] for v, e in variants.items()},
         step_us_p99_at_issue_speed={v: e["step_us_p99"] / slow[v] for v, e in variants.items()},
+        kernel_us_median_at_issue_speed={v: e["kernel_us_median"] / slow[v]
+                                         for v, e in variants.items()},
+        kernel_us_p99_at_issue_speed={v: e["kernel_us_p99"] / slow[v] for v, e in variants.items()},
+        in_loop_us_median_at_issue_speed={v: e["in_loop"]["kernel_us_median"] / slow[v]
+                                          for v, e in variants.items()},
+        in_loop_us_p99_at_issue_speed={v: e["in_loop"]["kernel_us_p99"] / slow[v]
+                                       for v, e in variants.items()},
         goal_step_us_median=GOAL_STEP_US, goal_step_us_p99=GOAL_STEP_P99_US)
     result["variants"] = variants
     result["load_avg_1min_end"] = os.getloadavg()[0]
@@ -514,8 +562,17 @@ def summary_table(result: dict[str, Any]) -> list[str]:
                      f"{e['step_us_median_daqp_python']:.1f} us, ratio "
                      f"{e['step_ratio_default_to_daqp_python']:.2f}); thread CPU time median "
                      f"{e['step_cpu_us_median']:.1f} us, p99 {e['step_cpu_us_p99']:.1f} us; of "
-                     f"the step: reference {e['ref_us_median']:.1f} us, DAQP update + solve "
+                     f"the step: its compiled kernel (what the compiled ticks pay) "
+                     f"{e['kernel_us_median']:.1f} us, p99 {e['kernel_us_p99']:.1f} us; "
+                     f"reference {e['ref_us_median']:.1f} us, DAQP update + solve "
                      f"{e['solve_us_median']:.1f} us (p99 {e['solve_us_p99']:.1f}) median")
+        il = e["in_loop"]
+        lines.append(f"    in the compiled ticks ({il['scenario']}'s plant, the same reference, "
+                     f"{il['duration_s']:.0f} s, what "
+                     f"the loop pays): step median {il['kernel_us_median']:.1f} us, p99 "
+                     f"{il['kernel_us_p99']:.1f} us; DAQP update + solve median "
+                     f"{il['solve_us_median']:.1f} us, p99 {il['solve_us_p99']:.1f} us; RMSE "
+                     f"{il['rmse_mm']:.4f} mm, slack steps {il['slack_steps']}")
         for label, c in e["closed_loop"].items():
             lines.append(f"    closed loop {label:10s}: RMSE {c['rmse_mm']:.4f} mm, slack steps "
                          f"{c['slack_steps']}, fallback {c['fallback_steps']}, first move vs exact "
@@ -532,7 +589,14 @@ def summary_table(result: dict[str, Any]) -> list[str]:
                      + "; scaled to that speed the step median is "
                      + ", ".join(f"{v} {at[v]:.1f} us (goal {m['goal_step_us_median'][v]:.0f})" for v in at)
                      + ", p99 " + ", ".join(f"{v} {at99[v]:.1f} us" for v in at99)
-                     + f" (goal {m['goal_step_us_p99']:.0f})")
+                     + f" (goal {m['goal_step_us_p99']:.0f}); the compiled kernel's median "
+                     + ", ".join(f"{v} {x:.1f} us" for v, x in m["kernel_us_median_at_issue_speed"].items())
+                     + ", p99 "
+                     + ", ".join(f"{v} {x:.1f} us" for v, x in m["kernel_us_p99_at_issue_speed"].items())
+                     + "; in the compiled ticks median "
+                     + ", ".join(f"{v} {x:.1f} us" for v, x in m["in_loop_us_median_at_issue_speed"].items())
+                     + ", p99 "
+                     + ", ".join(f"{v} {x:.1f} us" for v, x in m["in_loop_us_p99_at_issue_speed"].items()))
     for v, e in result["variants"].items():
         for mode, w in e.get("warm_start", {}).items():
             lines.append(f"  {v}: DAQP working set {mode:5s}: iterations median "

@@ -163,6 +163,14 @@ class DirectModel:
 
 
 @njit(cache=True)
+def clock_us(ts: np.ndarray) -> float:
+    """The monotonic clock in µs (what ``time.perf_counter`` reads, times 1e6), through the
+    struct timespec ``ts[0:2]``: for compiled callers timing themselves."""
+    _clock_gettime(_CLOCK, ts.ctypes.data)
+    return ts[0] * 1e6 + ts[1] * 1e-3
+
+
+@njit(cache=True)
 def solve_into(work: int, prob: int, res: int, res_i32: np.ndarray, x: np.ndarray,
                ts: np.ndarray, fresh: bool, cold: bool, y: np.ndarray) -> tuple[int, int, float]:
     """``DirectModel.solve`` for compiled callers (``DirectModel.handle`` are the first six

@@ -40,7 +40,7 @@ from numba import njit, types
 from numba.experimental import structref
 
 from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference, register
-from pneuarm.control.daqp_c import solve_into
+from pneuarm.control.daqp_c import clock_us, solve_into
 from pneuarm.control.mpc_qp import (
     ACTIVE_TOL,
     DAQP_STATUS,
@@ -124,8 +124,8 @@ class MPCParams(ParamSet):
 # ``st`` (the controller's state between steps) and ``cnt`` (its counters).
 I_T, I_X, I_PA, I_PB, I_V, I_F, I_R0, I_RD0, I_RDD0, I_DU_LO, I_DU_HI, I_KF = range(12)
 (O_F, O_U, O_BAND, O_LO, O_HI, O_VHAT, O_DHAT, O_COMP, O_FLAG, O_ITERS, O_SOLVE_US, O_FINITE,
- O_SMAX, O_INFEASIBLE) = range(12, 26)
-IO_SIZE = 26
+ O_SMAX, O_INFEASIBLE, O_KERNEL_US) = range(12, 27)
+IO_SIZE = 27
 S_E_INT, S_U_PREV, S_F_APPLIED, S_HAS_PLAN, S_PLAN_AGE, S_STARTED = range(6)
 C_STEPS, C_INFEASIBLE, C_BAND_VIOLATION, C_BAND_UNREACHABLE, C_SOFT = range(5)  # C_SOFT + j: group j
 # par: the step's constants
@@ -405,9 +405,11 @@ def _lean_step(k, fresh, cold):
     """The whole step in one compiled call: :func:`_prepare_qp`, DAQP's hot-started C solve
     (``daqp_c.solve_into``), the plan (``mpc_qp.plan``) and, if the solve succeeded,
     :func:`_finish`. Returns whether it did; else the exit flag and the QP are left for the
-    caller's retry, rescue or fallback."""
-    _prepare_qp(k)
+    caller's retry, rescue or fallback. ``io[O_KERNEL_US]``: this call's own time (what the
+    compiled ticks pay for the step; the Python around it in ``step`` not included)."""
     io, daqp = k.io, k.daqp
+    t0 = clock_us(k.ts)
+    _prepare_qp(k)
     flag, iters, solve_us = solve_into(daqp[0], daqp[1], daqp[2], k.res_i32, k.x, k.ts, fresh,
                                        cold, k.y)
     io[O_FLAG], io[O_ITERS], io[O_SOLVE_US] = flag, iters, solve_us
@@ -415,10 +417,10 @@ def _lean_step(k, fresh, cold):
     if flag > 0:
         finite, s_max = plan(k.su, k.y, k.su.shape[1], k.z_aff, k.z)
     io[O_FINITE], io[O_SMAX] = finite, s_max
-    if not finite:
-        return False
-    _finish(k, True, 0.0, False, False)
-    return True
+    if finite:
+        _finish(k, True, 0.0, False, False)
+    io[O_KERNEL_US] = clock_us(k.ts) - t0
+    return finite
 
 
 @njit(cache=True)
@@ -609,6 +611,7 @@ class _ImpedanceBoundedMPC(Controller):
         self.prev_z = np.zeros((n + 1, nz))
         self.n_fallback = self.n_solver_fail = self.n_retries = self.n_rescues = 0
         self.solve_us: list[float] = []
+        self.kernel_us: list[float] = []  # the lean kernel's time of the steps it made whole
         self._last_t = math.nan
         self._fallback_kind = ""
         self._d_fric: np.ndarray | None = None
@@ -741,6 +744,7 @@ class _ImpedanceBoundedMPC(Controller):
                     d.fresh = False
                 qp.book_direct(int(io[O_FLAG]), int(io[O_ITERS]), io[O_SOLVE_US], io[O_SMAX])
                 self.solve_us.append(io[O_SOLVE_US])
+                self.kernel_us.append(io[O_KERNEL_US])
                 self._fallback_kind = ""
                 return io[O_F]
             return self.finish_failed_lean(t)  # the retry and rescue, then the fallback
@@ -800,6 +804,7 @@ class _ImpedanceBoundedMPC(Controller):
         n_act, n_y = len(self._diag_active), len(self.qp.y)
         io_rows = rows[:, D_IO:a]
         self.solve_us.extend(io_rows[:, O_SOLVE_US].tolist())
+        self.kernel_us.extend(io_rows[:, O_KERNEL_US].tolist())
         last = io_rows[-1]
         self.qp.book_direct(int(last[O_FLAG]), int(last[O_ITERS]), last[O_SOLVE_US], last[O_SMAX])
         self._last_t, self._d_fric, self._fallback_kind = float(rows[-1, D_T]), None, ""
@@ -947,7 +952,8 @@ class _ImpedanceBoundedMPC(Controller):
         """Set the QP up again for a changed plant model (e.g. an arm joint's inertia from
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
         keep = ("kf", "_st", "_cnt", "_io", "_r", "_ref", "_spec", "_ref_py", "prev_v", "prev_z",
-                "n_fallback", "n_solver_fail", "n_retries", "n_rescues", "solve_us", "_last_t",
+                "n_fallback", "n_solver_fail", "n_retries", "n_rescues", "solve_us", "kernel_us",
+                "_last_t",
                 "_fallback_kind")
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
@@ -995,6 +1001,9 @@ class _ImpedanceBoundedMPC(Controller):
         # metrics go to JSON
         out: dict[str, Any] = {k: int(v) for k, v in counts.items()}
         out.update(mpc_solve_us_median=float(np.median(s)), mpc_solve_us_p99=float(np.percentile(s, 99)))
+        kern = np.asarray(self.kernel_us) if self.kernel_us else np.zeros(1)
+        out.update(mpc_kernel_us_median=float(np.median(kern)),
+                   mpc_kernel_us_p99=float(np.percentile(kern, 99)))
         return out
 
 

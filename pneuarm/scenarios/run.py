@@ -182,8 +182,9 @@ def arm_metrics(scn: ScenarioSpec, trace: Trace, plant, axes: list[AxisLoop]) ->
             controller=trace.controllers[j],
         )
     mpc = [m for m in trace.run_metrics if "mpc_steps" in m]
-    solve = np.concatenate([np.asarray(ax.controller.solve_us) for ax in axes
-                            if getattr(ax.controller, "solve_us", None)] or [np.zeros(1)])
+    solve, kernel = (np.concatenate([np.asarray(getattr(ax.controller, key)) for ax in axes
+                                     if getattr(ax.controller, key, None)] or [np.zeros(1)])
+                     for key in ("solve_us", "kernel_us"))
     metrics: dict[str, Any] = {
         "scenario": scn.name, "duration_s": trace.duration_s, "wall_s": trace.wall_s,
         "real_time_factor": trace.real_time_factor,
@@ -191,6 +192,9 @@ def arm_metrics(scn: ScenarioSpec, trace: Trace, plant, axes: list[AxisLoop]) ->
         "max_interaction_force_n": float(max(np.max(trace["push_n"]), np.max(trace["contact_n"]))),
         "max_contact_force_n": float(np.max(trace["contact_n"])),
         "mpc": dict(solve_us_median=float(np.median(solve)), solve_us_p99=float(np.percentile(solve, 99)),
+                    # the whole step in the compiled kernel (lean_step_at in the compiled ticks)
+                    kernel_us_median=float(np.median(kernel)),
+                    kernel_us_p99=float(np.percentile(kernel, 99)),
                     infeasible_steps=int(sum(m["mpc_infeasible_steps"] for m in mpc)),
                     fallback_steps=int(sum(m["mpc_fallback_steps"] for m in mpc)),
                     band_violation_steps=int(sum(m.get("mpc_band_violation_steps", 0) for m in mpc))),
