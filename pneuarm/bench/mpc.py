@@ -562,7 +562,7 @@ def summary_table(result: dict[str, Any]) -> list[str]:
                      f"{e['step_us_median_daqp_python']:.1f} us, ratio "
                      f"{e['step_ratio_default_to_daqp_python']:.2f}); thread CPU time median "
                      f"{e['step_cpu_us_median']:.1f} us, p99 {e['step_cpu_us_p99']:.1f} us; of "
-                     f"the step: its compiled kernel (what the compiled ticks pay) "
+                     f"the step: its compiled kernel "
                      f"{e['kernel_us_median']:.1f} us, p99 {e['kernel_us_p99']:.1f} us; "
                      f"reference {e['ref_us_median']:.1f} us, DAQP update + solve "
                      f"{e['solve_us_median']:.1f} us (p99 {e['solve_us_p99']:.1f}) median")
