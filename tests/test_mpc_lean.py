@@ -80,17 +80,24 @@ def _band_rows(f_band, u_prev, du, n, u_min, u_max):
     return lo, hi, np.full(n, min(u_min, u_prev)), np.full(n, max(u_max, u_prev))
 
 
-@pytest.mark.parametrize("name,overrides", CASES)
+# v2 with the admittance sign held near zero (MPCParams.admittance_sign_hold_n)
+HOLD_CASE = ("mpc-v2", {"friction": "additive", "admittance_sign_hold_n": 0.1})
+
+
+@pytest.mark.parametrize("name,overrides", CASES + [HOLD_CASE])
 def test_compiled_step_builds_the_qp_of_the_formulas(name, overrides):
     """Each step of 1.5 s closed loop, recomputed in numpy from the step's state: the band
     (eq. 65 from the estimate and the reference's derivatives) and its reach, the limit rows,
-    v2's admittance rows (eq. 67, psi by central differences, signs from the previous plan),
+    v2's admittance rows (eq. 67, psi by central differences, signs from the previous plan;
+    with the hold, a stage whose predicted impedance force is within the hold of zero keeps
+    the sign its successor had in the last step, the last stage its own),
     the dense QP data (linear term, offsets, affine plan) and the plan from the solution;
     the first move equals quadprog's on the QP the solver was given."""
     ctrl = make_controller(name, overrides)
     p = ctrl.params
     ref = bench_reference(1.5)
-    state = {"prev_plan": None, "steps": 0, "adm_rows": 0, "unreachable": 0}
+    state = {"prev_plan": None, "steps": 0, "adm_rows": 0, "unreachable": 0, "held": 0,
+             "prev_sig": np.zeros(p.horizon - 1)}
     step = ctrl.step
 
     def checked(t, y, r_fn):
@@ -131,8 +138,20 @@ def test_compiled_step_builds_the_qp_of_the_formulas(name, overrides):
             z_imp = zs[:, 0] * kk + zs[:, 1] * bb + zs[:, 2] * mm / ctrl.mass
             ze = psi - z_imp
             con = ctrl.cons["admittance"]
-            clear = np.abs(ze) > 1e-9 * (1 + np.abs(psi))  # a sign at round-off is either
+            tol = 1e-9 * (1 + np.abs(psi))
+            clear = np.abs(ze) > tol  # a sign at round-off is either
             neg = ze < 0
+            hold, prev = p.admittance_sign_hold_n, state["prev_sig"]
+            if hold > 0.0:
+                held_sig = np.r_[prev[1:], prev[-1]]  # the successor's last sign (shifted plan)
+                held = (np.abs(ze) < hold) & (held_sig != 0.0)
+                neg = np.where(held, held_sig < 0, neg)
+                clear = np.abs(np.abs(ze) - hold) > tol  # at the hold's edge either
+                clear &= (np.abs(ze) > tol) | held
+                state["held"] += int(np.sum(held & clear & ((held_sig < 0) != (ze < 0))))
+            np.testing.assert_array_equal(ctrl._sig, np.where(  # the signs it keeps are
+                ctrl.cons["admittance"].lo[0::2] > -qp.inf, -1.0, 1.0))  # those it used
+            state["prev_sig"] = ctrl._sig.copy()
             inf = qp.inf
             exp_lo1 = np.where(neg, psi, -inf)
             exp_hi1 = np.where(neg, inf, psi)
@@ -159,6 +178,8 @@ def test_compiled_step_builds_the_qp_of_the_formulas(name, overrides):
     assert run["metrics"]["mpc_fallback_steps"] == 0
     if ctrl.admittance:
         assert state["adm_rows"] > 0  # rows with sigma = -1 were checked too
+    if ctrl.params.admittance_sign_hold_n > 0.0:  # the hold decided some signs against Z e
+        assert state["held"] > 0
 
 
 class _PythonOnly:
@@ -243,3 +264,44 @@ def test_kernel_clock_nests_inside_the_step_and_around_the_solve(name):
     loop = in_loop_step(name, 0.3)
     assert loop["compiled_tick_fraction"] > 0.8
     assert loop["kernel_us_median"] > loop["solve_us_median"] > 0.0
+
+
+def _signs_and_rmse(overrides: dict, duration_s: float) -> tuple[float, float, int]:
+    """v2 on the model plant: sign flips per step (a stage's sign against its successor's in
+    the step before), the second half's RMSE (mm) and the soft steps."""
+    ctrl = make_controller("mpc-v2", {"friction": "additive", **overrides})
+    signs, step = [], ctrl.step
+
+    def recorded(t, y, ref):
+        f = step(t, y, ref)
+        signs.append(ctrl._sig.copy())
+        return f
+
+    ctrl.step = recorded
+    run = run_model_loop(ctrl, duration_s)
+    sig = np.array(signs)
+    half = len(run["t"]) // 2
+    rmse = 1e3 * float(np.sqrt(np.mean((run["x"] - run["r"])[half:] ** 2)))
+    return float(np.mean(sig[1:, :-1] != sig[:-1, 1:])) * sig.shape[1], rmse, \
+        run["metrics"]["mpc_infeasible_steps"]
+
+
+def test_admittance_sign_hold_removes_the_flips_at_zero_and_the_solver_dependence():
+    """v2's admittance signs flip mostly where the predicted impedance force is near zero,
+    and those flips are what makes its closed loop depend on round-off (docs/mpc.md: RMSE
+    0.43-0.59 mm between solvers). With the hold of 0.01 N most flips are gone, and two DAQP
+    runs whose Hessian regularisation differs 1000x (1e-10 and 1e-7) agree."""
+    flips0, _, _ = _signs_and_rmse({}, 4.0)
+    held = [_signs_and_rmse({"admittance_sign_hold_n": 0.01, "hessian_reg": reg}, 4.0)
+            for reg in (1e-10, 1e-7)]
+    assert held[0][0] < 0.5 * flips0  # 0.18 against 0.69 per step (without: the same)
+    (_, rmse_a, soft_a), (_, rmse_b, soft_b) = held
+    assert abs(rmse_a - rmse_b) < 0.1 * rmse_a
+    assert abs(soft_a - soft_b) <= 0.15 * soft_a
+
+
+def test_admittance_sign_hold_is_rejected_without_admittance_rows():
+    with pytest.raises(ValueError, match="admittance_sign_hold_n = 0.1: mpc-v1"):
+        make_controller("mpc-v1", {"admittance_sign_hold_n": 0.1})
+    with pytest.raises(ValueError, match="admittance_sign_hold_n"):
+        make_controller("mpc-v2", {"admittance_sign_hold_n": -1.0})

@@ -97,6 +97,7 @@ class MPCParams(ParamSet):
     cascade_smoothing_m_per_s: float = param(0.01, "m/s", "assumed: the cascade's friction model (eq. 77's D_k) uses tanh(v / this) in place of the plant's k_tanh = 1580 s/m: with the cart nearly still the first solve's predicted velocities are estimator noise, and the steep tanh turned them into +-5.3 N flipping from step to step (negative release stiffness under v2)", 0.0, lo_open=True)
     cascade_guess: str = param("solve", "-", "§5.4.1: first cascade stage: 'solve' (a full first QP, the thesis) or 'shifted' (the shifted previous plan)", choices=("solve", "shifted"))
     disturbance_model: str = param("none", "-", "'none' (the thesis: the MPC predicts without the unmodelled force) or 'estimate': the Kalman filter's lumped force (friction, contact, the cross-joint terms f_e of eq. 105) is held constant over the horizon as a known disturbance D_k (offset-free MPC)", choices=("none", "estimate"))
+    admittance_sign_hold_n: float = param(0.0, "N", "mpc-v2 only, an option beyond the thesis (0: off, the default): a stage's admittance sign sigma_k (our convex reading of eq. 67) is kept from the last step's plan while the predicted impedance force |Z e_k| is below this force, instead of following its sign; half of v2's sign flips happen within 0.01 N of zero and drive DAQP's iterations (docs/mpc.md)", 0.0)
     infeasible_tol_n: float = param(0.01, "N", "assumed: a soft step counts as infeasible when its slack exceeds this force", 0.0)
     soft_constraints: bool = param(True, "-", "assumed: the force band carries an exact-penalty slack; false = the band is hard (intersected with the rate limit's reach, so still feasible); state rows (v2 admittance, terminal) are soft either way", choices=(False, True))
     slack_weight: float = param(1e4, "-", "assumed: l-inf exact-penalty weight in normalised cost units (the cost Hessian is scaled to unit max diagonal)", 0.0, lo_open=True)
@@ -131,8 +132,8 @@ C_STEPS, C_INFEASIBLE, C_BAND_VIOLATION, C_BAND_UNREACHABLE, C_SOFT = range(5)  
 # par: the step's constants
 (P_DT, P_CLAMP, P_K, P_B, P_M, P_MASS, P_U_MIN, P_U_MAX, P_TOL, P_AREA_A, P_AREA_B, P_P_ATM,
  P_PRESSURE_FORCE, P_DIST_MODE, P_FRICTION, P_FRIC_REF_VEL, P_F_C, P_F_S, P_V_S, P_FRIC_I,
- P_K_TANH, P_C_V, P_INF, P_ADM) = range(24)
-PAR_SIZE = 24
+ P_K_TANH, P_C_V, P_INF, P_ADM, P_ADM_HOLD) = range(25)
+PAR_SIZE = 25
 
 
 @structref.register
@@ -159,7 +160,7 @@ STEP_FIELDS = dict(
     band_lo=_F1, band_hi=_F1, lim_lo=_F1, lim_hi=_F1, adm_lo=_F1, adm_hi=_F1,  # views of lohi
     reach_up=_F1, lohi=_F1,
     fused=_F2, out=_F1, g2=_F1, table=_F1, gather=_I1, bounds=_F1,  # CondensedMPC.kernel_data
-    psi_map=_F2, prev_rows=_F2, aff_rows=_F2, z_row=_F1, psi=_F1, ze=_F1,  # v2's admittance
+    psi_map=_F2, prev_rows=_F2, aff_rows=_F2, z_row=_F1, psi=_F1, ze=_F1, sig=_F1,  # v2's admittance
     daqp=types.int64[::1], res_i32=types.int32[::1], x=_F1, ts=types.int64[::1],  # DirectModel
     y=_F1, su=_F2, z_aff=_F1, z=_F1,  # the solution and the plan
     slack_idx=_I1, prev_v=_F1, prev_z=_F1,
@@ -169,7 +170,7 @@ STEP_TYPE = _StepDataType(list(STEP_FIELDS.items()))
 @njit(cache=True)
 def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, spec, t_idx, r, z0, offsets, y_ref, w,
                band_lo, band_hi, lim_lo, lim_hi, adm_lo, adm_hi, reach_up, lohi, fused, out, g2,
-               table, gather, bounds, psi_map, prev_rows, aff_rows, z_row, psi, ze, daqp,
+               table, gather, bounds, psi_map, prev_rows, aff_rows, z_row, psi, ze, sig, daqp,
                res_i32, x, ts, y, su, z_aff, z, slack_idx, prev_v, prev_z, gv_d, act_starts,
                act_slack, act_g, act_out):
     """A :class:`_StepData` of the arrays in ``STEP_FIELDS`` (C-contiguous, as typed)."""
@@ -208,6 +209,7 @@ def _step_data(io, st, cnt, par, kf_m, kf_w, kf_next, spec, t_idx, r, z0, offset
     k.z_row = z_row
     k.psi = psi
     k.ze = ze
+    k.sig = sig
     k.daqp = daqp
     k.res_i32 = res_i32
     k.x = x
@@ -316,17 +318,27 @@ def _prepare_step(k):
 
 
 @njit(cache=True)
-def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, inf, lo, hi):
+def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, sig, hold, inf, lo, hi):
     """Bounds of v2's admittance rows (eq. 67; see :func:`_admittance`).
 
     ``plan_rows``: z_1..z_{N-1} of the shifted previous plan (or of the affine prediction);
     ``lo``/``hi`` the group's bounds, rows a1 = u + Z z and a2 = u - Z z interleaved per step.
+    ``sig``: each stage's sign of the last step (0: none yet), overwritten with this step's;
+    where the predicted impedance force is within ``hold`` (N, > 0) of zero, a stage keeps the
+    sign its successor had (the plan is shifted by one stage), the last stage its own.
     """
     np.dot(psi_map, r, psi)
     np.dot(plan_rows, z_row, ze)
-    for k in range(psi.shape[0]):
+    n = psi.shape[0]
+    for k in range(n):
         ps = psi[k]
-        if ps - ze[k] < 0.0:  # sigma = -1: a1 >= psi, a2 <= -psi
+        negative = ps - ze[k] < 0.0
+        if hold > 0.0 and abs(ps - ze[k]) < hold:
+            held = sig[k + 1] if k + 1 < n else sig[k]
+            if held != 0.0:
+                negative = held < 0.0
+        sig[k] = -1.0 if negative else 1.0
+        if negative:  # sigma = -1: a1 >= psi, a2 <= -psi
             lo[2 * k], hi[2 * k] = ps, inf
             lo[2 * k + 1], hi[2 * k + 1] = -inf, -ps
         else:  # sigma = +1: a1 <= psi, a2 >= -psi
@@ -346,7 +358,7 @@ def _admittance(k):
     st = k.st
     fresh_plan = st[S_HAS_PLAN] != 0.0 and st[S_PLAN_AGE] == 0.0
     _admittance_bounds(k.psi_map, k.r, k.prev_rows if fresh_plan else k.aff_rows, k.z_row,
-                       k.psi, k.ze, k.par[P_INF], k.adm_lo, k.adm_hi)
+                       k.psi, k.ze, k.sig, k.par[P_ADM_HOLD], k.par[P_INF], k.adm_lo, k.adm_hi)
 
 
 @njit(cache=True)
@@ -508,6 +520,13 @@ class _ImpedanceBoundedMPC(Controller):
     dominant: ClassVar[str] = "k_max_n_per_m"
     admittance: ClassVar[bool] = False
 
+    def __init__(self, params: ParamSet | None = None) -> None:
+        super().__init__(params)
+        hold = self.params.admittance_sign_hold_n
+        if hold > 0.0 and not self.admittance:
+            raise ValueError(f"controller.admittance_sign_hold_n = {hold}: {self.name} has no "
+                             f"admittance rows (mpc-v2 only)")
+
     def reset(self, plant: PlantInfo) -> None:
         super().reset(plant)
         p: MPCParams = self.params
@@ -565,6 +584,7 @@ class _ImpedanceBoundedMPC(Controller):
             self._psi_map = psi
             self._psi = np.zeros(n - 1)
             self._ze = np.zeros(n - 1)
+            self._sig = np.zeros(n - 1)  # each stage's sign of the last step (0: none yet)
         self.k_u = self.k_x = 0
         if p.dual_mode:
             self.k_u, self.k_x = self.dual_mode_horizons()
@@ -679,7 +699,7 @@ class _ImpedanceBoundedMPC(Controller):
         par[P_FRICTION] = ("none", "additive", "cascaded").index(p.friction)
         par[P_FRIC_REF_VEL] = p.friction_velocity == "reference"
         par[P_F_C:P_C_V + 1] = c.f_c, c.f_s, c.v_s, c.fric_i, c.k_tanh, c.c_v
-        par[P_INF], par[P_ADM] = qp.inf, self.admittance
+        par[P_INF], par[P_ADM], par[P_ADM_HOLD] = qp.inf, self.admittance, p.admittance_sign_hold_n
         self._par = par
         self._fixed_rate = p.rate_limit == "fixed"
         if self._fixed_rate:
@@ -693,10 +713,10 @@ class _ImpedanceBoundedMPC(Controller):
             con = self.cons["admittance"]
             # signs from the shifted previous plan z_1..z_{N-1}, else from the affine prediction
             adm = (con.lo, con.hi, self._psi_map, self.prev_z[2:n + 1],
-                   qp.z_aff.reshape(n + 1, -1)[1:n], self._z_row, self._psi, self._ze)
+                   qp.z_aff.reshape(n + 1, -1)[1:n], self._z_row, self._psi, self._ze, self._sig)
         else:  # placeholders
-            adm = (e1, e1, e2, e2, e2, e1, e1, e1)
-        adm_lo, adm_hi, psi_map, prev_rows, aff_rows, z_row, psi, ze = adm
+            adm = (e1, e1, e2, e2, e2, e1, e1, e1, e1)
+        adm_lo, adm_hi, psi_map, prev_rows, aff_rows, z_row, psi, ze, sig = adm
         d = qp.direct
         if d is not None:
             work, prob, res, res_i32, x, ts = d.handle
@@ -710,7 +730,7 @@ class _ImpedanceBoundedMPC(Controller):
             self._t_idx, self._r, qp.z0,
             qp.offsets, qp.y_ref, w, band.lo, band.hi, limit.lo, limit.hi, adm_lo, adm_hi,
             self._reach_up, lohi, fused, out, g2, table, gather, bounds, psi_map, prev_rows,
-            aff_rows, z_row, psi, ze, daqp, res_i32, x, ts, qp.y, qp.su, qp.z_aff,
+            aff_rows, z_row, psi, ze, sig, daqp, res_i32, x, ts, qp.y, qp.su, qp.z_aff,
             qp.z.reshape(-1), self._slack_idx, self.prev_v, self.prev_z.reshape(-1),
             *qp.active_data())
 
@@ -953,8 +973,7 @@ class _ImpedanceBoundedMPC(Controller):
         Pinocchio, LTV), keeping the estimator, integral, plan and counters."""
         keep = ("kf", "_st", "_cnt", "_io", "_r", "_ref", "_spec", "_ref_py", "prev_v", "prev_z",
                 "n_fallback", "n_solver_fail", "n_retries", "n_rescues", "solve_us", "kernel_us",
-                "_last_t",
-                "_fallback_kind")
+                "_last_t", "_fallback_kind") + (("_sig",) if self.admittance else ())
         saved = {k: getattr(self, k) for k in keep}
         self.reset(plant)
         for k, v in saved.items():
