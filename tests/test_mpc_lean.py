@@ -294,7 +294,7 @@ def test_admittance_sign_hold_removes_the_flips_at_zero_and_the_solver_dependenc
     flips0, _, _ = _signs_and_rmse({}, 4.0)
     held = [_signs_and_rmse({"admittance_sign_hold_n": 0.01, "hessian_reg": reg}, 4.0)
             for reg in (1e-10, 1e-7)]
-    assert held[0][0] < 0.5 * flips0  # 0.18 against 0.69 per step (without: the same)
+    assert held[0][0] < 0.5 * flips0  # measured: 0.18 against 0.69 flips per step
     (_, rmse_a, soft_a), (_, rmse_b, soft_b) = held
     assert abs(rmse_a - rmse_b) < 0.1 * rmse_a
     assert abs(soft_a - soft_b) <= 0.15 * soft_a

@@ -383,6 +383,15 @@ def _closed_loop_metrics(run: dict[str, Any]) -> dict[str, float]:
 LOOPS = {"default": {}, "daqp_python": {"daqp_interface": "python"}, "piqp": {"solver": "piqp"},
          "piqp_tight": {"solver": "piqp", "eps_abs": 1e-10, "max_iter": 500},
          "reg_1e-7": {"hessian_reg": 1e-7}}
+# v2 only: the same runs with the admittance sign held within 0.01 N of zero
+# (MPCParams.admittance_sign_hold_n): their spread against the spread of LOOPS (docs/mpc.md)
+V2_HOLD_LOOPS = {f"hold_{label}": {**ov, "admittance_sign_hold_n": 0.01}
+                 for label, ov in LOOPS.items() if label != "daqp_python"}
+
+
+def loops_of(name: str) -> dict[str, dict[str, Any]]:
+    """The closed-loop runs of variant ``name``."""
+    return {**LOOPS, **(V2_HOLD_LOOPS if name == "mpc-v2" else {})}
 
 
 # When issue 14 set the step goals (40 / 60 us median, 150 us p99; main at f949f03), this
@@ -466,7 +475,7 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
     # checked, first solves), then the set-up's objects out of the garbage collector's way
     # (gc.freeze), so that the timed runs see neither compilation nor collections of it
     for name in ("mpc-v1", "mpc-v2"):
-        for ov in LOOPS.values():
+        for ov in loops_of(name).values():
             run_model_loop(make_controller(name, {"friction": "additive", **ov}), 0.5)
         in_loop_step(name, 0.5)
     gc.collect()
@@ -476,7 +485,7 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
     for name in ("mpc-v1", "mpc-v2"):
         entry: dict[str, Any] = {}
         loops, ctrls = {}, {}
-        for label, ov in LOOPS.items():
+        for label, ov in loops_of(name).items():
             t0 = time.perf_counter()
             ctrl = ctrls[label] = make_controller(name, {"friction": "additive", **ov})
             if label == "default":  # the machine's speed just before and after the run

@@ -97,7 +97,7 @@ class MPCParams(ParamSet):
     cascade_smoothing_m_per_s: float = param(0.01, "m/s", "assumed: the cascade's friction model (eq. 77's D_k) uses tanh(v / this) in place of the plant's k_tanh = 1580 s/m: with the cart nearly still the first solve's predicted velocities are estimator noise, and the steep tanh turned them into +-5.3 N flipping from step to step (negative release stiffness under v2)", 0.0, lo_open=True)
     cascade_guess: str = param("solve", "-", "§5.4.1: first cascade stage: 'solve' (a full first QP, the thesis) or 'shifted' (the shifted previous plan)", choices=("solve", "shifted"))
     disturbance_model: str = param("none", "-", "'none' (the thesis: the MPC predicts without the unmodelled force) or 'estimate': the Kalman filter's lumped force (friction, contact, the cross-joint terms f_e of eq. 105) is held constant over the horizon as a known disturbance D_k (offset-free MPC)", choices=("none", "estimate"))
-    admittance_sign_hold_n: float = param(0.0, "N", "mpc-v2 only, an option beyond the thesis (0: off, the default): a stage's admittance sign sigma_k (our convex reading of eq. 67) is kept from the last step's plan while the predicted impedance force |Z e_k| is below this force, instead of following its sign; half of v2's sign flips happen within 0.01 N of zero and drive DAQP's iterations (docs/mpc.md)", 0.0)
+    admittance_sign_hold_n: float = param(0.0, "N", "mpc-v2 only, an option beyond the thesis (0: off, the default): a stage's admittance sign sigma_k (our convex reading of eq. 67) is kept from the last step's plan while the predicted impedance force |Z e_k| is below this force, instead of following its sign; half of v2's sign flips happen within 0.01 N of zero, where round-off picks the sign and with it v2's trajectory: 0.01 N takes v2's RMSE spread across five solver configurations from 36 % to 2 % (docs/mpc.md, 'The admittance sign hold')", 0.0)
     infeasible_tol_n: float = param(0.01, "N", "assumed: a soft step counts as infeasible when its slack exceeds this force", 0.0)
     soft_constraints: bool = param(True, "-", "assumed: the force band carries an exact-penalty slack; false = the band is hard (intersected with the rate limit's reach, so still feasible); state rows (v2 admittance, terminal) are soft either way", choices=(False, True))
     slack_weight: float = param(1e4, "-", "assumed: l-inf exact-penalty weight in normalised cost units (the cost Hessian is scaled to unit max diagonal)", 0.0, lo_open=True)
@@ -699,7 +699,8 @@ class _ImpedanceBoundedMPC(Controller):
         par[P_FRICTION] = ("none", "additive", "cascaded").index(p.friction)
         par[P_FRIC_REF_VEL] = p.friction_velocity == "reference"
         par[P_F_C:P_C_V + 1] = c.f_c, c.f_s, c.v_s, c.fric_i, c.k_tanh, c.c_v
-        par[P_INF], par[P_ADM], par[P_ADM_HOLD] = qp.inf, self.admittance, p.admittance_sign_hold_n
+        par[P_INF], par[P_ADM] = qp.inf, self.admittance
+        par[P_ADM_HOLD] = p.admittance_sign_hold_n
         self._par = par
         self._fixed_rate = p.rate_limit == "fixed"
         if self._fixed_rate:
