@@ -332,8 +332,9 @@ def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, sig, hold, inf, lo
     n = psi.shape[0]
     for k in range(n):
         ps = psi[k]
-        negative = ps - ze[k] < 0.0
-        if hold > 0.0 and abs(ps - ze[k]) < hold:
+        z_e = ps - ze[k]  # the predicted impedance force Z e_k
+        negative = z_e < 0.0
+        if hold > 0.0 and abs(z_e) < hold:
             held = sig[k + 1] if k + 1 < n else sig[k]
             if held != 0.0:
                 negative = held < 0.0

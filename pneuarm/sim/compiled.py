@@ -10,9 +10,9 @@ tick is the Python one, and the two give the same trace bit for bit, tests/test_
 
 Controllers step here too (``ClosedLoop._bind_controllers``), the same compiled steps as their
 Python ``step``, on the reference's compiled form: a position PID (pneuarm.control.pid) on an
-axis that is its piston, and the arm's impedance-bounded MPCs (pneuarm.control.mpc,
-``lean_step_at``) through their joint adapters on the arm's compiled control state, once
-DAQP's C model is set up; each MPC step's diagnostics go to a row that Python turns into the
+axis that is its piston, and the impedance-bounded MPCs (pneuarm.control.mpc,
+``lean_step_at``), on the arm through their joint adapters and its compiled control state, on
+the testbed on the piston's own position, once DAQP's C model is set up; each MPC step's diagnostics go to a row that Python turns into the
 step's dict after the call (``book_compiled``). A solve that fails hands its tick back to
 Python, which finishes the step (DAQP's retry, PIQP's rescue, the fallback) and the tick. So a
 testbed run under the PID, and the arm's main job, need Python only at events and every

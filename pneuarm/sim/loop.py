@@ -15,7 +15,7 @@ writes it to Rerun (.rrd) and Parquet.
 (``pneuarm.sim.compiled``, ``ClosedLoop.compiled_span``): each tick's ``head`` (measure, events,
 controllers) is Python at a controller tick; the rest of that tick and the following ticks up
 to the next tick of a controller stepped in Python (force loops, substeps, trace; a position
-PID on its piston axis and the arm's MPCs step inside them, ``ClosedLoop._bind_controllers``)
+PID on its piston axis and the MPCs step inside them, ``ClosedLoop._bind_controllers``)
 are one compiled call. Ticks that
 need Python (a strike, while the hand moves; the shaker engaging or releasing, noisy sensors,
 output timing) run through ``tail`` one by one; pushes and the shaker's commands run in the compiled ticks
