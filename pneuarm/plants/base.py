@@ -118,13 +118,25 @@ class SitePushes:
         self.check_link(link)
         return int(self._push_site[link]), int(self._push_body[link])
 
-    def set_push(self, link: str, force_world_n: np.ndarray | None) -> None:
-        """A force (world frame, N) at the site of ``link``; None ends it."""
+    def link_ends(self, link: str) -> tuple[int, int]:
+        """(proximal, distal) site ids of ``link``: where a push ``at`` a fraction along it
+        acts, and its axis (a push in the link's frame). A plant without link axes raises."""
+        self.check_link(link)
+        raise ValueError(f"link {link!r} of plant {getattr(self, 'name', '?')!r} has no axis: "
+                         "a push on it takes neither 'at' nor frame = 'link'")
+
+    def set_push(self, link: str, force_world_n: np.ndarray | None,
+                 torque_world_nm: np.ndarray | None = None) -> None:
+        """A force (world frame, N) at the site of ``link``, with a torque (N m, about the
+        site: a force acting elsewhere on the link) if given; None ends it."""
         self.check_link(link)
         if force_world_n is None:
             self.pushes.pop(link, None)
-        else:
+        elif torque_world_nm is None:
             self.pushes[link] = np.asarray(force_world_n, float)
+        else:
+            self.pushes[link] = np.concatenate([np.asarray(force_world_n, float),
+                                                np.asarray(torque_world_nm, float)])
 
     def apply_pushes(self) -> None:
         """Write the pushes into ``qfrc_applied`` (``advance`` does it before its substeps)."""
@@ -134,5 +146,5 @@ class SitePushes:
         self._pushed = bool(self.pushes)
         d.qfrc_applied[:] = 0.0
         for link, f in sorted(self.pushes.items()):  # one order (the compiled pushes')
-            mujoco.mj_applyFT(self.model, d, f, np.zeros(3), d.site_xpos[self._push_site[link]],
-                              self._push_body[link], d.qfrc_applied)
+            mujoco.mj_applyFT(self.model, d, f[:3], f[3:] if f.size == 6 else np.zeros(3),
+                              d.site_xpos[self._push_site[link]], self._push_body[link], d.qfrc_applied)

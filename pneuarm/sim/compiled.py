@@ -45,7 +45,7 @@ from pneuarm.plants.kernel import (
 from pneuarm.plants.sensing import measure_axes
 from pneuarm.signals import Y_CMD, Y_F, Y_PA, Y_PB, Y_R, Y_RD, Y_RDD, Y_T
 from pneuarm.sim.adapters import A_AREA_A, A_AREA_B, A_GRAVITY, A_JOINT, A_P_ATM, A_PISTON
-from pneuarm.sim.events import ACTIVE, MAGNITUDE, PUSHED
+from pneuarm.sim.events import MAGNITUDE, PUSHED, push_tick
 from pneuarm.sim.output_timing import release_outputs, schedule_output
 from pneuarm.sim.references import spec_derivatives
 
@@ -132,41 +132,16 @@ NO_STEPS = (None,)  # numba cannot unroll an empty tuple; its step axis is -1
 
 @njit(cache=True)
 def _push_tick(t, p) -> None:
-    """``pneuarm.sim.events.Push.schedule``'s tick at time ``t``: each push's profile
-    (``Push.magnitude``), summed per link (``totals``, ``on``: a link with a non-zero force)
-    and in magnitude, if any push acts now or did at the last tick."""
-    n = p.timing.shape[0]
-    if n == 0:  # a run without pushes: nothing to evaluate
-        return
-    timing, scales, state = p.timing, p.scales, p.state
-    any_s = False
-    for q in range(n):
-        start, duration, r = timing[q, 0], timing[q, 1], timing[q, 2]
-        tau = t - start
-        scales[q] = 0.0
-        if tau <= 0 or tau >= duration:
-            continue
-        scales[q] = min(1.0, tau / r, (duration - tau) / r) if r > 0 else 1.0
-        any_s = any_s or scales[q] != 0.0
-    if not (state[ACTIVE] != 0.0 or any_s):
-        return
-    totals = p.totals
-    totals[:] = 0.0
-    mag = 0.0
-    for q in range(n):
-        for c in range(3):
-            totals[p.link_of[q], c] += scales[q] * p.vecs[q, c]
-        mag += scales[q] * p.norms[q]
-    for k in range(totals.shape[0]):
-        p.on[k] = totals[k, 0] != 0.0 or totals[k, 1] != 0.0 or totals[k, 2] != 0.0
-    state[MAGNITUDE] = mag
-    state[ACTIVE] = any_s
+    """``pneuarm.sim.events.Push.schedule``'s tick at time ``t``: the same code as its Python
+    tick (``pneuarm.sim.events.push_tick``: each push's profile and wrench, summed per link)."""
+    push_tick(t, p)
 
 
 @njit(cache=True)
 def _apply_pushes(kernel, p) -> None:
-    """The plant's ``apply_pushes``: the links' forces at their sites into ``qfrc_applied``
-    (cleared once after the last push ends), in link order."""
+    """The plant's ``apply_pushes``: the links' forces and torques (about their push sites)
+    at their sites into ``qfrc_applied`` (cleared once after the last push ends), in link
+    order."""
     acting = False
     for k in range(p.on.shape[0]):
         acting = acting or p.on[k]
@@ -175,10 +150,10 @@ def _apply_pushes(kernel, p) -> None:
     p.state[PUSHED] = acting
     p.qfrc[:] = 0.0
     force, torque, point = p.scratch[0], p.scratch[1], p.scratch[2]
-    torque[:] = 0.0
     for k in range(p.on.shape[0]):
         if p.on[k]:
-            force[:] = p.totals[k]
+            force[:] = p.totals[k, :3]
+            torque[:] = p.totals[k, 3:]
             point[:] = kernel.site_xpos[p.sites[k]]
             _mj_applyFT(kernel.m_addr, kernel.d_addr, force.ctypes.data, torque.ctypes.data,
                         point.ctypes.data, p.bodies[k], p.qfrc.ctypes.data)

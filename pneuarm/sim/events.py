@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 
 from pneuarm.params import ParamSet, nearest, param
 
@@ -118,13 +120,21 @@ def _link(link: str, ctx: EventContext, where: str) -> str:
     return link
 
 
+PROFILES = ("hold", "ramp")
+FRAMES = ("world", "link")
+
+
 @dataclass(frozen=True)
 class Push(ScenarioEvent):
-    """A prescribed push at a link's push site (the spring scale of §6.4.2).
+    """A prescribed push on a link (the spring scale of §6.4.2).
 
-    The force ramps up over ``ramp_s`` (a human push, not a step), holds, and ramps down.
-    ``force_n`` is the world-frame force vector (the arm moves in the world x-z plane; the
-    testbed's cart along x).
+    Profile "hold": the force ramps up over ``ramp_s`` (a human push, not a step), holds, and
+    ramps down. Profile "ramp": it rises linearly until the scale would read |F| at
+    ``start_s + duration_s - ramp_s`` (a hand pulling a spring scale at a steady rate), then
+    is released over ``ramp_s``. It acts at the link's push site (its centre of mass) or,
+    with ``at``, at that fraction of the way along the link (``plant.link_ends``); ``force_n``
+    is a world-frame vector or, with ``frame = "link"``, (along the link towards its distal
+    end, normal to it in the arm plane, along the plane normal), turning with the link.
     """
 
     _name: ClassVar[str] = "push"
@@ -133,16 +143,21 @@ class Push(ScenarioEvent):
     link: str = param("", "-", "the link whose push site the force acts at (the plant's links)", required=True)
     start_s: float = param(0.0, "s", "when the push starts (inside the run)", required=True)
     duration_s: float = param(1.0, "s", "how long it lasts, both ramps included", 0.0, lo_open=True, required=True)
-    force_n: tuple[float, float, float] = param((0.0, 0.0, 0.0), "N", f"world-frame force vector (x, y, z) while it holds, |F| <= {MAX_FORCE_N:g} N in a scenario", required=True)
-    ramp_s: float = param(0.2, "s", "assumed: a push by hand (a spring scale, §6.4.2) rises and falls linearly over 0.2 s, not a step", 0.0)
+    force_n: tuple[float, float, float] = param((0.0, 0.0, 0.0), "N", f"force vector (x, y, z) at its peak, in ``frame``; |F| <= {MAX_FORCE_N:g} N in a scenario", required=True)
+    ramp_s: float = param(0.2, "s", "assumed: a push by hand (a spring scale, §6.4.2) rises and falls linearly over 0.2 s, not a step (profile 'ramp': the release)", 0.0)
+    profile: str = param("hold", "-", "'hold': up over ramp_s, held, down over ramp_s; 'ramp': up linearly until the scale reads |F| (at duration_s - ramp_s), released over ramp_s", choices=PROFILES)
+    at: float = param(math.nan, "-", "where along the link it acts: the fraction of the way from the link's proximal joint (0) to its distal end (1; the arm: link3 A to B, link5 B to C); not given: the link's push site (its centre of mass)", 0.0, 1.0)
+    frame: str = param("world", "-", "'world': force_n in world coordinates; 'link': along the link (proximal to distal), normal to it in the plane (+90° about the plane normal), along the plane normal", choices=FRAMES)
 
     def for_run(self, ctx: EventContext, where: str) -> Push:
         """The push, checked against the run: its link, inside the run, ramps that fit, |F|."""
         _link(self.link, ctx, f"{where}.link")
         _in_run(self.start_s, ctx, f"{where}.start_s")
-        if 2 * self.ramp_s > self.duration_s:
-            raise ValueError(f"{where}.ramp_s = {self.ramp_s!r}: the ramps up and down must fit in "
-                             f"duration_s = {self.duration_s!r} s")
+        ramps = 2 * self.ramp_s if self.profile == "hold" else self.ramp_s
+        if ramps > self.duration_s or (self.profile == "ramp" and ramps == self.duration_s):
+            raise ValueError(f"{where}.ramp_s = {self.ramp_s!r}: the ramp{'s up and down' if self.profile == 'hold' else ' down'} "
+                             f"must fit in duration_s = {self.duration_s!r} s"
+                             + (" (with time to rise)" if self.profile == "ramp" else ""))
         if self.start_s + self.duration_s > ctx.duration_s:
             raise ValueError(f"{where}.duration_s = {self.duration_s!r}: the push ends at "
                              f"{self.start_s + self.duration_s:g} s, after the run ({ctx.duration_s:g} s)")
@@ -152,69 +167,155 @@ class Push(ScenarioEvent):
                              f"{MAX_FORCE_N:g} N")
         return self
 
+    @property
+    def rise_s(self) -> float:
+        """How long the force rises: ``ramp_s`` (profile "hold") or until the scale reads |F|."""
+        return self.ramp_s if self.profile == "hold" else self.duration_s - self.ramp_s
+
     def magnitude(self, t: float) -> float:
-        """Profile factor in [0, 1] at t."""
-        tau = t - self.start_s
-        if tau <= 0 or tau >= self.duration_s:
-            return 0.0
-        r = self.ramp_s
-        return min(1.0, tau / r, (self.duration_s - tau) / r) if r > 0 else 1.0
+        """Profile factor in [0, 1] at t (``push_profile``)."""
+        return push_profile(t - self.start_s, self.duration_s, self.ramp_s, self.rise_s)
 
     def window(self) -> tuple[float, float]:
         return (self.start_s, self.start_s + self.duration_s)
 
     @staticmethod
     def schedule(pushes: list[Push], plant, loop) -> Callable[[float], None]:
-        """Sum the pushes per link each tick; the plant applies them (``set_push``) and shows
-        the summed magnitudes as ``push_force_n``."""
+        """Sum the pushes per link each tick (``push_tick``, the compiled ticks' code, on the
+        program's record); the plant applies them (``set_push``: the force and its torque
+        about the link's push site) and shows the summed magnitudes as ``push_force_n``."""
         for push in pushes:
             plant.check_link(push.link)
-        norms = [float(np.linalg.norm(p.force_n)) for p in pushes]
-        vectors = [np.asarray(p.force_n, float) for p in pushes]
         links = sorted({p.link for p in pushes})
-
         active = [False]  # whether any push acted at the previous tick
+        program = PushProgram(pushes, links, active, plant)
+        rec = program.record
 
         def tick(t: float) -> None:
-            scales = [push.magnitude(t) for push in pushes]
-            if not (active[0] or any(scales)):  # nothing acts now or did: nothing to change
+            if not push_tick_compiled(t, rec):  # nothing acts now or did: nothing to change
                 return
-            total = {link: np.zeros(3) for link in links}
-            mag = 0.0
-            for push, vec, norm, s in zip(pushes, vectors, norms, scales):
-                total[push.link] += s * vec
-                mag += s * norm
-            for link, f in total.items():
-                plant.set_push(link, f if f.any() else None)
-            plant.push_force_n = mag
-            active[0] = any(scales)
+            for k, link in enumerate(links):
+                force, torque = rec.totals[k, :3], rec.totals[k, 3:]
+                plant.set_push(link, force.copy() if rec.on[k] else None,
+                               torque.copy() if rec.on[k] and torque.any() else None)
+            plant.push_force_n = float(rec.state[MAGNITUDE])
+            active[0] = bool(rec.state[ACTIVE])
 
-        tick.program = PushProgram(pushes, links, active, plant)  # the same, compiled
+        tick.program = program  # the same, compiled
         return tick
 
 
+@register_jitable
+def push_profile(tau: float, duration: float, ramp: float, rise: float) -> float:
+    """A push's profile factor ``tau`` s after its start: up over ``rise``, down over ``ramp``
+    before ``duration`` ends (0 outside it)."""
+    if tau <= 0 or tau >= duration:
+        return 0.0
+    if ramp > 0:
+        return min(1.0, tau / rise, (duration - tau) / ramp)
+    return min(1.0, tau / rise) if rise > 0 else 1.0
+
+
 class PushRecord(NamedTuple):
-    """The pushes of a run as the compiled ticks read them (pneuarm.sim.compiled): per push
-    (start, duration, ramp), its force vector, magnitude and link; per link its summed force,
-    whether it is pushed, its site and body; the shared state (``ACTIVE``, ``PUSHED``,
+    """The pushes of a run as the compiled ticks read them (pneuarm.sim.compiled) and the
+    Python tick computes them (``push_tick``): per push (start, duration, ramp, rise), its
+    force vector, magnitude and link, and (``at``, frame: 0 world, 1 link); per link its summed
+    force and torque about its push site, whether it is pushed, its push site, its ends
+    (proximal, distal site; -1: none) and body; MuJoCo's site positions and frames and
+    ``qfrc_applied`` (the pushes act there); the shared state (``ACTIVE``, ``PUSHED``,
     ``MAGNITUDE``) and scratch arrays (nothing is allocated per tick)."""
 
     timing: np.ndarray
     vecs: np.ndarray
     norms: np.ndarray
     link_of: np.ndarray
+    where: np.ndarray
     totals: np.ndarray
     on: np.ndarray
     sites: np.ndarray
+    ends: np.ndarray
     bodies: np.ndarray
+    site_xpos: np.ndarray
+    site_xmat: np.ndarray
     qfrc: np.ndarray  # the data's qfrc_applied (the pushes act there)
     state: np.ndarray
     scales: np.ndarray  # per push: its profile now
-    scratch: np.ndarray  # (3, 3): force, torque (0) and point of one mj_applyFT call
+    scratch: np.ndarray  # (3, 3): force, torque and point of one mj_applyFT call
 
 
 # the shared state of the pushes (``PushRecord.state``): a push acted at the last tick,
 ACTIVE, PUSHED, MAGNITUDE = range(3)  # qfrc_applied holds pushes, the summed push force (N)
+WORLD, LINK = 0, 1  # a push's frame (``PushRecord.where[q, 1]``)
+
+
+@register_jitable
+def _push_wrench(p, q, k) -> None:
+    """Push ``q`` (on link ``k``) added to its link's totals: its force F (world frame, scaled
+    by its profile) and, acting at a point x other than the push site s, the torque
+    (x - s) x F about s (the same wrench on the rigid link)."""
+    s, vec, tot = p.scales[q], p.vecs[q], p.totals[k]
+    at, frame = p.where[q, 0], p.where[q, 1]
+    if frame == WORLD and math.isnan(at):  # at the site, world frame (the default)
+        for c in range(3):
+            tot[c] += s * vec[c]
+        return
+    x, a, b, site = p.site_xpos, p.ends[k, 0], p.ends[k, 1], p.sites[k]
+    f0, f1, f2 = s * vec[0], s * vec[1], s * vec[2]
+    if frame == LINK:  # e1 along the link, e3 the plane normal (the site frame's z), e2 = e3 x e1
+        u0, u1, u2 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+        norm = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        u0, u1, u2 = u0 / norm, u1 / norm, u2 / norm
+        r = p.site_xmat[site]  # row-major 3x3: the z axis is its third column
+        n0, n1, n2 = r[2], r[5], r[8]
+        w0, w1, w2 = n1 * u2 - n2 * u1, n2 * u0 - n0 * u2, n0 * u1 - n1 * u0
+        f0 = s * (vec[0] * u0 + vec[1] * w0 + vec[2] * n0)
+        f1 = s * (vec[0] * u1 + vec[1] * w1 + vec[2] * n1)
+        f2 = s * (vec[0] * u2 + vec[1] * w2 + vec[2] * n2)
+    tot[0] += f0
+    tot[1] += f1
+    tot[2] += f2
+    if not math.isnan(at):  # the lever from the push site to the point of action
+        r0 = x[a, 0] + at * (x[b, 0] - x[a, 0]) - x[site, 0]
+        r1 = x[a, 1] + at * (x[b, 1] - x[a, 1]) - x[site, 1]
+        r2 = x[a, 2] + at * (x[b, 2] - x[a, 2]) - x[site, 2]
+        tot[3] += r1 * f2 - r2 * f1
+        tot[4] += r2 * f0 - r0 * f2
+        tot[5] += r0 * f1 - r1 * f0
+
+
+@register_jitable
+def push_tick(t, p) -> bool:
+    """``Push.schedule``'s tick at time ``t``: each push's profile (``push_profile``), its
+    wrench summed per link (``totals``, ``on``: a link with a non-zero force or torque) and
+    the magnitudes summed, if any push acts now or did at the last tick (then True)."""
+    n = p.timing.shape[0]
+    if n == 0:  # a run without pushes: nothing to evaluate
+        return False
+    timing, scales, state = p.timing, p.scales, p.state
+    any_s = False
+    for q in range(n):
+        scales[q] = push_profile(t - timing[q, 0], timing[q, 1], timing[q, 2], timing[q, 3])
+        any_s = any_s or scales[q] != 0.0
+    if not (state[ACTIVE] != 0.0 or any_s):
+        return False
+    totals = p.totals
+    totals[:] = 0.0
+    mag = 0.0
+    for q in range(n):
+        _push_wrench(p, q, p.link_of[q])
+        mag += scales[q] * p.norms[q]
+    for k in range(totals.shape[0]):
+        on = False
+        for c in range(6):
+            on = on or totals[k, c] != 0.0
+        p.on[k] = on
+    state[MAGNITUDE] = mag
+    state[ACTIVE] = any_s
+    return True
+
+
+push_tick_compiled = njit(cache=True)(push_tick)
+"""``push_tick`` as machine code, for the Python tick (the compiled ticks inline it)."""
 
 
 class PushProgram:
@@ -227,21 +328,30 @@ class PushProgram:
         self.links, self.active = links, active
         index = {link: k for k, link in enumerate(links)}
         points = [plant.push_point(link) for link in links]
+        needs_ends = {p.link for p in pushes if p.frame == "link" or not math.isnan(p.at)}
+        ends = [plant.link_ends(link) if link in needs_ends else (-1, -1) for link in links]
+        data = getattr(plant, "data", None)
         self.record = PushRecord(
-            np.array([(p.start_s, p.duration_s, p.ramp_s) for p in pushes], float).reshape(-1, 3),
+            np.array([(p.start_s, p.duration_s, p.ramp_s, p.rise_s) for p in pushes], float).reshape(-1, 4),
             np.array([p.force_n for p in pushes], float).reshape(-1, 3),
             np.array([float(np.linalg.norm(p.force_n)) for p in pushes]),
             np.array([index[p.link] for p in pushes], np.int64),
-            np.zeros((len(links), 3)), np.zeros(len(links), bool),
-            np.array([s for s, _ in points], np.int64), np.array([b for _, b in points], np.int32),
-            plant.data.qfrc_applied if hasattr(plant, "data") else np.zeros(0), np.zeros(3),
+            np.array([(p.at, FRAMES.index(p.frame)) for p in pushes], float).reshape(-1, 2),
+            np.zeros((len(links), 6)), np.zeros(len(links), bool),
+            np.array([s for s, _ in points], np.int64), np.array(ends, np.int64).reshape(-1, 2),
+            np.array([b for _, b in points], np.int32),
+            data.site_xpos if data is not None else np.zeros((0, 3)),
+            data.site_xmat if data is not None else np.zeros((0, 9)),
+            data.qfrc_applied if data is not None else np.zeros(0), np.zeros(3),
             np.zeros(len(pushes)), np.zeros((3, 3)))
 
     def load(self, plant) -> None:
         pushes, rec = getattr(plant, "pushes", {}), self.record
         for k, link in enumerate(self.links):
             rec.on[k] = link in pushes
-            rec.totals[k] = pushes[link] if link in pushes else 0.0
+            rec.totals[k] = 0.0
+            if link in pushes:
+                rec.totals[k, :len(pushes[link])] = pushes[link]
         rec.state[:] = (self.active[0], getattr(plant, "_pushed", False),
                         getattr(plant, "push_force_n", 0.0))
 
@@ -249,7 +359,8 @@ class PushProgram:
         rec = self.record
         if not len(self.links) and not rec.state[PUSHED]:
             return  # nothing was pushed: nothing to hand back
-        plant.pushes = {link: rec.totals[k].copy() for k, link in enumerate(self.links) if rec.on[k]}
+        plant.pushes = {link: (rec.totals[k].copy() if rec.totals[k, 3:].any() else rec.totals[k, :3].copy())
+                        for k, link in enumerate(self.links) if rec.on[k]}
         plant._pushed = bool(rec.state[PUSHED])
         plant.push_force_n = float(rec.state[MAGNITUDE])
         self.active[0] = bool(rec.state[ACTIVE])

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from pneuarm.params import (
     INCH,
@@ -145,6 +145,39 @@ def default_arm_params() -> ArmParams:
     return ArmParams()
 
 
+DESIGN_DYNAMICS = ("full", "simplified")
+DESIGN_MOMENT_ARMS = ("exact", "simplified")
+DESIGN_STIFFNESS = ("tangent", "secant")
+
+
+@dataclass(frozen=True)
+class ArmDesignParams(ParamSet):
+    """The joint controllers' design model of the arm (§6.3): what the plant tells them
+    (``ArmPlant.info``: eq. 105's inertia and gravity stiffness) and what their control state
+    holds (the moment arms that turn a torque into a piston force and the pressures' force
+    into a torque, eq. 106; the gravity torques a feedforward adds). The plant itself always
+    runs the full model with the exact linkage."""
+
+    _name: ClassVar[str] = "design"
+    dynamics: str = param("full", "-", "eq. 105's I and K(g, x) (and the gravity feedforward's g(θ)) from 'full': the closed-chain model of App. D.3, or 'simplified': the double pendulum of App. D.4.1 with the lumped link 3 (arm.m3_lumped_kg, arm.i3_lumped_g3_kg_m2, arm.i3_lumped_a_kg_m2), the thesis's design model (§6.2.3, §6.3)", choices=DESIGN_DYNAMICS)
+    moment_arms: str = param("exact", "-", "the controllers' torque <-> piston force maps: 'exact' (∂s/∂θ of the linkage) or 'simplified' (eqs. 101-102, -l_AR sin θ13 and -l_BU sin θ35: §6.3, 'the conversions specified in equations (101) and (102) are used to produce force references')", choices=DESIGN_MOMENT_ARMS)
+    stiffness: str = param("tangent", "-", "how eq. 105's K(g, x) is read: 'tangent' = -∂g/∂θ at the design point (the linearisation, §6.3: 'using the linearization ... as a guide'), or 'secant' = -g(θ0)/θ0 (gravity as a spring through θ = 0 that holds the design point: another reading of 'a stiffness term due to gravity')", choices=DESIGN_STIFFNESS)
+
+
+CONFIGURATIONS = ("pneuarm", "thesis")
+THESIS_CONFIGURATION: dict[str, Any] = {
+    # plant.configuration = "thesis": the joint controllers as §6.3 configured them. Values
+    # written beside it win. (The joints' feedforward default becomes "none" with it:
+    # pneuarm.plants.arm.scenario; eq. 105 carries gravity as its stiffness term and
+    # Chapter 6 mentions no gravity feedforward.)
+    "design.dynamics": "simplified",  # §6.2.3, §6.3: the double pendulum of App. D.4.1
+    "design.moment_arms": "simplified",  # §6.3: eqs. 101-102 produce the force references
+}
+THESIS_FEEDFORWARD = "none"
+"""The joints' feedforward under ``plant.configuration = "thesis"``: none (§6.3.1's eq. 105
+holds gravity as K(g, x); no feedforward is mentioned in Chapter 6)."""
+
+
 @dataclass(frozen=True)
 class ArmPlantParams(ParamSet):
     """Every physical parameter of the arm plant: the arm itself (geometry, masses, the two
@@ -158,4 +191,6 @@ class ArmPlantParams(ParamSet):
     arm: ArmParams = field(default_factory=ArmParams)
     actuator: ActuatorParams = field(default_factory=ActuatorParams)
     timing: TimingParams = field(default_factory=TimingParams)
+    design: ArmDesignParams = field(default_factory=ArmDesignParams)
     preset: str = param("ideal", "-", "named configuration: 'ideal' (the thesis's simulation) or 'hardware' (HARDWARE_PRESET in pneuarm/params.py); values set beside it win", choices=PRESETS)
+    configuration: str = param("pneuarm", "-", "how the joint controllers are configured: 'pneuarm' (the full model's inertia for eq. 105, exact moment arms, gravity fed forward: docs/arm_control.md) or 'thesis' (§6.3 as the thesis configured it: THESIS_CONFIGURATION in pneuarm/plants/arm/params.py, the App. D.4.1 design model, eqs. 101-102, no feedforward); values set beside it win (docs/fidelity.md)", choices=CONFIGURATIONS)

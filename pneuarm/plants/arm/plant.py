@@ -26,10 +26,10 @@ from pneuarm import arguments as arg
 from pneuarm.entity_table import EntityTable
 from pneuarm.params import ActuatorParams, SensorParams, TimingParams
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.arm.dynamics import FullArmDynamics, joint_linearisation
+from pneuarm.plants.arm.dynamics import FullArmDynamics, SimplifiedArmDynamics, joint_linearisation
 from pneuarm.plants.arm.hand import HAND_GEOM, HAND_JOINTS, HAND_PARK, drive_command, with_hand
 from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
-from pneuarm.plants.arm.params import ArmParams, default_arm_params
+from pneuarm.plants.arm.params import ArmDesignParams, ArmParams, default_arm_params
 from pneuarm.plants.arm.readout import (
     ArmReadout,
     JointTables,
@@ -84,6 +84,8 @@ with ``arm.loop_timeconst_s`` = 4e-4). 5e-4 m is 7 % of the smallest moment arm 
 the kinematic maps no longer describe the linkage; a flip is caught by the branch check."""
 PISTONS = ("piston1", "piston2")
 PUSH_SITES = {"link3": "push_link3", "link5": "push_link5"}
+LINK_ENDS = {"link3": ("A", "B"), "link5": ("B", "end_effector")}
+"""Each link's proximal joint and distal end (sites): a push's ``at`` and link frame."""
 MOMENT_ARM_TABLE_POINTS = 4001
 GRAVITY_TABLE_POINTS = 41
 STROKE_TABLE_POINTS = 20001  # θ(stroke) for quantised readings: 1.6-2.5 um spacing, error < 3e-8 rad
@@ -131,13 +133,17 @@ class ArmPlant(SitePushes):
 
     def __init__(self, arm: ArmParams | None = None, actuator: ActuatorParams | None = None,
                  sensors: SensorParams | None = None, *, model: mujoco.MjModel | None = None,
-                 data: mujoco.MjData | None = None, timing: TimingParams | None = None) -> None:
+                 data: mujoco.MjData | None = None, timing: TimingParams | None = None,
+                 design: ArmDesignParams | None = None) -> None:
         """The plant on its own MuJoCo model, or bound to ``model``/``data`` compiled elsewhere
         from the same MJCF (the dm-control environment's physics). ``timing``: the controller
-        output delay the closed loop applies (default: none)."""
+        output delay the closed loop applies (default: none). ``design``: the controllers'
+        design model (``info``, the control state's moment arms and gravity; default: the
+        full model, exact arms)."""
         for name, value, kind in (("arm", arm, ArmParams), ("actuator", actuator, ActuatorParams),
                                   ("sensors", sensors, SensorParams), ("timing", timing, TimingParams),
-                                  ("model", model, mujoco.MjModel), ("data", data, mujoco.MjData)):
+                                  ("model", model, mujoco.MjModel), ("data", data, mujoco.MjData),
+                                  ("design", design, ArmDesignParams)):
             arg.instance(name, value, kind, optional=True)
         if (model is None) != (data is None):
             raise ValueError(f"model = {model!r}, data = {data!r}: give both or neither")
@@ -145,6 +151,7 @@ class ArmPlant(SitePushes):
         self.actuator = actuator or ActuatorParams()
         self.sensors = sensors or SensorParams()
         self.timing = timing or TimingParams()
+        self.design = design or ArmDesignParams()
         self._sensing = make_sensing(self.sensors, 2)  # realism: noise, A/D, transducers, velocity
         self._ideal_sensors = is_ideal(self._sensing, force_sensor=False)
         self.actuators = arm_actuators(self.arm, self.actuator)
@@ -157,6 +164,9 @@ class ArmPlant(SitePushes):
             data = mujoco.MjData(model)
         self.model, self.data = model, data
         self.dynamics = FullArmDynamics(self.arm)
+        # the controllers' model of the arm (§6.3): the full one, or App. D.4.1's double pendulum
+        self.design_dynamics = (self.dynamics if self.design.dynamics == "full" else
+                                SimplifiedArmDynamics(self.arm, moment_arms=self.design.moment_arms))
         for i, c in enumerate(self.consts):
             transport_delay_substeps(c, model.opt.timestep, f"plant.arm.cylinder{i + 1}.tube_length_m")
         self.states = np.zeros((2, STATE_SIZE))
@@ -210,6 +220,7 @@ class ArmPlant(SitePushes):
                                  (geo.theta35_from_stroke, np.linspace(0.0, self.arm.cylinder2.stroke_m, STROKE_TABLE_POINTS)))])
         self._readout = ArmReadout(self._sensing, self._joint_tables, np.array(self._qp, np.int64),
                                    theta_of_stroke)
+        self._control_tables, self._control = self._design_tables()
         self._y = np.zeros((2, Y_SIZE))  # the measurement rows (measure, the compiled ticks)
         self._ee_site = m.site("end_effector").id
         self._frame_ids = [m.site(name).id for name in FRAME_SITES]
@@ -226,18 +237,43 @@ class ArmPlant(SitePushes):
         d = self.data
         gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
                             d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64), 18)
-        ticks = PlantTicks(self._advance.kernel, self._readout, self._readout, gather, self._y)
+        ticks = PlantTicks(self._advance.kernel, self._readout, self._control, gather, self._y)
         self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
+
+    def _design_tables(self) -> tuple[JointTables, ArmReadout]:
+        """The controllers' control-state tables and record (``control_state``): the plant's
+        own (exact arms, the full model's gravity) unless ``design`` says otherwise (then the
+        moment arms of eqs. 101-102 and/or the simplified model's g(θ))."""
+        d = self.design
+        if d.dynamics == "full" and d.moment_arms == "exact":
+            return self._joint_tables, self._readout
+        arm_table = self._arm_table
+        if d.moment_arms == "simplified":
+            fns = (geo.moment_arm_1_simplified, geo.moment_arm_2_simplified)
+            arm_table = np.array([[grid, np.asarray(fn(grid, self.arm), float)]
+                                  for (grid, _), fn in zip(self._arm_grid, fns)])
+        g_table = self._g_table
+        if d.dynamics == "simplified":
+            g_table = np.array([[self.design_dynamics.gravity((a, b)) for b in self._g_axes[1]]
+                                for a in self._g_axes[0]])
+        tables = self._joint_tables._replace(arm_table=np.ascontiguousarray(arm_table, float),
+                                             g_table=np.ascontiguousarray(g_table, float))
+        return tables, self._readout._replace(tables=tables)
 
     def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
         """A joint controller's design model at configuration ``at`` (rad; default the middle
-        of the ranges): the joint's inertia and gravity stiffness of eq. 105 (App. D.3)."""
+        of the ranges): the joint's inertia and gravity stiffness of eq. 105 from the design
+        dynamics (``design``: App. D.3 or D.4.1), K read as the tangent or the secant."""
         q = np.array([0.5 * (lo + hi) for lo, hi in self.ranges]) if at is None else np.asarray(at, float)
-        lin = joint_linearisation(self.dynamics, q, axis + 1)
+        lin = joint_linearisation(self.design_dynamics, q, axis + 1)
+        k = lin.k_gravity_nm_per_rad
+        if self.design.stiffness == "secant":  # K θ0 = -g(θ0): gravity as a spring through θ = 0
+            k = -lin.gravity_torque_nm / float(q[axis])
         lo, hi = self.ranges[axis]
+        arm = np.interp(q[axis], *self._control_tables.arm_table[axis])
         return PlantInfo(actuator=self.actuators[axis], moving_mass_kg=lin.inertia_kg_m2,
-                         x_min_m=lo, x_max_m=hi, dt_s=dt_s, stiffness_n_per_m=lin.k_gravity_nm_per_rad,
-                         stroke_per_unit=abs(float(self.moment_arms(q)[axis])))
+                         x_min_m=lo, x_max_m=hi, dt_s=dt_s, stiffness_n_per_m=k,
+                         stroke_per_unit=abs(float(arm)))
 
     def cross_coupling(self, j: int, q: np.ndarray, q_dot: np.ndarray) -> tuple[float, float]:
         """Eq. 105's cross-joint terms on joint j: (Coriolis torque, inertia coupling M_jk).
@@ -246,8 +282,8 @@ class ArmPlant(SitePushes):
         the pistons pass the stroke by the stops' allowance, where the linkage model is not
         defined (the geometry raises)."""
         q = np.array([min(max(float(q[k]), lo), hi) for k, (lo, hi) in enumerate(self.ranges)])
-        return (float(self.dynamics.coriolis(q, q_dot)[j]),
-                float(self.dynamics.mass_matrix(q)[j, 1 - j]))
+        return (float(self.design_dynamics.coriolis(q, q_dot)[j]),
+                float(self.design_dynamics.mass_matrix(q)[j, 1 - j]))
 
     @property
     def substeps_per_s(self) -> float:
@@ -290,6 +326,11 @@ class ArmPlant(SitePushes):
         """A link that pushes and strikes can act on."""
         if link not in PUSH_SITES:
             raise ValueError(f"perturbation link {link!r}: must be one of {sorted(PUSH_SITES)}")
+
+    def link_ends(self, link: str) -> tuple[int, int]:
+        """(proximal, distal) site ids of ``link``: link3 A -> B, link5 B -> C."""
+        self.check_link(link)
+        return tuple(int(self.model.site(name).id) for name in LINK_ENDS[link])
 
     def park_hand(self) -> None:
         """Withdraw the hand out of the arm's reach (where it waits before a strike), at rest
@@ -370,7 +411,7 @@ class ArmPlant(SitePushes):
         arms and gravity torques, once per controller tick (compiled: the same tables as
         ``moment_arms`` and ``gravity_torque``)."""
         out = np.empty((4, 2))
-        joint_control_state_compiled(self.data.qpos, self.data.qvel, self._joint_tables, out)
+        joint_control_state_compiled(self.data.qpos, self.data.qvel, self._control_tables, out)
         if differentiated(self._sensing):
             out[1] = self._sensing.v
         return ControlState(out[0], out[1], out[2], out[3])

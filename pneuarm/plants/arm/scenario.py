@@ -16,9 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from pneuarm.params import SensorParams, apply_preset
+from pneuarm.params import SensorParams, apply_preset, nearest
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.arm.params import ArmPlantParams
+from pneuarm.plants.arm.params import (
+    CONFIGURATIONS,
+    THESIS_CONFIGURATION,
+    THESIS_FEEDFORWARD,
+    ArmPlantParams,
+)
 from pneuarm.plants.arm.plant import JOINTS, PUSH_SITES, ArmPlant, arm_actuators
 from pneuarm.plants.scenario import (
     JointOptions,
@@ -46,14 +51,15 @@ class ArmScenario(PlantScenario):
         return ArmPlantParams()
 
     def load(self, table: Mapping[str, Any], sensors: Mapping[str, Any]) -> tuple[ArmPlantParams, SensorParams]:
-        plant_table, sensors_table = apply_preset("arm", dict(table), dict(sensors))
+        plant_table, sensors_table = apply_preset("arm", apply_configuration(dict(table)), dict(sensors))
         params = ArmPlantParams().with_overrides(plant_table, prefix="plant")
         check_timestep(params.arm.timestep_s, "plant.arm.timestep_s")
         return params, SensorParams().with_overrides(sensors_table, prefix="sensors")
 
     def axes(self, params: ArmPlantParams) -> tuple[ScenarioAxis, ...]:
         ranges = (geo.theta13_range(params.arm), geo.theta35_range(params.arm))
-        return tuple(ScenarioAxis(j, f"joints.{j}.", "rad", lo, hi, act, JointOptions(), joint_space=True)
+        options = JointOptions(feedforward=THESIS_FEEDFORWARD) if params.configuration == "thesis" else JointOptions()
+        return tuple(ScenarioAxis(j, f"joints.{j}.", "rad", lo, hi, act, options, joint_space=True)
                      for j, (lo, hi), act in zip(JOINTS, ranges, arm_actuators(params.arm, params.actuator)))
 
     def links(self, params: ArmPlantParams) -> tuple[str, ...]:
@@ -61,7 +67,7 @@ class ArmScenario(PlantScenario):
 
     def build(self, scn: Any) -> PlantRun:
         p = scn.plant_params
-        plant = ArmPlant(p.arm, p.actuator, scn.sensors, timing=p.timing)
+        plant = ArmPlant(p.arm, p.actuator, scn.sensors, timing=p.timing, design=p.design)
         return PlantRun(plant, tuple(joint_adapter(scn.axes[j].options) for j in JOINTS))
 
     def metrics(self, trace: Any, plant: ArmPlant, axes: Mapping[str, Any]) -> dict[str, Any]:
@@ -92,6 +98,31 @@ class ArmScenario(PlantScenario):
             "min_moment_arm_mm": 1e3 * float(np.min(np.abs(plant.moment_arms(
                 np.array([np.min(trace["theta13"]), np.mean(trace["theta35"])]))))),
         }
+
+
+def apply_configuration(plant_table: dict[str, Any], where: str = "plant.configuration") -> dict[str, Any]:
+    """The ``[plant]`` table with ``configuration``'s values filled in (``THESIS_CONFIGURATION``
+    for "thesis"; values the table sets itself win). An unknown configuration raises a
+    ``ValueError`` naming ``where`` and the value."""
+    name = plant_table.get("configuration", "pneuarm")
+    if name not in CONFIGURATIONS:
+        raise ValueError(f"{where} = {name!r}: must be one of {list(CONFIGURATIONS)}"
+                         f"{nearest(str(name), CONFIGURATIONS)}")
+    if name != "thesis":
+        return plant_table
+    out = dict(plant_table)
+    for key, value in THESIS_CONFIGURATION.items():
+        node = out
+        *path, last = key.split(".")
+        for part in path:  # copy each table on the way: the caller's stays as it was
+            sub = node.get(part, {})
+            if not isinstance(sub, Mapping):
+                break  # not a table: the parameter set names the key
+            node[part] = dict(sub)
+            node = node[part]
+        else:
+            node.setdefault(last, value)
+    return out
 
 
 def stroke_error_m(trace: Any, plant: ArmPlant) -> tuple[np.ndarray, np.ndarray]:
