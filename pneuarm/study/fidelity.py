@@ -81,7 +81,8 @@ def effect_values(plant: str, effect: str) -> dict[str, Any]:
     return out
 
 
-def _experiment(name: str, controller: str, overrides: dict[str, Any]) -> dict[str, Any]:
+def experiment_metrics(name: str, controller: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of one experiment at the operating point ``OP``, seed 0."""
     from pneuarm.experiments.registry import prepare_experiment
 
     return dict(prepare_experiment(name, controller, overrides, OP, seed=0)(None).metrics)
@@ -116,14 +117,14 @@ def row_level_off(effect: str):
     v = effect_values("testbed", effect)
     k = {}
     for k_max in (8000.0, 30000.0):
-        m = _experiment("impedance", "mpc-v1", {**v, **CHIRP, "controller.k_max_n_per_m": k_max,
+        m = experiment_metrics("impedance", "mpc-v1", {**v, **CHIRP, "controller.k_max_n_per_m": k_max,
                                                 "controller.friction": "additive"})
         k[k_max] = m["stiffness_n_per_m"]
     return f"{k[8000.0]:.0f} / {k[30000.0]:.0f}", {"k_fit_8k": k[8000.0], "k_fit_30k": k[30000.0]}
 
 
 def row_impedance_bandwidth(effect: str):
-    m = _experiment("bandwidth", "impedance", {**effect_values("testbed", effect), **CHIRP,
+    m = experiment_metrics("bandwidth", "impedance", {**effect_values("testbed", effect), **CHIRP,
                                                 "controller.stiffness_n_per_m": 2000.0})
     bw = m["bandwidth_hz"]
     return (f"{bw:.1f}" if m.get("bandwidth_crossed", True) else f"≥ {bw:.0f}"), m
@@ -131,22 +132,22 @@ def row_impedance_bandwidth(effect: str):
 
 def row_impedance_3000(effect: str):
     v = {**effect_values("testbed", effect), "controller.stiffness_n_per_m": 3000.0}
-    s = _experiment("sine", "impedance", {**v, "experiment.duration_s": SINE_S})
-    z = _experiment("impedance", "impedance", {**v, **CHIRP})
+    s = experiment_metrics("sine", "impedance", {**v, "experiment.duration_s": SINE_S})
+    z = experiment_metrics("impedance", "impedance", {**v, **CHIRP})
     return (f"{s['rmse_mm']:.2f} mm at {z['stiffness_n_per_m']:.0f} N/m",
             {"rmse_mm": s["rmse_mm"], "k_fit": z["stiffness_n_per_m"]})
 
 
 def row_lqr(effect: str):
     v = {**effect_values("testbed", effect), **CHIRP, "controller.q_position": 1e8}
-    z = _experiment("impedance", "lqt", v)
-    b = _experiment("bandwidth", "lqt", v)
+    z = experiment_metrics("impedance", "lqt", v)
+    b = experiment_metrics("bandwidth", "lqt", v)
     bw = f"{b['bandwidth_hz']:.1f}" if b.get("bandwidth_crossed", True) else f"≥ {b['bandwidth_hz']:.0f}"
     return f"{z['stiffness_n_per_m']:.0f} N/m, {bw} Hz", {"k_fit": z["stiffness_n_per_m"], **b}
 
 
 def row_sine5(effect: str):
-    m = _experiment("sine", "pid", {**effect_values("testbed", effect), "experiment.freq_hz": 5.0,
+    m = experiment_metrics("sine", "pid", {**effect_values("testbed", effect), "experiment.freq_hz": 5.0,
                                     "experiment.duration_s": 4.0})
     from pneuarm.experiments.operating_points import operating_point
     from pneuarm.params import TestbedParams
@@ -160,7 +161,7 @@ def row_sine5(effect: str):
 def row_v1_v2(effect: str):
     out = {}
     for ctrl in ("mpc-v1", "mpc-v2"):
-        m = _experiment("sine", ctrl, {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
+        m = experiment_metrics("sine", ctrl, {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
                                        "controller.k_max_n_per_m": 5000.0, "controller.friction": "additive"})
         out[ctrl] = m["rmse_mm"]
     return f"{out['mpc-v1']:.2f} / {out['mpc-v2']:.2f}", out
@@ -173,7 +174,7 @@ def row_friction_velocity(effect: str):
     for fv in ("estimate", "reference", "none"):
         extra = {"controller.friction": "none"} if fv == "none" else \
             {"controller.friction": "additive", "controller.friction_velocity": fv}
-        m = _experiment("sine", "mpc-v1", {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
+        m = experiment_metrics("sine", "mpc-v1", {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
                                            "controller.k_max_n_per_m": 5000.0, **extra})
         out[fv] = m["rmse_mm"]
     return f"{out['estimate']:.2f} / {out['reference']:.2f} / {out['none']:.2f}", out
@@ -182,7 +183,7 @@ def row_friction_velocity(effect: str):
 def row_fig32(effect: str):
     out = {}
     for q in (1e6, 1e7, 1e8, 1e9):
-        m = _experiment("sine", "lqt", {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
+        m = experiment_metrics("sine", "lqt", {**effect_values("testbed", effect), "experiment.duration_s": SINE_S,
                                         "controller.q_position": q})
         out[f"{q:.0e}"] = m["rmse_mm"]
     return " / ".join(f"{v:.2f}" for v in out.values()), out
@@ -297,27 +298,42 @@ def fig59_table() -> str:
     return "\n".join(lines)
 
 
-def tet_table(duration_s: float = 6.0) -> str:
-    """§6.4.4: controller time per 100 Hz tick (both joints' whole steps) with one MPC
-    (``arm-mpc-pid``: MPC on θ13, PID on θ35) and with two (``arm-track``)."""
+def tet_ms(name: str, sets: tuple[str, ...] = (), duration_s: float = 6.0) -> np.ndarray:
+    """Controller time per 100 Hz tick (both joints' whole steps, ms) of scenario ``name``,
+    every step in Python (``compiled=False``: each one timed)."""
     from pneuarm.scenarios.run import build_run
     from pneuarm.scenarios.schema import load_scenario
     from pneuarm.sim.loop import run_loop
 
+    scn = load_scenario(name, [*sets, f"duration_s={duration_s}"])
+    plant, axes, events, x0 = build_run(scn)
+    spent: list[float] = []
+    for ax in axes:
+        def timed(*a, _step=ax.adapter.step, _spent=spent, **k):
+            t0 = time.perf_counter()
+            out = _step(*a, **k)
+            _spent.append(time.perf_counter() - t0)
+            return out
+        ax.adapter.step = timed
+    run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0, compiled=False)
+    return 1e3 * np.asarray(spent).reshape(-1, len(axes)).sum(axis=1)  # both joints step together
+
+
+def tet_means(configuration: str = "pneuarm") -> dict[str, float]:
+    """§6.4.4: mean controller time per tick with one MPC (``arm-mpc-pid``) and two
+    (``arm-track``) under an arm configuration (``pneuarm.study.arm_figures``), ms."""
+    from pneuarm.study.arm_figures import CONFIGURATIONS
+
+    sets = CONFIGURATIONS[configuration]
+    return {"one": float(tet_ms("arm-mpc-pid", sets).mean()), "two": float(tet_ms("arm-track", sets).mean())}
+
+
+def tet_table(duration_s: float = 6.0) -> str:
+    """§6.4.4: controller time per 100 Hz tick (both joints' whole steps) with one MPC
+    (``arm-mpc-pid``: MPC on θ13, PID on θ35) and with two (``arm-track``)."""
     lines = ["| scenario | MPCs | mean ms | p99 ms | max ms |", "|---|---|---|---|---|"]
     for name, n_mpc in (("arm-mpc-pid", 1), ("arm-track", 2)):
-        scn = load_scenario(name, [f"duration_s={duration_s}"])
-        plant, axes, events, x0 = build_run(scn)
-        spent: list[float] = []
-        for ax in axes:
-            def timed(*a, _step=ax.adapter.step, _spent=spent, **k):
-                t0 = time.perf_counter()
-                out = _step(*a, **k)
-                _spent.append(time.perf_counter() - t0)
-                return out
-            ax.adapter.step = timed
-        run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
-        tick_ms = 1e3 * np.asarray(spent).reshape(-1, len(axes)).sum(axis=1)  # both joints step together
+        tick_ms = tet_ms(name, duration_s=duration_s)
         lines.append(f"| {name} | {n_mpc} | {tick_ms.mean():.2f} | {np.percentile(tick_ms, 99):.2f} | {tick_ms.max():.2f} |")
     return "\n".join(lines)
 

@@ -16,6 +16,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -36,24 +37,39 @@ def flat_metrics(metrics: dict[str, Any], prefix: str = "") -> dict[str, float]:
     return out
 
 
-def spread(scn, starts: int = 8, delta: float = 1e-12) -> dict[str, dict[str, float]]:
-    """Per metric of ``scn``: mean, std, min, max and the values over ``starts`` runs from the
-    scenario's start moved by k * ``delta`` (axis units: m or rad) on every axis."""
-    from pneuarm.scenarios.run import build_run, scenario_metrics
+def run_from_start(scn, offset: float = 0.0, events=None):
+    """(trace, plant, axes) of ``scn`` from its start moved by ``offset`` (m or rad) on every
+    axis, with its own events or ``events``."""
+    from pneuarm.scenarios.run import build_run
     from pneuarm.sim.loop import run_loop
 
+    plant, axes, own, x0 = build_run(scn)
+    q0 = np.array([float(ax.reference(0.0)) for ax in axes] if x0 is None else x0, float)
+    trace = run_loop(plant, axes, scn.duration_s, events=own if events is None else list(events),
+                     seed=scn.seed, x0=q0 + offset)
+    return trace, plant, axes
+
+
+def scenario_measure(scn, offset: float) -> dict[str, float]:
+    """The scenario's numeric metrics (``flat_metrics``, timings out) from a moved start."""
+    from pneuarm.scenarios.run import scenario_metrics
+
+    trace, plant, axes = run_from_start(scn, offset)
+    return flat_metrics({k: v for k, v in scenario_metrics(scn, trace, plant, axes).items()
+                         if k != "timings"})
+
+
+def spread(scn, starts: int = 8, delta: float = 1e-12,
+           measure: Callable[[Any, float], dict[str, float]] | None = None) -> dict[str, dict[str, float]]:
+    """Per number of ``measure(scn, offset)`` (default: the scenario's metrics): mean, std,
+    min, max and the values over ``starts`` runs from the scenario's start moved by
+    k * ``delta`` (axis units: m or rad) on every axis."""
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 2:
         raise ValueError(f"starts = {starts!r}: must be an integer >= 2")
     if not (isinstance(delta, (int, float)) and math.isfinite(delta) and delta >= 0):
         raise ValueError(f"delta = {delta!r}: must be a finite number >= 0")
-    rows = []
-    for k in range(starts):
-        plant, axes, events, x0 = build_run(scn)
-        q0 = np.array([float(ax.reference(0.0)) for ax in axes] if x0 is None else x0, float)
-        trace = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed,
-                         x0=q0 + k * delta)
-        rows.append(flat_metrics({k: v for k, v in scenario_metrics(scn, trace, plant, axes).items()
-                                  if k != "timings"}))
+    measure = measure or scenario_measure
+    rows = [measure(scn, k * delta) for k in range(starts)]
     keys = [key for key in rows[0] if all(key in r for r in rows)]
     out = {}
     for key in keys:
