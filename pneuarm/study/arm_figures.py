@@ -242,6 +242,41 @@ def run(figures: list[str], configurations: list[str], starts: int, out: Path | 
     return results
 
 
+FIGURE_ROWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    # (figure, what the row shows, its numbers: "mean ± std" of each, joined by " / ")
+    ("fig55", "Fig. 55: RMSE θ13 / θ35, deg (at the pistons, mm)", ("theta13.rmse_deg", "theta35.rmse_deg", "theta13.rmse_piston_mm", "theta35.rmse_piston_mm")),
+    ("fig56", "Fig. 56, 9 N on link 3: θ13 peak / induced / twin's error, deg", ("theta13.peak_deg", "theta13.induced_deg", "theta13.twin_peak_deg")),
+    ("fig57", "Fig. 57, 9 N on link 5: θ13 peak / θ35 peak, deg (induced θ13 / θ35)", ("theta13.peak_deg", "theta35.peak_deg", "theta13.induced_deg", "theta35.induced_deg")),
+    ("fig58", "Fig. 58, strikes: peak contact of the first strike, N; last-second RMSE θ13 / θ35, deg; θ13's overshoot, deg", ("strike1.contact_n", "theta13.last_second_rmse_deg", "theta35.last_second_rmse_deg", "theta13.overshoot_deg")),
+    ("fig58_pid", "Fig. 58 with stiff PIDs (arm-impacts-pid): the same numbers", ("strike1.contact_n", "theta13.last_second_rmse_deg", "theta35.last_second_rmse_deg", "theta13.overshoot_deg")),
+    ("fig59", "Fig. 59: θ13 min / max, deg; smallest moment arm, mm; largest θ13 peak, deg", ("theta13.min_deg", "theta13.max_deg", "min_moment_arm_mm", "theta13.peak_deg")),
+    ("fig60", "Fig. 60, MPC θ13 + stiff PID θ35: induced θ13 / θ35, deg", ("theta13.induced_deg", "theta35.induced_deg")),
+    ("fig61", "Fig. 61, θ35 bound 15 / 10 / 5 N m/rad: θ35 RMSE, deg", ("period1.theta35.rmse_deg", "period2.theta35.rmse_deg", "period3.theta35.rmse_deg")),
+    ("fig61", "Fig. 61: θ13 RMSE in the same periods, deg", ("period1.theta13.rmse_deg", "period2.theta13.rmse_deg", "period3.theta13.rmse_deg")),
+    ("fig61", "Fig. 61: θ35 push peak per period, deg", ("period1.theta35.peak_deg", "period2.theta35.peak_deg", "period3.theta35.peak_deg")),
+    ("fig62", "Fig. 62, θ13 at 40 N m/rad: RMSE before / after θ35 moves, deg", ("theta13.rmse_before_deg", "theta13.rmse_after_deg")),
+    ("fig62_text50", "Fig. 62 at the text's 50 N m/rad: before / after, deg", ("theta13.rmse_before_deg", "theta13.rmse_after_deg")),
+    ("fig62_unbounded", "Fig. 62 unbounded (1000 N m/rad): before / after, deg", ("theta13.rmse_before_deg", "theta13.rmse_after_deg")),
+    ("fig62_held", "Fig. 62 at 40 N m/rad, θ35 held throughout: before / after, deg", ("theta13.rmse_before_deg", "theta13.rmse_after_deg")),
+)
+
+
+def table_from_cells(cells: dict[str, Any], starts: int) -> list[str]:
+    """Markdown of the figures (``FIGURE_ROWS``) per configuration from stored spreads
+    (``docs/claims.json``'s cells: ``["arm", figure, configuration, starts]``), mean ± std."""
+    cfgs = list(CONFIGURATIONS)
+    lines = ["| figure: numbers | " + " | ".join(cfgs) + " |", "|---|" + "---|" * len(cfgs)]
+    for fig, label, keys in FIGURE_ROWS:
+        cells_row = []
+        for cfg in cfgs:
+            spread_ = cells.get(json.dumps(["arm", fig, cfg, starts]))
+            cells_row.append("–" if spread_ is None else " / ".join(
+                f"{spread_[k]['mean']:.2f} ± {spread_[k]['std']:.2f}" if spread_[k]["mean"] < 10
+                else f"{spread_[k]['mean']:.1f} ± {spread_[k]['std']:.1f}" for k in keys))
+        lines.append(f"| {label} | " + " | ".join(cells_row) + " |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pneuarm.study.arm_figures", description=__doc__.split("\n\n")[0])
     ap.add_argument("--figures", nargs="*", default=list(FIGURES), choices=list(FIGURES), metavar="FIG")
@@ -249,7 +284,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--starts", type=int, default=4, help="perturbed starts per run (1: the scenario's own)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="applied to every run")
     ap.add_argument("--out", type=Path, default=None, help="folder for arm_figures.json (resumes it)")
+    ap.add_argument("--from-claims", type=Path, default=None, metavar="JSON",
+                    help="tabulate the figures docs/claims.json measured instead of running")
     args = ap.parse_args(argv)
+    if args.from_claims is not None:
+        print("\n".join(table_from_cells(json.loads(args.from_claims.read_text())["cells"], args.starts)))
+        return 0
     if args.starts < 1:
         print(f"error: starts = {args.starts}: must be >= 1", file=sys.stderr)
         return 2

@@ -1,8 +1,9 @@
-"""Can Figs. 55, 56 and 57 hold together? Variants of the joint controllers' configuration, each
-measured on tracking (Fig. 55: RMSE at the pistons, ``arm-track``) and on three 9 N pushes
+"""Can Figs. 55, 56, 57 and 62 hold together? Variants of the joint controllers' configuration,
+each measured on tracking (Fig. 55: RMSE at the pistons, ``arm-track``), on three 9 N pushes
 (Fig. 56 at link 3's centre of mass, straight down as the scenario; Fig. 56 at link 3's end B,
-normal to the link; Fig. 57 at link 5's centre of mass, +x as the scenario), against one twin
-without the push (docs/fidelity.md).
+normal to the link; Fig. 57 at link 5's centre of mass, +x as the scenario) against one twin
+without the push, and on Fig. 62's bound (θ13's RMSE at 40 N m/rad against unbounded, θ35 held:
+``arm-theta13-bound``'s first 10 s) (docs/fidelity.md).
 
     nice -n 10 python -m pneuarm.study.arm_variants --out runs/arm_variants
 
@@ -54,10 +55,15 @@ PUSHES: dict[str, dict[str, Any]] = {
 PUSH_START_S, PUSH_DURATION_S = 5.0, 2.5  # as arm-push-link3/5's first push
 
 
+BOUND_S = 10.0  # arm-theta13-bound holds θ35 until 10 s: Fig. 62's first phase
+
+
 def measure_variant(sets: tuple[str, ...]) -> dict[str, float]:
-    """Tracking of ``arm-track`` under ``sets`` and each push's deflections against it."""
+    """Tracking of ``arm-track`` under ``sets``, each push's deflections against it, and Fig.
+    62's θ13 RMSE over 1-10 s (θ35 held) at the caption's 40 N m/rad and unbounded."""
     from pneuarm.scenarios.schema import load_scenario
     from pneuarm.sim.events import Push
+    from pneuarm.study.arm_figures import read_theta13_bound
 
     scn = load_scenario("arm-track", [*sets, f"duration_s={DURATION_S}"])
     twin, plant, _ = run_from_start(scn)
@@ -66,6 +72,10 @@ def measure_variant(sets: tuple[str, ...]) -> dict[str, float]:
         event = Push(start_s=PUSH_START_S, duration_s=PUSH_DURATION_S, **push)
         trace, _, _ = run_from_start(dataclasses.replace(scn, events=(event,)))
         out.update({f"{name}.{k}": v for k, v in push_deflections(trace, twin).items()})
+    for label, k_max in (("40", 40.0), ("unbounded", 1000.0)):
+        bound = load_scenario("arm-theta13-bound", [*sets, f"duration_s={BOUND_S}",
+                                                    f"joints.theta13.controller.k_max_n_per_m={k_max}"])
+        out[f"fig62.{label}.theta13.rmse_deg"] = read_theta13_bound(bound, 0.0)["theta13.rmse_before_deg"]
     return out
 
 
@@ -85,13 +95,15 @@ def run(variants: list[str], out: Path | None = None, log=sys.stderr) -> dict[st
 def table(results: dict[str, dict[str, float]]) -> list[str]:
     """Markdown: per variant the RMSE at the pistons and each push's θ13 / θ35 peak (induced)."""
     lines = ["| variant | Fig. 55: RMSE at the pistons θ13 / θ35, mm | "
-             + " | ".join(f"{p}: peak (induced) θ13 / θ35, deg" for p in PUSHES) + " |",
-             "|---|---|" + "---|" * len(PUSHES)]
+             + " | ".join(f"{p}: peak (induced) θ13 / θ35, deg" for p in PUSHES)
+             + " | Fig. 62: θ13 RMSE 1-10 s at 40 N m/rad / unbounded, deg |",
+             "|---|---|" + "---|" * (len(PUSHES) + 1)]
     for name, r in results.items():
         cells = [f"{r['theta13.rmse_piston_mm']:.2f} / {r['theta35.rmse_piston_mm']:.2f}"]
         for p in PUSHES:
             cells.append(" / ".join(f"{r[f'{p}.{j}.peak_deg']:.1f} ({r[f'{p}.{j}.induced_deg']:.1f})"
                                     for j in ("theta13", "theta35")))
+        cells.append(f"{r['fig62.40.theta13.rmse_deg']:.2f} / {r['fig62.unbounded.theta13.rmse_deg']:.2f}")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
 
@@ -100,8 +112,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pneuarm.study.arm_variants", description=__doc__.split("\n\n")[0])
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS), metavar="VARIANT")
     ap.add_argument("--out", type=Path, default=None, help="folder for arm_variants.json")
+    ap.add_argument("--from-claims", type=Path, default=None, metavar="JSON",
+                    help="tabulate the variants docs/claims.json measured instead of running")
     args = ap.parse_args(argv)
-    print("\n".join(table(run(args.variants, args.out))))
+    if args.from_claims is not None:
+        cells = json.loads(args.from_claims.read_text())["cells"]
+        results = {v: cells[key] for v in args.variants if (key := json.dumps(["variant", v])) in cells}
+    else:
+        results = run(args.variants, args.out)
+    print("\n".join(table(results)))
     return 0
 
 

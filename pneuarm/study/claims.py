@@ -52,13 +52,14 @@ class Claim:
     show: Callable[[dict[str, float]], str]
     interventions: tuple[str, ...] = ()
     note: str = ""  # where the claim can be read two ways, or what the measurement cannot say
+    hardware: bool = True  # whether the hardware preset applies (not to a timing of this machine)
 
     def columns(self) -> tuple[str, ...]:
         """The columns this claim is measured in, in verdict order."""
         if self.plant == "generic":
             return (IDEAL, *self.interventions)
         main = MAIN_COLUMNS if self.plant == "arm" else (IDEAL, HARDWARE)
-        return (*main, *self.interventions)
+        return (*(c for c in main if self.hardware or c != HARDWARE), *self.interventions)
 
 
 def holds(claim: Claim, numbers: dict[str, float]) -> bool:
@@ -203,6 +204,10 @@ def main(argv: list[str] | None = None) -> int:
         cells = Cells(dict(old.cells) if args.resume else {}, starts=args.starts)
         keep = old if (args.only or args.resume) else Measurements()
         results = measure_all(CLAIMS, cells, args.only, keep, args.results)
+        if not args.only:  # every arm figure under every configuration (the figures' table)
+            cells.all_figures()
+            results.cells = {**results.cells, **cells.store}
+            args.results.write_text(json.dumps(results.to_json(), indent=1) + "\n")
     text = markdown(CLAIMS, results.numbers) + "\n\n" + summary(CLAIMS, results.numbers)
     write_docs(text, args.docs)
     print(text)

@@ -65,6 +65,16 @@ class Cells:
             self.store[key] = measure_figure(figure, cfg, self.starts)
         return {k: v["mean"] for k, v in self.store[key].items()}
 
+    def all_figures(self) -> None:
+        """Every figure of ``pneuarm.study.arm_figures`` under every configuration (those not
+        measured yet)."""
+        from pneuarm.study.arm_figures import CONFIGURATIONS, FIGURES
+
+        inverse = {cfg: col for col, cfg in ARM_COLUMNS.items()}
+        for fig in FIGURES:
+            for cfg in CONFIGURATIONS:
+                self.arm(fig, inverse[cfg])
+
     def variant(self, name: str) -> dict[str, float]:
         from pneuarm.study.arm_variants import VARIANTS, measure_variant
 
@@ -555,7 +565,7 @@ CLAIMS: list[Claim] = [
           "1.5 / 4.3 ms (2.9x)", "ratio in 2-3.5", "arm", _tet,
           lambda n: 2.0 <= n["two"] / n["one"] <= 3.5,
           lambda n: f"{_f(n['one'])} / {_f(n['two'])} ms ({_f(n['two'] / n['one'], '.1f')}x)", (),
-          note="machine-dependent: a ratio on this shared 2-core machine"),
+          note="a timing of this shared 2-core machine, not of the thesis's 1.4 GHz xPC target", hardware=False),
 ]
 """Every claim, in the thesis's order (the table's)."""
 
