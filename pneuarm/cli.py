@@ -125,6 +125,11 @@ def rerun_command() -> str:
         return str(beside)
 
 
+def _progress(line: str) -> None:
+    """A progress line on stderr (the results go to stdout)."""
+    print(f"pneuarm: {line}", file=sys.stderr, flush=True)
+
+
 def cmd_run(args) -> int:
     from pneuarm.scenarios.run import run_scenario
     from pneuarm.scenarios.schema import DEFAULT_SCENARIO, load_scenario
@@ -153,7 +158,7 @@ def cmd_run(args) -> int:
             check_fps(args.fps)
     out = _make_out(_check_out(f"runs/{spec.name}" if args.out is None else args.out))
     metrics = run_scenario(spec, out, record=not args.no_record, trace=args.trace,
-                           video=video, fps=args.fps)
+                           video=video, fps=args.fps, progress=_progress)
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     rows = [(k, fmt(v)) for k, v in metrics.items() if not isinstance(v, dict | list)]
     print(_table(rows, ("metric", "value")))

@@ -141,21 +141,23 @@ def _scenario_traces(name, sets=()):
     ("testbed-sine", ("duration_s=1.0",), 0.99),             # PID + force PID
     ("testbed-steps", ("duration_s=0.5",), 0.99),            # open-loop voltage (held input)
     ("testbed-sine", ("duration_s=0.5", "controller=smc"), 0.99),  # valve-area output
-    ("arm-track", ("duration_s=1.0",), 0.99),                # two MPCs, joint adapters, frames
+    # two MPCs, joint adapters, frames (the first 20 ticks Python: the MPCs step compiled from
+    # their third step on, and the loop waits for both)
+    ("arm-track", ("duration_s=1.0",), 0.97),
     ("arm-stiffness-steps", ("duration_s=3.0",), 0.99),      # bound changes
     ("pendulum-lift", ("duration_s=1.0",), 0.99),            # a custom robot (tendon cylinder)
     ("leg-hold", ("duration_s=1.0",), 0.99),                 # a two-joint custom robot
     ("testbed-sine-noisy", ("duration_s=0.3",), 0.99),       # noisy sensors, their stream
-    ("arm-track", ("duration_s=0.3", "sensors.velocity=differentiated"), 0.99),  # per-tick filter
+    ("arm-track", ("duration_s=0.3", "sensors.velocity=differentiated"), 0.9),  # per-tick filter
     # the realism layer: sensors (noise, A/D steps, transducers, differentiated velocity) and
     # the output delay of a rate transition
     ("testbed-sine", ("duration_s=1.0", "plant.preset=hardware"), 0.99),
-    ("arm-track", ("duration_s=1.0", "plant.preset=hardware"), 0.99),
+    ("arm-track", ("duration_s=1.0", "plant.preset=hardware"), 0.97),
     # ... with every timing effect (delay ticks, jitter, lost steps) and a filtered velocity
     ("arm-track", ("duration_s=1.0", "plant.preset=hardware", "plant.timing.delay_ticks=2",
                    "plant.timing.jitter_ticks=3", "plant.timing.overrun_probability=0.2",
-                   "sensors.velocity_cutoff_hz=40"), 0.99),
-    ("testbed-sine", ("duration_s=0.5", "plant.preset=hardware", "controller=mpc-v1"), 0.99),
+                   "sensors.velocity_cutoff_hz=40"), 0.97),
+    ("testbed-sine", ("duration_s=0.5", "plant.preset=hardware", "controller=mpc-v1"), 0.95),
     ("pendulum-hold", ("duration_s=1.0", "sensors.position_noise_m=3e-6",
                        "sensors.pressure_noise_pa=500", "sensors.position_quantum_m=6e-6",
                        "sensors.pressure_quantum_pa=210", "sensors.pressure_offset_pa=1700",
@@ -247,24 +249,26 @@ def _assert_same_diagnostics(a, b) -> None:
 
 
 @pytest.mark.parametrize(("name", "sets", "calls"), [
-    # both MPCs compiled from their second step (the first sets DAQP up): a call of one
-    # period, then one per COMPILED_SPAN_S
-    ("arm-track", (), 9),
+    # both MPCs compiled from their third step (the first sets DAQP up, the second makes its
+    # first lean step): the first two periods Python, then a call per COMPILED_SPAN_S
+    ("arm-track", (), 8),
     # DAQP capped at 8 iterations: solves fail inside the compiled ticks and are finished in
     # Python in the middle of their tick (θ13: DAQP's retry or PIQP's rescue; θ35, PIQP
     # capped at 3 iterations too: the fallback)
     ("arm-track", ("joints.theta13.controller.daqp_iter_limit=8",
                    "joints.theta35.controller.daqp_iter_limit=8",
                    "joints.theta35.controller.max_iter=3"), None),
-    ("arm-track", ("joints.theta13.feedforward=full",), 200),  # cross-joint terms: Python
-    ("testbed-sine", ("controller=mpc-v1",), 9),  # the testbed: the cart is the piston
-    ("testbed-sine", ("controller=mpc-v2",), 9),
-    ("testbed-sine", ("controller=mpc-v1", "controller.dual_mode=true"), 200),  # not lean
+    # cross-joint terms: Python (after the wait for the compiled steps)
+    ("arm-track", ("joints.theta13.feedforward=full",), 199),
+    ("testbed-sine", ("controller=mpc-v1",), 8),  # the testbed: the cart is the piston
+    ("testbed-sine", ("controller=mpc-v2",), 8),
+    # not lean: the ticks wait three periods for its compiled step, then a call per period
+    ("testbed-sine", ("controller=mpc-v1", "controller.dual_mode=true"), 197),
 ])
 def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
     """The MPCs step inside the compiled ticks (``mpc_compiled_step``; on the arm through the
     joint adapter and the arm's compiled control state) once DAQP's C model is set up: 2 s
-    in 9 runner calls instead of 200; the trace, every step's diagnostics (but the solve
+    in 8 runner calls instead of 200; the trace, every step's diagnostics (but the solve
     time) and the run metrics equal the all-Python loop's bit for bit, also when solves
     fail inside the compiled ticks and are finished in Python."""
     from pneuarm.scenarios.run import build_run
@@ -282,7 +286,7 @@ def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
     fast, slow = traces
     for fast_c, slow_c in zip(*ctrls):  # the lean kernel's own clock: one entry per step it
         assert len(fast_c.kernel_us) == len(slow_c.kernel_us)  # made whole, in both loops
-        if calls == 9:  # every step lean but the first (DAQP's set-up): the kernel's time
+        if calls == 8:  # every step lean but the first (DAQP's set-up): the kernel's time
             kernel, solve = np.array(fast_c.kernel_us), np.array(fast_c.solve_us)
             assert len(kernel) == len(solve) - 1 == 199  # contains its DAQP update + solve
             assert np.all(kernel > solve[1:]) and np.all(kernel < 1e5)
@@ -295,7 +299,7 @@ def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
         assert m13["mpc_solver_rescues"] > 10
         assert m35["mpc_fallback_steps"] > 10
         assert counts[0] > 100
-    assert fast.compiled_ticks >= 0.9 * len(fast["t"])
+    assert fast.compiled_ticks >= 0.85 * len(fast["t"])
     for col in slow.data:
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
     assert np.array_equal(fast.frames, slow.frames)
@@ -339,10 +343,11 @@ def test_position_pid_step_is_the_pid_of_section_4_2_1():
 @pytest.mark.parametrize(("name", "duration"), [("arm-push-link3", 7.0), ("pendulum-hold", 4.5)])
 def test_pushes_run_compiled_and_equal_the_python_ticks(name, duration):
     """A push (ramp, hold, ramp down, at the moving site) runs in the compiled ticks: every tick
-    is compiled, and the trace equals the all-Python loop's bit for bit."""
+    is compiled (but the MPCs' first two periods, 20 ms, before their compiled step is ready),
+    and the trace equals the all-Python loop's bit for bit."""
     fast, slow = _scenario_traces(name, (f"duration_s={duration}",))
     assert (fast["push_n"] > 0).sum() > 1000  # the push is in the run
-    assert fast.compiled_ticks == len(fast["t"])
+    assert fast.compiled_ticks >= len(fast["t"]) - 20
     for col in slow.data:
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
 

@@ -7,6 +7,7 @@ import json
 import math
 import re
 
+import numpy as np
 import pytest
 
 from pneuarm.cli import main
@@ -180,3 +181,41 @@ def test_experiment_takes_plant_keys_of_the_one_grammar(tmp_path, capsys):
     # sixth of the flow at 1 Hz); 1.49 with a 10 kg cart
     assert rmse("plant.actuator.valve.area_max_m2=1.8e-6") != pytest.approx(base, rel=1e-3)
     assert rmse("plant.moving_mass_kg=10") > 1.3 * base
+
+
+@pytest.mark.parametrize("name", ["arm-track", "testbed-sine", "pendulum-hold"])
+def test_the_warm_up_leaves_the_run_as_without_it(name):
+    """``simulate_scenario`` warms up on the run's own plant and controllers (so that the run's
+    clock holds no compilation); the run after it equals a run on fresh objects bit for bit."""
+    from pneuarm.scenarios.run import build_run, simulate_scenario
+    from pneuarm.sim.loop import run_loop
+
+    scn = load_scenario(name, ["duration_s=0.6"])
+    metrics, warm, _ = simulate_scenario(scn)
+    plant, axes, events, x0 = build_run(scn)
+    cold = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
+    assert metrics["timings"]["warm_up_s"] > 0.0
+    for col in cold.data:
+        assert np.array_equal(warm.data[col], cold.data[col], equal_nan=True), col
+    assert [len(d) for d in warm.diagnostics] == [len(d) for d in cold.diagnostics]
+
+
+def test_a_slow_warm_up_says_it_is_compiling(monkeypatch):
+    """A warm-up that takes longer than PROGRESS_AFTER_S tells the user within that second
+    that it compiles, keeps telling, and says how long it took."""
+    import time
+
+    import pneuarm.scenarios.run as run_module
+
+    monkeypatch.setattr(run_module, "PROGRESS_AFTER_S", 0.2)
+    monkeypatch.setattr(run_module, "PROGRESS_EVERY_S", 0.2)
+    monkeypatch.setattr(run_module, "run_loop", lambda *a, **k: time.sleep(0.7))
+    lines: list[str] = []
+    wall = run_module.warm_up(load_scenario("testbed-sine"), None, [], [], None, lines.append)
+    assert wall >= 0.7
+    assert lines[0].startswith("compiling the compiled ticks") and len(lines) >= 3
+    assert lines[-1] == f"compiled in {wall:.1f} s"
+    quiet: list[str] = []
+    monkeypatch.setattr(run_module, "run_loop", lambda *a, **k: None)
+    run_module.warm_up(load_scenario("testbed-sine"), None, [], [], None, quiet.append)
+    assert quiet == []  # a warm cache: nothing to say

@@ -16,6 +16,9 @@ two identical runs write it byte for byte the same; ``timings.json`` holds the t
 from __future__ import annotations
 
 import json
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,16 +33,23 @@ from pneuarm.sim.loop import AxisLoop, run_loop
 
 ADAPTERS = {"joint": JointAdapter}
 """``AdapterSpec.kind`` -> the adapter class (its options are its keyword arguments)."""
+# The warm-up before a timed run: three 100 Hz controller periods, enough for every compiled
+# step to run once (an MPC steps compiled from its third step, after DAQP's set-up)
+WARM_UP_S = 0.05
+PROGRESS_AFTER_S = 1.0  # a warm-up that takes longer is compiling: say so, and every few s
+PROGRESS_EVERY_S = 5.0
 
 
 def run_scenario(scn: ScenarioSpec, out_dir: Path | None = None, *, record: bool = True,
-                 trace: bool = False, video: Path | None = None,
-                 fps: float | None = None) -> dict[str, Any]:
+                 trace: bool = False, video: Path | None = None, fps: float | None = None,
+                 progress: Callable[[str], Any] | None = None) -> dict[str, Any]:
     """Run a scenario; write ``metrics.json`` and ``timings.json`` (and ``recording.rrd``, and
     with ``trace`` every signal at 1 kHz as ``trace.parquet``) to ``out_dir``; with ``video``,
     film the run to that .mp4 file at ``fps`` (``pneuarm.sim.render``; its frame count in
-    ``metrics["video"]``). Returns the metrics with their ``timings`` section."""
-    metrics, run, plant, poses = _simulate(scn, video, fps, out_dir is not None and record)
+    ``metrics["video"]``). ``progress`` gets a line while the compiled code is compiled
+    (``warm_up``). Returns the metrics with their ``timings`` section."""
+    metrics, run, plant, poses = _simulate(scn, video, fps, out_dir is not None and record,
+                                           progress)
     if out_dir is not None:
         from pneuarm.sim.record import write_parquet, write_rerun
 
@@ -63,10 +73,12 @@ def simulate_scenario(scn: ScenarioSpec, *, video: Path | None = None,
     return metrics, run, plant
 
 
-def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: bool):
-    """(metrics, trace, plant, body poses or None): the run, filmed and its body poses kept
-    (for the recording's geometry) on request."""
+def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: bool,
+              progress: Callable[[str], Any] | None = None):
+    """(metrics, trace, plant, body poses or None): the run after its ``warm_up``, filmed and
+    its body poses kept (for the recording's geometry) on request."""
     plant, axes, events, x0 = build_run(scn)
+    compile_s = warm_up(scn, plant, axes, events, x0, progress)
     hooks: list = []
     camera = body_poses = None
     if video is not None:  # before the run: a missing OpenGL fails here
@@ -92,10 +104,47 @@ def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: b
             camera.abort()
         raise
     metrics = scenario_metrics(scn, run, plant, axes)
+    metrics["timings"]["warm_up_s"] = compile_s
     if camera is not None:
         metrics["video"] = {"file": str(camera.close()), "frames": camera.frames, "fps": camera.fps}
         metrics["timings"]["video.render_s"] = camera.render_s
     return metrics, run, plant, body_poses
+
+
+def warm_up(scn: ScenarioSpec, plant, axes: list[AxisLoop], events: list, x0,
+            progress: Callable[[str], Any] | None = None) -> float:
+    """Run the scenario's first ``WARM_UP_S`` on its own plant and controllers, so that numba
+    compiles (or loads from its cache) what the run calls before the run's clock starts: the
+    run's ``wall_s``, real-time factor and solve times then hold no compilation. ``run_loop``
+    resets the plant and every controller, so the run after it is the same bit for bit as
+    one without it (tests/test_scenarios.py). ``progress`` gets a line once the warm-up has
+    taken ``PROGRESS_AFTER_S`` (it is compiling), one every ``PROGRESS_EVERY_S``, and how
+    long it took. Returns its wall time, s."""
+    done = threading.Event()
+    t0 = time.perf_counter()
+
+    def tell() -> None:
+        if done.wait(PROGRESS_AFTER_S):
+            return
+        progress("compiling the compiled ticks for this configuration (numba; cached for the "
+                 "next runs) ...")
+        while not done.wait(PROGRESS_EVERY_S):
+            progress(f"  ... compiling, {time.perf_counter() - t0:.0f} s")
+
+    ticker = threading.Thread(target=tell, daemon=True) if progress is not None else None
+    if ticker is not None:
+        ticker.start()
+    try:
+        run_loop(plant, axes, min(WARM_UP_S, scn.duration_s), events=events, seed=scn.seed,
+                 x0=x0, keep_diagnostics=False)
+    finally:
+        done.set()
+        if ticker is not None:
+            ticker.join()
+    wall = time.perf_counter() - t0
+    if progress is not None and wall > PROGRESS_AFTER_S:
+        progress(f"compiled in {wall:.1f} s")
+    return wall
 
 
 def build_run(scn: ScenarioSpec):

@@ -354,6 +354,13 @@ class ClosedLoop:
                                     np.zeros(n_ax, np.int64), np.zeros(2, np.int64))
         self._steps = NO_STEPS
         self._widths = np.zeros(n_ax, np.int64)
+        # the compiled ticks wait up to three periods of the slowest axis whose controller declares
+        # a compiled step for every such step to be ready (an MPC's from its third step): numba would otherwise
+        # compile a second runner specialisation for the first periods
+        self._all_ready = False
+        declared = [j for j in np.flatnonzero(self._compilable)
+                    if type(self.axes[j].controller).compiled_step is not Controller.compiled_step]
+        self._ready_wait = 3 * max([int(self.divs[j]) for j in declared], default=0)
         self._clock = Clock(float(self.fast_hz), int(self.substeps))
 
     def compiled_span(self, i: int, n: int):
@@ -367,12 +374,16 @@ class ClosedLoop:
         if ct is None:
             return None
         steps, axes_now, widths = [], [], self._widths
-        for j in np.flatnonzero(self._compilable) if ct.ticks.control is not None else ():
+        compilable = np.flatnonzero(self._compilable) if ct.ticks.control is not None else ()
+        for j in compilable:
             cstep = self.axes[j].controller.compiled_step()
             if cstep is not None:
                 steps.append(cstep.data)
                 axes_now.append(j)
                 widths[j] = cstep.diagnostics_width
+        if len(axes_now) < len(compilable) and not self._all_ready and i < self._ready_wait:
+            return None
+        self._all_ready = True
         self._axes_now = axes_now
         python = [j for j in range(len(self.axes)) if j not in axes_now]
         stop = min([n, i + self._span_max] + [(i // self.divs[j] + 1) * self.divs[j] for j in python])
