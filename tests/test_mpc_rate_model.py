@@ -7,8 +7,8 @@ from pneuarm.control import make_controller
 from pneuarm.control.base import Measurement
 from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.pneumatics.cylinder import equilibrium_state, force_rate_terms
+from pneuarm.references import Sine
 from pneuarm.sim.loop import simulate
-from pneuarm.sim.references import Sine
 from pneuarm.tracking import rmse, second_half
 
 

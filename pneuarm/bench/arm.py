@@ -69,7 +69,7 @@ def bench_arm(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "compiled_tick_fraction": trace.compiled_ticks / len(trace["t"]),
         "mpc_solve_us_median": metrics["timings"]["mpc_solve_us_median"],
         "mpc_solve_us_p99": metrics["timings"]["mpc_solve_us_p99"],
-        # both MPCs' whole step as the compiled ticks pay it (lean_step_at, no Python around it)
+        # both MPCs' whole step as the compiled ticks pay it (mpc_compiled_step, no Python around it)
         "mpc_step_in_loop_us_median": metrics["timings"]["mpc_kernel_us_median"],
         "mpc_step_in_loop_us_p99": metrics["timings"]["mpc_kernel_us_p99"],
     }

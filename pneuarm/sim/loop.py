@@ -37,6 +37,7 @@ from pneuarm.control.base import D_FF, D_STEP, D_T, Controller, compiled_step
 from pneuarm.control.force_loop import make_force_loop
 from pneuarm.invariants import SimulationDiverged
 from pneuarm.pneumatics.valve import voltage_for_area
+from pneuarm.references import kernel_spec
 from pneuarm.signals import AXIS_COLUMNS, Reference, Trace
 from pneuarm.sim.adapters import ADAPTER_SIZE, AxisAdapter
 from pneuarm.sim.compiled import (
@@ -55,7 +56,6 @@ from pneuarm.sim.compiled import (
 )
 from pneuarm.sim.events import CtrlProgram, PushProgram, schedules
 from pneuarm.sim.output_timing import output_queue, release_outputs, schedule_output
-from pneuarm.sim.references import kernel_spec
 
 LOOP_COLUMNS = ("_u", "_f_ref", "_cmd", "_k_max")  # per axis, written by the loop (and "_ref")
 # The longest run of compiled ticks, in simulated seconds: Python handles a signal (Ctrl-C)
@@ -354,6 +354,13 @@ class ClosedLoop:
                                     np.zeros(n_ax, np.int64), np.zeros(2, np.int64))
         self._steps = NO_STEPS
         self._widths = np.zeros(n_ax, np.int64)
+        # the compiled ticks wait up to three periods of the slowest axis whose controller declares
+        # a compiled step for every such step to be ready (an MPC's from its third step): numba would otherwise
+        # compile a second runner specialisation for the first periods
+        self._all_ready = False
+        declared = [j for j in np.flatnonzero(self._compilable)
+                    if type(self.axes[j].controller).compiled_step is not Controller.compiled_step]
+        self._ready_wait = 3 * max([int(self.divs[j]) for j in declared], default=0)
         self._clock = Clock(float(self.fast_hz), int(self.substeps))
 
     def compiled_span(self, i: int, n: int):
@@ -367,12 +374,16 @@ class ClosedLoop:
         if ct is None:
             return None
         steps, axes_now, widths = [], [], self._widths
-        for j in np.flatnonzero(self._compilable) if ct.ticks.control is not None else ():
+        compilable = np.flatnonzero(self._compilable) if ct.ticks.control is not None else ()
+        for j in compilable:
             cstep = self.axes[j].controller.compiled_step()
             if cstep is not None:
                 steps.append(cstep.data)
                 axes_now.append(j)
                 widths[j] = cstep.diagnostics_width
+        if len(axes_now) < len(compilable) and not self._all_ready and i < self._ready_wait:
+            return None
+        self._all_ready = True
         self._axes_now = axes_now
         python = [j for j in range(len(self.axes)) if j not in axes_now]
         stop = min([n, i + self._span_max] + [(i // self.divs[j] + 1) * self.divs[j] for j in python])
