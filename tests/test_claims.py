@@ -12,6 +12,7 @@ from pneuarm.study.claims import (
     END,
     HARDWARE,
     IDEAL,
+    NOT_MEASURED,
     THESIS,
     Claim,
     holds,
@@ -65,6 +66,9 @@ def test_every_verdict_follows_from_the_numbers():
     an intervention, open otherwise; the docs' verdict column says the same."""
     results = _results()
     for row, c in zip(_table_rows(), CLAIMS):
+        if c.key not in results:  # a claim the stored run has not reached: said so in its row
+            assert verdict(c, {}) == (NOT_MEASURED, "") and f"**{NOT_MEASURED}**" in row, c.key
+            continue
         numbers = results[c.key]
         assert set(numbers) == set(c.columns()), c.key  # every column measured
         kind, col = verdict(c, numbers)
@@ -82,7 +86,7 @@ def test_every_verdict_follows_from_the_numbers():
 def test_no_claim_is_open_without_the_columns_tried_and_their_numbers():
     results = _results()
     for row, c in zip(_table_rows(), CLAIMS):
-        if verdict(c, results[c.key])[0] != "open":
+        if verdict(c, results.get(c.key, {}))[0] != "open":
             continue
         tried = row.split("**open** (tried: ", 1)[1]
         for col in c.columns():
@@ -105,6 +109,8 @@ def test_the_verdict_moves_with_the_numbers():
     assert verdict(toy, {**base, HARDWARE: {"x": 0.2}}) == ("explained", HARDWARE)
     nothing = {**base, "other": {"x": None}}
     assert verdict(toy, nothing) == ("open", "")
+    assert verdict(toy, {}) == (NOT_MEASURED, "")  # no column measured: not "open"
+    assert "--only toy" in verdict_text(toy, {})
     text = verdict_text(toy, {**base, "other": {"x": 4.0}})
     assert text.startswith("**open**") and "datasheet valve area: 1.5" in text and "ideal: 2.0" in text
     arm = Claim("toy", "§6", "toy", "x < 1", "x < 1", "arm", lambda cells, col: {}, toy.holds, toy.show)

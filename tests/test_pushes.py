@@ -11,11 +11,11 @@ import pytest
 from pneuarm.control import make_controller
 from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.plants.testbed.plant import Testbed
+from pneuarm.references import Constant
 from pneuarm.scenarios.schema import load_scenario
 from pneuarm.sim.adapters import JointAdapter
 from pneuarm.sim.events import Push, PushProgram, push_tick_compiled
 from pneuarm.sim.loop import AxisLoop, run_loop
-from pneuarm.sim.references import Constant
 
 THETA0 = (0.7, -2.0)
 
@@ -100,7 +100,8 @@ def test_the_ramp_profile_rises_until_the_scale_reads_f_then_lets_go():
 @pytest.mark.parametrize("name", ["arm-push-link3", "arm-push-link5"])
 def test_pushes_along_the_link_run_compiled_and_equal_the_python_ticks(name):
     """Pushes at points along the link, in its frame and ramped, beside one at the push site:
-    every tick compiled, the trace the all-Python loop's bit for bit."""
+    every tick compiled (but the MPCs' first periods, before their compiled step is ready), the
+    trace the all-Python loop's bit for bit; the pushes start after those periods."""
     link = name.rsplit("-", 1)[1]
     scn = load_scenario(name, ["duration_s=3.0"])
     events = (Push(link, 0.4, 1.2, (0.0, 7.0, 0.0), ramp_s=0.1, at=0.9, frame="link", profile="ramp"),
@@ -113,7 +114,7 @@ def test_pushes_along_the_link_run_compiled_and_equal_the_python_ticks(name):
         plant, axes, _, x0 = build_run(scn)
         traces.append(run_loop(plant, axes, 3.0, events=events, x0=x0, compiled=compiled))
     fast, slow = traces
-    assert fast.compiled_ticks == len(fast["t"])
+    assert fast.compiled_ticks >= len(fast["t"]) - 20
     assert (fast["push_n"] > 0).sum() > 2000
     for col in slow.data:
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col

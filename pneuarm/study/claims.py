@@ -10,7 +10,8 @@ writes the measurements to ``docs/claims.json`` (``--results``) and the table be
 **reproduced** where its rule holds in the ideal plant (pneuarm's configuration) or, on the
 arm, under the thesis-faithful configuration; **explained** where it holds only with an
 intervention (the hardware preset, one of its effects, a configuration or push variant; the
-first such column is named with its number); **open** otherwise, with every column tried.
+first such column is named with its number); **open** otherwise, with every column tried; **not
+measured** where ``--results`` holds no numbers for it yet (a run that stopped: ``--resume``).
 """
 
 from __future__ import annotations
@@ -71,9 +72,15 @@ def holds(claim: Claim, numbers: dict[str, float]) -> bool:
         return False
 
 
+NOT_MEASURED = "not measured"
+
+
 def verdict(claim: Claim, numbers: dict[str, dict[str, float]]) -> tuple[str, str]:
     """(verdict, column): "reproduced" with the first of ideal / thesis where the rule holds;
-    else "explained" with the first other column where it holds; else ("open", "")."""
+    else "explained" with the first other column where it holds; else ("open", ""); a claim
+    without numbers in any column: (``NOT_MEASURED``, "")."""
+    if not any(numbers.get(c) for c in claim.columns()):
+        return NOT_MEASURED, ""
     holding = [c for c in claim.columns() if numbers.get(c) and holds(claim, numbers[c])]
     for col in (IDEAL, THESIS):
         if col in holding:
@@ -90,6 +97,8 @@ def verdict_text(claim: Claim, numbers: dict[str, dict[str, float]]) -> str:
         return f"**reproduced** in {where}"
     if kind == "explained":
         return f"**explained** by {col}: {claim.show(numbers[col])}"
+    if kind == NOT_MEASURED:
+        return f"**{NOT_MEASURED}** (`python -m pneuarm.study.claims --resume --only {claim.key}`)"
     tried = "; ".join(f"{c}: {claim.show(numbers[c])}" for c in claim.columns() if numbers.get(c))
     return f"**open** (tried: {tried})"
 
@@ -120,12 +129,13 @@ def markdown(claims: list[Claim], results: dict[str, dict[str, dict[str, float]]
 
 
 def summary(claims: list[Claim], results: dict[str, dict[str, dict[str, float]]]) -> str:
-    """One line: how many claims are reproduced, explained and open."""
-    counts = {"reproduced": 0, "explained": 0, "open": 0}
+    """One line: how many claims are reproduced, explained, open and not measured yet."""
+    counts = {"reproduced": 0, "explained": 0, "open": 0, NOT_MEASURED: 0}
     for claim in claims:
         counts[verdict(claim, results.get(claim.key, {}))[0]] += 1
+    missing = f", {counts[NOT_MEASURED]} not measured yet" if counts[NOT_MEASURED] else ""
     return (f"{len(claims)} claims: {counts['reproduced']} reproduced, {counts['explained']} "
-            f"explained by a measured cause, {counts['open']} open.")
+            f"explained by a measured cause, {counts['open']} open{missing}.")
 
 
 def write_docs(text: str, path: Path) -> None:

@@ -257,8 +257,8 @@ def _b2_script_horizons() -> tuple[int, int]:
     its box and limits (docs/mpc.md, "Dual-mode horizons"), counted as the script counts."""
     import scipy.linalg as sla
 
+    from pneuarm.control.dual_mode import lqr_terminal, terminal_horizon
     from pneuarm.control.mpc import B2_LP_BOX
-    from pneuarm.control.mpc_qp import lqr_terminal, terminal_horizon
 
     wf, zf = 2 * math.pi * 45, 0.5
     ac = np.zeros((7, 7))
