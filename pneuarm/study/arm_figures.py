@@ -54,6 +54,10 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x ** 2))) if x.size else float("nan")
 
 
+def _range(x: np.ndarray) -> float:
+    return float(np.ptp(x)) if x.size else float("nan")
+
+
 def _error_deg(trace, joint: str) -> np.ndarray:
     return _deg(trace[joint] - trace[joint + "_ref"])
 
@@ -176,10 +180,9 @@ def read_theta13_bound(scn, offset: float) -> dict[str, float]:
     trace, _, _ = run_from_start(scn, offset)
     t, e13 = trace["t"], _error_deg(trace, "theta13")
     th35 = _deg(trace["theta35"])
-    before, after = (t > 1.0) & (t < 10.0), t > 10.5
+    before, after = (t > 1.0) & (t < 10.0), t > 10.5  # a run of 10 s: "after" empty, NaN
     return {"theta13.rmse_before_deg": _rms(e13[before]), "theta13.rmse_after_deg": _rms(e13[after]),
-            "theta35.range_before_deg": float(np.ptp(th35[before])),
-            "theta35.range_after_deg": float(np.ptp(th35[after]))}
+            "theta35.range_before_deg": _range(th35[before]), "theta35.range_after_deg": _range(th35[after])}
 
 
 # figure -> (scenario, extra sets, reading)
