@@ -2,8 +2,11 @@
 package, with a numba step registered for its record type, runs inside the compiled ticks and
 equals its own Python step bit for bit, with no edit to the loop or the runner."""
 
+import time
+from pathlib import Path
 from typing import ClassVar, NamedTuple
 
+import numba
 import numpy as np
 import pytest
 from numba import njit
@@ -94,6 +97,9 @@ def _assert_equal(fast, slow) -> None:
     assert fast.diagnostics == slow.diagnostics
 
 
+IMPORTED_AT = time.time()  # before any test of this module ran its PD in the compiled ticks
+
+
 def test_a_controller_from_outside_the_package_steps_in_the_compiled_ticks(monkeypatch):
     """The testbed under the PD above: 1 s in 4 runner calls (a call per COMPILED_SPAN_S),
     the uncached runner (its step lives outside pneuarm), every tick compiled; trace,
@@ -162,3 +168,17 @@ def test_diagnostics_rows_carry_time_and_feedforward():
     np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
     assert np.all(np.diff(steps) > 0.5) and len(rows) == 30 - 2
     assert np.all(rows[:, D_FF] == 0.0)
+
+
+def test_no_cached_index_names_the_outside_module(monkeypatch):
+    """The outside record reaches only uncached compiled code: no index file numba wrote into
+    pneuarm's cache since this module was imported names this module (a later process that
+    cannot import it, a plain ``pneuarm run``, would fail loading such an index)."""
+    ref = Sine(0.0254, 0.01, 1.0)
+    _runs(monkeypatch, Testbed, lambda: [AxisLoop(PD(3000.0, 40.0, 1.0), ref)])
+    cache = Path(numba.config.CACHE_DIR)
+    assert cache.name and cache.is_dir(), cache  # pneuarm keys its own folder (pneuarm/__init__.py)
+    fresh = [f for f in cache.rglob("*.nbi") if f.stat().st_mtime >= IMPORTED_AT - 1.0]
+    named = [f.name for f in fresh if __name__.encode() in f.read_bytes()
+             and "test_compiled_step" not in f.name]
+    assert named == []

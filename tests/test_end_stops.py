@@ -18,6 +18,7 @@ from pneuarm.params import (
     ValveParams,
 )
 from pneuarm.plants.arm import geometry as geo
+from pneuarm.plants.arm import params as arm_params
 from pneuarm.plants.arm.model import arm_model, loop_residual_m, set_configuration
 from pneuarm.plants.arm.params import default_arm_params
 from pneuarm.plants.arm.plant import BRANCHES, JOINTS, LOOP_RESIDUAL_LIMIT_M, ArmPlant
@@ -270,8 +271,8 @@ def test_arm_piston_force_step_from_the_retracted_end_keeps_the_assembly(joint, 
         residual = max(residual, loop_residual_m(m, d))
         assert sign0 * _triangle_sine(d, sites) > 0.0
     assert beyond < v_max * m.opt.timestep
-    assert beyond < geo.PISTON_SPEED_MAX_M_PER_S * m.opt.timestep
-    assert v_max < geo.PISTON_SPEED_MAX_M_PER_S
+    assert beyond < arm_params.PISTON_SPEED_MAX_M_PER_S * m.opt.timestep
+    assert v_max < arm_params.PISTON_SPEED_MAX_M_PER_S
     assert residual < LOOP_RESIDUAL_LIMIT_M / 4  # measured 2.8e-6 ... 2.1e-5 m
     extended = r13[0] if joint == 0 else r35[1]
     theta = d.qpos[m.joint(JOINTS[joint]).qposadr[0]]
@@ -309,7 +310,7 @@ def test_arm_plant_full_valve_into_the_stops_holds(u):
         plant.advance(5, np.array(u))
         s = plant.strokes
         worst = max(worst, float(np.max(np.maximum(s - hi, lo - s))))
-    assert worst < geo.PISTON_SPEED_MAX_M_PER_S * plant.model.opt.timestep
+    assert worst < arm_params.PISTON_SPEED_MAX_M_PER_S * plant.model.opt.timestep
     assert np.all(np.abs(plant.strokes - np.where(np.array(u) > 5.25, hi, lo)) < 1e-6)
 
 
@@ -323,6 +324,8 @@ def test_cli_run_that_breaks_an_invariant_exits_2_with_one_line(tmp_path, capsys
                  "--set", "plant.actuator.cylinder.dead_volume_rod_m3=1e-9"])
     err = capsys.readouterr().err.strip()
     assert code == 2
+    # (a cold cache adds the warm-up's progress lines before it)
+    err = "\n".join(ln for ln in err.splitlines() if "compiling" not in ln and "compiled in" not in ln)
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert "invariant 'piston position' broken at t = 0." in err and "cart_x" in err
     assert not (tmp_path / "run" / "metrics.json").exists()

@@ -22,6 +22,7 @@ from pneuarm.plants.custom.plant import CustomPlant
 from pneuarm.plants.model import ModelPlant
 from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.sim.events import Push
+from pneuarm.sim.loop import AxisLoop, run_loop
 
 ARM_IDS = ("pneuarm/ArmTracking-v0", "pneuarm/ArmReaching-v0")
 PUSH = Push("link3", 0.1, 0.5, (1.0, 0.0, 0.0))
@@ -171,5 +172,57 @@ def test_reset_and_step_reject_bad_seeds_and_actions(env_id):
 
 def test_the_corpus_is_large_enough():
     n = (len(GYM_CASES) + 2 * len(LOAD_CASES) + 8 + len(SCENARIO_CASES) + len(CONSTRUCTOR_CASES)
-         + 3 * 8)
+         + 3 * 8 + len(RUN_LOOP_CASES))
     assert n >= 200, n
+
+
+def _testbed_run():
+    """A plain testbed run's parts: (plant, axes) with a PID tracking a sine."""
+    from pneuarm.scenarios.run import build_run
+    from pneuarm.scenarios.schema import load_scenario
+
+    plant, axes, _, _ = build_run(load_scenario("testbed-sine", []))
+    return plant, axes
+
+
+# run_loop(plant, axes, duration_s, **kwargs) and AxisLoop(controller, reference): what a
+# controller author calls directly
+RUN_LOOP_CASES = [
+    ("plant", lambda p, a: run_loop(5, a, 0.01), "plant"),
+    ("plant not a plant", lambda p, a: run_loop(object(), a, 0.01), "plant"),
+    ("axes", lambda p, a: run_loop(p, 5, 0.01), "axes"),
+    ("axes item", lambda p, a: run_loop(p, [a[0].controller], 0.01), "axes[0]"),
+    ("axes count", lambda p, a: run_loop(p, a + a, 0.01), "axis loops"),
+    ("duration str", lambda p, a: run_loop(p, a, "1"), "duration_s"),
+    ("duration 0", lambda p, a: run_loop(p, a, 0.0), "duration_s"),
+    ("duration inf", lambda p, a: run_loop(p, a, math.inf), "duration_s"),
+    ("duration nan", lambda p, a: run_loop(p, a, math.nan), "duration_s"),
+    ("seed str", lambda p, a: run_loop(p, a, 0.01, seed="x"), "seed"),
+    ("seed < 0", lambda p, a: run_loop(p, a, 0.01, seed=-1), "seed"),
+    ("seed float", lambda p, a: run_loop(p, a, 0.01, seed=1.5), "seed"),
+    ("x0 length", lambda p, a: run_loop(p, a, 0.01, x0=[0.0, 0.0]), "x0"),
+    ("x0 nan", lambda p, a: run_loop(p, a, 0.01, x0=[math.nan]), "x0[0]"),
+    ("x0 str", lambda p, a: run_loop(p, a, 0.01, x0="0"), "x0"),
+    ("x0 out of range", lambda p, a: run_loop(p, a, 0.01, x0=[5.0]), "x0"),
+    ("events", lambda p, a: run_loop(p, a, 0.01, events=5), "events"),
+    ("events str", lambda p, a: run_loop(p, a, 0.01, events="push"), "events"),
+    ("fast_hz 0", lambda p, a: run_loop(p, a, 0.01, fast_hz=0.0), "fast_hz"),
+    ("fast_hz str", lambda p, a: run_loop(p, a, 0.01, fast_hz="1k"), "fast_hz"),
+    ("fast_hz not a divisor", lambda p, a: run_loop(p, a, 0.01, fast_hz=1300.0), "fast_hz"),
+    ("frame_hz", lambda p, a: run_loop(p, a, 0.01, frame_hz=-1.0), "frame_hz"),
+    ("keep_diagnostics", lambda p, a: run_loop(p, a, 0.01, keep_diagnostics="yes"), "keep_diagnostics"),
+    ("compiled", lambda p, a: run_loop(p, a, 0.01, compiled=1), "compiled"),
+    ("on_control", lambda p, a: run_loop(p, a, 0.01, on_control=5), "on_control"),
+    ("AxisLoop controller", lambda p, a: AxisLoop(5, a[0].reference), "controller"),
+    ("AxisLoop reference", lambda p, a: AxisLoop(a[0].controller, 0.02), "reference"),
+    ("AxisLoop adapter", lambda p, a: AxisLoop(a[0].controller, a[0].reference, "x"), "adapter"),
+]
+
+
+@pytest.mark.parametrize("label, call, name", RUN_LOOP_CASES, ids=[c[0] for c in RUN_LOOP_CASES])
+def test_run_loop_and_axis_loop_reject_bad_arguments(label, call, name):
+    plant, axes = _testbed_run()
+    with pytest.raises((TypeError, ValueError)) as excinfo:
+        call(plant, axes)
+    _assert_clean(excinfo, name)
+    run_loop(plant, axes, 0.01)  # the same parts still run

@@ -444,6 +444,66 @@ def in_loop_step(name: str, duration_s: float) -> dict[str, Any]:
                 slack_steps=int(sum(v for k, v in m.items() if k.startswith("mpc_slack_steps"))))
 
 
+def _closed_loops(name: str, steps: int, progress) -> tuple[dict[str, Any], dict, dict, list[float]]:
+    """The closed-loop runs of MPC ``name`` (every configuration of ``loops_of``): the step-time
+    entry, the runs, their controllers, and the machine's bare substep time just before and
+    after the default run."""
+    entry: dict[str, Any] = {}
+    loops, ctrls, bare_us = {}, {}, []
+    for label, ov in loops_of(name).items():
+        t0 = time.perf_counter()
+        ctrl = ctrls[label] = make_controller(name, {"friction": "additive", **ov})
+        if label == "default":  # the machine's speed just before and after the run
+            bare_us.append(machine_speed())
+        run = run_model_loop(ctrl, steps * 0.01, record_qp=True)
+        if label == "default":
+            bare_us.append(machine_speed())
+        loops[label] = run
+        s = run["step_us"]
+        sfx = "" if label == "default" else "_" + label
+        entry[f"step_us_median{sfx}"] = float(np.median(s))
+        entry[f"step_us_p99{sfx}"] = float(np.percentile(s, 99))
+        entry[f"step_cpu_us_median{sfx}"] = float(np.median(run["step_cpu_us"]))
+        entry[f"step_cpu_us_p99{sfx}"] = float(np.percentile(run["step_cpu_us"], 99))
+        if label == "default":
+            entry.update(step_us_max=float(np.max(s)), n_var=int(ctrl.qp.nvar),
+                         n_ineq=int(ctrl.qp.n_ineq),
+                         ref_us_median=float(np.median(run["ref_us"])),
+                         solve_us_median=run["metrics"]["mpc_solve_us_median"],
+                         solve_us_p99=run["metrics"]["mpc_solve_us_p99"],
+                         # the step's compiled kernel alone: what the compiled ticks pay
+                         kernel_us_median=run["metrics"]["mpc_kernel_us_median"],
+                         kernel_us_p99=run["metrics"]["mpc_kernel_us_p99"],
+                         solver_interface=ctrl.qp.solver_interface)
+        progress(f"[bench mpc] {name} closed loop, {label}: {steps} steps, step median "
+                 f"{np.median(s):.1f} us, p99 {np.percentile(s, 99):.1f} us (CPU time "
+                 f"{np.median(run['step_cpu_us']):.1f} / {np.percentile(run['step_cpu_us'], 99):.1f}"
+                 f" us) ({time.perf_counter() - t0:.1f} s)")
+    return entry, loops, ctrls, bare_us
+
+
+def _machine_speed(variants: dict[str, Any], bare_us: dict[str, list[float]]) -> dict[str, Any]:
+    """The machine's speed during the runs against the issue's, and the step times scaled to
+    it (an estimate: one workload's ratio)."""
+    # > 1: this machine is slower now than when the goals were set (per variant: the bare
+    # stepping just before and after its default run)
+    slow = {v: float(np.mean(b)) / ISSUE_BARE_SUBSTEP_US for v, b in bare_us.items()}
+
+    def scaled(get):
+        return {v: get(e) / slow[v] for v, e in variants.items()}
+
+    return dict(
+        bare_testbed_substep_us=bare_us, issue_bare_substep_us=ISSUE_BARE_SUBSTEP_US,
+        slowdown_vs_issue=slow,
+        step_us_median_at_issue_speed=scaled(lambda e: e["step_us_median"]),
+        step_us_p99_at_issue_speed=scaled(lambda e: e["step_us_p99"]),
+        kernel_us_median_at_issue_speed=scaled(lambda e: e["kernel_us_median"]),
+        kernel_us_p99_at_issue_speed=scaled(lambda e: e["kernel_us_p99"]),
+        in_loop_us_median_at_issue_speed=scaled(lambda e: e["in_loop"]["kernel_us_median"]),
+        in_loop_us_p99_at_issue_speed=scaled(lambda e: e["in_loop"]["kernel_us_p99"]),
+        goal_step_us_median=GOAL_STEP_US, goal_step_us_p99=GOAL_STEP_P99_US)
+
+
 def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
               progress=print) -> dict[str, Any]:
     """MPC step time (whole ``controller.step``) and QP solvers on the recorded QPs.
@@ -483,37 +543,7 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
     progress(f"[bench mpc] warm-up done ({time.perf_counter() - wall0:.1f} s)")
     bare_us: dict[str, list[float]] = {}
     for name in ("mpc-v1", "mpc-v2"):
-        entry: dict[str, Any] = {}
-        loops, ctrls = {}, {}
-        for label, ov in loops_of(name).items():
-            t0 = time.perf_counter()
-            ctrl = ctrls[label] = make_controller(name, {"friction": "additive", **ov})
-            if label == "default":  # the machine's speed just before and after the run
-                bare_us[name] = [machine_speed()]
-            run = run_model_loop(ctrl, steps * 0.01, record_qp=True)
-            if label == "default":
-                bare_us[name].append(machine_speed())
-            loops[label] = run
-            s = run["step_us"]
-            entry[f"step_us_median{'' if label == 'default' else '_' + label}"] = float(np.median(s))
-            entry[f"step_us_p99{'' if label == 'default' else '_' + label}"] = float(np.percentile(s, 99))
-            sfx = "" if label == "default" else "_" + label
-            entry[f"step_cpu_us_median{sfx}"] = float(np.median(run["step_cpu_us"]))
-            entry[f"step_cpu_us_p99{sfx}"] = float(np.percentile(run["step_cpu_us"], 99))
-            if label == "default":
-                entry.update(step_us_max=float(np.max(s)), n_var=int(ctrl.qp.nvar),
-                             n_ineq=int(ctrl.qp.n_ineq),
-                             ref_us_median=float(np.median(run["ref_us"])),
-                             solve_us_median=run["metrics"]["mpc_solve_us_median"],
-                             solve_us_p99=run["metrics"]["mpc_solve_us_p99"],
-                             # the step's compiled kernel alone: what the compiled ticks pay
-                             kernel_us_median=run["metrics"]["mpc_kernel_us_median"],
-                             kernel_us_p99=run["metrics"]["mpc_kernel_us_p99"],
-                             solver_interface=ctrl.qp.solver_interface)
-            progress(f"[bench mpc] {name} closed loop, {label}: {steps} steps, step median "
-                     f"{np.median(s):.1f} us, p99 {np.percentile(s, 99):.1f} us (CPU time "
-                     f"{np.median(run['step_cpu_us']):.1f} / {np.percentile(run['step_cpu_us'], 99):.1f}"
-                     f" us) ({time.perf_counter() - t0:.1f} s)")
+        entry, loops, ctrls, bare_us[name] = _closed_loops(name, steps, progress)
         ref = loops["default"]
         entry["closed_loop"] = {label: dict(_closed_loop_metrics(run), max_f_dev_from_default_n=float(
             np.max(np.abs(run["f_ref"] - ref["f_ref"])))) for label, run in loops.items()}
@@ -533,23 +563,7 @@ def bench_mpc(out_dir: str | Path, steps: int = 3000, qp_steps: int = 600,
                  f"({time.perf_counter() - t0:.1f} s)")
         variants[name] = entry
     gc.unfreeze()
-    # > 1: this machine is slower now than when the goals were set (per variant: the bare
-    # stepping just before and after its default run)
-    slow = {v: float(np.mean(b)) / ISSUE_BARE_SUBSTEP_US for v, b in bare_us.items()}
-    result["machine_speed"] = dict(
-        bare_testbed_substep_us=bare_us, issue_bare_substep_us=ISSUE_BARE_SUBSTEP_US,
-        slowdown_vs_issue=slow,
-        # the step times scaled to the machine speed of then (an estimate: one workload's ratio)
-        step_us_median_at_issue_speed={v: e["step_us_median"] / slow[v] for v, e in variants.items()},
-        step_us_p99_at_issue_speed={v: e["step_us_p99"] / slow[v] for v, e in variants.items()},
-        kernel_us_median_at_issue_speed={v: e["kernel_us_median"] / slow[v]
-                                         for v, e in variants.items()},
-        kernel_us_p99_at_issue_speed={v: e["kernel_us_p99"] / slow[v] for v, e in variants.items()},
-        in_loop_us_median_at_issue_speed={v: e["in_loop"]["kernel_us_median"] / slow[v]
-                                          for v, e in variants.items()},
-        in_loop_us_p99_at_issue_speed={v: e["in_loop"]["kernel_us_p99"] / slow[v]
-                                       for v, e in variants.items()},
-        goal_step_us_median=GOAL_STEP_US, goal_step_us_p99=GOAL_STEP_P99_US)
+    result["machine_speed"] = _machine_speed(variants, bare_us)
     result["variants"] = variants
     result["load_avg_1min_end"] = os.getloadavg()[0]
     result["wall_s"] = time.perf_counter() - wall0

@@ -7,9 +7,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from pneuarm.experiments.base import Result, Setup, make_result
+from pneuarm.experiments.base import Result, Setup, make_result, register_experiment
 from pneuarm.experiments.fits import bandwidth
-from pneuarm.experiments.registry import register_experiment
 from pneuarm.experiments.spectral import average_responses, frequency_response
 from pneuarm.params import ParamSet, param
 from pneuarm.tracking import rmse

@@ -1,13 +1,15 @@
 """What every experiment shares: its setup (controller, plant, operating point), its result.
 
 An experiment is one file: a frozen ``ParamSet`` of its settings and a function
-``run(setup, params) -> Result`` registered with ``@register_experiment`` (registry.py).
+``run(setup, params) -> Result`` registered with ``@register_experiment`` (below); the
+registry (registry.py) finds every module of the package.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -128,3 +130,30 @@ def make_result(name: str, setup: Setup, params: ParamSet, metrics: dict[str, An
                   operating_point=setup.operating_point.index, seed=setup.seed, metrics=metrics,
                   params=params_dict(params), controller_params=params_dict(setup.controller().params),
                   traces=traces, response=response)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A registered benchmark test."""
+
+    name: str
+    Params: type[ParamSet]
+    run: Callable[[Setup, ParamSet], Result]
+    metric_keys: tuple[str, ...]
+    summary: str
+
+
+REGISTERED: dict[str, Experiment] = {}  # name -> experiment, filled as modules import
+
+
+def register_experiment(name: str, Params: type[ParamSet], metric_keys: tuple[str, ...]):
+    """Decorator registering ``run(setup, params) -> Result`` as experiment ``name``."""
+
+    def deco(fn: Callable[[Setup, ParamSet], Result]) -> Callable[[Setup, ParamSet], Result]:
+        if name in REGISTERED:
+            raise ValueError(f"experiment {name!r} registered twice")
+        summary = (fn.__doc__ or "").strip().splitlines()[0] if fn.__doc__ else ""
+        REGISTERED[name] = Experiment(name, Params, fn, tuple(metric_keys), summary)
+        return fn
+
+    return deco

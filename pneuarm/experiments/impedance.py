@@ -13,9 +13,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from pneuarm.experiments.base import Result, Setup, make_result
+from pneuarm.experiments.base import Result, Setup, make_result, register_experiment
 from pneuarm.experiments.fits import fit_impedance
-from pneuarm.experiments.registry import register_experiment
 from pneuarm.experiments.spectral import (
     FrequencyResponse,
     average_responses,

@@ -2,64 +2,41 @@
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pneuarm.experiments.base import Result, Setup
+import pneuarm.experiments
+from pneuarm import arguments as arg
+from pneuarm.experiments.base import REGISTERED, Experiment, Result, Setup
 from pneuarm.experiments.operating_points import (
     DEFAULT_OPERATING_POINT,
     OperatingPoint,
 )
 from pneuarm.experiments.operating_points import operating_point as lookup_operating_point
-from pneuarm.params import ParamSet, SensorParams, TestbedParams, apply_preset
-
-
-@dataclass(frozen=True)
-class Experiment:
-    """A registered benchmark test."""
-
-    name: str
-    Params: type[ParamSet]
-    run: Callable[[Setup, ParamSet], Result]
-    metric_keys: tuple[str, ...]
-    summary: str
-
-
-_EXPERIMENTS: dict[str, Experiment] = {}
-
-
-def register_experiment(name: str, Params: type[ParamSet], metric_keys: tuple[str, ...]):
-    """Decorator registering ``run(setup, params) -> Result`` as experiment ``name``."""
-
-    def deco(fn: Callable[[Setup, ParamSet], Result]) -> Callable[[Setup, ParamSet], Result]:
-        if name in _EXPERIMENTS:
-            raise ValueError(f"experiment {name!r} registered twice")
-        summary = (fn.__doc__ or "").strip().splitlines()[0] if fn.__doc__ else ""
-        _EXPERIMENTS[name] = Experiment(name, Params, fn, tuple(metric_keys), summary)
-        return fn
-
-    return deco
+from pneuarm.params import SensorParams, TestbedParams, apply_preset
+from pneuarm.scenarios.overrides import controller_class, split_experiment_overrides
 
 
 def experiments() -> dict[str, Experiment]:
-    """Name -> experiment for every registered experiment."""
-    from pneuarm.experiments import bandwidth, impedance, release, sine  # noqa: F401
-
-    return dict(_EXPERIMENTS)
+    """Name -> experiment for every registered experiment: every module of this package is
+    imported once, and those that define one register it (``@register_experiment``), so a new
+    experiment is one new file."""
+    for mod in pkgutil.iter_modules(pneuarm.experiments.__path__):
+        if mod.name != "registry":
+            importlib.import_module(f"pneuarm.experiments.{mod.name}")
+    return dict(REGISTERED)
 
 
 def prepare_experiment(name: str, controller_name: str, overrides: dict[str, Any] | None = None,
                        operating_point: int | str | OperatingPoint | None = DEFAULT_OPERATING_POINT,
                        seed: int = 0) -> Callable[[str | Path | None], Result]:
     """Check everything an experiment run needs; return ``run(out_dir) -> Result``.
-
     Nothing is simulated or written until ``run`` is called, so a caller can validate first
     and only then create its output folder.
     """
-    from pneuarm import arguments as arg
-    from pneuarm.scenarios.overrides import controller_class, split_experiment_overrides
 
     reg = experiments()
     arg.instance("name", name, str)

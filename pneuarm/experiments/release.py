@@ -12,9 +12,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from pneuarm.experiments.base import Result, Setup, make_result
+from pneuarm.experiments.base import Result, Setup, make_result, register_experiment
 from pneuarm.experiments.metrics import release_response
-from pneuarm.experiments.registry import register_experiment
 from pneuarm.params import ParamSet, param
 
 RELEASE_KEYS = ("interaction_force_n", "max_interaction_force_n", "max_perturbation_mm",

@@ -7,9 +7,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from pneuarm.experiments.base import Result, Setup, make_result
+from pneuarm.experiments.base import Result, Setup, make_result, register_experiment
 from pneuarm.experiments.metrics import NRMSVE_BOUND, pressure_stiffness
-from pneuarm.experiments.registry import register_experiment
 from pneuarm.params import ParamSet, param
 from pneuarm.tracking import nrmsve, rmse, second_half
 

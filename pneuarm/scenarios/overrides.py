@@ -40,6 +40,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from pneuarm.control.base import describe_params, registry
 from pneuarm.params import ParamSet, nearest
 from pneuarm.plants.scenario import PlantScenario, plant_part, plant_parts
 
@@ -125,8 +126,6 @@ def unused_reason(part: PlantScenario | None, key: str) -> str:
 
 def controller_class(name: Any, where: str):
     """The registered controller class ``name`` (an error naming ``where`` otherwise)."""
-    from pneuarm.control.base import registry
-
     reg = registry()
     if not isinstance(name, str) or name not in reg:
         raise ValueError(f"{where} = {name!r}: unknown controller{nearest(str(name), reg)}; "
@@ -136,8 +135,6 @@ def controller_class(name: Any, where: str):
 
 def controller_keys(name: str, prefix: str = "controller") -> dict[str, Key]:
     """The ``<prefix>.<p>`` keys of controller ``name`` (``pneuarm controllers NAME``)."""
-    from pneuarm.control.base import describe_params
-
     cls = controller_class(name, prefix)
     return {f"{prefix}.{p}": Key(f"{prefix}.{p}", d, u, doc)
             for p, d, u, doc in describe_params(cls.Params())}
@@ -221,8 +218,6 @@ def toml_literal(value: Any) -> str:
 
 def controller_registry() -> dict[str, Any]:
     """Name -> class of every registered controller."""
-    from pneuarm.control.base import registry
-
     return registry()
 
 

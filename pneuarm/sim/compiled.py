@@ -16,7 +16,10 @@ records they handed it (``pneuarm.dispatch``): ``compiled_step`` on each control
 arms, gravity, the ideal measurement), ``advance_kernel`` on the plant's kernel record. numba
 compiles one runner per combination of record types and caches it on disk (the runner
 that calls an implementation outside pneuarm is compiled afresh in each process:
-``run_ticks_fresh``).
+``run_ticks_fresh``). The functions that see the controllers' records are compiled inside
+the runner (``register_jitable``), not as cached functions of their own: numba's index of a
+cached function would name an outside record's module, and a later process that cannot
+import it would fail to load the index.
 
 A compiled step that cannot finish (an MPC whose solve failed) hands its tick back to Python,
 which finishes the step (``Controller.finish_compiled``) and the tick.
@@ -29,6 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import literal_unroll, njit, types
+from numba.extending import register_jitable
 
 from pneuarm.control.base import D_FF, D_STEP, D_T, compiled_step
 from pneuarm.control.force_loop import force_pid_step
@@ -184,7 +188,7 @@ def _apply_pushes(kernel, p) -> None:
                         point.ctypes.data, p.bodies[k], p.qfrc.ctypes.data)
 
 
-@njit(cache=True)
+@register_jitable
 def _step_controllers(i, clock, plant, ctl, loops, steps, queue, queue_rng) -> bool:
     """Tick ``i``'s steps of the compiled controllers that are due (every ``div[j]`` ticks, as
     ``ClosedLoop.head`` steps them): the control state once (``control_state``), then each
@@ -210,7 +214,7 @@ def _step_controllers(i, clock, plant, ctl, loops, steps, queue, queue_rng) -> b
     return ok
 
 
-@njit(cache=True)
+@register_jitable
 def _step_axis(t, j, data, ctl, yj, loops) -> bool:
     """Axis ``j``'s compiled step at ``t`` on its measurement ``yj``: its reference (its
     compiled form) and adapter (a joint adapter's effort from eq. 9 through the moment arm
@@ -296,7 +300,7 @@ def _record(i, kernel, gather, rec) -> None:
                 frames[i // rec.frame_div, s, x] = site_xpos[frame_ids[s], x]
 
 
-@njit(cache=True)
+@register_jitable
 def _tick_start(k, i, clock, plant, ctl, loops, steps, events, rec, rng, queue,
                 queue_rng) -> bool:
     """Tick ``i`` (the ``k``-th of a run) up to its substeps: the measurement (``rng``: the

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from pneuarm import arguments as check
 from pneuarm.control.base import D_FF, D_STEP, D_T, Controller, compiled_step
 from pneuarm.control.force_loop import make_force_loop
 from pneuarm.invariants import SimulationDiverged
@@ -73,6 +74,11 @@ class AxisLoop:
     adapter: AxisAdapter | None = None  # default: the identity
 
     def __post_init__(self) -> None:
+        check.instance("AxisLoop controller", self.controller, Controller)
+        if not (callable(self.reference) and callable(getattr(self.reference, "derivatives", None))):
+            raise TypeError(f"AxisLoop reference = {self.reference!r}: must be a "
+                            "pneuarm.signals.Reference (callable, with derivatives(t))")
+        check.instance("AxisLoop adapter", self.adapter, AxisAdapter, optional=True)
         if self.adapter is None:
             self.adapter = AxisAdapter(self.controller)
         elif self.adapter.controller is not self.controller:
@@ -127,6 +133,17 @@ class ClosedLoop:
     def __init__(self, plant, axes: Sequence[AxisLoop], *, events: Sequence = (),
                  fast_hz: float = 1000.0, keep_diagnostics: bool = True,
                  on_control: Callable[[int, float], Any] | None = None) -> None:
+        missing = [a for a in ("name", "axes", "input", "substeps_per_s", "reset", "advance",
+                               "measure", "control_state", "trace_row") if not hasattr(plant, a)]
+        if missing:
+            raise TypeError(f"plant = {plant!r}: not a pneuarm plant (pneuarm.plants.base.Plant); "
+                            f"it has no {', '.join(missing)}")
+        axes = check.sequence("axes", axes, check.of_type(AxisLoop))
+        events = check.sequence("events", events, lambda n, v: v)
+        check.number("fast_hz", fast_hz, 0.0, lo_open=True, unit="Hz")
+        check.flag("keep_diagnostics", keep_diagnostics)
+        if on_control is not None and not callable(on_control):
+            raise TypeError(f"on_control = {on_control!r}: must be callable as on_control(axis, t) or None")
         names = [ax.name for ax in plant.axes]
         if len(axes) != len(names):
             raise ValueError(f"{len(axes)} axis loops for the {len(names)} axes {names} of {plant.name}")
@@ -480,8 +497,16 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
     compiled : run the ticks between controller steps in compiled code where the loop allows
         (``ClosedLoop.compiled_span``); False runs every tick in Python. The traces are equal.
     """
-    if not (duration_s > 0 and math.isfinite(duration_s)):
-        raise ValueError(f"duration_s = {duration_s}: must be a positive finite number")
+    check.number("duration_s", duration_s, 0.0, lo_open=True, unit="s")
+    check.seed("seed", seed)
+    check.number("frame_hz", frame_hz, 0.0, lo_open=True, unit="Hz")
+    check.flag("compiled", compiled)
+    if x0 is not None:
+        x0 = check.vector("x0", x0, len(plant.axes) if hasattr(plant, "axes") else len(axes))
+        for ax, x in zip(plant.axes, x0):
+            if not ax.lo - 1e-9 <= x <= ax.hi + 1e-9:
+                raise ValueError(f"x0 = {x0.tolist()}: {ax.name} = {x:g} {ax.unit} is outside "
+                                 f"its range [{ax.lo:g}, {ax.hi:g}] {ax.unit}")
     loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz,
                       keep_diagnostics=keep_diagnostics, on_control=on_control)
     loop.start(np.random.default_rng(seed), x0)

@@ -19,22 +19,14 @@ F produces the joint torque τ = F ∂s/∂θ. The simplified arms of eqs. 101-1
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from pneuarm.plants.arm.params import ArmParams
+from pneuarm.plants.arm.params import ArmParams
 
 _RANGE_TOL_RAD = 1e-9
 _STROKE_TOL_M = 1e-12
-PISTON_SPEED_MAX_M_PER_S = 2.5
-"""assumed: the fastest a piston reaches a stop (measured 2.2 m/s: a 300 N force step on cylinder 2
-from its retracted end, no valve in the way; tests/test_end_stops.py). A stop lets a piston pass
-by at most one timestep of travel (``params.END_STOP_DAMPRATIO``), so the toggle must lie at
-least ``PISTON_SPEED_MAX_M_PER_S * timestep_s`` beyond each end of the stroke."""
-
-
 class SliderCrank(NamedTuple):
     """State of one slider-crank at a joint angle: lengths, angles and their derivatives."""
 
@@ -147,32 +139,6 @@ def theta35_range(p: ArmParams) -> tuple[float, float]:
     """(min, max) of θ35 (rad): full retraction of cylinder 2 to full extension (eq. 159)."""
     return (float(_theta35_from_d2(p.d2_retracted_m, p)),
             float(_theta35_from_d2(p.d2_retracted_m + p.cylinder2.stroke_m, p)))
-
-
-def check_triangles(p: ArmParams) -> None:
-    """Raise ``ValueError`` unless both triangles close over the whole stroke without toggling.
-
-    A triangle toggles where its three points become collinear (αA or αB = 0 or π): there the
-    moment arm vanishes and θ(d) has two branches. The toggle must lie farther beyond each end
-    of the stroke than the end stops can let the piston pass (``PISTON_SPEED_MAX_M_PER_S`` times
-    one timestep), or an impact could carry the arm onto the mirror branch.
-    """
-    margin_m = PISTON_SPEED_MAX_M_PER_S * p.timestep_s
-    joints = (("d1", "P-A-R", "l_PR", p.l_pa_m, p.l_ar_m, p.d1_retracted_m, p.cylinder1.stroke_m, p.l_qr_m),
-              ("d2", "S-B-U", "l_SU", p.l_sb_m, p.l_bu_m, p.d2_retracted_m, p.cylinder2.stroke_m, p.l_tu_m))
-    for d_name, triangle, side, a, b, d_retracted, stroke, rod in joints:
-        lo, hi = abs(a - b), a + b
-        for end, d in (("retracted", d_retracted), ("extended", d_retracted + stroke)):
-            length = d + rod
-            if not lo < length < hi:
-                raise ValueError(f"arm: {d_name} ({end}) = {d:.6g} m gives {side} = {length:.6g} m; "
-                                 f"triangle {triangle} closes only for {side} in ({lo:.6g}, {hi:.6g}) m")
-            to_toggle = length - lo if end == "retracted" else hi - length
-            if to_toggle < margin_m:
-                raise ValueError(f"arm: {d_name} ({end}) = {d:.6g} m puts triangle {triangle}'s "
-                                 f"toggle {to_toggle * 1e3:.4g} mm beyond the stroke; the end stops "
-                                 f"need {margin_m * 1e3:.4g} mm ({PISTON_SPEED_MAX_M_PER_S} m/s x "
-                                 f"timestep {p.timestep_s} s)")
 
 
 def _check_range(name: str, x: np.ndarray, rng: tuple[float, float], unit: str,

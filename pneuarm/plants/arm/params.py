@@ -45,6 +45,39 @@ def _cylinder2() -> CylinderParams:
     return CylinderParams(bore_m=0.75 * INCH, rod_m=0.25 * INCH, stroke_m=2.0 * INCH)
 
 
+PISTON_SPEED_MAX_M_PER_S = 2.5
+"""assumed: the fastest a piston reaches a stop (measured 2.2 m/s: a 300 N force step on cylinder 2
+from its retracted end, no valve in the way; tests/test_end_stops.py). A stop lets a piston pass
+by at most one timestep of travel (``params.END_STOP_DAMPRATIO``), so the toggle must lie at
+least ``PISTON_SPEED_MAX_M_PER_S * timestep_s`` beyond each end of the stroke."""
+
+
+def check_triangles(p: ArmParams) -> None:
+    """Raise ``ValueError`` unless both triangles close over the whole stroke without toggling.
+
+    A triangle toggles where its three points become collinear (αA or αB = 0 or π): there the
+    moment arm vanishes and θ(d) has two branches. The toggle must lie farther beyond each end
+    of the stroke than the end stops can let the piston pass (``PISTON_SPEED_MAX_M_PER_S`` times
+    one timestep), or an impact could carry the arm onto the mirror branch.
+    """
+    margin_m = PISTON_SPEED_MAX_M_PER_S * p.timestep_s
+    joints = (("d1", "P-A-R", "l_PR", p.l_pa_m, p.l_ar_m, p.d1_retracted_m, p.cylinder1.stroke_m, p.l_qr_m),
+              ("d2", "S-B-U", "l_SU", p.l_sb_m, p.l_bu_m, p.d2_retracted_m, p.cylinder2.stroke_m, p.l_tu_m))
+    for d_name, triangle, side, a, b, d_retracted, stroke, rod in joints:
+        lo, hi = abs(a - b), a + b
+        for end, d in (("retracted", d_retracted), ("extended", d_retracted + stroke)):
+            length = d + rod
+            if not lo < length < hi:
+                raise ValueError(f"arm: {d_name} ({end}) = {d:.6g} m gives {side} = {length:.6g} m; "
+                                 f"triangle {triangle} closes only for {side} in ({lo:.6g}, {hi:.6g}) m")
+            to_toggle = length - lo if end == "retracted" else hi - length
+            if to_toggle < margin_m:
+                raise ValueError(f"arm: {d_name} ({end}) = {d:.6g} m puts triangle {triangle}'s "
+                                 f"toggle {to_toggle * 1e3:.4g} mm beyond the stroke; the end stops "
+                                 f"need {margin_m * 1e3:.4g} mm ({PISTON_SPEED_MAX_M_PER_S} m/s x "
+                                 f"timestep {p.timestep_s} s)")
+
+
 @dataclass(frozen=True)
 class ArmParams(ParamSet):
     """Geometry, mass properties and cylinders of the CRR planar arm (App. D)."""
@@ -130,8 +163,6 @@ class ArmParams(ParamSet):
                              f"i3_lumped_g3_kg_m2 = {self.i3_lumped_g3_kg_m2} (parallel axes)")
         # The triangles must close and keep their orientation over the whole stroke (no toggle
         # through the collinear configuration): checked here so a bad set fails on construction.
-        from pneuarm.plants.arm.geometry import check_triangles
-
         check_triangles(self)
 
     @property
