@@ -4,7 +4,10 @@
 importing this package registers the Gymnasium ids ``pneuarm/ArmTracking-v0`` and
 ``pneuarm/ArmReaching-v0`` (``pneuarm.env.gym_env``) and ``pneuarm/ScenarioTracking-v0``, any
 scenario's plant (testbed, arm, a custom robot) driven by per-axis efforts
-(``pneuarm.env.scenario_env``).
+(``pneuarm.env.scenario_env``). Every step runs the closed loop's ticks of a control period
+in compiled code where the loop allows it (``pneuarm.env.physics``). Units are SI in every
+environment; ``normalize=True`` gives float32 observations and actions in [-1, 1]
+(``pneuarm.env.spaces``).
 """
 
 from pneuarm.env.arm_env import (

@@ -6,10 +6,13 @@ The environment composes the pieces of ``pneuarm run``: the arm's MJCF
 environment's own MuJoCo model and data. Its ``reset``, ``measure`` (angle and pressure noise),
 tabulated moment arms, pushes, hand and contact force are the plant's; the fast tick (events,
 measurement, the action as a controller, the inner force loops) is
-:class:`pneuarm.sim.loop.ClosedLoop`'s; every physics substep runs the plant's
-``pneumatics_substep`` (the compiled kernel's per-substep pneumatics) before composer's
-``mj_step`` (``legacy_step=False``). So an episode equals ``run_loop`` on ``ArmPlant`` with the
-same inputs, in every action mode, with or without sensor noise (tests/test_env.py).
+:class:`pneuarm.sim.loop.ClosedLoop`'s. The task declares one physics step per control step,
+and the environment's physics (:class:`pneuarm.env.physics.LoopPhysics`) runs the control
+period's fast ticks in that step through ``ClosedLoop.run_ticks``: in compiled code up to the
+next Python tick, as ``run_loop`` does (pneumatics and ``mj_step`` at every 5 kHz substep in
+the compiled kernel). So an episode equals ``run_loop`` on ``ArmPlant`` with the same inputs,
+in every action mode, with or without sensor noise (tests/test_env.py), and the trajectories
+of aac5cbe, which stepped every substep in Python (tests/test_env_trajectories.py).
 
 Time scales: physics substeps at the arm's timestep (0.2 ms, 5 kHz); a fast tick (1 kHz, the
 rate of the inner force loops and of the disturbance profiles, as in ``run_loop``); the agent's
@@ -27,7 +30,13 @@ Actions (``action`` of :class:`ArmTaskParams`):
 
 Tasks: :class:`JointTracking` (follow a joint-space reference; Gaussian reward on the
 tracking error, minus a compliance penalty on the interaction force) and :class:`Reaching`
-(bring the end effector to a target point in the arm plane). Both take optional prescribed
+(bring the end effector to a target point in the arm plane; a reward falling linearly with
+the distance over the whole workspace plus a Gaussian term within a few centimetres). Each
+task has a distance to its goal and a success (``distance()``, ``success()``: tracking, the
+largest joint error within ``tracking.success_rad``; reaching, the end effector within
+``reaching.success_radius_m`` of the target) and a goal point for the rendered marker
+(``goal_point()``). ``observation_bounds()`` gives each observation's physical bounds
+(``pneuarm.env.arm_bounds``: the joint speeds from the actuators' work). Both take optional prescribed
 pushes (``pneuarm.sim.events.Push``) and impacts of the striking hand (``Impact``), and random
 pushes drawn per episode. All randomness comes from the environment's random state: the
 sensor noise of an episode from ``numpy.random.default_rng(task.noise_seed)``, a seed drawn
@@ -47,6 +56,8 @@ from dm_env import specs
 
 from pneuarm import arguments as arg
 from pneuarm.control.base import Controller
+from pneuarm.env import arm_bounds
+from pneuarm.env.physics import LoopEnvironment, TickRunner
 from pneuarm.gl import quiet_backend_probe, use_headless_gl
 from pneuarm.params import ActuatorParams, ParamSet, SensorParams, param
 from pneuarm.plants.arm import geometry as geo
@@ -98,6 +109,7 @@ class TrackingParams(ParamSet):
     freq_min_hz: float = param(0.1, "Hz", "assumed: slow end of the §6.4 references", 0.0)
     freq_max_hz: float = param(0.5, "Hz", "assumed: well inside the arm's position bandwidth", 0.0)
     error_scale_rad: float = param(0.035, "rad", "assumed: 2 deg tracking error halves the reward term exp(-e^2/2s^2) to 0.61", 0.0, lo_open=True)
+    success_rad: float = param(0.035, "rad", "assumed: success when every joint is within 2 deg of its reference (the reward's error scale)", 0.0, lo_open=True)
 
     def _check(self) -> None:
         if self.freq_max_hz < self.freq_min_hz:
@@ -109,7 +121,9 @@ class ReachingParams(ParamSet):
     """Reaching: a target end-effector point drawn from the reachable workspace."""
 
     _name: ClassVar[str] = "reaching"
-    distance_scale_m: float = param(0.02, "m", "assumed: a 2 cm miss costs the reward term exp(-1/2)", 0.0, lo_open=True)
+    distance_scale_m: float = param(0.02, "m", "assumed: a 2 cm miss costs the Gaussian (precision) term exp(-1/2)", 0.0, lo_open=True)
+    linear_weight: float = param(0.5, "-", "assumed: weight of the term 1 - d/D falling linearly with the distance d over the workspace's diameter D (a gradient everywhere); the Gaussian term has the rest", 0.0, 1.0)
+    success_radius_m: float = param(0.02, "m", "assumed: success when the end effector is within 2 cm of the target", 0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -194,9 +208,12 @@ class PneumaticArmTask(composer.Task):
         ticks = p.control_timestep_s * p.fast_hz
         if abs(ticks - round(ticks)) > 1e-9:
             raise ValueError(f"env.control_timestep_s = {p.control_timestep_s}: must be a multiple of 1/fast_hz = {1 / p.fast_hz:g} s")
+        self.ticks_per_step = int(round(ticks))
+        self.runner: TickRunner | None = None
         self.set_timesteps(control_timestep=p.control_timestep_s, physics_timestep=dt)
         self.pushes: tuple[Push, ...] = self.fixed_pushes
         self.noise_seed = 0
+        self._bounds: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
         self._build_observables()
 
     # -- composer plumbing --------------------------------------------------------------
@@ -289,27 +306,23 @@ class PneumaticArmTask(composer.Task):
         self.actions = [ax.controller for ax in axes]
         self.loop = ClosedLoop(self.plant, axes, events=self.pushes + self.impacts,
                                fast_hz=p.fast_hz, keep_diagnostics=False)
-        self._tick = self.loop.start(np.random.default_rng(self.noise_seed), theta0)
-        self._substep = 0
+        self.loop.start(np.random.default_rng(self.noise_seed), theta0)
+        record = self.runner.record if self.runner is not None else None
+        self.runner = TickRunner(self.loop, record=record)  # the episode's ticks, from 0
+        physics.drive(self.runner, self.ticks_per_step, self.substeps_per_tick)
 
     # -- stepping -----------------------------------------------------------------------
+    @property
+    def physics_steps_per_control_step(self) -> int:
+        """One: ``LoopPhysics.step`` advances the whole control step (the loop's ticks)."""
+        return 1
+
     def before_step(self, physics, action, random_state) -> None:
         action = np.asarray(action, float)
         if action.shape != (2,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action = {action!r}: must be two finite numbers")
         for ctrl, value in zip(self.actions, action):
             ctrl.value = float(value)
-
-    def before_substep(self, physics, action, random_state) -> None:
-        if self._substep % self.substeps_per_tick == 0:  # the loop's fast tick
-            self.plant.sync_chambers()  # the chambers at the current piston positions (as advance)
-            self._tick(self._substep // self.substeps_per_tick)
-            self.plant.apply_pushes()
-        self._substep += 1
-        self.plant.pneumatics_substep(self.loop.u)
-
-    def after_step(self, physics, random_state) -> None:
-        self.plant.sync_chambers()  # the observation sees what advance would leave
 
     @property
     def u_volts(self) -> np.ndarray:
@@ -390,6 +403,43 @@ class PneumaticArmTask(composer.Task):
     def _goal_reward(self) -> float:
         raise NotImplementedError
 
+    def _goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def distance(self) -> float:
+        """The distance to the goal now (tracking: rad, reaching: m)."""
+        raise NotImplementedError
+
+    def success(self) -> bool:
+        """Whether the goal is met now (within the task's tolerance of ``distance``)."""
+        raise NotImplementedError
+
+    def goal_point(self) -> np.ndarray:
+        """The goal as a world point (m): where the rendered marker is drawn."""
+        raise NotImplementedError
+
+    def observation_bounds(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Each observation's physical bounds (lo, hi), by observation name (not ``pixels``):
+        the joint ranges; the joint speed bounds of ``pneuarm.env.arm_bounds``; the strokes;
+        each chamber between the exhaust (atmosphere) and the supply pressure; the goal's
+        (the joint ranges of a reference, a cube about the workspace for a target); the
+        interaction force up to the largest pressure force of a cylinder (what the arm can
+        resist at most). Values can pass them (end stops, pushes, a compressed chamber)."""
+        if self._bounds is None:
+            lo = np.array([a for a, _ in self.ranges])
+            hi = np.array([b for _, b in self.ranges])
+            w = arm_bounds.joint_speed_bounds(self.dynamics, self.ranges, [self._torque_bound(j) for j in range(2)])
+            p_lo = np.repeat([min(c.p_e, c.p_atm) for c in self.consts], 2)
+            p_hi = np.repeat([c.p_s for c in self.consts], 2)
+            bounds = {"theta_rad": (lo, hi), "theta_dot_rad_per_s": (-w, w),
+                      "stroke_m": (np.zeros(2), np.array([c.stroke for c in self.consts])),
+                      "pressure_pa": (p_lo, p_hi), self.goal_name: self._goal_bounds()}
+            if self.params.observe_interaction:
+                f_max = max(abs(f) for c in self.consts for f in _force_bounds(c))
+                bounds["interaction_force_n"] = (np.zeros(1), np.array([f_max]))
+            self._bounds = bounds
+        return self._bounds
+
     def get_reward(self, physics) -> float:
         """Goal term in [0, 1] minus the compliance penalty w (F_int / F_scale)^2."""
         p = self.params
@@ -449,6 +499,22 @@ class JointTracking(PneumaticArmTask):
         e = (self.theta() - self.reference()) / self.tracking.error_scale_rad
         return float(np.mean(np.exp(-0.5 * e**2)))
 
+    def _goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return (np.array([a for a, _ in self.ranges]), np.array([b for _, b in self.ranges]))
+
+    def distance(self) -> float:
+        """The largest joint tracking error now, rad."""
+        return float(np.max(np.abs(self.theta() - self.reference())))
+
+    def success(self) -> bool:
+        """Every joint within ``tracking.success_rad`` of its reference."""
+        return self.distance() <= self.tracking.success_rad
+
+    def goal_point(self) -> np.ndarray:
+        """Where the end effector is at the reference angles now (m)."""
+        ref = np.clip(self.reference(), *self._goal_bounds())
+        return np.asarray(self.dynamics.site_position(ref, "end_effector"), float)
+
 
 @dataclass(frozen=True)
 class _Hold:
@@ -483,6 +549,7 @@ class Reaching(PneumaticArmTask):
         self.reaching = reaching or ReachingParams()
         super().__init__(params, **kwargs)
         self.target_m = np.zeros(3)
+        self._workspace = None
 
     def _sample_goal(self, physics, random_state, theta0: np.ndarray) -> None:
         theta_t = self._sample_theta(random_state, self.params.init_margin_rad)
@@ -493,8 +560,34 @@ class Reaching(PneumaticArmTask):
         return self.target_m.copy()
 
     def _goal_reward(self) -> float:
-        dist = float(np.linalg.norm(self.end_effector() - self.target_m))
-        return math.exp(-0.5 * (dist / self.reaching.distance_scale_m) ** 2)
+        """w (1 - d/D) + (1 - w) exp(-d^2 / 2 s^2): d the distance to the target, D the
+        workspace's diameter (the linear term's slope w/D is the same everywhere in the
+        workspace: a gradient towards the target from any pose), s = ``distance_scale_m``
+        (the precision term near the target), w = ``linear_weight``. 1 on the target, >= 0."""
+        rp = self.reaching
+        d = self.distance()
+        linear = 1.0 - min(d / self.workspace().diameter_m, 1.0)
+        return rp.linear_weight * linear + (1.0 - rp.linear_weight) * math.exp(-0.5 * (d / rp.distance_scale_m) ** 2)
+
+    def workspace(self):
+        """The end effector's reachable set (``pneuarm.env.arm_bounds.Workspace``), cached."""
+        if self._workspace is None:
+            self._workspace = arm_bounds.workspace(self.dynamics, self.ranges)
+        return self._workspace
+
+    def _goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return arm_bounds.cube_about(self.workspace())
+
+    def distance(self) -> float:
+        """The end effector's distance to the target now, m."""
+        return float(np.linalg.norm(self.end_effector() - self.target_m))
+
+    def success(self) -> bool:
+        """The end effector within ``reaching.success_radius_m`` of the target."""
+        return self.distance() <= self.reaching.success_radius_m
+
+    def goal_point(self) -> np.ndarray:
+        return self.target_m.copy()
 
 
 TASKS = {"tracking": JointTracking, "reaching": Reaching}
@@ -550,8 +643,11 @@ def make_env(task: str = "tracking", *, seed: int | np.random.RandomState | None
     # Half a substep off the time limit: the summed substep times fall short of it by
     # round-off, which would otherwise add one control step to every episode.
     limit_s = params.time_limit_s - 0.5 * t.physics_timestep
-    return composer.Environment(t, time_limit=limit_s, random_state=seed,
-                                strip_singleton_obs_buffer_dim=True, legacy_step=False)
+    # The model is the same in every episode: compiled once (composer's default recompiles
+    # the MJCF and so rebuilds the plant at every reset, a tenth of a 5 s episode's time)
+    return LoopEnvironment(t, time_limit=limit_s, random_state=seed,
+                           strip_singleton_obs_buffer_dim=True, legacy_step=False,
+                           recompile_mjcf_every_episode=False)
 
 
 __all__ = ["ACTIONS", "ArmEntity", "ArmTaskParams", "JointTracking", "PneumaticArmTask",
