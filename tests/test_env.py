@@ -277,3 +277,54 @@ def test_env_trajectory_equals_the_loop(mode, noisy):
         clean, _ = _loop_trace(mode, SensorParams(), task.noise_seed, actions)
         moved = np.max(np.abs(clean["theta13_p_a"] - trace["theta13_p_a"]))
         assert (moved > 10.0) == noisy, moved
+
+
+# -- the physics steps a whole control step through the compiled ticks (issue 27) -------------
+def test_a_control_step_is_one_physics_step_of_compiled_ticks():
+    """composer steps the physics once per control step; LoopPhysics runs its ten 1 kHz ticks
+    in compiled code (the plant's per-substep Python path is not called), and a step of n
+    MuJoCo timesteps runs n / 5 ticks."""
+    env = _fixed_env(pushes=PUSHES)
+    env.reset()
+    task, physics = env.task, env.physics
+    assert task.physics_steps_per_control_step == 1
+    calls = []
+    task.plant.pneumatics_substep = lambda u: calls.append(u)
+    for _ in range(20):
+        env.step(np.array([5.6, 4.9]))
+    runner = physics.runner
+    assert runner.tick == 200 and runner.compiled_ticks == 200 and not calls
+    assert physics.data.time == pytest.approx(0.2, abs=1e-12)
+    physics.step(5)  # one fast tick of 5 substeps
+    assert runner.tick == 201
+    with pytest.raises(ValueError, match="nstep = 3: must be a positive multiple of the 5"):
+        physics.step(3)
+
+
+def test_a_diverged_loop_is_a_physics_error():
+    """A state the loop finds not finite (or a broken invariant) is dm_control's PhysicsError:
+    composer raises it (or ends the episode); the Gymnasium environment ends the episode
+    terminated, the violation in info["invariant"]."""
+    import gymnasium as gym
+    from dm_control.rl.control import PhysicsError
+
+    from pneuarm.invariants import SimulationDiverged
+
+    def diverge(*args):
+        raise SimulationDiverged("non-finite state of arm at t = 0.0100 s")
+
+    env = _fixed_env()
+    env.reset()
+    env.step(np.full(2, 5.3))
+    env.physics.runner.loop.run_ticks = diverge
+    with pytest.raises(PhysicsError, match="non-finite state of arm"):
+        env.step(np.full(2, 5.3))
+    genv = gym.make("pneuarm/ArmTracking-v0", time_limit_s=0.2)
+    obs0, _ = genv.reset(seed=0)
+    genv.unwrapped.dm_env.physics.runner.loop.run_ticks = diverge
+    obs, reward, terminated, truncated, info = genv.step(np.full(2, 5.3))
+    assert terminated and not truncated and "non-finite state" in info["invariant"]
+    with pytest.raises(RuntimeError, match="call reset"):
+        genv.step(np.full(2, 5.3))
+    genv.reset(seed=0)
+    genv.step(np.full(2, 5.3))  # a new episode steps again

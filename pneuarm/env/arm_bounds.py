@@ -4,14 +4,16 @@ actuators can reach and the workspace of the end effector.
 Both are evaluated on a grid over the two joint ranges (``GRID_POINTS`` per joint) with the
 full arm model's dynamics (``pneuarm.plants.arm.dynamics.FullArmDynamics``, App. D.3).
 
-Joint speed bound. Joint j starting at rest and accelerated across its whole range Δθ_j by
-the largest torque its cylinder can exert (τ_j: the chamber pressure extremes through the
-largest moment arm, eq. 106) and by the largest gravity torque on it (g_j), with no friction,
-on the smallest inertia it has anywhere in the workspace (I_j = min M_jj), reaches at most
-ω_j = sqrt(2 Δθ_j (τ_j + g_j) / I_j) (work = kinetic energy). Friction, the other joint's
-share of the energy and the end stops only lower it; pushes and strikes add work from outside
-and can exceed it (tests/test_gym_env.py measures random voltage steps with random pushes
-against it).
+Joint speed bound. The work the two cylinders and gravity can do while each joint sweeps its
+whole range once is at most E = sum_k (τ_k + g_k) Δθ_k (τ_k: the largest torque cylinder k
+exerts, the chamber pressure extremes through its largest moment arm, eq. 106; g_k: the
+largest gravity torque on joint k; Δθ_k: its range). Starting at rest without friction that
+is the most kinetic energy ½ θ̇ᵀ M(θ) θ̇ the arm can have, and of all velocities with that
+energy joint j's is largest at ω_j = sqrt(2 E (M⁻¹)_jj), taken at the configuration where
+(M⁻¹)_jj is largest (the coupling lets one cylinder's work speed up the other joint: the
+distal joint's bound counts both). Friction and the end stops only lower the speeds; pushes
+and strikes add work from outside. Random full-range voltage steps with 20 N random pushes
+stay within 0.6 of it (tests/test_gym_env.py).
 """
 
 from __future__ import annotations
@@ -39,12 +41,14 @@ def joint_grid(ranges: tuple[tuple[float, float], ...], n: int = GRID_POINTS) ->
 
 def joint_speed_bounds(dynamics, ranges: tuple[tuple[float, float], ...],
                        torque_max_nm: np.ndarray) -> np.ndarray:
-    """ω_j = sqrt(2 Δθ_j (τ_j + g_j) / I_j) per joint (rad/s); see the module docstring."""
+    """ω_j = sqrt(2 E max (M⁻¹)_jj), E = sum_k (τ_k + g_k) Δθ_k, per joint (rad/s); see the
+    module docstring."""
     grid = joint_grid(ranges)
-    inertia = np.array([np.diag(dynamics.mass_matrix(q)) for q in grid]).min(axis=0)
+    inv_diag = np.array([np.diag(np.linalg.inv(dynamics.mass_matrix(q))) for q in grid]).max(axis=0)
     gravity = np.abs(np.array([dynamics.gravity(q) for q in grid])).max(axis=0)
     span = np.array([hi - lo for lo, hi in ranges])
-    return np.sqrt(2.0 * span * (np.asarray(torque_max_nm, float) + gravity) / inertia)
+    work = float(np.sum((np.asarray(torque_max_nm, float) + gravity) * span))
+    return np.sqrt(2.0 * work * inv_diag)
 
 
 def workspace(dynamics, ranges: tuple[tuple[float, float], ...], site: str = "end_effector") -> Workspace:

@@ -410,9 +410,11 @@ class PneumaticArmTask(composer.Task):
         """The distance to the goal now (tracking: rad, reaching: m)."""
         raise NotImplementedError
 
+    success_tolerance: float  # the distance within which the goal is met (task units)
+
     def success(self) -> bool:
-        """Whether the goal is met now (within the task's tolerance of ``distance``)."""
-        raise NotImplementedError
+        """Whether the goal is met now: ``distance() <= success_tolerance``."""
+        return self.distance() <= self.success_tolerance
 
     def goal_point(self) -> np.ndarray:
         """The goal as a world point (m): where the rendered marker is drawn."""
@@ -497,18 +499,21 @@ class JointTracking(PneumaticArmTask):
 
     def _goal_reward(self) -> float:
         e = (self.theta() - self.reference()) / self.tracking.error_scale_rad
-        return float(np.mean(np.exp(-0.5 * e**2)))
+        g = np.exp(-0.5 * e**2)
+        return float((g[0] + g[1]) / 2.0)  # the mean of the two (as np.mean sums two: exactly)
 
     def _goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return (np.array([a for a, _ in self.ranges]), np.array([b for _, b in self.ranges]))
 
     def distance(self) -> float:
         """The largest joint tracking error now, rad."""
-        return float(np.max(np.abs(self.theta() - self.reference())))
+        e = self.theta() - self.reference()
+        return max(abs(float(e[0])), abs(float(e[1])))
 
-    def success(self) -> bool:
-        """Every joint within ``tracking.success_rad`` of its reference."""
-        return self.distance() <= self.tracking.success_rad
+    @property
+    def success_tolerance(self) -> float:
+        """``distance`` within which the goal is met: ``tracking.success_rad``."""
+        return self.tracking.success_rad
 
     def goal_point(self) -> np.ndarray:
         """Where the end effector is at the reference angles now (m)."""
@@ -580,11 +585,12 @@ class Reaching(PneumaticArmTask):
 
     def distance(self) -> float:
         """The end effector's distance to the target now, m."""
-        return float(np.linalg.norm(self.end_effector() - self.target_m))
+        return math.dist(self._d.site_xpos[self._ee_site], self.target_m)
 
-    def success(self) -> bool:
-        """The end effector within ``reaching.success_radius_m`` of the target."""
-        return self.distance() <= self.reaching.success_radius_m
+    @property
+    def success_tolerance(self) -> float:
+        """``distance`` within which the goal is met: ``reaching.success_radius_m``."""
+        return self.reaching.success_radius_m
 
     def goal_point(self) -> np.ndarray:
         return self.target_m.copy()

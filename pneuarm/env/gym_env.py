@@ -134,8 +134,10 @@ class ArmGymEnv(gym.Env):
         try:
             ts = self.dm_env.step(a)
         except PhysicsError as exc:  # LoopPhysics: an invariant broke, or MuJoCo warned
-            self._failed = True
-            return self._last_obs, 0.0, True, False, {**self._info(), "invariant": str(exc)}
+            self._failed = True  # the last observation again, as a new object
+            last = self._last_obs
+            obs = {k: v.copy() for k, v in last.items()} if isinstance(last, dict) else last.copy()
+            return obs, 0.0, True, False, {**self._info(), "invariant": str(exc)}
         truncated = bool(ts.last() and ts.discount > 0.0)  # the time limit (dm_env truncation)
         terminated = bool(ts.last() and not truncated)
         self._last_obs = self._observe(ts.observation)
@@ -152,7 +154,8 @@ class ArmGymEnv(gym.Env):
 
     def _info(self) -> dict[str, Any]:
         task = self.task
-        return {"distance": task.distance(), "is_success": bool(task.success())}
+        d = task.distance()
+        return {"distance": d, "is_success": d <= task.success_tolerance}
 
     def render(self):
         """The front camera's RGB frame (``RENDER_HEIGHT_PX`` x ``RENDER_WIDTH_PX``) with the

@@ -250,7 +250,7 @@ class ScenarioGymEnv(gym.Env):
         except SimulationDiverged as exc:
             self.runner = None
             info = {**self._info(self._last_state), "invariant": str(exc)}
-            return self._observe(self._last_state), -float(len(self.axes)), True, False, info
+            return self._observe(self._last_state.copy()), -float(len(self.axes)), True, False, info
         state = self._last_state = self._state()
         k = len(OBS_PER_AXIS)
         err = (state[0::k] - state[4::k]) / self.spans
