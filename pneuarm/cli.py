@@ -6,7 +6,7 @@
     pneuarm scenarios
     pneuarm controllers [NAME] [--plant testbed|arm]
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
-    pneuarm bench {sim,mpc,arm,sweep,properties} [--out DIR] [--runs N] [--workers W]
+    pneuarm bench {sim,mpc,arm,env,sweep,properties} [--out DIR] [--runs N] [--workers W]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [--set k=v ...] [...]
     pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR] [--retry-failed]
     pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [...]
@@ -315,6 +315,13 @@ def cmd_bench(args) -> int:
               f"{r['compiled_speedup']:.2f}x faster")
         print(f"plant.preset=hardware: {r['hardware_preset_real_time_factor']:.1f}x real time, "
               f"cost ratio hardware / ideal: {r['hardware_preset_cost_ratio']:.2f}")
+    elif args.what == "env":
+        from pneuarm.bench.env import bench_env, format_table
+
+        r = bench_env(out)
+        print(f"random actions, {r['n_steps']} steps per run, best of {r['repeats']}; bare mj_step of "
+              f"the same model from the environment's reset state, bracketing each run:")
+        print(format_table(r))
     elif args.what == "mpc":
         from pneuarm.bench.mpc import bench_mpc
 
@@ -510,8 +517,9 @@ pneuarm view --scenario testbed-sine --duration 10""")
     p.set_defaults(fn=cmd_params)
     p = _sub(sub, "bench", "benchmarks (ratios against an in-process baseline)",
              "Writes bench.json; timings are noisy on a loaded machine.", "pneuarm bench sim")
-    p.add_argument("what", choices=("sim", "mpc", "arm", "sweep", "properties"),
-                   help="which benchmark (properties: randomised runs over the option space)")
+    p.add_argument("what", choices=("sim", "mpc", "arm", "env", "sweep", "properties"),
+                   help="which benchmark (env: the Gymnasium environments' steps/s; properties: "
+                        "randomised runs over the option space)")
     p.add_argument("--runs", type=int, default=5000, metavar="N", help="bench properties: number of runs")
     p.add_argument("--workers", type=int, default=2, metavar="W", help="bench properties: processes")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/bench-<what>)")

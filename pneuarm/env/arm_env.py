@@ -406,6 +406,10 @@ class PneumaticArmTask(composer.Task):
     def _goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def _range_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) ends of the two joint ranges, rad."""
+        return np.array([a for a, _ in self.ranges]), np.array([b for _, b in self.ranges])
+
     def distance(self) -> float:
         """The distance to the goal now (tracking: rad, reaching: m)."""
         raise NotImplementedError
@@ -428,12 +432,10 @@ class PneumaticArmTask(composer.Task):
         interaction force up to the largest pressure force of a cylinder (what the arm can
         resist at most). Values can pass them (end stops, pushes, a compressed chamber)."""
         if self._bounds is None:
-            lo = np.array([a for a, _ in self.ranges])
-            hi = np.array([b for _, b in self.ranges])
             w = arm_bounds.joint_speed_bounds(self.dynamics, self.ranges, [self._torque_bound(j) for j in range(2)])
             p_lo = np.repeat([min(c.p_e, c.p_atm) for c in self.consts], 2)
             p_hi = np.repeat([c.p_s for c in self.consts], 2)
-            bounds = {"theta_rad": (lo, hi), "theta_dot_rad_per_s": (-w, w),
+            bounds = {"theta_rad": self._range_bounds(), "theta_dot_rad_per_s": (-w, w),
                       "stroke_m": (np.zeros(2), np.array([c.stroke for c in self.consts])),
                       "pressure_pa": (p_lo, p_hi), self.goal_name: self._goal_bounds()}
             if self.params.observe_interaction:
@@ -503,7 +505,7 @@ class JointTracking(PneumaticArmTask):
         return float((g[0] + g[1]) / 2.0)  # the mean of the two (as np.mean sums two: exactly)
 
     def _goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array([a for a, _ in self.ranges]), np.array([b for _, b in self.ranges]))
+        return self._range_bounds()
 
     def distance(self) -> float:
         """The largest joint tracking error now, rad."""
@@ -644,13 +646,14 @@ def make_env(task: str = "tracking", *, seed: int | np.random.RandomState | None
     check_env_arguments(task, seed, params, kwargs)
     params = params or ArmTaskParams()
     t = TASKS[task](params, **kwargs)
-    # legacy_step=False: physics.step() is a plain mj_step, as in the compiled kernel (the
-    # legacy mj_step2/mj_step1 split would evaluate the friction damping one substep late).
+    # legacy_step=False: a step of the physics without a loop bound (before the first reset)
+    # is a plain mj_step, as in the compiled kernel (the legacy mj_step2/mj_step1 split would
+    # evaluate the friction damping one substep late).
     # Half a substep off the time limit: the summed substep times fall short of it by
     # round-off, which would otherwise add one control step to every episode.
     limit_s = params.time_limit_s - 0.5 * t.physics_timestep
     # The model is the same in every episode: compiled once (composer's default recompiles
-    # the MJCF and so rebuilds the plant at every reset, a tenth of a 5 s episode's time)
+    # the MJCF and so rebuilds the plant at every reset: about 0.1 s, 15 % of a 5 s episode)
     return LoopEnvironment(t, time_limit=limit_s, random_state=seed,
                            strip_singleton_obs_buffer_dim=True, legacy_step=False,
                            recompile_mjcf_every_episode=False)
