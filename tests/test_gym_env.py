@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import gymnasium as gym
@@ -13,12 +14,17 @@ from pneuarm.env import ENV_IDS, TASK_NAMES, ArmGymEnv, ReachingParams, Tracking
 from pneuarm.env.gym_env import EPISODE_STEPS
 
 SHORT = {"time_limit_s": 0.2}
+# what Gymnasium's checker says of physical units (normalize=False)
+RAW_WARNING = re.compile(r"space (minimum|maximum) value is -?infinity|symmetric and normalized space")
 
 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_registered_envs_pass_gymnasiums_checker(env_id):
+    """Physical units: only the warnings that come with them (unbounded observations, an
+    action range that is not [-1, 1]; normalize=True has none, below)."""
     env = gym.make(env_id, **SHORT)
-    check_env(env.unwrapped)  # also makes it again with render_mode="rgb_array" and renders
+    messages = _warnings_of(lambda: check_env(env.unwrapped))  # also renders (rgb_array)
+    assert messages and all(RAW_WARNING.search(m) for m in messages), messages
     assert env.unwrapped.task_name == ENV_IDS[env_id]
 
 
@@ -117,9 +123,6 @@ def test_normalized_spaces_pass_the_checkers_without_warnings(env_id):
     assert act.dtype == np.float32 and np.all(act.low == -1.0) and np.all(act.high == 1.0)
     assert obs.dtype == np.float32 and obs.shape == (len(env.unwrapped.observation_names),)
     assert np.all(obs.low == -1.0) and np.all(obs.high == 1.0)
-    raw = gym.make(env_id, **SHORT)  # physical units: warned about, as documented
-    messages = " ".join(_warnings_of(lambda: check_env(raw.unwrapped, skip_render_check=True)))
-    assert "infinity" in messages and "normalized" in messages
 
 
 @pytest.mark.parametrize("mode", ["voltage", "force", "torque"])

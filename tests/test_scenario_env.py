@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import gymnasium as gym
@@ -28,7 +29,11 @@ K = len(OBS_PER_AXIS)
 @pytest.mark.parametrize("scenario", ["testbed-sine", "arm-track", "pendulum-hold", "leg-hold"])
 def test_check_env_on_every_kind_of_plant(scenario):
     env = gym.make("pneuarm/ScenarioTracking-v0", scenario=scenario, sets=["duration_s=0.2"])
-    check_env(env.unwrapped)  # also makes it with render_mode="rgb_array" and renders
+    with warnings.catch_warnings(record=True) as caught:  # physical units: only what comes with them
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)  # also makes it with render_mode="rgb_array" and renders
+    raw = re.compile(r"space (minimum|maximum) value is -?infinity|symmetric and normalized space")
+    assert caught and all(raw.search(str(w.message)) for w in caught)
     obs, _ = env.reset(seed=1)
     assert obs.shape == (K * len(env.unwrapped.plant.axes),)
     done, n = False, 0
