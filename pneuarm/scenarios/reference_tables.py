@@ -10,10 +10,10 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from pneuarm import references
 from pneuarm.params import check_type, nearest
 from pneuarm.plants.scenario import LOOP_HZ
 from pneuarm.scenarios.overrides import Key
-from pneuarm.sim import references
 
 REFERENCE_FIELDS = {  # kind -> per field: key base, the reference's field, kind of value, default (None: required)
     "sine": (("bias", "bias_m", "position", None), ("amplitude", "amplitude_m", "amplitude", None),
