@@ -5,7 +5,7 @@ Each case is an environment id, its keywords, a seed and a number of steps of ra
 (uniform over the action space, drawn from ``numpy.random.default_rng(seed)``), an episode
 that runs to its end, a reset without a seed (the environment's random state goes on) and a
 few more steps. Per step the plant's state is recorded (MuJoCo's qpos and qvel, the chamber
-states), the observation, reward and end flags; tests/test_env_speed.py replays the same
+states), the observation, reward and end flags; tests/test_env_trajectories.py replays the same
 actions with today's code and compares bit for bit. Only keywords that existed at aac5cbe
 are used, and the actions are in the physical units of that version (volts, newtons, N m).
 
