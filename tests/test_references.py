@@ -11,6 +11,9 @@ from pneuarm.bench.mpc import bench_reference
 from pneuarm.references import (
     Chirp,
     Constant,
+    Move,
+    Ramp,
+    SetPoints,
     Sine,
     Steps,
     Sum,
@@ -32,6 +35,15 @@ REFS = {
                        Sum((Steps((0.0, 0.004, 0.001), 0.7), Chirp(0.0, 0.001, 1.0, 3.0, 1.0, 0.2))),
                        Constant(-0.003))),
     "bench": bench_reference(3.0),
+    "ramp": Ramp(0.01, 0.03, 0.5, 1.0),
+    "ramp-down-at-0": Ramp(0.3, -0.1, 0.0, 0.7),
+    "move": Move(-0.2, 0.35, 0.4, 1.3),
+    "move-zero-length": Move(0.0, -0.0, 0.2, 0.1),
+    "setpoints-smooth": SetPoints((0.0, 1.0, 2.5), (0.1, 0.4, -0.2), 0.5),
+    "setpoints-jumps": SetPoints((0.3, 1.0, 1.7), (0.1, 0.4, -0.3)),
+    "setpoints-one": SetPoints((0.0,), (0.2,), 0.3),
+    "sum-transitions": Sum((Move(0.0, 0.2, 0.5, 1.0), Ramp(0.0, 0.01, 1.0, 2.0),
+                            SetPoints((0.0, 1.2), (0.0, 0.1), 0.2), Sine(0.0, 0.001, 3.0, 2.0))),
 }
 # numpy warns casting t // period at |t| = 1e20 (beyond int64) to an index: that case is tested
 pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered in cast")
@@ -49,6 +61,10 @@ def _edges(ref) -> list[float]:
             at += [p.t0_s, p.t0_s + p.duration_s, p.t0_s + 2 * p.duration_s]
         elif isinstance(p, Steps):
             at += [k * p.period_s for k in range(-2, len(p.levels_v) + 2)]
+        elif isinstance(p, Ramp | Move):
+            at += [p.t0_s, p.t0_s + p.duration_s, p.t0_s + 0.5 * p.duration_s]
+        elif isinstance(p, SetPoints):
+            at += [x for tk in p.times_s for x in (tk, tk + p.rise_s)]
     return [x for a in at for x in (a, np.nextafter(a, -np.inf), np.nextafter(a, np.inf))]
 
 
@@ -92,7 +108,8 @@ def test_derivatives_are_the_python_ones_bit_for_bit(name):
         assert np.array_equal(_bits(spec_derivatives(spec, t)), _bits(ref.derivatives(t))), t
 
 
-@pytest.mark.parametrize("name", ["sine", "chirp", "steps", "sum-nested"])
+@pytest.mark.parametrize("name", ["sine", "chirp", "steps", "sum-nested", "ramp", "move",
+                                  "setpoints-smooth", "setpoints-jumps"])
 def test_non_finite_times_agree(name):
     """inf, -inf and NaN samples give what numpy gives (NaN where it does); derivatives too,
     except where Python's math.sin raises on inf (the compiled one gives NaN there)."""
@@ -134,6 +151,47 @@ def test_spec_layout():
     np.testing.assert_array_equal(kernel_spec(ref),
                                   [3, 0, 1, 1.5, 3, 3, 0.5, 1, 2, 1, 4, 0.1, 0.2, 3.0, 0.4])
     np.testing.assert_array_equal(kernel_spec(Chirp(1, 2, 3, 4, 5, 6)), [1, 2, 6, 1, 2, 3, 4, 5, 6])
+    np.testing.assert_array_equal(kernel_spec(Sum((Ramp(1, 2, 3, 4), Move(5, 6, 7, 8)))),
+                                  [2, 4, 4, 1, 2, 3, 4, 5, 4, 5, 6, 7, 8])
+    np.testing.assert_array_equal(kernel_spec(SetPoints((0.0, 2.0), (0.1, 0.3), 0.5)),
+                                  [1, 6, 6, 0.5, 2, 0.0, 2.0, 0.1, 0.3])
+
+
+@pytest.mark.parametrize("ref", [Move(-0.2, 0.35, 0.4, 1.3), SetPoints((0.0, 1.0, 2.5), (0.1, 0.4, -0.2), 0.5),
+                                 Ramp(0.01, 0.03, 0.5, 1.0), SetPoints((0.3, 1.0), (0.1, 0.4))])
+def test_what_each_transition_guarantees(ref):
+    """Move and a smooth SetPoints are C2 (r, r_dot, r_ddot continuous across every corner,
+    r_dot and r_ddot 0 there), r_dot and r_ddot are the derivatives of r (central differences);
+    a Ramp is C0 with its slope in r_dot; SetPoints without rise_s jump. The ends are exact."""
+    moves = ([(ref.t0_s, ref.duration_s, ref.from_m, ref.to_m)] if isinstance(ref, Ramp | Move) else
+             [(t, ref.rise_s, a, b) for t, a, b in zip(ref.times_s[1:], ref.values_m, ref.values_m[1:])])
+    smooth = isinstance(ref, Move) or (isinstance(ref, SetPoints) and ref.rise_s > 0)
+    for t0, dur, a, b in moves:
+        if dur == 0:
+            assert ref(t0 - 1e-9) == a and ref(t0) == b and ref.derivatives(t0) == (b, 0.0, 0.0)  # a jump
+            continue
+        assert ref(t0) == a and ref(t0 + dur) == b and ref.derivatives(t0 + dur)[0] == b
+        eps = 1e-9
+        for corner in (t0, t0 + dur):
+            left, right = ref.derivatives(corner - eps), ref.derivatives(corner + eps)
+            assert left[0] == pytest.approx(right[0], abs=1e-7 * abs(b - a))  # continuous position
+            if smooth:
+                for k in (1, 2):
+                    assert abs(left[k] - right[k]) < 1e-6 * abs(b - a) / dur**k
+            elif isinstance(ref, Ramp):  # the velocity steps by the slope
+                assert abs(right[1] - left[1]) == pytest.approx(abs(b - a) / dur, rel=1e-12)
+        h = 1e-5
+        for t in np.linspace(t0 + 0.01 * dur, t0 + 0.99 * dur, 23):
+            r, rd, rdd = ref.derivatives(t)
+            assert rd == pytest.approx((ref(t + h) - ref(t - h)) / (2 * h), rel=1e-6, abs=1e-7 * abs(b - a) / dur)
+            rd_p, rd_m = ref.derivatives(t + h)[1], ref.derivatives(t - h)[1]
+            assert rdd == pytest.approx((rd_p - rd_m) / (2 * h), rel=1e-5, abs=1e-6 * abs(b - a) / dur**2)
+        if smooth:  # the minimum-jerk profile: peak speed 1.875 and acceleration 10/sqrt(3) x (b - a)
+            t = np.linspace(t0, t0 + dur, 20001)
+            speeds = np.array([ref.derivatives(x)[1] for x in t])
+            accels = np.array([ref.derivatives(x)[2] for x in t])
+            assert np.max(np.abs(speeds)) == pytest.approx(1.875 * abs(b - a) / dur, rel=1e-6)
+            assert np.max(np.abs(accels)) == pytest.approx(10 / math.sqrt(3) * abs(b - a) / dur**2, rel=1e-6)
 
 
 class _User:
@@ -198,6 +256,15 @@ def test_bench_reference_is_the_old_formula():
     (lambda: Sum(()), r"Sum.parts = \(\): must hold at least one reference"),
     (lambda: Sum((Constant(0.0), 3.0)), r"Sum.parts\[1\] = 3.0: must be a reference"),
     (lambda: Sum((lambda t: t,)), r"Sum.parts\[0\] = .*must be a reference"),
+    (lambda: Ramp(0.0, 1.0, 0.0, 0.0), r"Ramp.duration_s = 0.0: must be > 0 s"),
+    (lambda: Move(0.0, math.nan, 0.0, 1.0), r"Move.to_m = nan: must be finite"),
+    (lambda: SetPoints((), ()), r"SetPoints.times_s = \(\), values_m = \(\): must hold as many"),
+    (lambda: SetPoints((0.0, 1.0), (0.0,)), r"must hold as many times as values"),
+    (lambda: SetPoints((0.0, 1.0), (0.0, math.inf)), r"SetPoints.values_m\[1\] = inf: must be finite"),
+    (lambda: SetPoints((0.0, 0.0), (0.0, 1.0)), r"SetPoints.times_s\[1\] = 0.0: must exceed times_s\[0\]"),
+    (lambda: SetPoints((0.0, 1.0, 1.4), (0.0, 1.0, 2.0), 0.5),
+     r"SetPoints.times_s\[2\] = 1.4: the move from times_s\[1\] = 1.0 lasts rise_s = 0.5 s"),
+    (lambda: SetPoints((0.0,), (0.0,), -0.1), r"SetPoints.rise_s = -0.1: must be finite and >= 0 s"),
 ])
 def test_bad_input(make, match):
     with pytest.raises(ValueError, match=match):

@@ -1,7 +1,8 @@
 """A scenario's ``[reference]`` tables: their keys on an axis in m or rad, and the reference object.
 
 Position fields are in the axis's unit (``bias_m``) or, on an axis in rad, in degrees
-(``bias_deg``); frequencies in Hz up to the loop's Nyquist rate, times inside the run.
+(``bias_deg``); frequencies in Hz up to the loop's Nyquist rate, times inside the run. What each
+kind guarantees (continuity, derivatives) is in ``pneuarm.references``.
 """
 
 from __future__ import annotations
@@ -23,7 +24,17 @@ REFERENCE_FIELDS = {  # kind -> per field: key base, the reference's field, kind
               ("duration_s", "duration_s", "period", None), ("t0_s", "t0_s", "time", 0.0)),
     "constant": (("value", "value_m", "position", None),),
     "steps": (("levels_v", "levels_v", "levels", None), ("period_s", "period_s", "period", None)),
+    "ramp": (("from", "from_m", "position", None), ("to", "to_m", "position", None),
+             ("t0_s", "t0_s", "time", 0.0), ("duration_s", "duration_s", "period", None)),
+    "move": (("from", "from_m", "position", None), ("to", "to_m", "position", None),
+             ("t0_s", "t0_s", "time", 0.0), ("duration_s", "duration_s", "period", None)),
+    "setpoints": (("times_s", "times_s", "times", None), ("values", "values_m", "positions", None),
+                  ("rise_s", "rise_s", "rise", 0.0)),
 }
+REFERENCE_CLASSES = {"sine": references.Sine, "chirp": references.Chirp, "constant": references.Constant,
+                     "steps": references.Steps, "ramp": references.Ramp, "move": references.Move,
+                     "setpoints": references.SetPoints}
+POSITION_FIELDS = ("position", "amplitude", "positions")  # keys with the axis's unit suffix
 MAX_REFERENCE_HZ = 0.5 * LOOP_HZ  # above the loop's Nyquist rate a reference is aliased
 
 
@@ -38,9 +49,9 @@ def reference_keys(unit: str, kind: str, prefix: str) -> dict[str, Key]:
     suffix, _ = _unit(unit)
     out = {f"{prefix}.kind": Key(f"{prefix}.kind", kind, "-", f"one of {sorted(REFERENCE_FIELDS)}")}
     for base, _, what, default in REFERENCE_FIELDS.get(kind, ()):
-        key = f"{prefix}.{base}{suffix}" if what in ("position", "amplitude") else f"{prefix}.{base}"
-        unit_ = {"position": suffix[1:], "amplitude": suffix[1:], "frequency": "Hz", "time": "s",
-                 "period": "s", "levels": "V"}[what]
+        key = f"{prefix}.{base}{suffix}" if what in POSITION_FIELDS else f"{prefix}.{base}"
+        unit_ = {"position": suffix[1:], "amplitude": suffix[1:], "positions": suffix[1:], "frequency": "Hz",
+                 "time": "s", "times": "s", "period": "s", "rise": "s", "levels": "V"}[what]
         out[key] = Key(key, default, unit_, "required" if default is None else "optional")
     return out
 
@@ -70,7 +81,7 @@ def make_reference(unit: str, spec: Mapping[str, Any], where: str = "reference",
                              f"{nearest(f'{where}.{k}', valid)}")
     kwargs: dict[str, Any] = {}
     for base, attr, what, default in REFERENCE_FIELDS[kind]:
-        key = base + suffix if what in ("position", "amplitude") else base
+        key = base + suffix if what in POSITION_FIELDS else base
         w = f"{where}.{key}"
         if key not in spec:
             if default is None:
@@ -79,12 +90,11 @@ def make_reference(unit: str, spec: Mapping[str, Any], where: str = "reference",
             kwargs[attr] = default
             continue
         value = spec[key]
-        if what == "levels":
-            if not isinstance(value, list) or not value:
-                raise ValueError(f"{w} = {value!r}: must be a non-empty list of voltages")
-            kwargs[attr] = tuple(check_type(v, 0.0, f"{w}[{i}]", "V") for i, v in enumerate(value))
-            continue
         unit_ = valid[w].unit
+        if what in ("levels", "times", "positions"):
+            kwargs[attr] = _numbers(value, w, unit_, scale if what == "positions" else 1.0,
+                                    duration_s if what == "times" else None)
+            continue
         x = check_type(value, 0.0, w, unit_)
         if not math.isfinite(x):
             raise ValueError(f"{w} = {value!r}: must be finite")
@@ -94,9 +104,41 @@ def make_reference(unit: str, spec: Mapping[str, Any], where: str = "reference",
             raise ValueError(f"{w} = {value!r}: must be > 0 and <= {MAX_REFERENCE_HZ:g} Hz")
         if what == "period" and not x > 0:
             raise ValueError(f"{w} = {value!r}: must be > 0 s")
+        if what == "rise" and not x >= 0:
+            raise ValueError(f"{w} = {value!r}: must be >= 0 s")
         if what == "time" and not 0 <= x < duration_s:
             raise ValueError(f"{w} = {value!r}: must lie in the run, [0, {duration_s:g}) s")
-        kwargs[attr] = x * scale if what in ("position", "amplitude") else x
-    cls = {"sine": references.Sine, "chirp": references.Chirp, "constant": references.Constant,
-           "steps": references.Steps}[kind]
-    return cls(**kwargs)
+        kwargs[attr] = x * scale if what in POSITION_FIELDS else x
+    if kind == "setpoints":
+        _check_setpoints(spec, f"{where}.", suffix, kwargs)
+    return REFERENCE_CLASSES[kind](**kwargs)
+
+
+def _numbers(value: Any, where: str, unit: str, scale: float, duration_s: float | None) -> tuple[float, ...]:
+    """A non-empty list of finite numbers (in ``unit``, times ``scale``); times inside the run."""
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{where} = {value!r}: must be a non-empty list of numbers ({unit})")
+    out = []
+    for i, v in enumerate(value):
+        x = check_type(v, 0.0, f"{where}[{i}]", unit)
+        if not math.isfinite(x):
+            raise ValueError(f"{where}[{i}] = {v!r}: must be finite")
+        if duration_s is not None and not 0 <= x < duration_s:
+            raise ValueError(f"{where}[{i}] = {v!r}: must lie in the run, [0, {duration_s:g}) s")
+        out.append(x * scale)
+    return tuple(out)
+
+
+def _check_setpoints(spec: Mapping[str, Any], pre: str, suffix: str, kwargs: Mapping[str, Any]) -> None:
+    """As many times as values, increasing; each move (``rise_s``) over before the next."""
+    times, values, rise = kwargs["times_s"], kwargs["values_m"], kwargs["rise_s"]
+    if len(times) != len(values):
+        raise ValueError(f"{pre}values{suffix} = {spec['values' + suffix]!r}: {len(values)} values for "
+                         f"{len(times)} times ({pre}times_s): one value per time")
+    for i in range(1, len(times)):
+        if not times[i] > times[i - 1]:
+            raise ValueError(f"{pre}times_s = {spec['times_s']!r}: must increase ({times[i]:g} s after "
+                             f"{times[i - 1]:g} s)")
+        if i >= 2 and times[i - 1] + rise > times[i]:
+            raise ValueError(f"{pre}rise_s = {rise!r}: the move from {times[i - 1]:g} s lasts past the "
+                             f"next set point at {times[i]:g} s ({pre}times_s)")
