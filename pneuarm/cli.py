@@ -185,21 +185,17 @@ def cmd_run(args) -> int:
 
 
 def cmd_robot(args) -> int:
-    from pneuarm.plants.custom.plant import describe
+    from pneuarm.plants.custom.report import CONTROL_COLUMNS, GEOMETRY_COLUMNS, advice, describe
     from pneuarm.plants.custom.robot import load_robot
 
     robot = load_robot(args.model, args.actuators)
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     rows = describe(robot)
-    keys = list(rows[0])
     print(f"{robot.name}: {len(rows)} cylinder(s), geometry checked (docs/your_robot.md)")
-    print(_table([[fmt(r[k]) for k in keys] for r in rows], keys))
-    for r in rows:
-        for what, need, have in (("extending", "hold_extend_n", "extend_max_n"),
-                                 ("retracting", "hold_retract_n", "retract_max_n")):
-            if r[need] > r[have]:
-                print(f"warning: {r['cylinder']}: holding against gravity takes {r[need]:.4g} N {what}, "
-                      f"more than the {r[have]:.4g} N the supply gives")
+    for keys in (GEOMETRY_COLUMNS, CONTROL_COLUMNS):
+        print(_table([[fmt(r[k]) for k in keys] for r in rows], keys))
+    for line in advice(robot, rows):
+        print(f"warning: {line}")
     return 0
 
 
@@ -489,7 +485,8 @@ pneuarm view --scenario testbed-sine --duration 10""")
          "pneuarm scenarios").set_defaults(fn=cmd_scenarios)
     p = _sub(sub, "robot", "check your robot: an MJCF plus its actuator table (docs/your_robot.md)",
              "Composes and checks the robot as a custom scenario would, then prints per cylinder\n"
-             "its stroke's joint range, moment arms, gravity loads and the forces that holding them takes.",
+             "its stroke's joint range, moment arms, gravity loads and the forces that holding them takes;\n"
+             "the joint's inertia, the seal friction it applies and the MPC rate it needs; and warnings.",
              "pneuarm robot models/pendulum.xml models/pendulum_actuators.toml")
     p.add_argument("model", help="the MJCF file")
     p.add_argument("actuators", help="its actuator table (TOML)")

@@ -26,7 +26,7 @@ from pneuarm.entity_table import EntityTable
 from pneuarm.params import SensorParams
 from pneuarm.plants.base import Axis, ControlState, SitePushes
 from pneuarm.plants.custom.readout import CylinderReadout, cylinder_measure
-from pneuarm.plants.custom.robot import Robot
+from pneuarm.plants.custom.robot import Robot, show_position
 from pneuarm.plants.kernel import (
     SRC_AUX,
     SRC_CONST,
@@ -244,9 +244,8 @@ class CustomPlant(SitePushes):
         for j, (lo, hi) in enumerate(self.ranges):
             if not lo <= q0[j] <= hi:
                 unit = self.axes[j].unit
-                show = (lambda v: f"{math.degrees(v):.2f} deg") if unit == "rad" else (lambda v: f"{v:.4g} m")
-                raise ValueError(f"{self.axes[j].name} starts at {show(q0[j])}, outside its stroke's range "
-                                 f"[{show(lo)}, {show(hi)}]")
+                raise ValueError(f"{self.axes[j].name} starts at {show_position(unit, q0[j])}, outside its "
+                                 f"stroke's range [{show_position(unit, lo)}, {show_position(unit, hi)}]")
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[self._qadr] = q0
@@ -330,38 +329,3 @@ class CustomPlant(SitePushes):
         cylinder_measure(self._readout, self._advance.kernel, t, self.rng, self._y)
         return measurements(t, self._y)
 
-
-def describe(robot: Robot, samples: int = 41) -> list[dict[str, float | str]]:
-    """Per cylinder, what its geometry gives over its stroke (``pneuarm robot``): the joint range
-    (deg or m), the moment arm's extremes (mm/rad; 1 on a slide), the gravity load's extremes and
-    the largest force that holding it takes, against the pressure force the supply can give
-    (extending: (p_s - p_atm) A_cap; retracting: (p_s - p_atm) A_rod). The other axes stay at the
-    middle of their ranges."""
-    plant = CustomPlant(robot)
-    mid = np.array([0.5 * (lo + hi) for lo, hi in plant.ranges])
-    plant.reset(mid, np.random.default_rng(0))
-    rows = []
-    for j, (c, unit) in enumerate(zip(robot.cylinders, robot.units)):
-        scale = 180 / math.pi if unit == "rad" else 1.0
-        arms, loads = [], []
-        for q in np.linspace(*c.range, samples):
-            at = mid.copy()
-            at[j] = q
-            arms.append(plant.moment_arms(at)[j])
-            loads.append(plant.gravity_torque(at)[j])
-        arms, loads = np.array(arms), np.array(loads)
-        hold = loads / arms
-        cyl, p_atm = c.actuator.cylinder, c.actuator.gas.p_atm_pa
-        rows.append({
-            "cylinder": c.name, "joint": c.joint, "kind": c.kind,
-            "range_lo": c.range[0] * scale, "range_hi": c.range[1] * scale,
-            "unit": "deg" if unit == "rad" else "m",
-            "arm_min_mm": 1e3 * float(np.min(np.abs(arms))) if c.kind == "tendon" else 1e3,
-            "arm_max_mm": 1e3 * float(np.max(np.abs(arms))) if c.kind == "tendon" else 1e3,
-            "load_min": float(loads.min()), "load_max": float(loads.max()),
-            "hold_extend_n": float(max(hold.max(), 0.0)), "hold_retract_n": float(max(-hold.min(), 0.0)),
-            "extend_max_n": (cyl.p_supply_pa - p_atm) * cyl.area_cap_m2,
-            "retract_max_n": (cyl.p_supply_pa - p_atm) * cyl.area_rod_m2,
-            "inertia_mid": float(plant.mass_matrix(mid)[j, j]),
-        })
-    return rows

@@ -74,7 +74,8 @@ PLANT_FIELDS = {"timestep_s": "s: physics substep"}
 @dataclass(frozen=True)
 class Cylinder:
     """One validated cylinder of a table; ``q_retracted``/``q_extended``: the joint positions
-    (rad or m) at which its stroke ends (set by the geometry check)."""
+    (rad or m) at which its stroke ends (set by the geometry check); ``friction_given``: the
+    table sets its seal friction (a ``friction`` field here or in ``defaults.actuator``)."""
 
     name: str
     joint: str
@@ -85,6 +86,7 @@ class Cylinder:
     actuator: ActuatorParams
     q_retracted: float = math.nan
     q_extended: float = math.nan
+    friction_given: bool = True  # the table sets a friction field (else pneuarm's default fit)
 
     @property
     def motor(self) -> str:
@@ -249,8 +251,10 @@ def build_robot(model: str | Path | mujoco.MjSpec, doc: Mapping[str, Any], table
         motor.gainprm[0] = 1.0
         motor.biastype = mujoco.mjtBias.mjBIAS_AFFINE
         motor.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        friction_given = any(k == "friction" or k.startswith("friction.")
+                             for table in (_table(defaults, "actuator", "defaults."), overrides) for k in table)
         cylinders.append(Cylinder(name=name, joint=joint, kind=kind, tendon=tendon, length0_m=length0,
-                                  min_moment_arm_m=min_arm, actuator=actuator))
+                                  min_moment_arm_m=min_arm, actuator=actuator, friction_given=friction_given))
     links = _table(doc, "links")
     for link, site in links.items():
         if not isinstance(site, str) or site not in sites:
@@ -273,6 +277,11 @@ def build_robot(model: str | Path | mujoco.MjSpec, doc: Mapping[str, Any], table
     units = tuple("m" if joints[c.joint].type == mujoco.mjtJoint.mjJNT_SLIDE else "rad" for c in checked)
     return Robot(name=spec.modelname or Path(model_path).stem, model_path=model_path, table_path=table,
                  spec=spec, cylinders=checked, links=dict(links), units=units)
+
+
+def show_position(unit: str, q: float) -> str:
+    """A joint position as messages show it: rad in degrees (``unit`` "rad"), else m."""
+    return f"{math.degrees(q):.2f} deg" if unit == "rad" else f"{q:.4g} m"
 
 
 def _table(doc: Mapping[str, Any], key: str, prefix: str = "") -> Mapping[str, Any]:
@@ -319,7 +328,10 @@ def check_geometry(model: mujoco.MjModel, c: Cylinder) -> Cylinder:
     where = f"cylinders.{c.name}"
     j = model.joint(c.joint)
     hinge = model.jnt_type[j.id] == mujoco.mjtJoint.mjJNT_HINGE
-    fmt = (lambda q: f"{math.degrees(q):.2f} deg") if hinge else (lambda q: f"{q:.4g} m")
+
+    def fmt(q: float) -> str:
+        return show_position("rad" if hinge else "m", q)
+
     stroke = c.actuator.cylinder.stroke_m
     if not model.jnt_limited[j.id]:
         raise ValueError(f"{where}.joint = {c.joint!r}: the joint has no range; give it its mechanical "

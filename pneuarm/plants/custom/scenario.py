@@ -2,7 +2,8 @@
 
 ``plant.model`` and ``plant.actuators`` name the MJCF and the actuator table
 (``docs/your_robot.md``), relative to the scenario file; one ``[joints.<axis>]`` table per
-cylinder of the table, as on the arm (degrees on a hinge, metres on a slide joint); pushes
+cylinder of the table, as on the arm (degrees on a hinge, metres on a slide joint), with the
+joint's start pose (``start_deg`` / ``start_m``; default: its reference at t = 0); pushes
 act at the table's ``[links]``. Its metrics: tracking per axis outside the pushes, and each
 push's deflection against the stiffness bound (:func:`push_deflections`).
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +22,8 @@ import numpy as np
 
 from pneuarm.params import ParamSet, SensorParams, param
 from pneuarm.plants.custom.plant import CustomPlant
-from pneuarm.plants.custom.robot import Robot, load_robot
+from pneuarm.plants.custom.report import RobotWarning, scenario_advice
+from pneuarm.plants.custom.robot import Robot, load_robot, show_position
 from pneuarm.plants.scenario import (
     JointOptions,
     PlantRun,
@@ -41,6 +44,30 @@ class RobotFiles(ParamSet):
     _name: ClassVar[str] = "plant"
     model: str = param("", "-", "a MuJoCo MJCF file (relative to the scenario file)", required=True)
     actuators: str = param("", "-", "its actuator table, TOML (docs/your_robot.md)", required=True)
+
+
+@dataclass(frozen=True)
+class HingeOptions(JointOptions):
+    """A hinge joint's own keys (``joints.<axis>.<key>``): the joint adapter's and its start."""
+
+    start_deg: float = param(math.nan, "deg", "where the joint starts, at rest with the chambers holding it, inside its stroke's range (not given: its reference at t = 0; a reference elsewhere at t = 0 is a step there)")
+
+    @property
+    def start(self) -> float:
+        """The start in the axis's unit (rad; NaN: not given)."""
+        return math.radians(self.start_deg)
+
+
+@dataclass(frozen=True)
+class SlideOptions(JointOptions):
+    """A slide joint's own keys (``joints.<axis>.<key>``): the joint adapter's and its start."""
+
+    start_m: float = param(math.nan, "m", "where the joint starts, at rest with the chambers holding it, inside its stroke's range (not given: its reference at t = 0; a reference elsewhere at t = 0 is a step there)")
+
+    @property
+    def start(self) -> float:
+        """The start in the axis's unit (m; NaN: not given)."""
+        return self.start_m
 
 
 _ROBOTS: dict[tuple, Robot] = {}
@@ -80,15 +107,32 @@ class CustomScenario(PlantScenario):
         return cached_robot(files.model, files.actuators), SensorParams().with_overrides(dict(sensors), prefix="sensors")
 
     def axes(self, robot: Robot) -> tuple[ScenarioAxis, ...]:
-        return tuple(ScenarioAxis(c.name, f"joints.{c.name}.", unit, *c.range, c.actuator, JointOptions(),
-                                  joint_space=True) for c, unit in zip(robot.cylinders, robot.units))
+        return tuple(ScenarioAxis(c.name, f"joints.{c.name}.", unit, *c.range, c.actuator,
+                                  HingeOptions() if unit == "rad" else SlideOptions(), joint_space=True)
+                     for c, unit in zip(robot.cylinders, robot.units))
 
     def links(self, robot: Robot) -> tuple[str, ...]:
         return tuple(robot.links)
 
+    def check_axis(self, robot: Robot, axis: ScenarioAxis, options: HingeOptions | SlideOptions,
+                   voltage: bool) -> None:
+        """The start pose, if given, inside the stroke's range."""
+        start = options.start
+        if not math.isnan(start) and not axis.lo <= start <= axis.hi:
+            key, value = (("start_deg", options.start_deg) if axis.unit == "rad" else ("start_m", options.start_m))
+            raise ValueError(f"{axis.prefix}{key} = {value!r}: outside the {axis.name} range "
+                             f"[{show_position(axis.unit, axis.lo)}, {show_position(axis.unit, axis.hi)}]")
+
     def build(self, scn: Any) -> PlantRun:
         plant = CustomPlant(scn.plant_params, scn.sensors)
-        return PlantRun(plant, tuple(joint_adapter(scn.axes[a].options) for a in plant.robot.axes))
+        axes = [scn.axes[a] for a in plant.robot.axes]
+        starts = [ax.options.start for ax in axes]
+        x0 = None if all(math.isnan(s) for s in starts) else [
+            float(ax.reference(0.0)) if math.isnan(s) else s for ax, s in zip(axes, starts)]
+        for line in scenario_advice(plant, {a: (ax.controller, ax.controller_params)
+                                            for a, ax in zip(plant.robot.axes, axes)}):
+            warnings.warn(f"{scn.name}: {line}", RobotWarning, stacklevel=2)
+        return PlantRun(plant, tuple(joint_adapter(ax.options) for ax in axes), x0)
 
     def metrics(self, trace: Any, plant: CustomPlant, axes: Mapping[str, Any]) -> dict[str, Any]:
         """Tracking per axis (deg or mm) outside the pushes, and each push's deflection against
