@@ -387,7 +387,7 @@ def test_joint_space_pid_and_impedance_run_on_a_custom_geometry(name, tmp_path):
         assert abs(row["deflection"]) < 0.01
 
 
-@pytest.mark.parametrize("robot", ["pendulum", "leg"])
+@pytest.mark.parametrize("robot", ["pendulum", "leg", "tilt"])
 def test_every_number_of_the_example_robots_has_its_source(robot):
     """As params.py: a number the thesis does not give says "assumed: <why>" where it is set
     (actuator table: on its line; MJCF: a comment above every body with a mass)."""
@@ -420,7 +420,7 @@ def test_crr_tendon_tracks_as_the_slider_crank_with_light_cylinders():
     """docs/your_robot.md's comparison: on arm-track the tendon model's RMSE is the
     slider-crank arm's with 10x lighter cylinders (0.400 vs 0.411 deg, 0.749 vs 0.746 deg), not
     the full slider-crank arm's (0.144, 0.459): the difference is the cylinders' inertia."""
-    from pneuarm.plants.custom.crr import LIGHT_CYLINDER_SETS, custom_crr_scenario
+    from pneuarm.study.crr_tendon import LIGHT_CYLINDER_SETS, custom_crr_scenario
 
     tendon, _, _ = simulate_scenario(custom_crr_scenario("arm-track"))
     light, _, _ = simulate_scenario(load_scenario("arm-track", LIGHT_CYLINDER_SETS))

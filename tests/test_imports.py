@@ -16,16 +16,21 @@ PLANT_MODULES = sorted(".".join(p.relative_to(ROOT).with_suffix("").parts)
                        for p in (ROOT / "pneuarm" / "plants").rglob("*.py") if p.name != "__init__.py")
 
 
-def test_no_plant_module_imports_the_simulation_layer():
-    """No module under pneuarm/plants imports pneuarm.sim at module level (functions of
-    plants/custom/crr.py, a study of the tendon arm, still load scenarios and events)."""
+UPPER_LAYERS = ("pneuarm.control", "pneuarm.sim", "pneuarm.experiments", "pneuarm.scenarios", "pneuarm.study",
+                "pneuarm.bench", "pneuarm.env", "pneuarm.cli")
+
+
+def test_no_plant_module_imports_a_layer_above_it():
+    """No module under pneuarm/plants imports control, sim, scenarios or anything above them,
+    at module level or inside a function (the tendon arm's scenarios run from
+    pneuarm.study.crr_tendon, not from plants/custom/crr.py)."""
     upward = []
     for name in PLANT_MODULES:
         tree = ast.parse((ROOT / Path(*name.split("."))).with_suffix(".py").read_text())
-        for node in tree.body:
+        for node in ast.walk(tree):
             targets = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
                 [a.name for a in node.names] if isinstance(node, ast.Import) else []
-            upward += [(name, t) for t in targets if t.startswith("pneuarm.sim")]
+            upward += [(name, t) for t in targets if t.startswith(UPPER_LAYERS)]
     assert upward == []
 
 

@@ -153,3 +153,31 @@ def test_the_bundled_robots_load_without_warnings(name):
     with warnings.catch_warnings():
         warnings.simplefilter("error", RobotWarning)
         build_run(load_scenario(name, ["duration_s=1"]))
+
+
+def test_an_mpc_left_at_the_piston_unit_defaults_is_warned_of(tmp_path):
+    """pendulum-hold's MPC with only its name: its K_max, B_max, f_max and du_max are the
+    testbed's piston figures, read in joint units; loading the scenario names them."""
+    text = (ROOT / "scenarios" / "pendulum-hold.toml").read_text().replace('"../models/', f'"{MODELS}/')
+    head, rest = text.split("[joints.shoulder.controller]")
+    (tmp_path / "s.toml").write_text(head + '[joints.shoulder.controller]\nname = "mpc-v1"\n'
+                                     + rest[rest.index("[joints.shoulder.reference]"):rest.index("[[pushes]]")])
+    with pytest.warns(RobotWarning) as caught:
+        build_run(load_scenario(tmp_path / "s.toml"))
+    (message,) = [str(w.message) for w in caught]
+    for name in ("k_max_n_per_m = 5000", "b_max_ns_per_m = 100", "f_max_n = 100", "du_max_n = 10"):
+        assert name in message, message
+
+
+def test_the_tendon_crr_arm_is_below_the_boundary_and_warned_of():
+    """The CRR arm as a tendon robot (massless cylinders): theta13 0.014-0.033 kg m^2 and
+    theta35 0.0081 kg m^2, below J_min = 0.016 at 100 Hz: the report suggests 125 and 200 Hz,
+    and its scenarios (run at 100 Hz) warn as they load."""
+    from pneuarm.plants.custom.crr import crr_robot
+    from pneuarm.study.crr_tendon import custom_crr_scenario
+
+    rows = describe(crr_robot())
+    assert [r["mpc_rate_hz"] for r in rows] == [125.0, 200.0]
+    assert rows[1]["inertia_min"] == pytest.approx(0.00813, rel=1e-3)
+    with pytest.warns(RobotWarning, match="theta35: its inertia 0.00813 kg m"):
+        build_run(custom_crr_scenario("arm-track", ("duration_s=0.1",)))

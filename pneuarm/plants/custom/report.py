@@ -147,7 +147,7 @@ def rate_warning(c: Cylinder, inertia_kg_m2: float, rate_hz: float) -> str:
            f"no rate of the 1 kHz loop suits it (at 1000 Hz it needs {mpc_min_inertia(1000.0):.2g} kg m^2)")
     return (f"{c.name}: its inertia {inertia_kg_m2:.3g} kg m^2 (the least over the ranges) is below the "
             f"{need:.3g} kg m^2 under which the per-joint MPC at {rate_hz:g} Hz chatters or oscillates "
-            f"(measured, docs/your_robot.md): {fix}")
+            f"holding a pose (measured with pendulum-lift's MPC settings, docs/your_robot.md): {fix}")
 
 
 def friction_warning(c: Cylinder) -> str:
