@@ -179,5 +179,9 @@ def test_the_tendon_crr_arm_is_below_the_boundary_and_warned_of():
     rows = describe(crr_robot())
     assert [r["mpc_rate_hz"] for r in rows] == [125.0, 200.0]
     assert rows[1]["inertia_min"] == pytest.approx(0.00813, rel=1e-3)
-    with pytest.warns(RobotWarning, match="theta35: its inertia 0.00813 kg m"):
+    with pytest.warns(RobotWarning) as caught:
         build_run(custom_crr_scenario("arm-track", ("duration_s=0.1",)))
+    messages = sorted(str(w.message) for w in caught)
+    assert len(messages) == 2, messages
+    assert "theta13: its inertia 0.014 kg m^2" in messages[0] and "rate_hz = 125" in messages[0]
+    assert "theta35: its inertia 0.00813 kg m^2" in messages[1] and "rate_hz = 200" in messages[1]
