@@ -185,3 +185,23 @@ def test_the_tendon_crr_arm_is_below_the_boundary_and_warned_of():
     assert len(messages) == 2, messages
     assert "theta13: its inertia 0.014 kg m^2" in messages[0] and "rate_hz = 125" in messages[0]
     assert "theta35: its inertia 0.00813 kg m^2" in messages[1] and "rate_hz = 200" in messages[1]
+
+
+def test_the_rate_warning_is_for_the_measured_mpc_only(tmp_path):
+    """The boundary is measured on mpc-v1: the 3e-3 kg m^2 joint at 100 Hz under mpc-v2 (same
+    settings) is not warned of its rate (docs: not measured); mpc-v2 left at the piston-unit
+    defaults is (its bounds are MPCParams' too)."""
+    light_pendulum(tmp_path, 3e-3)
+    path = _scenario(tmp_path, 100.0)
+    text = path.read_text()
+    path.write_text(text.replace('name = "mpc-v1"', 'name = "mpc-v2"'))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RobotWarning)
+        build_run(load_scenario(path))
+    head, tail = text.split("[joints.shoulder.controller]")
+    path.write_text(head + '[joints.shoulder.controller]\nname = "mpc-v2"\n'
+                    + tail[tail.index("[joints.shoulder.reference]"):])
+    with pytest.warns(RobotWarning) as caught:
+        build_run(load_scenario(path))
+    (message,) = [str(w.message) for w in caught]
+    assert "piston-unit defaults" in message and "below the" not in message, message

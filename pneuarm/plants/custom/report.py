@@ -31,6 +31,8 @@ PISTON_UNIT_DEFAULTS = ("k_max_n_per_m", "b_max_ns_per_m", "f_max_n", "du_max_n"
 on a joint they read as N m, N m/step, N m/rad, N m s/rad; with all of them (and the rest at
 their defaults) the MPC chatters on the measured joints at every inertia and rate
 (scripts/robot_rate_study.py, ``mpc-default``)."""
+MPC_NAMES = ("mpc-v1", "mpc-v2")  # the MPCs, whose bounds default to the piston figures
+RATE_MEASURED_ON = "mpc-v1"  # the MPC of the rate study; mpc-v2's boundary is not measured (no warning)
 INERTIA_SAMPLES = 9  # points per axis range at which the inertia's extremes are sampled
 GRID_AXES = 3  # up to this many axes every combination of those points (9^3 = 729 configurations)
 
@@ -190,14 +192,16 @@ def defaults_warning(c: Cylinder, params: Any) -> str:
 
 
 def scenario_advice(plant: CustomPlant, controllers: dict[str, tuple[str, Any]]) -> list[str]:
-    """The warnings of a scenario's robot: per hinge whose controller (``controllers``: axis ->
-    (name, its parameters)) is an MPC, the rate its inertia needs (``MPCParams.rate_hz``) and
-    the piston-unit defaults left; per cylinder, the friction."""
+    """The warnings of a scenario's robot: per hinge under an MPC (``controllers``: axis ->
+    (name, its parameters)), the piston-unit defaults left and, under ``RATE_MEASURED_ON``, the
+    rate its inertia needs (``MPCParams.rate_hz``); per cylinder, the friction."""
     robot, out = plant.robot, []
     least, _ = inertia_extremes(plant, INERTIA_SAMPLES)
     for j, (c, unit) in enumerate(zip(robot.cylinders, robot.units)):
         name, params = controllers[c.name]
-        if unit == "rad" and name.startswith("mpc"):
-            out += [rate_warning(c, float(least[j]), params.rate_hz), defaults_warning(c, params)]
+        if unit == "rad" and name in MPC_NAMES:
+            if name == RATE_MEASURED_ON:
+                out.append(rate_warning(c, float(least[j]), params.rate_hz))
+            out.append(defaults_warning(c, params))
         out.append(friction_warning(c))
     return [w for w in out if w]
