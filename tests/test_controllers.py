@@ -158,8 +158,10 @@ def test_saturation_never_produces_nan(name):
     tr = simulate(tb, ctrl, Constant(tb.x_max_m), 1.0, x0=[tb.x_min_m])
     assert np.all(np.isfinite(tr["x_u"]))
     assert np.all((tr["x_u"] >= tb.const.u_min) & (tr["x_u"] <= tb.const.u_max))
-    if ctrl.output == "force":
-        assert np.max(np.abs(tr["x_f_ref"])) <= ctrl.params.force_limit_n
+    if ctrl.output == "force":  # the declared effort limit is the one the output meets
+        lim = ctrl.effort_limit()
+        assert lim == ctrl.params.force_limit_n
+        assert np.max(np.abs(tr["x_f_ref"])) <= lim
     assert abs(tr["x"][-1] - tb.x_max_m) < 2e-3  # and it still gets there
 
 

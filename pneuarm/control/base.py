@@ -109,6 +109,11 @@ class Controller:
         """Change the stiffness bound during a run (§6.4.3); controllers without one refuse."""
         raise ValueError(f"controller {self.name!r} has no stiffness bound")
 
+    def effort_limit(self) -> float:
+        """The largest effort this controller commands, in the axis's units (N on a piston
+        axis, N m on a joint); NaN if it has no limit of its own."""
+        return math.nan
+
     def update_params(self, **changes: Any) -> None:
         """New parameter values during a run (``BoundChange``), keeping the controller's state;
         unknown names raise. Controllers whose ``reset`` derives arrays from their

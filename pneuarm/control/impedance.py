@@ -49,6 +49,9 @@ class Impedance(Controller):
     Params = ImpedanceParams
     dominant = "stiffness_n_per_m"
 
+    def effort_limit(self) -> float:
+        return float(self.params.force_limit_n)
+
     def reset(self, plant: PlantInfo) -> None:
         super().reset(plant)
         p = self.params

@@ -87,6 +87,9 @@ class LQT(Controller):
     Params = LQTParams
     dominant = "q_position"
 
+    def effort_limit(self) -> float:
+        return float(self.params.force_limit_n)
+
     def design(self, plant: PlantInfo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A_d, B_d, K) of the augmented discrete model [x, v, F, F', x_I] (eq. 46)."""
         p = self.params

@@ -527,6 +527,11 @@ class _ImpedanceBoundedMPC(Controller):
     def stiffness_bound(self) -> float:
         return float(self.params.k_max_n_per_m)
 
+    def effort_limit(self) -> float:
+        if self.params.force_limit == "fixed" or not hasattr(self, "act"):
+            return float(self.params.f_max_n)
+        return float(max(abs(u) for u in self._force_limits()))  # §5.3.2's supply limits
+
     def set_stiffness_bound(self, k_max: float) -> None:
         self.set_bounds(k_max_n_per_m=k_max)
 

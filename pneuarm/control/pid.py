@@ -85,6 +85,9 @@ class PositionPID(Controller):
     Params = PositionPIDParams
     dominant = "kp_n_per_m"
 
+    def effort_limit(self) -> float:
+        return float(self.params.force_limit_n)
+
     def reset(self, plant: PlantInfo) -> None:
         super().reset(plant)
         p = self.params

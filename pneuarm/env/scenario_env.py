@@ -38,6 +38,7 @@ camera) with the plant at the references drawn as a translucent ghost
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -159,9 +160,8 @@ class ScenarioGymEnv(gym.Env):
         self.plant.reset(q0, np.random.default_rng(0))
         arms = self.plant.control_state().moment_arms
         for j, ax in enumerate(axes):
-            p = ax.controller.params
-            lim = getattr(p, "f_max_n", None) or getattr(p, "force_limit_n", None)
-            if lim is None:  # the supply force on the cap side, through the moment arm
+            lim = ax.controller.effort_limit()
+            if math.isnan(lim):  # the supply force on the cap side, through the moment arm
                 c = self.plant.axes[j].actuator.cylinder
                 lim = c.p_supply_pa * np.pi * c.bore_m**2 / 4 * abs(float(arms[j]))
             out.append(float(lim))

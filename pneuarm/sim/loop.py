@@ -18,9 +18,10 @@ the next tick of a controller stepped in Python (force loops, substeps, trace; c
 with a compiled step, ``pneuarm.control.base.Controller.compiled_step``, step inside them)
 are one compiled call. The loop knows no concrete controller: it asks each for its compiled
 step, its rate, its force loop and its stiffness bound through ``Controller``'s methods.
-Ticks that need Python (a strike, while the hand moves; the shaker engaging or releasing,
-noisy sensors, output timing) run through ``tail`` one by one; pushes and the shaker's
-commands run in the compiled ticks (``pneuarm.sim.events.PushRecord``, ``CtrlProgram``).
+Ticks that need Python (a strike, while the hand moves; the shaker engaging or releasing)
+run through ``tail`` one by one; pushes, the shaker's commands, the sensors (noise,
+quantisation, filters: ``pneuarm.plants.sensing``) and the output timing (delays, jitter,
+lost steps: ``pneuarm.sim.output_timing``) run in the compiled ticks.
 """
 
 from __future__ import annotations
