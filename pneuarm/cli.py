@@ -6,7 +6,7 @@
     pneuarm scenarios
     pneuarm controllers [NAME] [--plant testbed|arm]
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
-    pneuarm bench {sim,mpc,arm,sweep,properties} [--out DIR] [--runs N] [--workers W]
+    pneuarm bench {sim,mpc,arm,env,sweep,properties} [--out DIR] [--runs N] [--workers W]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [--set k=v ...] [...]
     pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR] [--retry-failed]
     pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [...]
@@ -190,21 +190,17 @@ def cmd_run(args) -> int:
 
 
 def cmd_robot(args) -> int:
-    from pneuarm.plants.custom.plant import describe
+    from pneuarm.plants.custom.report import CONTROL_COLUMNS, GEOMETRY_COLUMNS, advice, describe
     from pneuarm.plants.custom.robot import load_robot
 
     robot = load_robot(args.model, args.actuators)
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     rows = describe(robot)
-    keys = list(rows[0])
     print(f"{robot.name}: {len(rows)} cylinder(s), geometry checked (docs/your_robot.md)")
-    print(_table([[fmt(r[k]) for k in keys] for r in rows], keys))
-    for r in rows:
-        for what, need, have in (("extending", "hold_extend_n", "extend_max_n"),
-                                 ("retracting", "hold_retract_n", "retract_max_n")):
-            if r[need] > r[have]:
-                print(f"warning: {r['cylinder']}: holding against gravity takes {r[need]:.4g} N {what}, "
-                      f"more than the {r[have]:.4g} N the supply gives")
+    for keys in (GEOMETRY_COLUMNS, CONTROL_COLUMNS):
+        print(_table([[fmt(r[k]) for k in keys] for r in rows], keys))
+    for line in advice(robot, rows):
+        print(f"warning: {line}")
     return 0
 
 
@@ -320,6 +316,13 @@ def cmd_bench(args) -> int:
               f"{r['compiled_speedup']:.2f}x faster")
         print(f"plant.preset=hardware: {r['hardware_preset_real_time_factor']:.1f}x real time, "
               f"cost ratio hardware / ideal: {r['hardware_preset_cost_ratio']:.2f}")
+    elif args.what == "env":
+        from pneuarm.bench.env import bench_env, format_table
+
+        r = bench_env(out)
+        print(f"random actions, {r['n_steps']} steps per run, best of {r['repeats']}; bare mj_step of "
+              f"the same model from the environment's reset state, bracketing each run:")
+        print(format_table(r))
     elif args.what == "mpc":
         from pneuarm.bench.mpc import bench_mpc
 
@@ -494,7 +497,8 @@ pneuarm view --scenario testbed-sine --duration 10""")
          "pneuarm scenarios").set_defaults(fn=cmd_scenarios)
     p = _sub(sub, "robot", "check your robot: an MJCF plus its actuator table (docs/your_robot.md)",
              "Composes and checks the robot as a custom scenario would, then prints per cylinder\n"
-             "its stroke's joint range, moment arms, gravity loads and the forces that holding them takes.",
+             "its stroke's joint range, moment arms, gravity loads and the forces that holding them takes;\n"
+             "the joint's inertia, the seal friction it applies and the MPC rate it needs; and warnings.",
              "pneuarm robot models/pendulum.xml models/pendulum_actuators.toml")
     p.add_argument("model", help="the MJCF file")
     p.add_argument("actuators", help="its actuator table (TOML)")
@@ -515,8 +519,9 @@ pneuarm view --scenario testbed-sine --duration 10""")
     p.set_defaults(fn=cmd_params)
     p = _sub(sub, "bench", "benchmarks (ratios against an in-process baseline)",
              "Writes bench.json; timings are noisy on a loaded machine.", "pneuarm bench sim")
-    p.add_argument("what", choices=("sim", "mpc", "arm", "sweep", "properties"),
-                   help="which benchmark (properties: randomised runs over the option space)")
+    p.add_argument("what", choices=("sim", "mpc", "arm", "env", "sweep", "properties"),
+                   help="which benchmark (env: the Gymnasium environments' steps/s; properties: "
+                        "randomised runs over the option space)")
     p.add_argument("--runs", type=int, default=5000, metavar="N", help="bench properties: number of runs")
     p.add_argument("--workers", type=int, default=2, metavar="W", help="bench properties: processes")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/bench-<what>)")
