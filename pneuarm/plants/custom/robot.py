@@ -152,109 +152,21 @@ def build_robot(model: str | Path | mujoco.MjSpec, doc: Mapping[str, Any], table
     for key in doc:
         if key not in TOP_FIELDS:
             raise ValueError(f"{key}: unknown table{nearest(key, TOP_FIELDS)}; known: {', '.join(TOP_FIELDS)}")
-    plant = _table(doc, "plant")
-    for key in plant:
-        if key not in PLANT_FIELDS:
-            raise ValueError(f"plant.{key}: unknown field{nearest(key, PLANT_FIELDS)}; known: {', '.join(PLANT_FIELDS)}")
-    timestep_s = check_type(plant.get("timestep_s", TIMESTEP_S), 0.0, "plant.timestep_s", "s")
-    substeps = 1.0 / (1000.0 * timestep_s) if timestep_s > 0 else math.nan
-    if not (timestep_s > 0 and abs(substeps - round(substeps)) < 1e-9 and round(substeps) >= 1):
-        raise ValueError(f"plant.timestep_s = {plant.get('timestep_s')!r}: must divide the 1 ms loop "
-                         "tick (e.g. 2e-4 s, 5 kHz)")
+    timestep_s = _timestep(_table(doc, "plant"))
     defaults = _table(doc, "defaults")
     for key in defaults:
         if key != "actuator":
             raise ValueError(f"defaults.{key}: unknown field (only defaults.actuator)")
-    base = ActuatorParams().with_overrides(dict(_table(defaults, "actuator", "defaults.")),
-                                           prefix="defaults.actuator")
+    defaults_actuator = _table(defaults, "actuator", "defaults.")
+    base = ActuatorParams().with_overrides(dict(defaults_actuator), prefix="defaults.actuator")
     cylinders_doc = _table(doc, "cylinders")
     if not cylinders_doc:
         raise ValueError("cylinders: missing (one [cylinders.<name>] table per actuated joint)")
     joints = {j.name: j for j in spec.joints if j.name}
     sites = {s.name for s in spec.sites if s.name}
-    tendons = {t.name: t for t in spec.tendons if t.name}
-    cylinders, used_joints = [], {}
-    for name, entry in cylinders_doc.items():
-        where = f"cylinders.{name}"
-        if not name.isidentifier():
-            raise ValueError(f"{where}: the name must be an identifier (letters, digits, _)")
-        if not isinstance(entry, Mapping):
-            raise ValueError(f"{where} = {entry!r}: must be a table")
-        for key in entry:
-            if key not in CYLINDER_FIELDS:
-                raise ValueError(f"{where}.{key}: unknown field{nearest(key, CYLINDER_FIELDS)}; "
-                                 f"known: {', '.join(CYLINDER_FIELDS)}")
-        joint = entry.get("joint")
-        if joint is None:
-            raise ValueError(f"{where}.joint: missing (the joint the cylinder drives)")
-        if joint not in joints:
-            raise ValueError(f"{where}.joint = {joint!r}: unknown joint{nearest(str(joint), joints)}; "
-                             f"the model's joints: {', '.join(joints) or 'none'}")
-        jtype = joints[joint].type
-        if jtype not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
-            raise ValueError(f"{where}.joint = {joint!r}: a cylinder drives a hinge or slide joint, "
-                             "not a ball or free joint")
-        if joint in used_joints:
-            raise ValueError(f"{where}.joint = {joint!r}: already driven by cylinders.{used_joints[joint]} "
-                             "(one cylinder per joint)")
-        used_joints[joint] = name
-        if "sites" in entry and "tendon" in entry:
-            raise ValueError(f"{where}: give sites or tendon, not both")
-        kind = "tendon" if ("sites" in entry or "tendon" in entry) else "slide"
-        tendon = ""
-        if "sites" in entry:
-            pair = entry["sites"]
-            if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(s, str) for s in pair)):
-                raise ValueError(f"{where}.sites = {pair!r}: must be two site names, pin to pin")
-            for s in pair:
-                if s not in sites:
-                    raise ValueError(f"{where}.sites: unknown site {s!r}{nearest(s, sites)}; "
-                                     f"the model's sites: {', '.join(sorted(sites)) or 'none'}")
-            if pair[0] == pair[1]:
-                raise ValueError(f"{where}.sites = {pair!r}: two different sites")
-            tendon = MOTOR_PREFIX + name
-            if tendon in tendons:
-                raise ValueError(f"{where}: the model already has a tendon named {tendon!r}")
-            t = spec.add_tendon(name=tendon)
-            t.wrap_site(pair[0])
-            t.wrap_site(pair[1])
-            t.width, t.rgba = CYLINDER_DRAWN_RADIUS_M, CYLINDER_RGBA  # seen in view and --video
-        elif "tendon" in entry:
-            tendon = entry["tendon"]
-            if tendon not in tendons:
-                raise ValueError(f"{where}.tendon = {tendon!r}: unknown tendon{nearest(str(tendon), tendons)}; "
-                                 f"the model's tendons: {', '.join(tendons) or 'none'}")
-        elif jtype != mujoco.mjtJoint.mjJNT_SLIDE:
-            raise ValueError(f"{where}: joint {joint!r} is a hinge: a cylinder on a hinge needs sites "
-                             "(pin to pin) or a tendon; only a slide joint is a piston itself")
-        if kind == "tendon" and "length_retracted_m" not in entry:
-            raise ValueError(f"{where}.length_retracted_m: missing (the pin-to-pin length at full retraction, m)")
-        length0 = check_type(entry.get("length_retracted_m", 0.0), 0.0, f"{where}.length_retracted_m", "m")
-        min_arm = check_type(entry.get("min_moment_arm_m", MIN_MOMENT_ARM_M), 0.0, f"{where}.min_moment_arm_m", "m/rad")
-        for key, value in (("length_retracted_m", length0), ("min_moment_arm_m", min_arm)):
-            if not math.isfinite(value) or (key == "length_retracted_m" and kind == "tendon" and value <= 0) \
-                    or value < 0:
-                raise ValueError(f"{where}.{key} = {entry[key]!r}: must be a finite number "
-                                 + ("> 0 m" if key == "length_retracted_m" and kind == "tendon" else ">= 0"))
-        overrides = entry.get("actuator", {})
-        if not isinstance(overrides, Mapping):
-            raise ValueError(f"{where}.actuator = {overrides!r}: must be a table of actuator parameters")
-        actuator = base.with_overrides(dict(overrides), prefix=f"{where}.actuator")
-        motor = spec.add_actuator(name=MOTOR_PREFIX + name)
-        if kind == "tendon":
-            motor.trntype = mujoco.mjtTrn.mjTRN_TENDON
-            motor.target = tendon
-        else:
-            motor.trntype = mujoco.mjtTrn.mjTRN_JOINT
-            motor.target = joint
-        motor.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-        motor.gainprm[0] = 1.0
-        motor.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        motor.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-        friction_given = any(k == "friction" or k.startswith("friction.")
-                             for table in (_table(defaults, "actuator", "defaults."), overrides) for k in table)
-        cylinders.append(Cylinder(name=name, joint=joint, kind=kind, tendon=tendon, length0_m=length0,
-                                  min_moment_arm_m=min_arm, actuator=actuator, friction_given=friction_given))
+    used_joints: dict[str, str] = {}
+    cylinders = [_cylinder(spec, name, entry, base, defaults_actuator, used_joints)
+                 for name, entry in cylinders_doc.items()]
     links = _table(doc, "links")
     for link, site in links.items():
         if not isinstance(site, str) or site not in sites:
@@ -277,6 +189,118 @@ def build_robot(model: str | Path | mujoco.MjSpec, doc: Mapping[str, Any], table
     units = tuple("m" if joints[c.joint].type == mujoco.mjtJoint.mjJNT_SLIDE else "rad" for c in checked)
     return Robot(name=spec.modelname or Path(model_path).stem, model_path=model_path, table_path=table,
                  spec=spec, cylinders=checked, links=dict(links), units=units)
+
+
+def _timestep(plant: Mapping[str, Any]) -> float:
+    """The ``[plant]`` table's physics timestep (s), checked: it must divide the 1 ms tick."""
+    for key in plant:
+        if key not in PLANT_FIELDS:
+            raise ValueError(f"plant.{key}: unknown field{nearest(key, PLANT_FIELDS)}; known: {', '.join(PLANT_FIELDS)}")
+    timestep_s = check_type(plant.get("timestep_s", TIMESTEP_S), 0.0, "plant.timestep_s", "s")
+    substeps = 1.0 / (1000.0 * timestep_s) if timestep_s > 0 else math.nan
+    if not (timestep_s > 0 and abs(substeps - round(substeps)) < 1e-9 and round(substeps) >= 1):
+        raise ValueError(f"plant.timestep_s = {plant.get('timestep_s')!r}: must divide the 1 ms loop "
+                         "tick (e.g. 2e-4 s, 5 kHz)")
+    return timestep_s
+
+
+def _cylinder(spec: mujoco.MjSpec, name: str, entry: Any, base: ActuatorParams,
+              defaults: Mapping[str, Any], used_joints: dict[str, str]) -> Cylinder:
+    """One ``[cylinders.<name>]`` table, checked against the model: its joint, its transmission
+    (the piston a slide joint, or a tendon pin to pin: added to ``spec``), its actuator
+    parameters over ``base`` (``defaults``: the table it came from), and its motor (added to ``spec``). ``used_joints``: joint ->
+    cylinder so far (one cylinder per joint)."""
+    where = f"cylinders.{name}"
+    if not name.isidentifier():
+        raise ValueError(f"{where}: the name must be an identifier (letters, digits, _)")
+    if not isinstance(entry, Mapping):
+        raise ValueError(f"{where} = {entry!r}: must be a table")
+    for key in entry:
+        if key not in CYLINDER_FIELDS:
+            raise ValueError(f"{where}.{key}: unknown field{nearest(key, CYLINDER_FIELDS)}; "
+                             f"known: {', '.join(CYLINDER_FIELDS)}")
+    joints = {j.name: j for j in spec.joints if j.name}
+    joint = entry.get("joint")
+    if joint is None:
+        raise ValueError(f"{where}.joint: missing (the joint the cylinder drives)")
+    if joint not in joints:
+        raise ValueError(f"{where}.joint = {joint!r}: unknown joint{nearest(str(joint), joints)}; "
+                         f"the model's joints: {', '.join(joints) or 'none'}")
+    jtype = joints[joint].type
+    if jtype not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+        raise ValueError(f"{where}.joint = {joint!r}: a cylinder drives a hinge or slide joint, "
+                         "not a ball or free joint")
+    if joint in used_joints:
+        raise ValueError(f"{where}.joint = {joint!r}: already driven by cylinders.{used_joints[joint]} "
+                         "(one cylinder per joint)")
+    used_joints[joint] = name
+    kind, tendon = _transmission(spec, name, entry, jtype)
+    if kind == "tendon" and "length_retracted_m" not in entry:
+        raise ValueError(f"{where}.length_retracted_m: missing (the pin-to-pin length at full retraction, m)")
+    length0 = check_type(entry.get("length_retracted_m", 0.0), 0.0, f"{where}.length_retracted_m", "m")
+    min_arm = check_type(entry.get("min_moment_arm_m", MIN_MOMENT_ARM_M), 0.0, f"{where}.min_moment_arm_m", "m/rad")
+    for key, value in (("length_retracted_m", length0), ("min_moment_arm_m", min_arm)):
+        if not math.isfinite(value) or (key == "length_retracted_m" and kind == "tendon" and value <= 0) \
+                or value < 0:
+            raise ValueError(f"{where}.{key} = {entry[key]!r}: must be a finite number "
+                             + ("> 0 m" if key == "length_retracted_m" and kind == "tendon" else ">= 0"))
+    overrides = entry.get("actuator", {})
+    if not isinstance(overrides, Mapping):
+        raise ValueError(f"{where}.actuator = {overrides!r}: must be a table of actuator parameters")
+    actuator = base.with_overrides(dict(overrides), prefix=f"{where}.actuator")
+    motor = spec.add_actuator(name=MOTOR_PREFIX + name)
+    if kind == "tendon":
+        motor.trntype = mujoco.mjtTrn.mjTRN_TENDON
+        motor.target = tendon
+    else:
+        motor.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        motor.target = joint
+    motor.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+    motor.gainprm[0] = 1.0
+    motor.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+    motor.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    friction_given = any(k == "friction" or k.startswith("friction.")
+                         for table in (defaults, overrides) for k in table)
+    return Cylinder(name=name, joint=joint, kind=kind, tendon=tendon, length0_m=length0,
+                    min_moment_arm_m=min_arm, actuator=actuator, friction_given=friction_given)
+
+
+def _transmission(spec: mujoco.MjSpec, name: str, entry: Mapping[str, Any], jtype) -> tuple[str, str]:
+    """(kind, tendon) of cylinder ``name``: "slide" (a slide joint is the piston) or "tendon"
+    (pin to pin: ``sites``, a tendon added to ``spec`` and drawn, or the model's ``tendon``)."""
+    where = f"cylinders.{name}"
+    sites = {s.name for s in spec.sites if s.name}
+    tendons = {t.name: t for t in spec.tendons if t.name}
+    if "sites" in entry and "tendon" in entry:
+        raise ValueError(f"{where}: give sites or tendon, not both")
+    if "sites" in entry:
+        pair = entry["sites"]
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(s, str) for s in pair)):
+            raise ValueError(f"{where}.sites = {pair!r}: must be two site names, pin to pin")
+        for s in pair:
+            if s not in sites:
+                raise ValueError(f"{where}.sites: unknown site {s!r}{nearest(s, sites)}; "
+                                 f"the model's sites: {', '.join(sorted(sites)) or 'none'}")
+        if pair[0] == pair[1]:
+            raise ValueError(f"{where}.sites = {pair!r}: two different sites")
+        tendon = MOTOR_PREFIX + name
+        if tendon in tendons:
+            raise ValueError(f"{where}: the model already has a tendon named {tendon!r}")
+        t = spec.add_tendon(name=tendon)
+        t.wrap_site(pair[0])
+        t.wrap_site(pair[1])
+        t.width, t.rgba = CYLINDER_DRAWN_RADIUS_M, CYLINDER_RGBA  # seen in view and --video
+        return "tendon", tendon
+    if "tendon" in entry:
+        tendon = entry["tendon"]
+        if tendon not in tendons:
+            raise ValueError(f"{where}.tendon = {tendon!r}: unknown tendon{nearest(str(tendon), tendons)}; "
+                             f"the model's tendons: {', '.join(tendons) or 'none'}")
+        return "tendon", tendon
+    if jtype != mujoco.mjtJoint.mjJNT_SLIDE:
+        raise ValueError(f"{where}: joint {entry.get('joint')!r} is a hinge: a cylinder on a hinge needs "
+                         "sites (pin to pin) or a tendon; only a slide joint is a piston itself")
+    return "slide", ""
 
 
 def show_position(unit: str, q: float) -> str:
