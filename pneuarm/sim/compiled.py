@@ -189,32 +189,6 @@ def _apply_pushes(kernel, p) -> None:
 
 
 @register_jitable
-def _step_controllers(i, clock, plant, ctl, loops, steps, queue, queue_rng) -> bool:
-    """Tick ``i``'s steps of the compiled controllers that are due (every ``div[j]`` ticks, as
-    ``ClosedLoop.head`` steps them): the control state once (``control_state``), then each
-    step (``_step_axis``), in axis order; each output queued where the plant delays them.
-    Returns False to hand the tick back to Python (``status``)."""
-    div, status = ctl.div, ctl.status
-    have_cs, ok = False, True
-    s = 0
-    # (numba unrolls this loop over the steps' record types: no continue, break or return)
-    for data in literal_unroll(steps):
-        j = ctl.step_axis[s]
-        s += 1
-        if ok and j >= 0 and i % div[j] == 0:
-            if not have_cs:  # the state every controller stepping now sees (ClosedLoop.head)
-                have_cs = True
-                if not control_state(plant.control, plant.kernel, ctl.cs):
-                    status[0], status[1] = HANDED_BACK, -1
-                    ok = False
-            if ok:
-                ok = _step_axis(i / clock.fast_hz, j, data, ctl, plant.y[j], loops)
-                if ok and queue is not None:
-                    schedule_output(queue, queue_rng, j, i, ctl.cmd[j])
-    return ok
-
-
-@register_jitable
 def _step_axis(t, j, data, ctl, yj, loops) -> bool:
     """Axis ``j``'s compiled step at ``t`` on its measurement ``yj``: its reference (its
     compiled form) and adapter (a joint adapter's effort from eq. 9 through the moment arm
@@ -300,46 +274,51 @@ def _record(i, kernel, gather, rec) -> None:
                 frames[i // rec.frame_div, s, x] = site_xpos[frame_ids[s], x]
 
 
-@register_jitable
-def _tick_start(k, i, clock, plant, ctl, loops, steps, events, rec, rng, queue,
-                queue_rng) -> bool:
-    """Tick ``i`` (the ``k``-th of a run) up to its substeps: the measurement (``rng``: the
-    sensors' stream, None for ideal sensors), the compiled controllers, the pushes and
-    actuator commands (all from the second tick on: the first one's ran in Python, in the
-    loop's head), the inputs, the pushes applied and the traced push force. ``queue``: the
-    output timing's queue (None: the ideal loop) and ``queue_rng`` its stream. Returns
-    False, with nothing else of the tick done, when a controller hands the tick back."""
-    kernel, pushes = plant.kernel, events.pushes
-    if k > 0:
-        measure_axes(plant.sensing, kernel, kernel.clock[0], rng, plant.y)
-        if not _step_controllers(i, clock, plant, ctl, loops, steps, queue, queue_rng):
-            return False
-        _push_tick(i / clock.fast_hz, pushes)
-        _commands(k, kernel.ctrl, kernel.qpos, events.commands)
-    _inputs(i, loops, plant.y, ctl.cmd, rec, queue)
-    _apply_pushes(kernel, pushes)
-    gather = plant.gather
-    if gather.push_col >= 0:
-        gather.constants[gather.push_col] = pushes.state[MAGNITUDE]
-    return True
-
-
 def _run_ticks(i0, n_ticks, clock, plant, ctl, loops, steps, events, rec, rng, queue, queue_rng):
     """Fast ticks ``i0 .. i0 + n_ticks - 1`` of a plant (its records ``plant``; the others:
-    see the module docstring and ``ClosedLoop.run_compiled``): per tick ``_tick_start``,
-    ``clock.substeps`` physics substeps (``advance_kernel``) and the trace row.
-    Returns the number of ticks completed: fewer than ``n_ticks`` when an invariant broke in
-    the last one (its code in the kernel's ``report[0]``) or a controller handed the next
-    one back to Python (``ctl.status``)."""
-    kernel = plant.kernel
+    see the module docstring and ``ClosedLoop.run_compiled``). Per tick ``i`` (the ``k``-th):
+    from the second on (the first one's ran in Python, in the loop's head) the measurement
+    (``rng``: the sensors' stream, None for ideal sensors), the compiled controllers that are
+    due (every ``div[j]`` ticks: the control state once, then each step, ``_step_axis``, in
+    axis order; each output queued where the plant delays them: ``queue``, ``queue_rng``),
+    the pushes and actuator commands; then the inputs, the pushes applied, ``clock.substeps``
+    physics substeps (``advance_kernel``) and the trace row. (One function, not a chain:
+    numba optimises a callee again inside each caller.) Returns the number of ticks
+    completed: fewer than ``n_ticks`` when an invariant broke in the last one (its code in
+    the kernel's ``report[0]``) or a controller handed the next one back to Python
+    (``ctl.status``)."""
+    kernel, pushes, gather = plant.kernel, events.pushes, plant.gather
+    div, status = ctl.div, ctl.status
     for k in range(n_ticks):
         i = i0 + k
-        if not _tick_start(k, i, clock, plant, ctl, loops, steps, events, rec, rng, queue,
-                           queue_rng):
-            return k
+        if k > 0:
+            measure_axes(plant.sensing, kernel, kernel.clock[0], rng, plant.y)
+            have_cs, ok, s = False, True, 0
+            # (numba unrolls this loop over the steps' record types: no continue, break or return)
+            for data in literal_unroll(steps):
+                j = ctl.step_axis[s]
+                s += 1
+                if ok and j >= 0 and i % div[j] == 0:
+                    if not have_cs:  # the state every controller stepping now sees
+                        have_cs = True
+                        if not control_state(plant.control, kernel, ctl.cs):
+                            status[0], status[1] = HANDED_BACK, -1
+                            ok = False
+                    if ok:
+                        ok = _step_axis(i / clock.fast_hz, j, data, ctl, plant.y[j], loops)
+                        if ok and queue is not None:
+                            schedule_output(queue, queue_rng, j, i, ctl.cmd[j])
+            if not ok:
+                return k
+            _push_tick(i / clock.fast_hz, pushes)
+            _commands(k, kernel.ctrl, kernel.qpos, events.commands)
+        _inputs(i, loops, plant.y, ctl.cmd, rec, queue)
+        _apply_pushes(kernel, pushes)
+        if gather.push_col >= 0:
+            gather.constants[gather.push_col] = pushes.state[MAGNITUDE]
         if advance_kernel(kernel, clock.substeps, loops.u_cmd) != 0:
             return k
-        _record(i, kernel, plant.gather, rec)
+        _record(i, kernel, gather, rec)
     return n_ticks
 
 
