@@ -8,6 +8,8 @@
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
     pneuarm bench {sim,mpc,arm,sweep} [--out DIR]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [--set k=v ...] [...]
+    pneuarm experiment identification [--set k=v ...] [--out DIR]
+    pneuarm identify LOG --out DIR [--params GROUPS] [--holdout-from S] [--set plant.k=v ...]
     pneuarm sweep FILE [--workers N] [--scheduler ADDRESS] [--out DIR] [--retry-failed]
     pneuarm plot RESULTS.parquet [RESULTS2 ...] --x METRIC --y METRIC [...]
 
@@ -326,12 +328,34 @@ def cmd_experiment(args) -> int:
     op = args.operating_point
     if op is not None and op.lstrip("-").isdigit():
         op = int(op)
-    run = prepare_experiment(args.name, args.controller, overrides, op, seed=args.seed)
-    out = _make_out(_check_out(f"runs/experiment-{args.name}-{args.controller}" if args.out is None else args.out))
+    controller = args.controller
+    if args.name == "identification":  # the program drives the valve: no controller, no operating point
+        controller = controller or "open-loop"
+        if op is not None:
+            raise ValueError(f"--operating-point {op!r}: the identification program has none")
+    elif controller is None:
+        raise ValueError(f"--controller: required for the {args.name} test (pneuarm controllers lists them)")
+    run = prepare_experiment(args.name, controller, overrides, op, seed=args.seed)
+    out = _make_out(_check_out(f"runs/experiment-{args.name}-{controller}" if args.out is None else args.out))
     result = run(out)
     print(_table([(k, f"{v:.4g}" if isinstance(v, float) else v)
                   for k, v in result.metrics.items()], ("metric", "value")))
-    print(f"wrote {out / 'metrics.json'}")
+    print(f"wrote {out / 'metrics.json'}" + (f", {out / 'log.parquet'} and {out / 'schedule.csv'}"
+                                            if args.name == "identification" else ""))
+    return 0
+
+
+def cmd_identify(args) -> int:
+    from pneuarm.identify.command import identify_log, plant_table_of, summary_rows
+    from pneuarm.identify.report import write_report
+
+    out = _check_out(args.out)  # before any work
+    est, log = identify_log(args.log, plant_table_of(args.set or []), groups=args.params,
+                            holdout_from_s=args.holdout_from, pressure_cutoff_hz=args.pressure_cutoff_hz,
+                            scenario=args.scenario, axis=args.axis)
+    paths = write_report(est, log, _make_out(out))
+    print(_table(summary_rows(est), ("parameter", "value", "sd", "written as")))
+    print(f"wrote {', '.join(str(p) for p in paths)}")
     return 0
 
 
@@ -471,10 +495,12 @@ pneuarm view --scenario testbed-sine --duration 10""")
     p = _sub(sub, "experiment", "one benchmark test of one controller on the testbed (§4.1)",
              "Keys: controller.<p>, experiment.<p>, plant.<path>, sensors.<p>.",
              """pneuarm experiment sine --controller pid --set experiment.duration_s=4
+pneuarm experiment identification --set plant.preset=hardware --out runs/ident
 pneuarm experiment sine --controller pid --set plant.actuator.valve.area_max_m2=1.8e-6
 pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=3000 --operating-point 3""")
-    p.add_argument("name", choices=("bandwidth", "sine", "impedance", "release"), help="the test")
-    p.add_argument("--controller", required=True, help="a controller (pneuarm controllers)")
+    p.add_argument("name", choices=("bandwidth", "sine", "impedance", "release", "identification"), help="the test")
+    p.add_argument("--controller", default=None,
+                   help="a controller (pneuarm controllers); required except for identification")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
                    help="override one key (repeatable): controller.<p>, experiment.<p>, plant.<path>, sensors.<p>")
     p.add_argument("--operating-point", default=None, metavar="I|NAME",
@@ -482,6 +508,28 @@ pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=
     p.add_argument("--seed", type=int, default=0, help="seeds the sensor noise")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/experiment-<name>-<controller>)")
     p.set_defaults(fn=cmd_experiment)
+    p = _sub(sub, "identify", "fit a cylinder's parameters to a rig's log (docs/identification.md)",
+             "Reads LOG (.parquet or .csv; the columns of docs/identification.md), replays its phases\n"
+             "with pneuarm's pneumatics and fits the valve, dead volumes, seal friction and moving mass\n"
+             "(scipy least_squares). Writes DIR/params.toml (plant.* keys), DIR/report.json, plots.",
+             """pneuarm identify runs/experiment-identification-open-loop/log.parquet --out runs/identified
+pneuarm identify my_rig.csv --out runs/mine --set plant.preset=hardware --pressure-cutoff-hz 160
+pneuarm identify arm_log.parquet --out runs/arm1 --scenario arm-track --axis theta13""")
+    p.add_argument("log", help="the log (.parquet or .csv)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--params", default=None, metavar="GROUPS",
+                   help="comma-separated groups to fit: valve, volumes, friction, mass (default: all the cylinder has)")
+    p.add_argument("--holdout-from", type=float, default=None, metavar="S",
+                   help="segments from S seconds on are held out for validation (default: the log's "
+                        "holdout_from_s metadata, else 80 %% of the log)")
+    p.add_argument("--pressure-cutoff-hz", type=float, default=None, metavar="F",
+                   help="the pressure sensors' first-order bandwidth (default: the log's metadata, else ideal)")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="a robot's scenario (its cylinder's known values)")
+    p.add_argument("--axis", default=None, help="the robot's axis the log is of")
+    p.add_argument("--set", action="append", metavar="plant.KEY=VALUE", default=None,
+                   help="a known testbed value the fit starts from and keeps where the log cannot tell "
+                        "(repeatable; pneuarm params --plant testbed lists the keys)")
+    p.set_defaults(fn=cmd_identify)
     p = _sub(sub, "sweep", "run a parameter sweep file (every combination, to Parquet)",
              "The file is checked in full before the first run; an interrupted sweep resumes.",
              "pneuarm sweep sweeps/pid_kp.toml --workers 2\npneuarm sweep sweeps/pid_kp.toml --scheduler tcp://host:8786")

@@ -45,6 +45,10 @@ class ParamSet:
                 if value not in md["choices"]:
                     raise ValueError(f"{where} = {value!r}: must be one of {list(md['choices'])}")
                 continue
+            if isinstance(f.default, str):  # free text (a file or a name), checked by its user
+                if not isinstance(value, str):
+                    raise ValueError(f"{where} = {value!r}: must be a string")
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"{where} = {value!r}: must be a number ({md['unit']})")
             if isinstance(f.default, int) and not isinstance(f.default, bool) and not isinstance(value, int):

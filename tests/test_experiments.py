@@ -35,7 +35,7 @@ def test_ten_operating_points_inside_the_range():
 def test_metric_keys_are_unique_across_experiments():
     keys = [k for e in experiments().values() for k in e.metric_keys]
     assert len(keys) == len(set(keys))
-    assert sorted(experiments()) == ["bandwidth", "impedance", "release", "sine"]
+    assert sorted(experiments()) == ["bandwidth", "identification", "impedance", "release", "sine"]
 
 
 @pytest.mark.parametrize("name", sorted(SHORT))

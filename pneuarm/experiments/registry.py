@@ -45,7 +45,7 @@ def register_experiment(name: str, Params: type[ParamSet], metric_keys: tuple[st
 
 def experiments() -> dict[str, Experiment]:
     """Name -> experiment for every registered experiment."""
-    from pneuarm.experiments import bandwidth, impedance, release, sine  # noqa: F401
+    from pneuarm.experiments import bandwidth, identification, impedance, release, sine  # noqa: F401
 
     return dict(_EXPERIMENTS)
 
@@ -100,7 +100,7 @@ def run_experiment(name: str, controller_name: str, overrides: dict[str, Any] | 
 
     Parameters
     ----------
-    name : ``bandwidth``, ``sine``, ``impedance`` or ``release``.
+    name : ``bandwidth``, ``sine``, ``impedance``, ``release`` or ``identification``.
     controller_name : a registered controller (``pneuarm controllers``).
     overrides : flat keys of the one grammar (:mod:`pneuarm.scenarios.overrides`):
         ``controller.<p>``, ``experiment.<p>``, ``plant.<path>`` (the testbed), ``sensors.<p>``.
