@@ -349,11 +349,11 @@ def cmd_identify(args) -> int:
     from pneuarm.identify.command import identify_log, plant_table_of, summary_rows
     from pneuarm.identify.report import write_report
 
-    out = _check_out(args.out)  # before any work
+    out = _make_out(_check_out(args.out))  # before any work (removed again if it fails)
     est, log = identify_log(args.log, plant_table_of(args.set or []), groups=args.params,
                             holdout_from_s=args.holdout_from, pressure_cutoff_hz=args.pressure_cutoff_hz,
                             scenario=args.scenario, axis=args.axis)
-    paths = write_report(est, log, _make_out(out))
+    paths = write_report(est, log, out)
     print(_table(summary_rows(est), ("parameter", "value", "sd", "written as")))
     print(f"wrote {', '.join(str(p) for p in paths)}")
     return 0

@@ -44,7 +44,7 @@ from pneuarm.pneumatics.cylinder import actuator_const
 from pneuarm.pneumatics.valve import spool_opening
 
 FRICTION_NFEV = 12  # the finishing fit on whole segments
-SCREEN_NFEV = 6  # each force-balance start's fit on short predictions
+SCREEN_NFEV = 12  # each force-balance start's fit on short predictions
 WINDOW_S = 0.05  # assumed: the friction fit predicts 50 ms from the log at a time
 MIN_CLAMP_STEPS = 2  # assumed: a clamped valve step each way at least
 MIN_FREE_S = 2.0  # assumed: free phases with the piston moving, at least 2 s of them
@@ -277,8 +277,8 @@ def _fit_friction(prob: Problem, mech: list[str], free_start: int, redo: bool) -
     """The mechanics on the free phases: from each force-balance estimate
     (``friction_from_force_balance``; on a redo from the current values) a brief fit with the
     free phases restarted from the log every WINDOW_S; the end with the least cost on whole
-    segments kept and fitted on them with finer steps (the weights from the residuals before
-    each fit).
+    segments kept and fitted on them twice with finer steps (the weights from the residuals
+    before each fit).
 
     Why: over whole segments a 1 % error of the mass moves the replay's arrivals enough to
     multiply the cost by 50 (measured at the true values): a curvature a Jacobian of coarse
@@ -312,9 +312,10 @@ def _fit_friction(prob: Problem, mech: list[str], free_start: int, redo: bool) -
         r = prob.residuals(masks)
         costs.append(float(r @ r))
     prob.values = ends[int(np.argmin(costs))]
-    prob.simulate(prob.values, start, prob.fit_end)  # then whole segments, finer steps
-    reweight(prob, free_start, prob.fit_end)
-    fit_stage(prob, mech, free_start, prob.fit_end, start, max_nfev=FRICTION_NFEV, fine=True)
+    for _ in range(2):  # then whole segments, finer steps (weights from the residuals before each)
+        prob.simulate(prob.values, start, prob.fit_end)
+        reweight(prob, free_start, prob.fit_end)
+        fit_stage(prob, mech, free_start, prob.fit_end, start, max_nfev=FRICTION_NFEV, fine=True)
 
 
 def _judge(prob: Problem, names: list[str], undetermined: dict[str, str], base: dict[str, float],

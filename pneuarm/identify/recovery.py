@@ -207,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {"summary": s, "cases": [{"index": c.index, "hidden": c.hidden, "truth": c.truth,
-                                    "identified": c.estimate.values, "errors": c.errors,
+                                    "identified": c.estimate.values, "relative_sd": c.estimate.rel_sd,
+                                    "errors": c.errors,
                                     "undetermined": c.estimate.undetermined, "wall_s": c.estimate.wall_s,
                                     "closed_loop": loops.get(c.index, [])}
                                    for c in cases]}

@@ -50,7 +50,7 @@ FREE, CLAMPED, DRIVEN = 0.0, 1.0, 2.0  # how the replay moves the piston in a sa
 WINDOW_CAP_M = 3e-3  # assumed: no window restart within 3 mm of an end cap (an impact may follow)
 WINDOW_SG = 9  # samples of the cubic a window restart's position and velocity come from (9 ms: the chirp's 20 Hz)
 END_CAP_BAND_M = 3e-4  # assumed: the piston is at an end cap within 0.3 mm of it
-IMPACT_S = 0.015  # assumed: samples this long after an end-cap arrival are not fitted
+IMPACT_S = 0.03  # assumed: samples this long after an end-cap arrival are not fitted (MuJoCo's soft stop against the replay's inelastic one)
 
 
 @njit(cache=True)
