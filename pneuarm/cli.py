@@ -6,7 +6,7 @@
     pneuarm scenarios
     pneuarm controllers [NAME] [--plant testbed|arm]
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
-    pneuarm bench {sim,mpc,arm,sweep} [--out DIR]
+    pneuarm bench {sim,mpc,arm,sweep,properties} [--out DIR] [--runs N] [--workers W]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [--set k=v ...] [...]
     pneuarm experiment identification [--set k=v ...] [--out DIR]
     pneuarm identify LOG --out DIR [--params GROUPS] [--holdout-from S] [--set plant.k=v ...]
@@ -109,16 +109,44 @@ def _table(rows: list[tuple], header: tuple) -> str:
 # --------------------------------------------------------------------------------------------
 # commands
 # --------------------------------------------------------------------------------------------
+def rerun_command() -> str:
+    """How to start the Rerun viewer that this Python's rerun-sdk installed: ``rerun`` when
+    that is the one on the PATH, else its path (``.venv/bin/rerun``, relative when below the
+    working directory)."""
+    import shutil
+
+    beside = Path(sys.executable).parent / "rerun"
+    if not beside.exists():
+        return "rerun"
+    found = shutil.which("rerun")
+    if found is not None and Path(found).resolve() == beside.resolve():
+        return "rerun"
+    try:
+        return str(beside.relative_to(Path.cwd()))
+    except ValueError:
+        return str(beside)
+
+
+def _progress(line: str) -> None:
+    """A progress line on stderr (the results go to stdout)."""
+    print(f"pneuarm: {line}", file=sys.stderr, flush=True)
+
+
 def cmd_run(args) -> int:
     from pneuarm.scenarios.run import run_scenario
     from pneuarm.scenarios.schema import DEFAULT_SCENARIO, load_scenario
 
     sets = list(args.set or [])
     if args.duration is not None:
+        from pneuarm.scenarios.overrides import parse_assignment
         from pneuarm.scenarios.schema import MAX_DURATION_S
 
         if not 0.0 < args.duration <= MAX_DURATION_S:
             raise ValueError(f"--duration {args.duration!r}: must be > 0 and <= {MAX_DURATION_S:g} s")
+        for item in sets:
+            if parse_assignment(item)[0] == "duration_s":
+                raise ValueError(f"--set {item}: duration_s is also given by --duration {args.duration!r} "
+                                 "(give one)")
         sets.append(f"duration_s={args.duration!r}")
     spec = load_scenario(args.scenario or DEFAULT_SCENARIO, sets)
     video = None
@@ -132,7 +160,7 @@ def cmd_run(args) -> int:
             check_fps(args.fps)
     out = _make_out(_check_out(f"runs/{spec.name}" if args.out is None else args.out))
     metrics = run_scenario(spec, out, record=not args.no_record, trace=args.trace,
-                           video=video, fps=args.fps)
+                           video=video, fps=args.fps, progress=_progress)
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     rows = [(k, fmt(v)) for k, v in metrics.items() if not isinstance(v, dict | list)]
     print(_table(rows, ("metric", "value")))
@@ -144,17 +172,22 @@ def cmd_run(args) -> int:
     if metrics.get("pushes"):  # a custom robot: each push's load against the stiffness bound
         print()
         print(_table([(f"{p['start_s']:g}", p["link"], a, fmt(r["load"]), fmt(r["k_max"]), fmt(r["deflection"]),
-                       fmt(r["stiffness"])) for p in metrics["pushes"] for a, r in p["axes"].items()],
+                       fmt(r["stiffness"]) if r["applicable"] else "not applicable")
+                      for p in metrics["pushes"] for a, r in p["axes"].items()],
                      ("push at s", "link", "joint", "load", "k_max", "deflection", "load/deflection")))
+        for p in metrics["pushes"]:
+            if "flag" in p:
+                print(f"push at {p['start_s']:g} s: {p['flag']}")
     for k, v in metrics.items():
         if isinstance(v, dict) and k not in ("joints", "video"):
             print(f"{k}: " + ", ".join(f"{kk} {fmt(vv)}" for kk, vv in v.items()))
-    print(f"wrote {out / 'metrics.json'}" + ("" if args.no_record else f" and {out / 'recording.rrd'}"
-                                            f" (open with: rerun {out / 'recording.rrd'})"))
+    print(f"wrote {out / 'metrics.json'}, {out / 'timings.json'}"
+          + ("" if args.no_record else f" and {out / 'recording.rrd'}"
+                                       f" (open with: {rerun_command()} {out / 'recording.rrd'})"))
     if video is not None:
         v = metrics["video"]
         print(f"wrote {v['file']}: {v['frames']} frames at {v['fps']:g} fps "
-              f"({v['render_s']:.1f} s of rendering and encoding)")
+              f"({metrics['timings']['video.render_s']:.1f} s of rendering and encoding)")
     return 0
 
 
@@ -192,10 +225,12 @@ def cmd_view(args) -> int:
     from pneuarm.sim.viewer import view_loop
 
     plant, axes, events, x0 = build_run(spec)
-    print(f"pneuarm view: {spec.name} on the {plant.name} live; Ctrl + right-drag a body to pull it, "
-          "Up/Down: stiffness bound, Space: pause; close the window to end", flush=True)
+    robot = getattr(plant, "robot", None)
+    what = f"the custom robot {robot.name!r}" if robot is not None else f"the {plant.name}"
+    print(f"pneuarm view: scenario {spec.name!r} running live on {what}; Ctrl + right-drag a body "
+          "to pull it, Up/Down: stiffness bound, Space: pause; close the window to end", flush=True)
     stats = view_loop(plant, axes, events=events, seed=spec.seed, x0=x0,
-                      duration_s=args.duration, realtime=args.realtime, show_ui=not args.no_ui)
+                      duration_s=args.duration, realtime=args.realtime, show_ui=args.ui)
     print(f"viewed {stats.sim_s:.2f} s of {spec.name} in {stats.wall_s:.1f} s "
           f"({stats.real_time_factor:.2f}x real time, {stats.frames} frames); "
           f"largest mouse force {stats.max_perturb_n:.1f} N")
@@ -212,6 +247,7 @@ def cmd_scenarios(args) -> int:
 def cmd_controllers(args) -> int:
     from pneuarm.scenarios import overrides as ov
 
+    ov.listed_plant(args.plant)
     reg = ov.controller_registry()
     names = sorted(reg)
     if args.name is not None:
@@ -236,11 +272,12 @@ def cmd_params(args) -> int:
     from pneuarm.labels import number
 
     width = min(100, shutil.get_terminal_size((100, 24)).columns)
-    for i, plant in enumerate([args.plant] if args.plant else list(ov.PLANTS)):
+    plants = ov.listed_plants() if args.plant is None else {args.plant: ov.listed_plant(args.plant)}
+    for i, (plant, part) in enumerate(plants.items()):
         if i:
             print()
-        print(f"# {plant}: pneuarm run --scenario {ov.EXAMPLE_SCENARIO[plant]} --set KEY=VALUE")
-        for k, key in ov.plant_keys(plant).items():
+        print(f"# {plant}: pneuarm run --scenario {part.example} --set KEY=VALUE")
+        for k, key in ov.part_keys(part).items():
             if args.assumed and "assumed" not in key.doc:
                 continue
             value = key.default
@@ -252,7 +289,18 @@ def cmd_params(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.runs < 1 or args.workers < 1:
+        raise ValueError(f"--runs = {args.runs}, --workers = {args.workers}: must be >= 1")
     out = _make_out(_check_out(f"runs/bench-{args.what}" if args.out is None else args.out))
+    if args.what == "properties":
+        from pneuarm.bench.sim import write_bench_json
+        from pneuarm.study.option_space import bench_properties
+
+        r = bench_properties(out, args.runs, args.workers)
+        write_bench_json(out, r)
+        print(", ".join(f"{k} {v}" for k, v in r.items()))
+        print(f"wrote {out / 'summary.md'} (counts by option) and {out / 'results.jsonl'}")
+        return 1 if r["crash"] or r["false-alarm"] or r["nan"] else 0
     if args.what == "sim":
         from pneuarm.bench.sim import bench_sim
 
@@ -340,8 +388,8 @@ def cmd_experiment(args) -> int:
     result = run(out)
     print(_table([(k, f"{v:.4g}" if isinstance(v, float) else v)
                   for k, v in result.metrics.items()], ("metric", "value")))
-    print(f"wrote {out / 'metrics.json'}" + (f", {out / 'log.parquet'} and {out / 'schedule.csv'}"
-                                            if args.name == "identification" else ""))
+    print(f"wrote {out / 'metrics.json'} and {out / 'timings.json'}"
+          + (f", {out / 'log.parquet'} and {out / 'schedule.csv'}" if args.name == "identification" else ""))
     return 0
 
 
@@ -360,15 +408,15 @@ def cmd_identify(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from pneuarm.study.sweep import load_sweep, run_sweep
+    from pneuarm.study.executors import make_executor
+    from pneuarm.study.sweep import run_sweep
+    from pneuarm.study.sweep_spec import load_sweep
 
     sweep = load_sweep(args.file)
-    if args.workers is not None and args.workers < 0:
-        raise ValueError(f"--workers {args.workers}: must be >= 0 (0 runs in this process)")
+    executor = make_executor(args.workers, args.scheduler, cli=True)  # checked, not yet connected
     out = _check_out(f"runs/sweep-{Path(args.file).stem}" if args.out is None else args.out)
     args.resume_hint = out
-    s = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, out_dir=_make_out(out),
-                  retry_failed=args.retry_failed)
+    s = run_sweep(sweep, out_dir=_make_out(out), retry_failed=args.retry_failed, executor=executor)
     retried = f", {s.retried} run again after a worker died" if s.retried else ""
     print(f"{sweep.name}: ran {s.ran} of {s.total} runs in {s.wall_s:.1f} s "
           f"({s.skipped} already recorded, {s.failed} failed{retried}); wrote {s.results_path}")
@@ -416,6 +464,7 @@ def _sub(sub, name: str, summary: str, description: str, examples: str):
 SET_HELP = ("override one key (repeatable): plant.<path>, sensors.<p>, controller=NAME, "
             "controller.<p>, reference.<p>; on the arm joints.<j>.controller=NAME, "
             "joints.<j>.controller.<p>, joints.<j>.reference.<p>, joints.<j>.feedforward; "
+            "events <key>.<i>.<field> (pushes.0.force_n=[0,0,-12]; i = their number adds one); "
             "duration_s, seed (pneuarm params / pneuarm controllers list them)")
 
 
@@ -427,8 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "--set controller.kp_n_per_m=9000\n  pneuarm COMMAND --help")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     p = _sub(sub, "run", "run a scenario (default: the main job, arm-track)",
-             "Runs scenarios/NAME.toml (or a TOML file) and writes metrics.json, a Rerun recording\n"
-             "and, with --trace, every signal at 1 kHz to trace.parquet.",
+             "Runs scenarios/NAME.toml (or a TOML file) and writes metrics.json (its wall-clock\n"
+             "timings apart, in timings.json), a Rerun recording and, with --trace, every signal at\n"
+             "1 kHz to trace.parquet.",
              """pneuarm run --duration 2
 pneuarm run --scenario testbed-sine --set controller.kp_n_per_m=9000 --set reference.freq_hz=2
 pneuarm run --set joints.theta13.controller.k_max_n_per_m=40 --set joints.theta35.controller=pid
@@ -461,7 +511,7 @@ pneuarm view --scenario testbed-sine --duration 10""")
                    help="stop after S simulated seconds (default: when the window is closed)")
     p.add_argument("--realtime", type=float, metavar="F", default=1.0,
                    help="simulated seconds per wall-clock second")
-    p.add_argument("--no-ui", action="store_true", help="hide the viewer's side panels")
+    p.add_argument("--ui", action="store_true", help="show the viewer's side panels (hidden by default)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None, help=SET_HELP)
     p.set_defaults(fn=cmd_view)
     _sub(sub, "scenarios", "list the scenarios", "One line per scenarios/*.toml file.",
@@ -477,19 +527,22 @@ pneuarm view --scenario testbed-sine --duration 10""")
              "Every key printed is accepted by --set (run, experiment) and in sweep grids.",
              "pneuarm controllers\npneuarm controllers mpc-v1 --plant arm")
     p.add_argument("name", nargs="?", default=None, help="one controller (default: all)")
-    p.add_argument("--plant", choices=("testbed", "arm"), default="testbed",
+    p.add_argument("--plant", default="testbed", metavar="PLANT",
                    help="the key form: controller.<p> (testbed) or joints.<j>.controller.<p> (arm)")
     p.set_defaults(fn=cmd_controllers)
     p = _sub(sub, "params", "list the physical parameter keys of a plant with values and sources",
              "Every key printed is accepted by --set; 'assumed' marks values the thesis does not give.",
              "pneuarm params --plant arm\npneuarm params --assumed\npneuarm params --markdown > docs/parameters.md")
-    p.add_argument("--plant", choices=("testbed", "arm"), default=None, help="one plant (default: both)")
+    p.add_argument("--plant", default=None, metavar="PLANT", help="one plant, e.g. testbed or arm (default: every plant)")
     p.add_argument("--assumed", action="store_true", help="only values the thesis does not give")
     p.add_argument("--markdown", action="store_true", help="the full table as markdown (docs/parameters.md)")
     p.set_defaults(fn=cmd_params)
     p = _sub(sub, "bench", "benchmarks (ratios against an in-process baseline)",
              "Writes bench.json; timings are noisy on a loaded machine.", "pneuarm bench sim")
-    p.add_argument("what", choices=("sim", "mpc", "arm", "sweep"), help="which benchmark")
+    p.add_argument("what", choices=("sim", "mpc", "arm", "sweep", "properties"),
+                   help="which benchmark (properties: randomised runs over the option space)")
+    p.add_argument("--runs", type=int, default=5000, metavar="N", help="bench properties: number of runs")
+    p.add_argument("--workers", type=int, default=2, metavar="W", help="bench properties: processes")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/bench-<what>)")
     p.set_defaults(fn=cmd_bench)
     p = _sub(sub, "experiment", "one benchmark test of one controller on the testbed (§4.1)",
@@ -531,18 +584,21 @@ pneuarm identify arm_log.parquet --out runs/arm1 --scenario arm-track --axis the
                         "(repeatable; pneuarm params --plant testbed lists the keys)")
     p.set_defaults(fn=cmd_identify)
     p = _sub(sub, "sweep", "run a parameter sweep file (every combination, to Parquet)",
-             "The file is checked in full before the first run; an interrupted sweep resumes.",
+             "The file is checked in full before the first run; an interrupted sweep resumes.\n"
+             "A folder holds one sweep: another sweep's folder is refused (its sweep.json names it).",
              "pneuarm sweep sweeps/pid_kp.toml --workers 2\npneuarm sweep sweeps/pid_kp.toml --scheduler tcp://host:8786")
     p.add_argument("file", help="a sweep TOML file (sweeps/*.toml)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the CPU count; 0 = in this process)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask scheduler address instead of local workers")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a Dask scheduler address (tcp://HOST:8786) instead of local workers")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/sweep-<file name>)")
     p.add_argument("--retry-failed", action="store_true",
                    help="run again the runs recorded as failed (default: keep them)")
     p.set_defaults(fn=cmd_sweep)
     p = _sub(sub, "plot", "metric-vs-metric plot of sweep results (App. A.4.5)",
              "Joins each configuration's metrics across experiments; drops nRMSvE > 15.5 unless --all.",
-             "pneuarm plot results/benchmarks/results.parquet --x rmse_mm --y stiffness_n_per_m --log-y")
+             "pneuarm sweep sweeps/benchmarks.toml   # writes runs/sweep-benchmarks/results.parquet\n"
+             "pneuarm plot runs/sweep-benchmarks/results.parquet --x rmse_mm --y stiffness_n_per_m --log-y")
     p.add_argument("results", nargs="+", help="one or more results.parquet (rows pooled)")
     p.add_argument("--x", required=True, help="metric on the x axis")
     p.add_argument("--y", required=True, help="metric on the y axis")

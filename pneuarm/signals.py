@@ -8,6 +8,7 @@ returns for every plant (one column set per axis, named ``<axis>``, ``<axis>_ref
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
@@ -48,6 +49,13 @@ class Measurement(NamedTuple):
     # two pressures (an arm joint: torque from the pressures through the moment arm, less the
     # gravity torque the joint adapter feeds forward); NaN = use eq. 9 on p_a, p_b.
     f_n: float = float("nan")
+
+
+# A compiled step's view of its axis (pneuarm.control.base.compiled_step): the Measurement's
+# fields, the reference (r, r_dot, r_ddot) at the step's time, and the command it returns
+# (the effort: N on a piston axis, N m on a joint), one float64 array per axis.
+Y_T, Y_X, Y_PA, Y_PB, Y_FI, Y_V, Y_F, Y_R, Y_RD, Y_RDD, Y_CMD = range(11)
+Y_SIZE = 11
 
 
 class Reference(Protocol):
@@ -121,3 +129,30 @@ class Trace:
         t = self.data["t"]
         mask = (t >= t0) & (t < t1)
         return {k: v[mask] for k, v in self.data.items()}
+
+
+TIMING_KEYS = ("wall_s", "real_time_factor", "render_s")
+"""Result keys that are wall-clock measurements (with any key holding ``_us``: solve and kernel
+times in microseconds): they differ between identical runs, so results keep them apart."""
+
+
+def is_timing(key: str) -> bool:
+    """Whether a result key is a wall-clock measurement (``TIMING_KEYS``, ``*_us*``)."""
+    return key in TIMING_KEYS or "_us_" in key or key.endswith("_us")
+
+
+def split_timings(results: Mapping[str, Any], prefix: str = "") -> tuple[dict[str, Any], dict[str, Any]]:
+    """(results without their timings, the timings by dotted key): two identical runs give the
+    same first part byte for byte."""
+    kept: dict[str, Any] = {}
+    timings: dict[str, Any] = {}
+    for key, value in results.items():
+        if is_timing(key):
+            timings[prefix + key] = value
+        elif isinstance(value, Mapping):
+            kept[key], inner = split_timings(value, f"{prefix}{key}.")
+            timings.update(inner)
+        else:
+            kept[key] = value
+    return kept, timings
+

@@ -213,7 +213,7 @@ def test_unknown_model_file_and_push_link_are_named(tmp_path, capsys):
                                         "duration_s = 0.5\nforce_n = [0.0, 0.0, -1.0]\n")
     assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
     err = capsys.readouterr().err
-    assert "pushes[0].link = 'arm'" in err and "['load']" in err
+    assert "pushes.0.link = 'arm'" in err and "['load']" in err
     (tmp_path / "scn.toml").write_text(scn.replace("value_deg = 0.0", "value_deg = 40.0"))
     assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
     assert "outside the shoulder range [-25.94 deg, 27.90 deg]" in capsys.readouterr().err
@@ -317,9 +317,9 @@ def test_a_slide_cylinder_reproduces_the_testbed(tmp_path):
     the testbed, the motor's velocity bias here)."""
     from pneuarm.control.pid import PositionPID, PositionPIDParams
     from pneuarm.plants.testbed.plant import Testbed
+    from pneuarm.references import Sine
     from pneuarm.sim.adapters import JointAdapter
     from pneuarm.sim.loop import AxisLoop, run_loop
-    from pneuarm.sim.references import Sine
 
     (tmp_path / "cart.xml").write_text(CART_XML.format(hi=0.0508))
     (tmp_path / "cart.toml").write_text('[cylinders.x]\njoint = "cart_x"\n')
@@ -352,7 +352,7 @@ def test_a_custom_robot_records_to_rerun(tmp_path):
 
     assert main(["run", "--scenario", "pendulum-hold", "--duration", "2", "--out", str(tmp_path)]) == 0
     rows = rrd_entity_rows(tmp_path / "recording.rrd")
-    for entity in ("/shoulder/position_deg", "/shoulder/pressures_bar", "/shoulder/k_max",
+    for entity in ("/shoulder/position_deg", "/shoulder/pressures_bar", "/shoulder/k_max_nm_per_rad",
                    "/robot/cylinders/shoulder", "/robot/arm", "/robot/pushes"):
         assert rows.get(entity, 0) > 0, (entity, sorted(rows))
     assert any("plan" in e for e in rows), sorted(rows)
@@ -550,7 +550,7 @@ def test_a_custom_scenario_without_its_files_is_named(tmp_path, capsys):
     (tmp_path / "scn.toml").write_text('duration_s = 1.0\nseed = 0\n[plant]\nname = "custom"\n'
                                        'model = 3\nactuators = "table.toml"\n')
     assert main(["run", "--scenario", str(tmp_path / "scn.toml")]) == 2
-    assert "plant.model = 3: must be a path" in capsys.readouterr().err
+    assert "plant.model = 3: must be a string" in capsys.readouterr().err
 
 
 def test_the_valve_and_chamber_realism_options_reach_a_custom_robot(tmp_path):
@@ -560,13 +560,13 @@ def test_the_valve_and_chamber_realism_options_reach_a_custom_robot(tmp_path):
     real = PENDULUM_TABLE.replace("[links]", "[defaults.actuator]\nvalve.hysteresis_v = 0.04\n"
                                   "cylinder.supply_droop_pa_s_per_kg = 1.5e7\ngas.heat_time_constant_s = 0.9\n"
                                   "[links]")
-    from pneuarm.scenarios.run import build_custom_run
+    from pneuarm.scenarios.run import build_run
     from pneuarm.sim.loop import run_loop
 
     (tmp_path / "real.toml").write_text(real)
     traces = []
     for table in (PENDULUM[1], tmp_path / "real.toml"):
-        _, axes, events, _ = build_custom_run(load_scenario("pendulum-hold", ["duration_s=1.0"]))
+        _, axes, events, _ = build_run(load_scenario("pendulum-hold", ["duration_s=1.0"]))
         traces.append(run_loop(CustomPlant(load_robot(PENDULUM[0], table)), axes, 1.0, events=events))
     ideal, realistic = traces
     assert np.max(np.abs(realistic["shoulder"] - realistic["shoulder_ref"])) < math.radians(0.5)

@@ -22,7 +22,7 @@ from pneuarm.params import (
     TestbedParams,
     apply_preset,
 )
-from pneuarm.plants.sensing import PressureSensors
+from pneuarm.plants.sensing import make_sensing, read_pressures, reset_sensing
 from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.pneumatics.cylinder import (
     STATE_M_A,
@@ -37,10 +37,10 @@ from pneuarm.pneumatics.cylinder import (
     compress,
     equilibrium_state,
 )
+from pneuarm.references import Sine
 from pneuarm.scenarios.overrides import plant_params
 from pneuarm.scenarios.schema import load_scenario
 from pneuarm.sim.loop import simulate
-from pneuarm.sim.references import Sine
 
 DT = 2e-4
 
@@ -255,19 +255,19 @@ def test_arm_quantised_strokes_lie_on_the_grid():
 
 def test_pressure_sensor_bandwidth_and_offset():
     f_c, std = 160.0, 1700.0
-    ps = PressureSensors(SensorParams(pressure_cutoff_hz=f_c, pressure_offset_pa=std), 1)
-    ps.reset(np.random.default_rng(3), np.array([[3e5, 3e5]]))
+    ps = make_sensing(SensorParams(pressure_cutoff_hz=f_c, pressure_offset_pa=std), 1)
+    reset_sensing(ps, np.random.default_rng(3), np.array([[3e5, 3e5]]), 0.0)
     off = ps.offset[0].copy()
     assert np.all(off != 0.0) and np.all(np.abs(off) < 5 * std)
     for k in range(1, 11):  # a 1 bar step on chamber a, read at 1 kHz
-        pa, pb = ps.read(0, k * 1e-3, 4e5, 3e5)
+        pa, pb = read_pressures(ps, 0, k * 1e-3, 4e5, 3e5)
     expected = 4e5 - 1e5 * math.exp(-2 * math.pi * f_c * 10e-3)
     assert pa - off[0] == pytest.approx(expected, rel=1e-12)
     assert pb - off[1] == pytest.approx(3e5, rel=1e-12)
 
 
 def test_sensor_options_do_not_touch_the_open_loop_physics():
-    from pneuarm.sim.references import Steps
+    from pneuarm.references import Steps
 
     sens = SensorParams(pressure_offset_pa=1700.0, pressure_cutoff_hz=160.0, pressure_noise_pa=500.0,
                         position_quantum_m=6.2e-6, position_noise_m=3e-6, force_noise_n=0.1)
@@ -368,7 +368,7 @@ def test_pressure_and_stroke_dependent_friction_scale_the_kernels_seal_friction(
         assert expected == pytest.approx(analytic, rel=1e-12)
         for pl in (plant, ideal):
             kernel.pneumatics_substep(pl.data.qpos, pl.data.qvel, pl.data.ctrl, pl.model.dof_damping,
-                                      pl.states, kernel.const_rows(pl.consts), np.array([c.u_off]),
+                                      pl.states, kernel.actuator_table(pl.consts), np.array([c.u_off]),
                                       np.array([pl._q_cart]), np.array([pl._v_cart]),
                                       np.array([pl.model.actuator("piston_force").id]), DT)
         d, d0 = plant.model.dof_damping[plant._v_cart], ideal.model.dof_damping[ideal._v_cart]
@@ -537,9 +537,10 @@ def test_a_tube_too_long_for_the_state_names_the_key():
         load_scenario("testbed-sine", ["plant.actuator.cylinder.tube_length_m=2.5"])
 
 
-def test_velocity_keys_are_rejected_by_name_where_no_plant_honours_them():
-    with pytest.raises(ValueError, match=r"'sensors.velocity' is not a key of this custom scenario"):
-        load_scenario("pendulum-hold", ["sensors.velocity=differentiated"])
+def test_sensor_keys_are_rejected_by_name_where_no_plant_honours_them():
+    with pytest.raises(ValueError, match=r"'sensors.force_noise_n' is not a key of this custom scenario"):
+        load_scenario("pendulum-hold", ["sensors.force_noise_n=0.1"])  # a robot has no load cell
+    assert load_scenario("pendulum-hold", ["sensors.velocity=differentiated"]).sensors.velocity == "differentiated"
     with pytest.raises(ValueError, match=r"sensors.velocity = 'diff'"):
         load_scenario("testbed-sine", ["sensors.velocity=diff"])
     scn = load_scenario("arm-track", ["plant.preset=hardware", "duration_s=0.3"])

@@ -12,11 +12,11 @@ from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.plants.model import ModelPlant
 from pneuarm.plants.testbed.plant import Testbed
 from pneuarm.pneumatics.cylinder import pneumatic_force
+from pneuarm.references import Constant
 from pneuarm.signals import axis_columns
 from pneuarm.sim.adapters import JointAdapter
 from pneuarm.sim.events import BoundChange, Impact, Push, Shaker
 from pneuarm.sim.loop import AxisLoop, run_loop
-from pneuarm.sim.references import Constant
 
 THETA0 = (0.7, -2.0)
 
@@ -94,7 +94,7 @@ def test_bad_runs_name_what_is_wrong():
         run_loop(tb, _axes(tb), -1.0)
     with pytest.raises(ValueError, match="1 axis loops for the 2 axes"):
         run_loop(ArmPlant(), _axes(tb), 0.1)
-    with pytest.raises(ValueError, match="testbed has no links"):
+    with pytest.raises(ValueError, match="the testbed.s only link is .cart."):
         run_loop(tb, _axes(tb), 0.1, events=[Push("link3", 0.0, 0.1, (1.0, 0.0, 0.0))])
     with pytest.raises(ValueError, match="bound change joint = 'theta99'"):
         run_loop(ArmPlant(), _axes(ArmPlant()), 0.1, events=[BoundChange(0.0, "theta99", {})])
@@ -141,17 +141,35 @@ def _scenario_traces(name, sets=()):
     ("testbed-sine", ("duration_s=1.0",), 0.99),             # PID + force PID
     ("testbed-steps", ("duration_s=0.5",), 0.99),            # open-loop voltage (held input)
     ("testbed-sine", ("duration_s=0.5", "controller=smc"), 0.99),  # valve-area output
-    ("arm-track", ("duration_s=1.0",), 0.99),                # two MPCs, joint adapters, frames
+    # two MPCs, joint adapters, frames (the first 20 ticks Python: the MPCs step compiled from
+    # their third step on, and the loop waits for both)
+    ("arm-track", ("duration_s=1.0",), 0.97),
     ("arm-stiffness-steps", ("duration_s=3.0",), 0.99),      # bound changes
     ("pendulum-lift", ("duration_s=1.0",), 0.99),            # a custom robot (tendon cylinder)
     ("leg-hold", ("duration_s=1.0",), 0.99),                 # a two-joint custom robot
-    ("testbed-sine-noisy", ("duration_s=0.3",), 0.0),        # noisy sensors: all Python
-    ("arm-track", ("duration_s=0.3", "sensors.velocity=differentiated"), 0.0),  # per-tick filter
+    ("testbed-sine-noisy", ("duration_s=0.3",), 0.99),       # noisy sensors, their stream
+    ("arm-track", ("duration_s=0.3", "sensors.velocity=differentiated"), 0.9),  # per-tick filter
+    # the realism layer: sensors (noise, A/D steps, transducers, differentiated velocity) and
+    # the output delay of a rate transition
+    ("testbed-sine", ("duration_s=1.0", "plant.preset=hardware"), 0.99),
+    ("arm-track", ("duration_s=1.0", "plant.preset=hardware"), 0.97),
+    # ... with every timing effect (delay ticks, jitter, lost steps) and a filtered velocity
+    ("arm-track", ("duration_s=1.0", "plant.preset=hardware", "plant.timing.delay_ticks=2",
+                   "plant.timing.jitter_ticks=3", "plant.timing.overrun_probability=0.2",
+                   "sensors.velocity_cutoff_hz=40"), 0.97),
+    ("testbed-sine", ("duration_s=0.5", "plant.preset=hardware", "controller=mpc-v1"), 0.95),
+    ("pendulum-hold", ("duration_s=1.0", "sensors.position_noise_m=3e-6",
+                       "sensors.pressure_noise_pa=500", "sensors.position_quantum_m=6e-6",
+                       "sensors.pressure_quantum_pa=210", "sensors.pressure_offset_pa=1700",
+                       "sensors.pressure_cutoff_hz=160", "sensors.velocity=differentiated"), 0.99),
+    ("testbed-sine", ("duration_s=0.5", "plant.preset=hardware", "controller=smc"), 0.0),  # a
+    # held input under output timing: Python
 ])
 def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, fraction):
     """The same run with the ticks between controller steps compiled and with every tick in
-    Python: every trace column and frame equal bit for bit; the compiled share as expected
-    (all but the controller ticks' heads run compiled; none with noisy sensors)."""
+    Python: every trace column and frame equal bit for bit (the sensors' and the output
+    timing's random streams drawn in the same order in both); the compiled share as expected
+    (all but the controller ticks' heads run compiled)."""
     fast, slow = _scenario_traces(name, sets)
     assert slow.compiled_ticks == 0
     n = len(fast["t"])
@@ -172,13 +190,13 @@ def _count_runner_calls(monkeypatch) -> list[int]:
     import pneuarm.sim.loop as loop_module
 
     calls = [0]
-    runner = loop_module.RUNNERS["slider"]
+    runner = loop_module.run_ticks
 
     def counted(*args):
         calls[0] += 1
         return runner(*args)
 
-    monkeypatch.setitem(loop_module.RUNNERS, "slider", counted)
+    monkeypatch.setattr(loop_module, "run_ticks", counted)
     return calls
 
 
@@ -231,24 +249,26 @@ def _assert_same_diagnostics(a, b) -> None:
 
 
 @pytest.mark.parametrize(("name", "sets", "calls"), [
-    # both MPCs compiled from their second step (the first sets DAQP up): a call of one
-    # period, then one per COMPILED_SPAN_S
-    ("arm-track", (), 9),
+    # both MPCs compiled from their third step (the first sets DAQP up, the second makes its
+    # first lean step): the first two periods Python, then a call per COMPILED_SPAN_S
+    ("arm-track", (), 8),
     # DAQP capped at 8 iterations: solves fail inside the compiled ticks and are finished in
     # Python in the middle of their tick (θ13: DAQP's retry or PIQP's rescue; θ35, PIQP
     # capped at 3 iterations too: the fallback)
     ("arm-track", ("joints.theta13.controller.daqp_iter_limit=8",
                    "joints.theta35.controller.daqp_iter_limit=8",
                    "joints.theta35.controller.max_iter=3"), None),
-    ("arm-track", ("joints.theta13.feedforward=full",), 200),  # cross-joint terms: Python
-    ("testbed-sine", ("controller=mpc-v1",), 9),  # the testbed: the cart is the piston
-    ("testbed-sine", ("controller=mpc-v2",), 9),
-    ("testbed-sine", ("controller=mpc-v1", "controller.dual_mode=true"), 200),  # not lean
+    # cross-joint terms: Python (after the wait for the compiled steps)
+    ("arm-track", ("joints.theta13.feedforward=full",), 199),
+    ("testbed-sine", ("controller=mpc-v1",), 8),  # the testbed: the cart is the piston
+    ("testbed-sine", ("controller=mpc-v2",), 8),
+    # not lean: the ticks wait three periods for its compiled step, then a call per period
+    ("testbed-sine", ("controller=mpc-v1", "controller.dual_mode=true"), 197),
 ])
 def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
-    """The MPCs step inside the compiled ticks (``lean_step_at``; on the arm through the
+    """The MPCs step inside the compiled ticks (``mpc_compiled_step``; on the arm through the
     joint adapter and the arm's compiled control state) once DAQP's C model is set up: 2 s
-    in 9 runner calls instead of 200; the trace, every step's diagnostics (but the solve
+    in 8 runner calls instead of 200; the trace, every step's diagnostics (but the solve
     time) and the run metrics equal the all-Python loop's bit for bit, also when solves
     fail inside the compiled ticks and are finished in Python."""
     from pneuarm.scenarios.run import build_run
@@ -266,7 +286,7 @@ def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
     fast, slow = traces
     for fast_c, slow_c in zip(*ctrls):  # the lean kernel's own clock: one entry per step it
         assert len(fast_c.kernel_us) == len(slow_c.kernel_us)  # made whole, in both loops
-        if calls == 9:  # every step lean but the first (DAQP's set-up): the kernel's time
+        if calls == 8:  # every step lean but the first (DAQP's set-up): the kernel's time
             kernel, solve = np.array(fast_c.kernel_us), np.array(fast_c.solve_us)
             assert len(kernel) == len(solve) - 1 == 199  # contains its DAQP update + solve
             assert np.all(kernel > solve[1:]) and np.all(kernel < 1e5)
@@ -279,7 +299,7 @@ def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
         assert m13["mpc_solver_rescues"] > 10
         assert m35["mpc_fallback_steps"] > 10
         assert counts[0] > 100
-    assert fast.compiled_ticks >= 0.9 * len(fast["t"])
+    assert fast.compiled_ticks >= 0.85 * len(fast["t"])
     for col in slow.data:
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
     assert np.array_equal(fast.frames, slow.frames)
@@ -323,10 +343,11 @@ def test_position_pid_step_is_the_pid_of_section_4_2_1():
 @pytest.mark.parametrize(("name", "duration"), [("arm-push-link3", 7.0), ("pendulum-hold", 4.5)])
 def test_pushes_run_compiled_and_equal_the_python_ticks(name, duration):
     """A push (ramp, hold, ramp down, at the moving site) runs in the compiled ticks: every tick
-    is compiled, and the trace equals the all-Python loop's bit for bit."""
+    is compiled (but the MPCs' first two periods, 20 ms, before their compiled step is ready),
+    and the trace equals the all-Python loop's bit for bit."""
     fast, slow = _scenario_traces(name, (f"duration_s={duration}",))
     assert (fast["push_n"] > 0).sum() > 1000  # the push is in the run
-    assert fast.compiled_ticks == len(fast["t"])
+    assert fast.compiled_ticks >= len(fast["t"]) - 20
     for col in slow.data:
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
 
@@ -387,7 +408,7 @@ def test_shaker_runs_compiled_as_in_python(mode):
     0.7 s, as the impedance and release experiments drive it) runs in the compiled ticks
     between those instants: the trace equals the all-Python loop's bit for bit, the stinger
     force included."""
-    from pneuarm.sim.references import Chirp
+    from pneuarm.references import Chirp
 
     amp = 2e-3 if mode == "position" else 20.0
     signal = Chirp(0.0254 if mode == "position" else 0.0, amp, 1.0, 20.0, 0.5, t0_s=0.2)
@@ -407,7 +428,8 @@ def test_shaker_runs_compiled_as_in_python(mode):
 
 def test_numba_cache_is_keyed_by_every_source_file(tmp_path):
     """A change in any pneuarm file (here the pneumatics, which the compiled ticks compile in
-    from another module) moves numba's cache to a new folder: no stale machine code."""
+    from another module) moves numba's cache to a new folder: no stale machine code. The
+    folder is numba's configuration, not the environment's (which import leaves alone)."""
     import shutil
     import subprocess
     import sys
@@ -416,6 +438,8 @@ def test_numba_cache_is_keyed_by_every_source_file(tmp_path):
     import pneuarm
 
     src = Path(pneuarm.__file__).parent
+    show = ("import os; before = dict(os.environ); import pneuarm, numba; "
+            "assert dict(os.environ) == before; print(numba.config.CACHE_DIR)")
     dirs = []
     for k, edit in enumerate((False, True)):
         root = tmp_path / f"copy{k}"
@@ -423,19 +447,29 @@ def test_numba_cache_is_keyed_by_every_source_file(tmp_path):
         if edit:
             with open(root / "pneuarm" / "pneumatics" / "cylinder.py", "a") as f:
                 f.write("\n# an edit\n")
-        out = subprocess.run([sys.executable, "-c", "import pneuarm, os; print(os.environ['NUMBA_CACHE_DIR'])"],
+        out = subprocess.run([sys.executable, "-c", show],
                              env={**os.environ, "PYTHONPATH": str(root), "NUMBA_CACHE_DIR": str(tmp_path / "c")},
                              capture_output=True, text=True, check=True, cwd=root)
         dirs.append(Path(out.stdout.strip()))
     assert dirs[0].parent == dirs[1].parent == tmp_path / "c" / "pneuarm-numba"
     assert dirs[0] != dirs[1]
-    # a subprocess of a process that imported pneuarm inherits NUMBA_CACHE_DIR (set to the
-    # folder): it uses the same folder, not one nested in it (a cold cache each time)
-    child = ("import pneuarm, os, subprocess, sys; print(subprocess.run([sys.executable, '-c', "
-             "\"import pneuarm, os; print(os.environ['NUMBA_CACHE_DIR'])\"], capture_output=True,"
-             " text=True, check=True).stdout.strip())")
-    out = subprocess.run([sys.executable, "-c", child],
-                         env={**os.environ, "PYTHONPATH": str(tmp_path / "copy0"),
-                              "NUMBA_CACHE_DIR": str(tmp_path / "c")},
+    # a subprocess of a process that imported pneuarm (the CLI, a sweep worker, a notebook
+    # kernel) computes the same folder from the same sources, not one nested in it (a cold
+    # cache each time); so does one whose NUMBA_CACHE_DIR names a keyed folder already (set
+    # by an older pneuarm in its parent)
+    child = (f"import pneuarm, subprocess, sys; print(subprocess.run([sys.executable, '-c', {show!r}], "
+             "capture_output=True, text=True, check=True).stdout.strip())")
+    for cache_dir in (tmp_path / "c", dirs[0]):
+        out = subprocess.run([sys.executable, "-c", child],
+                             env={**os.environ, "PYTHONPATH": str(tmp_path / "copy0"),
+                                  "NUMBA_CACHE_DIR": str(cache_dir)},
+                             capture_output=True, text=True, check=True, cwd=tmp_path / "copy0")
+        assert Path(out.stdout.strip()) == dirs[0]
+    # the cache works through the configuration: a compiled function lands in the folder
+    kernel = ("import pneuarm, numba, pathlib\n@numba.njit(cache=True)\ndef f(x):\n    return x + 1\n"
+              "f(1)\nprint(numba.config.CACHE_DIR)")
+    (tmp_path / "copy0" / "k.py").write_text(kernel)
+    out = subprocess.run([sys.executable, "k.py"], env={**os.environ, "PYTHONPATH": str(tmp_path / "copy0"),
+                                                        "NUMBA_CACHE_DIR": str(tmp_path / "c")},
                          capture_output=True, text=True, check=True, cwd=tmp_path / "copy0")
-    assert Path(out.stdout.strip()) == dirs[0]
+    assert list(Path(out.stdout.strip()).rglob("*.nbi")), "no index written in the keyed folder"

@@ -7,13 +7,15 @@ import json
 import math
 import re
 
+import numpy as np
 import pytest
 
 from pneuarm.cli import main
-from pneuarm.scenarios.overrides import EXAMPLE_SCENARIO, PLANTS
+from pneuarm.scenarios.overrides import axis_prefixes, listed_plants
 from pneuarm.scenarios.schema import list_scenarios, load_scenario
 
 SCENARIOS = sorted(list_scenarios())
+LISTED = sorted(listed_plants())  # the plants `pneuarm params` and `pneuarm controllers` list
 
 
 def _finite(tree) -> bool:
@@ -56,21 +58,22 @@ def _listed(argv, capsys) -> list[tuple[str, str]]:
     return rows
 
 
-@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("plant", LISTED)
 def test_every_listed_parameter_key_is_accepted(plant, capsys):
     rows = _listed(["params", "--plant", plant], capsys)
     assert len(rows) > 30
+    example = listed_plants()[plant].example
     for key, value in rows:
-        spec = load_scenario(EXAMPLE_SCENARIO[plant], [f"{key}={value}"])
+        spec = load_scenario(example, [f"{key}={value}"])
         assert spec.plant == plant
 
 
-@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("plant", LISTED)
 def test_every_listed_controller_key_is_accepted(plant, capsys):
     rows = _listed(["controllers", "--plant", plant], capsys)
     name_keys = {k for k, _ in rows if k.endswith("controller")}
-    assert name_keys == ({"controller"} if plant == "testbed" else
-                         {"joints.theta13.controller", "joints.theta35.controller"})
+    example = load_scenario(listed_plants()[plant].example)  # one prefix per axis of the plant
+    assert name_keys == set(axis_prefixes(plant)) == {f"{a.axis.prefix}controller" for a in example.axes.values()}
     current: dict[str, str] = {}
     checked = 0
     for key, value in rows:
@@ -79,9 +82,9 @@ def test_every_listed_controller_key_is_accepted(plant, capsys):
             continue
         prefix = key.rsplit(".", 1)[0]
         name = current[prefix]
-        scenario = "testbed-steps" if name == '"open-loop"' else EXAMPLE_SCENARIO[plant]
+        scenario = "testbed-steps" if name == '"open-loop"' else listed_plants()[plant].example
         spec = load_scenario(scenario, [f"{prefix}={name}", f"{key}={value}"])
-        axis = spec.axes["x" if plant == "testbed" else prefix.split(".")[1]]
+        axis = next(a for a in spec.axes.values() if f"{a.axis.prefix}controller" == prefix)
         field_ = key.rsplit(".", 1)[1]
         assert axis.controller == name.strip('"')
         assert getattr(axis.controller_params, field_) == getattr(type(axis.controller_params)(), field_)
@@ -178,3 +181,41 @@ def test_experiment_takes_plant_keys_of_the_one_grammar(tmp_path, capsys):
     # sixth of the flow at 1 Hz); 1.49 with a 10 kg cart
     assert rmse("plant.actuator.valve.area_max_m2=1.8e-6") != pytest.approx(base, rel=1e-3)
     assert rmse("plant.moving_mass_kg=10") > 1.3 * base
+
+
+@pytest.mark.parametrize("name", ["arm-track", "testbed-sine", "pendulum-hold"])
+def test_the_warm_up_leaves_the_run_as_without_it(name):
+    """``simulate_scenario`` warms up on the run's own plant and controllers (so that the run's
+    clock holds no compilation); the run after it equals a run on fresh objects bit for bit."""
+    from pneuarm.scenarios.run import build_run, simulate_scenario
+    from pneuarm.sim.loop import run_loop
+
+    scn = load_scenario(name, ["duration_s=0.6"])
+    metrics, warm, _ = simulate_scenario(scn)
+    plant, axes, events, x0 = build_run(scn)
+    cold = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
+    assert metrics["timings"]["warm_up_s"] > 0.0
+    for col in cold.data:
+        assert np.array_equal(warm.data[col], cold.data[col], equal_nan=True), col
+    assert [len(d) for d in warm.diagnostics] == [len(d) for d in cold.diagnostics]
+
+
+def test_a_slow_warm_up_says_it_is_compiling(monkeypatch):
+    """A warm-up that takes longer than PROGRESS_AFTER_S tells the user within that second
+    that it compiles, keeps telling, and says how long it took."""
+    import time
+
+    import pneuarm.scenarios.run as run_module
+
+    monkeypatch.setattr(run_module, "PROGRESS_AFTER_S", 0.2)
+    monkeypatch.setattr(run_module, "PROGRESS_EVERY_S", 0.2)
+    monkeypatch.setattr(run_module, "run_loop", lambda *a, **k: time.sleep(0.7))
+    lines: list[str] = []
+    wall = run_module.warm_up(load_scenario("testbed-sine"), None, [], [], None, lines.append)
+    assert wall >= 0.7
+    assert lines[0].startswith("compiling the compiled ticks") and len(lines) >= 3
+    assert lines[-1] == f"compiled in {wall:.1f} s"
+    quiet: list[str] = []
+    monkeypatch.setattr(run_module, "run_loop", lambda *a, **k: None)
+    run_module.warm_up(load_scenario("testbed-sine"), None, [], [], None, quiet.append)
+    assert quiet == []  # a warm cache: nothing to say

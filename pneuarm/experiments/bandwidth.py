@@ -9,10 +9,10 @@ import numpy as np
 
 from pneuarm.experiments.base import Result, Setup, make_result
 from pneuarm.experiments.fits import bandwidth
-from pneuarm.experiments.metrics import rmse
 from pneuarm.experiments.registry import register_experiment
 from pneuarm.experiments.spectral import average_responses, frequency_response
 from pneuarm.params import ParamSet, param
+from pneuarm.tracking import rmse
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,8 @@ class BandwidthParams(ParamSet):
 @register_experiment("bandwidth", BandwidthParams, ("bandwidth_hz",))
 def run(setup: Setup, p: BandwidthParams) -> Result:
     """Position chirps as references; bandwidth of the averaged Y/R (App. A.1-A.2.2)."""
+    from pneuarm.references import Chirp
     from pneuarm.sim.loop import simulate
-    from pneuarm.sim.references import Chirp
 
     bias, amp = setup.bias_amplitude_m(p.amplitude_scale)
     responses, traces, errors = [], [], []

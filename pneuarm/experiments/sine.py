@@ -8,9 +8,10 @@ from typing import ClassVar
 import numpy as np
 
 from pneuarm.experiments.base import Result, Setup, make_result
-from pneuarm.experiments.metrics import NRMSVE_BOUND, nrmsve, pressure_stiffness, rmse, second_half
+from pneuarm.experiments.metrics import NRMSVE_BOUND, pressure_stiffness
 from pneuarm.experiments.registry import register_experiment
 from pneuarm.params import ParamSet, param
+from pneuarm.tracking import nrmsve, rmse, second_half
 
 
 @dataclass(frozen=True)
@@ -27,8 +28,8 @@ class SineParams(ParamSet):
 @register_experiment("sine", SineParams, ("rmse_mm", "nrmsve", "valid"))
 def run(setup: Setup, p: SineParams) -> Result:
     """Track bias + A sin(2 pi f t); RMSE and nRMSvE (eq. 22) over the second half."""
+    from pneuarm.references import Sine
     from pneuarm.sim.loop import simulate
-    from pneuarm.sim.references import Sine
 
     bias, amp = setup.bias_amplitude_m(p.amplitude_scale)
     ref = Sine(bias, amp, p.freq_hz)

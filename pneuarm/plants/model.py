@@ -13,13 +13,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from pneuarm.control.mpc import FORCE_LOOP_OMEGA_N_RAD_S, FORCE_LOOP_ZETA
-from pneuarm.control.mpc_qp import force_loop_model
+from pneuarm import arguments as arg
+from pneuarm.entity_table import EntityTable
 from pneuarm.params import TestbedParams
 from pneuarm.plants.base import Axis, ControlState
+from pneuarm.plants.force_loop_model import (
+    FORCE_LOOP_OMEGA_N_RAD_S,
+    FORCE_LOOP_ZETA,
+    force_loop_model,
+)
 from pneuarm.pneumatics.cylinder import actuator_const, friction_force
 from pneuarm.signals import Measurement, PlantInfo, axis_columns
-from pneuarm.sim.record import EntityTable
 
 RECORDING = EntityTable(
     app_id="pneuarm-model", view="world", view_name="model plant",
@@ -39,6 +43,10 @@ class ModelPlant:
 
     def __init__(self, params: TestbedParams | None = None, dt_sim_s: float = 2e-4,
                  p_b_pa: float = 3.0e5, friction: bool = True) -> None:
+        arg.instance("params", params, TestbedParams, optional=True)
+        arg.number("dt_sim_s", dt_sim_s, 0.0, 1e-2, lo_open=True, unit="s")
+        arg.number("p_b_pa", p_b_pa, 0.0, lo_open=True, unit="Pa")
+        arg.flag("friction", friction)
         self.params = params or TestbedParams()
         self.c = actuator_const(self.params.actuator)
         self.consts = (self.c,)

@@ -1,4 +1,4 @@
-"""Events of a closed-loop run: pushes, strikes of a rigid hand, the testbed's shaker, and
+"""Events of a closed-loop run: pushes, strikes of a (compliant) hand, the testbed's shaker, and
 changes of a controller's parameters (the stiffness bound of Fig. 61).
 
 An event acts only through the plant's API (``set_push``, ``set_hand``, the shaker) or, for a
@@ -7,31 +7,150 @@ An event acts only through the plant's API (``set_push``, ``set_hand``, the shak
 A schedule that can tell when it next acts carries ``next_busy(t)``: the first time >= t at
 which it may act (before it, its ticks do nothing, and the loop runs them compiled); the
 pushes carry a ``program`` that the compiled ticks run themselves (``PushProgram``).
+
+Event types are registered (:func:`register_event`), in the order their schedules run within
+a tick. A type that a scenario file can name (a :class:`ScenarioEvent`) declares, on its
+class, everything the scenario schema needs: ``scenario_key`` (its ``[[key]]`` array of
+tables), ``requires`` (the plant capability it needs,
+``pneuarm.plants.scenario.PlantScenario.capabilities``; "" = any plant), ``max_count`` (0 =
+any number), its fields as a :class:`pneuarm.params.ParamSet` (unit, range, source,
+``required``) and ``for_run(ctx, where)``, the checks against the run (:class:`EventContext`)
+that return the event the loop runs.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from pneuarm.params import ParamSet, nearest, param
+
+MAX_SPEED_M_PER_S = 10.0  # a hand faster than this is no longer an impact of §6.4.2
+MAX_FORCE_N = 1000.0  # a scenario's push: beyond it no longer a push by hand (§6.4.2: 9 N)
+
+_EVENT_TYPES: list[type] = []
+
+
+def register_event(cls: type) -> type:
+    """Class decorator: an event type. With ``schedule`` the loop runs it (registration order
+    is the order within a tick); with ``scenario_key`` scenario files name it."""
+    key = getattr(cls, "scenario_key", "")
+    if cls in _EVENT_TYPES or (key and key in scenario_events()):
+        raise ValueError(f"event type {cls.__name__} ({key or 'no scenario key'}) registered twice")
+    _EVENT_TYPES.append(cls)
+    return cls
+
+
+def unregister_event(cls: type) -> None:
+    """Remove a registered event type (a test's own)."""
+    _EVENT_TYPES.remove(cls)
+
+
+def event_types() -> tuple[type, ...]:
+    """Every registered event type the loop runs, in the order its schedule runs in a tick."""
+    return tuple(c for c in _EVENT_TYPES if hasattr(c, "schedule"))
+
+
+def scenario_events() -> dict[str, type]:
+    """Scenario key -> event type, for every type a scenario file can name."""
+    return {c.scenario_key: c for c in _EVENT_TYPES if getattr(c, "scenario_key", "")}
+
+
+BOUNDS = ("k_max_n_per_m", "b_max_ns_per_m", "m_max_kg")
+"""What a ``BoundChange`` may change: the impedance bounds of a controller with ``set_bounds``
+(the MPCs, §6.4.3); other controllers derive their internals from their parameters once, at
+reset (a PID's gains), so a change during a run would be ignored or half applied."""
+
+
+def changeable_params(controller_cls: type) -> tuple[str, ...]:
+    """The parameters a ``BoundChange`` may change on a controller of this class."""
+    return BOUNDS if hasattr(controller_cls, "set_bounds") else ()
+
+
+class EventAxis(NamedTuple):
+    """An axis as a scenario's events see it."""
+
+    where: str  # how messages name it: "joints.theta13", or "axis x" on a one-axis plant
+    controller: str  # its controller's registered name
+    params: ParamSet  # that controller's parameters in this scenario
+    lo: float  # its usable range (m or rad)
+    hi: float
+    changeable: tuple[str, ...] = ()  # what a BoundChange may change (``changeable_params``)
+
 
 @dataclass(frozen=True)
-class Push:
+class EventContext:
+    """What a scenario's events are checked against (``for_run``)."""
+
+    duration_s: float  # the run as its file writes it: every event lies inside [0, duration_s)
+    links: tuple[str, ...]  # the plant's links, where pushes and strikes act
+    axes: Mapping[str, EventAxis]
+
+
+class ScenarioEvent(ParamSet):
+    """An event type a scenario file names (the fields are the set's, ``param`` with unit,
+    range, source and ``required``); subclasses set the class attributes and ``for_run``."""
+
+    scenario_key: ClassVar[str] = ""  # its [[key]] array of tables in a scenario file
+    requires: ClassVar[str] = ""  # the plant capability it needs ("" = any plant)
+    max_count: ClassVar[int] = 0  # entries a scenario may have (0 = any number)
+
+    def for_run(self, ctx: EventContext, where: str) -> Any:
+        """The event the loop runs, checked against the run (``where``: how errors name it)."""
+        return self
+
+
+def _in_run(value: float, ctx: EventContext, where: str) -> float:
+    if not 0.0 <= value < ctx.duration_s:
+        raise ValueError(f"{where} = {value!r}: must lie in the run, [0, {ctx.duration_s:g}) s")
+    return value
+
+
+def _link(link: str, ctx: EventContext, where: str) -> str:
+    if not ctx.links:
+        raise ValueError(f"{where} = {link!r}: the plant has no links to act at")
+    if link not in ctx.links:
+        raise ValueError(f"{where} = {link!r}: must be one of {list(ctx.links)}{nearest(link, ctx.links)}")
+    return link
+
+
+@dataclass(frozen=True)
+class Push(ScenarioEvent):
     """A prescribed push at a link's push site (the spring scale of §6.4.2).
 
     The force ramps up over ``ramp_s`` (a human push, not a step), holds, and ramps down.
-    ``force_n`` is the world-frame force vector (the arm moves in the world x-z plane).
+    ``force_n`` is the world-frame force vector (the arm moves in the world x-z plane; the
+    testbed's cart along x).
     """
 
-    link: str
-    start_s: float
-    duration_s: float
-    force_n: tuple[float, float, float]
-    ramp_s: float = 0.2
+    _name: ClassVar[str] = "push"
+    scenario_key: ClassVar[str] = "pushes"
+    requires: ClassVar[str] = "links"
+    link: str = param("", "-", "the link whose push site the force acts at (the plant's links)", required=True)
+    start_s: float = param(0.0, "s", "when the push starts (inside the run)", required=True)
+    duration_s: float = param(1.0, "s", "how long it lasts, both ramps included", 0.0, lo_open=True, required=True)
+    force_n: tuple[float, float, float] = param((0.0, 0.0, 0.0), "N", f"world-frame force vector (x, y, z) while it holds, |F| <= {MAX_FORCE_N:g} N in a scenario", required=True)
+    ramp_s: float = param(0.2, "s", "assumed: a push by hand (a spring scale, §6.4.2) rises and falls linearly over 0.2 s, not a step", 0.0)
+
+    def for_run(self, ctx: EventContext, where: str) -> Push:
+        """The push, checked against the run: its link, inside the run, ramps that fit, |F|."""
+        _link(self.link, ctx, f"{where}.link")
+        _in_run(self.start_s, ctx, f"{where}.start_s")
+        if 2 * self.ramp_s > self.duration_s:
+            raise ValueError(f"{where}.ramp_s = {self.ramp_s!r}: the ramps up and down must fit in "
+                             f"duration_s = {self.duration_s!r} s")
+        if self.start_s + self.duration_s > ctx.duration_s:
+            raise ValueError(f"{where}.duration_s = {self.duration_s!r}: the push ends at "
+                             f"{self.start_s + self.duration_s:g} s, after the run ({ctx.duration_s:g} s)")
+        norm = math.sqrt(sum(v * v for v in self.force_n))
+        if norm > MAX_FORCE_N:
+            raise ValueError(f"{where}.force_n = {list(self.force_n)!r}: |F| = {norm:g} N exceeds "
+                             f"{MAX_FORCE_N:g} N")
+        return self
 
     def magnitude(self, t: float) -> float:
         """Profile factor in [0, 1] at t."""
@@ -74,67 +193,104 @@ class Push:
         return tick
 
 
+class PushRecord(NamedTuple):
+    """The pushes of a run as the compiled ticks read them (pneuarm.sim.compiled): per push
+    (start, duration, ramp), its force vector, magnitude and link; per link its summed force,
+    whether it is pushed, its site and body; the shared state (``ACTIVE``, ``PUSHED``,
+    ``MAGNITUDE``) and scratch arrays (nothing is allocated per tick)."""
+
+    timing: np.ndarray
+    vecs: np.ndarray
+    norms: np.ndarray
+    link_of: np.ndarray
+    totals: np.ndarray
+    on: np.ndarray
+    sites: np.ndarray
+    bodies: np.ndarray
+    qfrc: np.ndarray  # the data's qfrc_applied (the pushes act there)
+    state: np.ndarray
+    scales: np.ndarray  # per push: its profile now
+    scratch: np.ndarray  # (3, 3): force, torque (0) and point of one mj_applyFT call
+
+
+# the shared state of the pushes (``PushRecord.state``): a push acted at the last tick,
+ACTIVE, PUSHED, MAGNITUDE = range(3)  # qfrc_applied holds pushes, the summed push force (N)
+
+
 class PushProgram:
-    """``Push.schedule``'s pushes as arrays for the compiled ticks (pneuarm.sim.compiled), and
-    the state they share with the Python tick: ``load`` before a compiled run of ticks,
-    ``store`` after it (the plant's pushes, its ``_pushed`` flag and ``push_force_n``, and
-    whether a push acted at the last tick)."""
+    """``Push.schedule``'s pushes as a ``PushRecord`` for the compiled ticks
+    (pneuarm.sim.compiled), and the state they share with the Python tick: ``load`` before a
+    compiled run of ticks, ``store`` after it (the plant's pushes, its ``_pushed`` flag and
+    ``push_force_n``, and whether a push acted at the last tick)."""
 
     def __init__(self, pushes: list[Push], links: list[str], active: list[bool], plant) -> None:
         self.links, self.active = links, active
         index = {link: k for k, link in enumerate(links)}
-        self.timing = np.array([(p.start_s, p.duration_s, p.ramp_s) for p in pushes], float).reshape(-1, 3)
-        self.vecs = np.array([p.force_n for p in pushes], float).reshape(-1, 3)
-        self.norms = np.array([float(np.linalg.norm(p.force_n)) for p in pushes])
-        self.link_of = np.array([index[p.link] for p in pushes], np.int64)
         points = [plant.push_point(link) for link in links]
-        self.sites = np.array([s for s, _ in points], np.int64)
-        self.bodies = np.array([b for _, b in points], np.int32)
-        self.totals = np.zeros((len(links), 3))
-        self.on = np.zeros(len(links), bool)
-        self.state = np.zeros(3)  # pneuarm.sim.compiled ACTIVE, PUSHED, MAGNITUDE
-
-    def args(self) -> tuple:
-        """The runner's push arguments after ``fast_hz`` (pneuarm.sim.compiled.run_ticks)."""
-        return (self.timing, self.vecs, self.norms, self.link_of, self.totals, self.on,
-                self.sites, self.bodies)
+        self.record = PushRecord(
+            np.array([(p.start_s, p.duration_s, p.ramp_s) for p in pushes], float).reshape(-1, 3),
+            np.array([p.force_n for p in pushes], float).reshape(-1, 3),
+            np.array([float(np.linalg.norm(p.force_n)) for p in pushes]),
+            np.array([index[p.link] for p in pushes], np.int64),
+            np.zeros((len(links), 3)), np.zeros(len(links), bool),
+            np.array([s for s, _ in points], np.int64), np.array([b for _, b in points], np.int32),
+            plant.data.qfrc_applied if hasattr(plant, "data") else np.zeros(0), np.zeros(3),
+            np.zeros(len(pushes)), np.zeros((3, 3)))
 
     def load(self, plant) -> None:
-        pushes = getattr(plant, "pushes", {})
+        pushes, rec = getattr(plant, "pushes", {}), self.record
         for k, link in enumerate(self.links):
-            self.on[k] = link in pushes
-            self.totals[k] = pushes[link] if link in pushes else 0.0
-        self.state[:] = (self.active[0], getattr(plant, "_pushed", False),
-                         getattr(plant, "push_force_n", 0.0))
+            rec.on[k] = link in pushes
+            rec.totals[k] = pushes[link] if link in pushes else 0.0
+        rec.state[:] = (self.active[0], getattr(plant, "_pushed", False),
+                        getattr(plant, "push_force_n", 0.0))
 
     def store(self, plant) -> None:
-        if not len(self.links) and not self.state[1]:
+        rec = self.record
+        if not len(self.links) and not rec.state[PUSHED]:
             return  # nothing was pushed: nothing to hand back
-        plant.pushes = {link: self.totals[k].copy() for k, link in enumerate(self.links) if self.on[k]}
-        plant._pushed = bool(self.state[1])
-        plant.push_force_n = float(self.state[2])
-        self.active[0] = bool(self.state[0])
+        plant.pushes = {link: rec.totals[k].copy() for k, link in enumerate(self.links) if rec.on[k]}
+        plant._pushed = bool(rec.state[PUSHED])
+        plant.push_force_n = float(rec.state[MAGNITUDE])
+        self.active[0] = bool(rec.state[ACTIVE])
 
 
 @dataclass(frozen=True)
-class Impact:
-    """A rigid hand moving along a straight line through a link's push site and back.
+class Impact(ScenarioEvent):
+    """A hand driven along a straight line through a link's push site and back.
 
-    The hand starts ``approach_m`` before the site (along -direction), moves at ``speed`` for
+    The hand (``pneuarm.plants.arm.hand``: a human hand's mass and contact stiffness, pulled
+    along the path by the spring of the person's arm) starts ``approach_m`` before the site (along -direction), moves at ``speed`` for
     ``approach_m + overtravel_m`` (past where the link was at the start), returns, and then
     withdraws out of reach (``park_hand``): a hand left standing where the strike began would
     be struck again by the arm swinging back (389 N against the θ35 end stop in arm-impacts,
     2 s after the 7 s strike had ended). Parked, the hand does not collide, so the ticks
     between strikes run compiled (``next_busy``). The contact force depends on how the arm
-    gives way: its impedance.
+    gives way, its impedance, and on the hand's own compliance.
     """
 
-    link: str
-    start_s: float
-    speed_m_per_s: float
-    direction: tuple[float, float, float]
-    approach_m: float = 0.05
-    overtravel_m: float = 0.03
+    _name: ClassVar[str] = "impact"
+    scenario_key: ClassVar[str] = "impacts"
+    requires: ClassVar[str] = "hand"
+    link: str = param("", "-", "the link whose push site the hand strikes through", required=True)
+    start_s: float = param(0.0, "s", "when the hand starts to move (inside the run)", required=True)
+    speed_m_per_s: float = param(0.5, "m/s", f"the hand's speed, out and back (a scenario's at most {MAX_SPEED_M_PER_S:g} m/s)", 0.0, lo_open=True, required=True)
+    direction: tuple[float, float, float] = param((1.0, 0.0, 0.0), "-", "world-frame direction of the strike (x, y, z; not zero, normalised)", required=True)
+    approach_m: float = param(0.05, "m", "assumed: the hand starts 5 cm before the push site (out of contact)", 0.0)
+    overtravel_m: float = param(0.03, "m", "assumed: the hand moves 3 cm past where the site was at the start (a firm strike)", 0.0)
+
+    def _check(self) -> None:
+        if not any(self.direction):
+            raise ValueError(f"impact.direction = {list(self.direction)!r}: must not be zero (a direction)")
+
+    def for_run(self, ctx: EventContext, where: str) -> Impact:
+        """The strike, checked against the run: its link, its start inside the run, its speed."""
+        _link(self.link, ctx, f"{where}.link")
+        _in_run(self.start_s, ctx, f"{where}.start_s")
+        if self.speed_m_per_s > MAX_SPEED_M_PER_S:
+            raise ValueError(f"{where}.speed_m_per_s = {self.speed_m_per_s!r}: must be > 0 and <= "
+                             f"{MAX_SPEED_M_PER_S:g} m/s")
+        return self
 
     def position(self, t: float, origin: np.ndarray) -> np.ndarray | None:
         """Hand position at t given the site position at the start (None: not active)."""
@@ -147,6 +303,12 @@ class Impact:
             return None
         s = self.speed_m_per_s * (tau if tau <= t_out else 2 * t_out - tau)
         return origin + d * (s - self.approach_m)
+
+    def velocity(self, t: float) -> np.ndarray:
+        """Velocity of the hand's path at t, m/s (out along ``direction``, then back)."""
+        d = np.asarray(self.direction, float)
+        t_out = (self.approach_m + self.overtravel_m) / self.speed_m_per_s
+        return d / np.linalg.norm(d) * (self.speed_m_per_s if t - self.start_s <= t_out else -self.speed_m_per_s)
 
     def window(self) -> tuple[float, float]:
         return (self.start_s, self.start_s + 2 * (self.approach_m + self.overtravel_m) / self.speed_m_per_s)
@@ -167,7 +329,7 @@ class Impact:
                 if k in origin and k not in done:
                     pos = imp.position(t, origin[k])
                     if pos is not None:
-                        plant.set_hand(pos)
+                        plant.set_hand(pos, imp.velocity(t))
                     elif t > imp.start_s:  # the strike is over: the hand withdraws
                         plant.park_hand()
                         done.add(k)
@@ -181,12 +343,37 @@ class Impact:
 
 
 @dataclass(frozen=True)
-class BoundChange:
+class BoundChange(ScenarioEvent):
     """Change an axis controller's parameters at time t (e.g. the stiffness bound, Fig. 61)."""
 
-    t_s: float
-    joint: str
-    params: dict[str, float]
+    _name: ClassVar[str] = "bound_change"
+    scenario_key: ClassVar[str] = "bound_changes"
+    t_s: float = param(0.0, "s", "when the change acts (inside the run)", required=True)
+    joint: str = param("", "-", "the axis whose controller changes (a joint, or the testbed's x)", required=True)
+    params: dict[str, Any] = param({}, "-", "a table of the axis controller's parameters and their new values (pneuarm controllers NAME)", required=True)
+
+    def for_run(self, ctx: EventContext, where: str) -> BoundChange:
+        """The change, checked against the run: its time, its axis, every parameter's name,
+        type and range in that axis's controller."""
+        _in_run(self.t_s, ctx, f"{where}.t_s")
+        if self.joint not in ctx.axes:
+            raise ValueError(f"{where}.joint = {self.joint!r}: must be one of {list(ctx.axes)}"
+                             f"{nearest(self.joint, ctx.axes)}")
+        axis = ctx.axes[self.joint]
+        table = self.params
+        if not table:
+            raise ValueError(f"{where}.params = {table!r}: must be a non-empty table of controller parameters")
+        names = [n for n, *_ in axis.params.rows()]
+        for k in table:
+            if k not in names:
+                raise ValueError(f"{where}.params.{k}: not a parameter of {axis.where}'s controller "
+                                 f"{axis.controller!r}{nearest(k, names)}")
+            if k not in axis.changeable:
+                raise ValueError(f"{where}.params.{k}: controller {axis.controller!r} cannot change it "
+                                 "during a run" + (f" (it can change {', '.join(axis.changeable)})"
+                                                   if axis.changeable else " (only the MPCs' bounds can change)"))
+        changed = axis.params.with_overrides(dict(table), prefix=f"{where}.params")
+        return BoundChange(self.t_s, self.joint, {k: getattr(changed, k) for k in table})
 
     @staticmethod
     def schedule(changes: list[BoundChange], plant, loop) -> Callable[[float], None]:
@@ -208,15 +395,11 @@ class BoundChange:
 
 
 def change_axis_params(loop, j: int, params: dict[str, float]) -> None:
-    """New parameters for axis ``j``'s controller of ``loop`` (``.axes``, ``.k_max``): MPCs
-    re-derive their bounds (``set_bounds``), others get new parameters; the recorded bound
-    follows."""
+    """New parameters for axis ``j``'s controller of ``loop`` (``.axes``, ``.k_max``):
+    ``Controller.update_params`` (MPCs re-derive their bounds); the recorded bound follows."""
     ctrl = loop.axes[j].controller
-    if hasattr(ctrl, "set_bounds"):
-        ctrl.set_bounds(**params)
-    else:
-        ctrl.params = ctrl.params.replace(**params)
-    loop.k_max[j] = getattr(ctrl.params, "k_max_n_per_m", math.nan)
+    ctrl.update_params(**params)
+    loop.k_max[j] = ctrl.stiffness_bound()
 
 
 @dataclass
@@ -278,40 +461,91 @@ class Shaker:
             engaged = state["engaged"]
             if sh.mode == "position":
                 if engaged:
-                    return CtrlProgram([servo], [-1], np.array([[sh.signal(t)] for t in times]))
-                return CtrlProgram([servo], [cart], np.zeros((len(times), 1)))
+                    return CtrlProgram.of([servo], [-1], np.array([[sh.signal(t)] for t in times]))
+                return CtrlProgram.of([servo], [cart], np.zeros((len(times), 1)))
             forces = [[sh.signal(t) if engaged else 0.0] for t in times]
-            return CtrlProgram([servo, motor], [cart, -1],
+            return CtrlProgram.of([servo, motor], [cart, -1],
                                np.hstack([np.zeros((len(times), 1)), np.array(forces, float).reshape(-1, 1)]))
 
         tick.next_busy, tick.commands = next_busy, commands
         return tick
 
 
-class CtrlProgram:
+@dataclass(frozen=True)
+class ShakerDrive(ScenarioEvent):
+    """What a scenario's shaker does (``[[shakers]]``, the testbed's one shaker): the stinger
+    engaged over [engage_s, release_s) with the shaker an ideal force source (mode "force":
+    ``force_n`` on the cart, reached over ``ramp_s``) or its PD servo holding the cart at
+    ``position_m`` (mode "position", §4.1.3 method 1). ``for_run`` gives the :class:`Shaker`."""
+
+    _name: ClassVar[str] = "shaker"
+    scenario_key: ClassVar[str] = "shakers"
+    requires: ClassVar[str] = "shaker"
+    max_count: ClassVar[int] = 1
+    mode: str = param("force", "-", "'force': an ideal force source; 'position': the PD servo holds a position", choices=("force", "position"), required=True)
+    engage_s: float = param(0.0, "s", "when the stinger engages (inside the run)", required=True)
+    release_s: float = param(math.nan, "s", "when it releases (not given: held to the end of the run)")
+    force_n: float = param(0.0, "N", "mode 'force': the force on the cart, + pushes towards +x")
+    ramp_s: float = param(0.0, "s", "mode 'force': the force rises linearly over this time from engagement (0 = a step)", 0.0)
+    position_m: float = param(math.nan, "m", "mode 'position': where the servo holds the cart (required in that mode; inside the axis range)")
+
+    def for_run(self, ctx: EventContext, where: str) -> Shaker:
+        """The :class:`Shaker` of this drive, checked against the run and the mode's fields."""
+        _in_run(self.engage_s, ctx, f"{where}.engage_s")
+        release = math.inf if math.isnan(self.release_s) else self.release_s
+        if not release > self.engage_s:
+            raise ValueError(f"{where}.release_s = {self.release_s!r}: must come after engage_s = "
+                             f"{self.engage_s!r} s")
+        other = {"force": (("position_m", not math.isnan(self.position_m)),),
+                 "position": (("force_n", self.force_n != 0.0), ("ramp_s", self.ramp_s != 0.0))}
+        for name, given in other[self.mode]:
+            if given:
+                raise ValueError(f"{where}.{name} = {getattr(self, name)!r}: not a field of mode = "
+                                 f"{self.mode!r}")
+        if self.mode == "force":
+            f, t0, ramp = self.force_n, self.engage_s, self.ramp_s
+            signal = (lambda t: f * min(1.0, (t - t0) / ramp)) if ramp > 0 else (lambda t: f)
+            return Shaker("force", signal, self.engage_s, release)
+        if math.isnan(self.position_m):
+            raise ValueError(f"{where}.position_m: missing (mode = 'position' holds the cart there)")
+        axis = next(iter(ctx.axes.values()))  # the shaker drives the one axis (the cart)
+        if not axis.lo <= self.position_m <= axis.hi:
+            raise ValueError(f"{where}.position_m = {self.position_m!r}: outside the axis range "
+                             f"[{axis.lo:.4g}, {axis.hi:.4g}] m")
+        x = self.position_m
+        return Shaker("position", lambda t: x, self.engage_s, release)
+
+
+class CtrlProgram(NamedTuple):
     """Actuator commands of a run of compiled ticks (pneuarm.sim.compiled): per command its
     ``ctrl`` index and either a qpos address to copy each tick (``source`` >= 0, a servo
     shadowing a joint) or its value per tick (``values[k]``, source -1)."""
 
-    def __init__(self, index, source, values: np.ndarray) -> None:
-        self.index = np.asarray(index, np.int64)
-        self.source = np.asarray(source, np.int64)
-        self.values = np.ascontiguousarray(values, float).reshape(len(values), len(self.index))
+    index: np.ndarray
+    source: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def of(cls, index, source, values) -> CtrlProgram:
+        index = np.asarray(index, np.int64)
+        return cls(index, np.asarray(source, np.int64),
+                   np.ascontiguousarray(values, float).reshape(len(values), len(index)))
 
 
-EVENT_TYPES: tuple[type, ...] = (BoundChange, Push, Impact, Shaker)
-"""Event types in the order their schedules run within a tick."""
+for _cls in (BoundChange, Push, Impact, Shaker, ShakerDrive):  # a tick's order: bounds, forces, strikes, shaker
+    register_event(_cls)
 
 
 def schedules(events, plant, loop) -> list[Callable[[float], None]]:
     """One tick callable per event type present in ``events`` (unknown types raise)."""
+    types = event_types()
     groups: dict[type, list[Any]] = {}
     for ev in events:
-        if type(ev) not in EVENT_TYPES:
-            raise ValueError(f"event {ev!r}: not one of {[t.__name__ for t in EVENT_TYPES]}")
+        if type(ev) not in types:
+            raise ValueError(f"event {ev!r}: not one of {[t.__name__ for t in types]}")
         groups.setdefault(type(ev), []).append(ev)
     out = []
-    for cls in EVENT_TYPES:
+    for cls in types:
         if cls in groups:
             tick = cls.schedule(groups[cls], plant, loop)
             if tick is not None:

@@ -6,8 +6,9 @@ Each cylinder is the actuator of pneuarm.pneumatics (its own bore and stroke fro
 substep and writes its force into the piston motor.
 
 Disturbances: prescribed pushes at the link sites (the thesis's spring scale, §6.4.2) through
-``qfrc_applied``, and a rigid mocap "hand" that strikes the links through contact, so that the
-impact force depends on the arm's impedance (``contact_force_n`` measures it). The events of
+``qfrc_applied``, and a compliant hand (``pneuarm.plants.arm.hand``: a human hand's mass and
+stiffness, driven along the strike's path by a spring) that strikes the links through contact,
+so that the impact force depends on the arm's impedance (``contact_force_n`` measures it). The events of
 ``pneuarm.sim.events`` (``Push``, ``Impact``) drive them. A ``pneuarm.plants.base.Plant`` with
 the axes ``theta13`` and ``theta35`` (rad).
 """
@@ -21,12 +22,21 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from pneuarm import arguments as arg
+from pneuarm.entity_table import EntityTable
 from pneuarm.params import ActuatorParams, SensorParams, TimingParams
 from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.dynamics import FullArmDynamics, joint_linearisation
+from pneuarm.plants.arm.hand import HAND_GEOM, HAND_JOINTS, HAND_PARK, drive_command, with_hand
 from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
-from pneuarm.plants.base import Axis, ControlState
+from pneuarm.plants.arm.readout import (
+    ArmReadout,
+    JointTables,
+    arm_measure,
+    joint_control_state_compiled,
+)
+from pneuarm.plants.base import Axis, ControlState, SitePushes
 from pneuarm.plants.kernel import (
     SRC_CONST,
     SRC_QPOS,
@@ -34,13 +44,19 @@ from pneuarm.plants.kernel import (
     SRC_SITE,
     SRC_STATE,
     CompiledTicks,
-    const_rows,
-    joint_control_state,
-    make_advance,
+    PlantTicks,
+    RowSources,
+    Stepper,
     pneumatics_substep,
     sync_chambers,
 )
-from pneuarm.plants.sensing import DifferentiatedVelocity, PressureSensors
+from pneuarm.plants.sensing import (
+    differentiated,
+    is_ideal,
+    make_sensing,
+    measurements,
+    reset_sensing,
+)
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_MDOT_A,
@@ -53,8 +69,7 @@ from pneuarm.pneumatics.cylinder import (
     equilibrium_state,
     transport_delay_substeps,
 )
-from pneuarm.signals import Measurement, PlantInfo, axis_columns
-from pneuarm.sim.record import EntityTable
+from pneuarm.signals import Y_SIZE, Measurement, PlantInfo, axis_columns
 
 JOINTS = ("theta13", "theta35")
 LOOPS = (("R (piston1 - link3)", ("piston1_R", "R")), ("U (piston2 - link5)", ("piston2_U", "U")))
@@ -69,8 +84,6 @@ with ``arm.loop_timeconst_s`` = 4e-4). 5e-4 m is 7 % of the smallest moment arm 
 the kinematic maps no longer describe the linkage; a flip is caught by the branch check."""
 PISTONS = ("piston1", "piston2")
 PUSH_SITES = {"link3": "push_link3", "link5": "push_link5"}
-HAND_RADIUS_M = 0.02  # assumed: a fist-sized rigid striker
-HAND_PARK = np.array([0.6, 0.0, 0.05])  # out of reach of the arm
 MOMENT_ARM_TABLE_POINTS = 4001
 GRAVITY_TABLE_POINTS = 41
 STROKE_TABLE_POINTS = 20001  # θ(stroke) for quantised readings: 1.6-2.5 um spacing, error < 3e-8 rad
@@ -94,7 +107,8 @@ RECORDING = EntityTable(
         "bounds/k_max_nm_per_rad": (("theta13_k_max", "theta35_k_max"), ("θ13 K_max", "θ35 K_max"), 1.0, "stiffness bounds K_max (N m/rad)"),
     },
     tabs={"motion": 5, "valves & forces": 6},
-    pushes="arm/pushes", side_by_side=False,
+    pushes="arm/pushes", strikes=("arm/strikes", ("hand_x", "hand_y", "hand_z"), "contact_n"),
+    side_by_side=False,
     show_if_event={"hand": "Impact"})  # the hand waits out of reach: drawn only in runs with strikes
 
 
@@ -104,7 +118,7 @@ def arm_actuators(arm: ArmParams, actuator: ActuatorParams) -> tuple[ActuatorPar
             dataclasses.replace(actuator, cylinder=arm.cylinder2))
 
 
-class ArmPlant:
+class ArmPlant(SitePushes):
     """Step the arm with two valve voltages; read joint angles, strokes, pressures, forces."""
 
     name = "arm"
@@ -121,22 +135,22 @@ class ArmPlant:
         """The plant on its own MuJoCo model, or bound to ``model``/``data`` compiled elsewhere
         from the same MJCF (the dm-control environment's physics). ``timing``: the controller
         output delay the closed loop applies (default: none)."""
+        for name, value, kind in (("arm", arm, ArmParams), ("actuator", actuator, ActuatorParams),
+                                  ("sensors", sensors, SensorParams), ("timing", timing, TimingParams),
+                                  ("model", model, mujoco.MjModel), ("data", data, mujoco.MjData)):
+            arg.instance(name, value, kind, optional=True)
+        if (model is None) != (data is None):
+            raise ValueError(f"model = {model!r}, data = {data!r}: give both or neither")
         self.arm = arm or default_arm_params()
         self.actuator = actuator or ActuatorParams()
         self.sensors = sensors or SensorParams()
         self.timing = timing or TimingParams()
-        self._pressure_sensors = PressureSensors(self.sensors, 2)
-        self._velocity = DifferentiatedVelocity(self.sensors, 2)  # realism: velocity = "differentiated"
-        self._ideal_sensors = not (self.sensors.position_noise_m or self.sensors.pressure_noise_pa
-                                   or self.sensors.position_quantum_m or self.sensors.pressure_quantum_pa
-                                   or self._pressure_sensors.active or self._velocity.active)
+        self._sensing = make_sensing(self.sensors, 2)  # realism: noise, A/D, transducers, velocity
+        self._ideal_sensors = is_ideal(self._sensing, force_sensor=False)
         self.actuators = arm_actuators(self.arm, self.actuator)
         self.consts = tuple(actuator_const(a) for a in self.actuators)
         if model is None:
-            spec = mujoco.MjSpec.from_string(build_arm_mjcf(self.arm))
-            hand = spec.worldbody.add_body(name="hand", mocap=True, pos=HAND_PARK.tolist())
-            hand.add_geom(name="hand", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                          size=[HAND_RADIUS_M, 0, 0], contype=2, conaffinity=0, rgba=[0.9, 0.6, 0.4, 1])
+            spec = mujoco.MjSpec.from_string(with_hand(build_arm_mjcf(self.arm)))
             for link in ("link3", "link5"):  # only the hand collides, and only with the links
                 spec.geom(link).conaffinity = 2
             model = spec.compile()
@@ -147,21 +161,24 @@ class ArmPlant:
             transport_delay_substeps(c, model.opt.timestep, f"plant.arm.cylinder{i + 1}.tube_length_m")
         self.states = np.zeros((2, STATE_SIZE))
         self.u_cmd = np.zeros(2)
-        self._advance = make_advance(self.model, self.data, self.consts, list(PISTONS),
-                                     list(self.piston_motors), loops=LOOPS,
-                                     loop_tol_m=LOOP_RESIDUAL_LIMIT_M, branches=BRANCHES)
+        self._advance = Stepper(self.model, self.data, self.consts, list(PISTONS),
+                                list(self.piston_motors), self.states, loops=LOOPS,
+                                loop_tol_m=LOOP_RESIDUAL_LIMIT_M, branches=BRANCHES)
         self._base = self.model.body("base").id
         m = self.model
-        self._const_rows = const_rows(self.consts)
+        self._const_table = self._advance.kernel.consts
         self._qadr = np.array([m.joint(p).qposadr[0] for p in PISTONS], np.int64)
         self._dadr = np.array([m.joint(p).dofadr[0] for p in PISTONS], np.int64)
         self._cadr = np.array([m.actuator(f"{p}_force").id for p in PISTONS], np.int64)
         self._qj = [m.joint(j).qposadr[0] for j in JOINTS]
         self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
         self._qp = [m.joint(p).qposadr[0] for p in PISTONS]
-        self._hand_geom = m.geom("hand").id
+        self._hand_geom = m.geom(HAND_GEOM).id
         self._hand_contype = int(m.geom_contype[self._hand_geom])
-        self._hand_mocap = m.body("hand").mocapid[0]
+        self._hand_qadr = np.array([m.joint(j).qposadr[0] for j in HAND_JOINTS])
+        self._hand_dadr = np.array([m.joint(j).dofadr[0] for j in HAND_JOINTS])
+        self._hand_ctrl = np.array([m.actuator(f"{j}_drive").id for j in HAND_JOINTS])
+        self._hand_body = m.body("hand").id
         self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
         self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
         self.ranges = (geo.theta13_range(self.arm), geo.theta35_range(self.arm))
@@ -177,20 +194,23 @@ class ArmPlant:
         self._g_axes = tuple(np.linspace(lo, hi, GRAVITY_TABLE_POINTS) for lo, hi in self.ranges)
         self._g_table = self.dynamics.gravity_grid(*self._g_axes)
         self._arm_table = np.array([[grid, arm] for grid, arm in self._arm_grid])  # (2, 2, n)
-        self._joint_tables = (np.array(self._qj, np.int64), np.array(self._dj, np.int64),
-                              np.ascontiguousarray(self._arm_table, float),
-                              *(np.ascontiguousarray(a, float) for a in self._g_axes),
-                              np.ascontiguousarray(self._g_table, float))
+        self._joint_tables = JointTables(np.array(self._qj, np.int64), np.array(self._dj, np.int64),
+                                         np.ascontiguousarray(self._arm_table, float),
+                                         *(np.ascontiguousarray(a, float) for a in self._g_axes),
+                                         np.ascontiguousarray(self._g_table, float))
         self.pushes: dict[str, np.ndarray] = {}
         self._force6 = np.zeros(6)
         self.axes = tuple(Axis(j, "rad", lo, hi, act)
                           for j, (lo, hi), act in zip(JOINTS, self.ranges, self.actuators))
-        if self.sensors.position_quantum_m:  # θ(stroke) tables for the quantised readings
-            self._theta_of_stroke = []
-            for fn, cyl in ((geo.theta13_from_stroke, self.arm.cylinder1),
-                            (geo.theta35_from_stroke, self.arm.cylinder2)):
-                grid = np.linspace(0.0, cyl.stroke_m, STROKE_TABLE_POINTS)
-                self._theta_of_stroke.append((grid, np.asarray(fn(grid, self.arm), float)))
+        theta_of_stroke = np.zeros((2, 2, 2))  # θ(stroke) tables for the quantised readings
+        if self.sensors.position_quantum_m:
+            theta_of_stroke = np.array([
+                [grid, np.asarray(fn(grid, self.arm), float)]
+                for fn, grid in ((geo.theta13_from_stroke, np.linspace(0.0, self.arm.cylinder1.stroke_m, STROKE_TABLE_POINTS)),
+                                 (geo.theta35_from_stroke, np.linspace(0.0, self.arm.cylinder2.stroke_m, STROKE_TABLE_POINTS)))])
+        self._readout = ArmReadout(self._sensing, self._joint_tables, np.array(self._qp, np.int64),
+                                   theta_of_stroke)
+        self._y = np.zeros((2, Y_SIZE))  # the measurement rows (measure, the compiled ticks)
         self._ee_site = m.site("end_effector").id
         self._frame_ids = [m.site(name).id for name in FRAME_SITES]
         self.park_hand()
@@ -203,12 +223,11 @@ class ArmPlant:
             sources += ([(SRC_QPOS, self._qj[i], 0), (SRC_QVEL, self._dj[i], 0)]
                         + [(SRC_STATE, i, k) for k in state] + [(SRC_QPOS, self._qp[i], 0)])
         sources += [(SRC_CONST, 0, 0)] * 5 + [(SRC_SITE, self._ee_site, k) for k in range(3)]
-        self._compiled = CompiledTicks(self._advance, self._advance.kernel_args(self.states), "slider",
-                                       self.u_cmd, np.array(sources, np.int64),
-                                       np.zeros(len(sources)), np.array(self._frame_ids, np.int64),
-                                       18, self.data.qfrc_applied, np.zeros((0, 3)),
-                                       np.full(2, -1, np.int64),  # joints: moment arms
-                                       self._joint_tables)
+        d = self.data
+        gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
+                            d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64), 18)
+        ticks = PlantTicks(self._advance.kernel, self._readout, self._readout, gather, self._y)
+        self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
         """A joint controller's design model at configuration ``at`` (rad; default the middle
@@ -260,9 +279,8 @@ class ArmPlant:
         self.push_force_n = 0.0
         self.track_contact = False
         self.rng = rng
-        if self._pressure_sensors.active:
-            self._pressure_sensors.reset(rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
-        self._velocity.reset()
+        reset_sensing(self._sensing, rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
+        self._compiled = self._compiled._replace(rng=None if self._ideal_sensors else rng)
         mujoco.mj_forward(self.model, self.data)
         # the assembly mode to keep: orientations about the arm plane's normal (base z)
         self._advance.reference_branches(self.data.xmat[self._base].reshape(3, 3)[:, 2])
@@ -273,46 +291,37 @@ class ArmPlant:
         if link not in PUSH_SITES:
             raise ValueError(f"perturbation link {link!r}: must be one of {sorted(PUSH_SITES)}")
 
-    def push_point(self, link: str) -> tuple[int, int]:
-        """(site id, body id) where a push on ``link`` acts (pneuarm.sim.compiled's pushes)."""
-        self.check_link(link)
-        return int(self._push_site[link]), int(self._push_body[link])
-
-    def set_push(self, link: str, force_world_n: np.ndarray | None) -> None:
-        """A force (world frame, N) at the push site of ``link`` ("link3"/"link5"); None ends it."""
-        self.check_link(link)
-        if force_world_n is None:
-            self.pushes.pop(link, None)
-        else:
-            self.pushes[link] = np.asarray(force_world_n, float)
-
-    def apply_pushes(self) -> None:
-        """Write the pushes into ``qfrc_applied`` (``advance`` does it before its substeps)."""
-        d = self.data
-        if not self.pushes and not self._pushed:
-            return
-        self._pushed = bool(self.pushes)
-        d.qfrc_applied[:] = 0.0
-        for link, f in sorted(self.pushes.items()):  # one order (the compiled pushes')
-            mujoco.mj_applyFT(self.model, d, f, np.zeros(3), d.site_xpos[self._push_site[link]],
-                              self._push_body[link], d.qfrc_applied)
-
     def park_hand(self) -> None:
-        """Withdraw the hand out of the arm's reach (where it waits before a strike); parked,
-        it does not collide, so that its contact force is 0 by construction (and the ticks can
-        run compiled)."""
-        self.data.mocap_pos[self._hand_mocap] = HAND_PARK
+        """Withdraw the hand out of the arm's reach (where it waits before a strike), at rest
+        with its drive holding it there; parked, it does not collide, so that its contact force
+        is 0 by construction (and the ticks can run compiled)."""
+        d = self.data
+        d.qpos[self._hand_qadr] = 0.0
+        d.qvel[self._hand_dadr] = 0.0
+        d.ctrl[self._hand_ctrl] = 0.0
         self.hand_m = HAND_PARK.copy()
         self.model.geom_contype[self._hand_geom] = 0
         self.hand_parked = True
 
-    def set_hand(self, pos_world_m: np.ndarray) -> None:
-        """Move the mocap hand (it moves kinematically; contact pushes the arm)."""
-        self.data.mocap_pos[self._hand_mocap] = pos_world_m
-        self.hand_m = pos_world_m
+    def set_hand(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray | None = None) -> None:
+        """Drive the hand along a strike's path: its spring pulls it to ``pos_world_m`` moving
+        at ``vel_world_m_per_s`` (default at rest); the first call after the park puts it
+        there with that velocity (the strike begins out of contact, at speed)."""
+        vel = np.zeros(3) if vel_world_m_per_s is None else np.asarray(vel_world_m_per_s, float)
+        d = self.data
+        if self.hand_parked:
+            d.qpos[self._hand_qadr] = np.asarray(pos_world_m, float) - HAND_PARK
+            d.qvel[self._hand_dadr] = vel
+        d.ctrl[self._hand_ctrl] = drive_command(pos_world_m, vel)
+        self.hand_m = HAND_PARK + d.qpos[self._hand_qadr]
         self.model.geom_contype[self._hand_geom] = self._hand_contype
         self.hand_parked = False
         self.track_contact = True
+
+    def hand_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hand's position and velocity now (world frame, m and m/s)."""
+        d = self.data
+        return HAND_PARK + d.qpos[self._hand_qadr], d.qvel[self._hand_dadr].copy()
 
     def contact_force_n(self) -> float:
         """Magnitude of the hand's contact force on the arm (0 when not touching)."""
@@ -332,28 +341,28 @@ class ArmPlant:
         """Hold the two valve voltages for n physics substeps."""
         self.apply_pushes()
         self.u_cmd[:] = u_volts
-        self._advance(n_substeps, self.u_cmd, self.states)
+        self._advance(n_substeps, self.u_cmd)
 
     def sync_chambers(self) -> None:
         """Bring the chambers to the piston positions MuJoCo is at now (``advance`` ends so)."""
-        sync_chambers(self.data.qpos, self.states, self._const_rows, self._qadr)
+        sync_chambers(self.data.qpos, self.states, self._const_table, self._qadr)
 
     def pneumatics_substep(self, u_volts: np.ndarray) -> None:
         """The pneumatics of one substep before an ``mj_step`` made elsewhere (the environment's
         ``before_substep``): what ``advance`` does in each of its substeps."""
         pneumatics_substep(self.data.qpos, self.data.qvel, self.data.ctrl, self.model.dof_damping,
-                           self.states, self._const_rows, u_volts, self._qadr, self._dadr,
+                           self.states, self._const_table, u_volts, self._qadr, self._dadr,
                            self._cadr, self.model.opt.timestep)
 
     def compiled_ticks(self) -> CompiledTicks | None:
         """The compiled loop's view of the arm (pneuarm.sim.compiled), or None while its ticks
-        need Python: sensors with noise, quantisation or dynamics; a hand out of its park
-        (its contact force is traced; parked, it does not collide). (Pushes run compiled: the
-        loop hands over its Push program.)"""
-        if not self._ideal_sensors or not self.hand_parked:
+        need Python: a hand out of its park (its contact force is traced; parked, it does not
+        collide). (Pushes run compiled: the loop hands over its Push program.)"""
+        if not self.hand_parked:
             return None
-        c = self._compiled.constants  # contact force (no hand traced), hand position; the
-        c[19], c[20:23] = 0.0, self.hand_m  # push force (18) is the runner's, per tick
+        c = self._compiled.ticks.gather.constants  # contact force (no hand traced), hand
+        c[19], c[20:23] = 0.0, self.hand_m  # position; the push force (18) is the runner's
+        self._advance.kernel.clock[0] = self.data.time
         return self._compiled
 
     def control_state(self) -> ControlState:
@@ -361,9 +370,9 @@ class ArmPlant:
         arms and gravity torques, once per controller tick (compiled: the same tables as
         ``moment_arms`` and ``gravity_torque``)."""
         out = np.empty((4, 2))
-        joint_control_state(self.data.qpos, self.data.qvel, *self._joint_tables, out)
-        if self._velocity.active:
-            out[1] = self._velocity.v
+        joint_control_state_compiled(self.data.qpos, self.data.qvel, self._joint_tables, out)
+        if differentiated(self._sensing):
+            out[1] = self._sensing.v
         return ControlState(out[0], out[1], out[2], out[3])
 
     def trace_row(self) -> tuple[float, ...]:
@@ -373,7 +382,8 @@ class ArmPlant:
         qp0, qp1 = self._qp
         dj0, dj1 = self._dj
         s0, s1 = st[0], st[1]
-        ee, hand = self.data.site_xpos[self._ee_site], self.hand_m
+        ee = self.data.site_xpos[self._ee_site]
+        hand = self.hand_m if self.hand_parked else HAND_PARK + self.data.qpos[self._hand_qadr]
         return (q[qj0], qd[dj0], s0[STATE_P_A], s0[STATE_P_B], s0[STATE_SPOOL], s0[STATE_F],
                 s0[STATE_MDOT_A], s0[STATE_MDOT_B], q[qp0],
                 q[qj1], qd[dj1], s1[STATE_P_A], s1[STATE_P_B], s1[STATE_SPOOL], s1[STATE_F],
@@ -423,38 +433,14 @@ class ArmPlant:
         return out
 
     def measure(self) -> list[Measurement]:
-        """Per joint: angle (as ``x_m``, rad) and that cylinder's two chamber pressures.
+        """Per joint: angle (as ``x_m``, rad) and that cylinder's two chamber pressures
+        (``pneuarm.plants.arm.readout.arm_measure``).
 
         With ``position_quantum_m`` the stroke (the potentiometer's reading) is noised and
         quantised and the angle is its exact image; otherwise position noise is the stroke
         noise through the moment arm.
         """
-        s, rng, out = self.sensors, self.rng, []
-        if self._ideal_sensors:  # the 1 kHz fast path
-            q, st, t = self.data.qpos, self.states, self.data.time
-            return [Measurement(t, q[self._qj[0]], st[0, STATE_P_A], st[0, STATE_P_B]),
-                    Measurement(t, q[self._qj[1]], st[1, STATE_P_A], st[1, STATE_P_B])]
         t = self.data.time
-        for i in range(2):
-            th = self.data.qpos[self._qj[i]]
-            p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]
-            if self._pressure_sensors.active:
-                p_a, p_b = self._pressure_sensors.read(i, t, p_a, p_b)
-            if s.position_quantum_m:
-                stroke = self.data.qpos[self._qp[i]]
-                if s.position_noise_m:
-                    stroke += s.position_noise_m * rng.standard_normal()
-                q = s.position_quantum_m
-                th = float(np.interp(q * round(stroke / q), *self._theta_of_stroke[i]))
-            elif s.position_noise_m:  # angle noise: the stroke noise through the moment arm
-                th += s.position_noise_m / abs(self.moment_arms()[i]) * rng.standard_normal()
-            if s.pressure_noise_pa:
-                p_a += s.pressure_noise_pa * rng.standard_normal()
-                p_b += s.pressure_noise_pa * rng.standard_normal()
-            if s.pressure_quantum_pa:
-                qp = s.pressure_quantum_pa
-                p_a, p_b = qp * round(p_a / qp), qp * round(p_b / qp)
-            v = self._velocity.read(i, t, th) if self._velocity.active else math.nan
-            out.append(Measurement(t=t, x_m=th, p_a_pa=p_a, p_b_pa=p_b, v_m_per_s=v))
-        return out
+        arm_measure(self._readout, self._advance.kernel, t, self.rng, self._y)
+        return measurements(t, self._y)
 

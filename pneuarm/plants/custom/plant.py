@@ -21,8 +21,11 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from pneuarm import arguments as arg
+from pneuarm.entity_table import EntityTable
 from pneuarm.params import SensorParams
-from pneuarm.plants.base import Axis, ControlState
+from pneuarm.plants.base import Axis, ControlState, SitePushes
+from pneuarm.plants.custom.readout import CylinderReadout, cylinder_measure
 from pneuarm.plants.custom.robot import Robot
 from pneuarm.plants.kernel import (
     SRC_AUX,
@@ -31,8 +34,11 @@ from pneuarm.plants.kernel import (
     SRC_QVEL,
     SRC_STATE,
     CompiledTicks,
+    PlantTicks,
+    RowSources,
     TransmissionStepper,
 )
+from pneuarm.plants.sensing import is_ideal, make_sensing, measurements, reset_sensing
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_MDOT_A,
@@ -45,8 +51,7 @@ from pneuarm.pneumatics.cylinder import (
     equilibrium_state,
     transport_delay_substeps,
 )
-from pneuarm.signals import Measurement, PlantInfo, axis_columns
-from pneuarm.sim.record import EntityTable
+from pneuarm.signals import Y_SIZE, Measurement, PlantInfo, axis_columns
 
 _LOOP_SUFFIXES = ("_ref", "_u", "_f_ref", "_cmd", "_k_max")
 GRAVITY_STEP = 1e-6  # rad or m: central difference of g(q) for the gravity stiffness
@@ -60,14 +65,18 @@ def recording_table(robot: Robot, model: mujoco.MjModel) -> EntityTable:
     series = {}
     for name, unit in zip(robot.axes, robot.units):
         scale, shown = (180 / math.pi, "deg") if unit == "rad" else (1e3, "mm")
-        series[f"{name}/position_{shown}"] = ((name, name + "_ref"), (name, "reference"), scale)
-    for name in robot.axes:
-        series[f"{name}/stroke_mm"] = ((name + "_stroke",), ("stroke",), 1e3)
-        series[f"{name}/pressures_bar"] = ((name + "_p_a", name + "_p_b"), ("cap (a)", "rod (b)"), 1e-5)
-        series[f"{name}/valve_v"] = ((name + "_u",), ("valve",), 1.0)
-        series[f"{name}/piston_force_n"] = ((name + "_f", name + "_f_ref"), ("pressure force", "reference"), 1.0)
-        series[f"{name}/k_max"] = ((name + "_k_max",), ("K_max",), 1.0)
-    series["interaction/push_n"] = (("push_n",), ("push",), 1.0)
+        series[f"{name}/position_{shown}"] = ((name, name + "_ref"), (name, "reference"), scale,
+                                              f"{name} {'angle' if unit == 'rad' else 'position'} ({shown})")
+    for name, unit in zip(robot.axes, robot.units):
+        k_suffix, k_unit = ("nm_per_rad", "N m/rad") if unit == "rad" else ("n_per_m", "N/m")
+        series[f"{name}/stroke_mm"] = ((name + "_stroke",), ("stroke",), 1e3, f"{name} piston stroke (mm)")
+        series[f"{name}/pressures_bar"] = ((name + "_p_a", name + "_p_b"), ("cap (a)", "rod (b)"), 1e-5,
+                                           f"{name} chamber pressures (bar abs.)")
+        series[f"{name}/valve_v"] = ((name + "_u",), ("valve",), 1.0, f"{name} valve voltage (V)")
+        series[f"{name}/piston_force_n"] = ((name + "_f", name + "_f_ref"), ("pressure force", "reference"), 1.0,
+                                            f"{name} piston force (N)")
+        series[f"{name}/k_max_{k_suffix}"] = ((name + "_k_max",), ("K_max",), 1.0, f"{name} stiffness bound K_max ({k_unit})")
+    series["interaction/push_n"] = (("push_n",), ("push",), 1.0, "push force on the robot (N)")
     strips: dict[str, tuple[tuple[str, ...], tuple[int, int, int]]] = {}
     for k, body in enumerate(range(1, model.nbody)):
         names = tuple(model.site(i).name for i in range(model.nsite)
@@ -87,13 +96,15 @@ def recording_table(robot: Robot, model: mujoco.MjModel) -> EntityTable:
                        pushes="robot/pushes" if robot.links else "", side_by_side=True)
 
 
-class CustomPlant:
+class CustomPlant(SitePushes):
     """Step a user's robot with one valve voltage per cylinder; a ``Plant``."""
 
     name = "custom"
     input = "voltage"
 
     def __init__(self, robot: Robot, sensors: SensorParams | None = None) -> None:
+        arg.instance("robot", robot, Robot)
+        arg.instance("sensors", sensors, SensorParams, optional=True)
         self.robot = robot
         self.sensors = sensors or SensorParams()
         self.model = m = robot.compile()
@@ -107,7 +118,7 @@ class CustomPlant:
         self.states = np.zeros((len(cyl), STATE_SIZE))
         self.u_cmd = np.zeros(len(cyl))
         self._advance = TransmissionStepper(m, self.data, self.consts, [c.motor for c in cyl],
-                                            np.array([c.length0_m for c in cyl]))
+                                            np.array([c.length0_m for c in cyl]), self.states)
         self.axes = tuple(Axis(c.name, unit, *c.range, c.actuator) for c, unit in zip(cyl, robot.units))
         self.ranges = tuple(c.range for c in cyl)
         self._qadr = np.array([m.joint(c.joint).qposadr[0] for c in cyl])
@@ -135,11 +146,20 @@ class CustomPlant:
             sources += ([(SRC_QPOS, self._qadr[i], 0), (SRC_QVEL, self._dadr[i], 0)]
                         + [(SRC_STATE, i, k) for k in state] + [(SRC_AUX, i, 0)])
         sources.append((SRC_CONST, 0, 0))  # the push force
-        self._compiled = CompiledTicks(self._advance, self._advance.kernel_args(self.states),
-                                       "transmission", self.u_cmd, np.array(sources, np.int64),
-                                       np.zeros(len(sources)), np.array(self._frame_ids, np.int64),
-                                       len(sources) - 1, self.data.qfrc_applied, np.zeros((0, 3)),
-                                       np.full(len(cyl), -1, np.int64))  # joints: moment arms
+        gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
+                            d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64),
+                            len(sources) - 1)
+        self._sensing = make_sensing(self.sensors, len(cyl))
+        self._ideal_sensors = is_ideal(self._sensing, force_sensor=False)
+        self._readout = CylinderReadout(self._sensing, self._qadr.astype(np.int64),
+                                        self._dadr.astype(np.int64), self._aadr.astype(np.int64),
+                                        d.moment_rowadr, d.moment_rownnz, d.moment_colind,
+                                        d.actuator_moment)
+        self._y = np.zeros((len(cyl), Y_SIZE))  # the measurement rows (measure, the compiled ticks)
+        # no compiled control state (MuJoCo's moment arms and gravity loads): the controllers
+        # step in Python
+        ticks = PlantTicks(self._advance.kernel, self._readout, None, gather, self._y)
+        self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     @property
     def substeps_per_s(self) -> float:
@@ -243,25 +263,14 @@ class CustomPlant:
             self.u_cmd[i] = c.u_off
         self.pushes, self._pushed, self.push_force_n = {}, False, 0.0
         self.rng = rng
+        reset_sensing(self._sensing, rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
+        self._compiled = self._compiled._replace(rng=None if self._ideal_sensors else rng)
 
     def check_link(self, link: str) -> None:
         if link not in self._push_site:
             raise ValueError(f"push link {link!r}: {self.robot.name} has "
                              + (f"the links {sorted(self._push_site)}" if self._push_site else
                                 "no links (declare them in the actuator table's [links])"))
-
-    def push_point(self, link: str) -> tuple[int, int]:
-        """(site id, body id) where a push on ``link`` acts (pneuarm.sim.compiled's pushes)."""
-        self.check_link(link)
-        return int(self._push_site[link]), int(self._push_body[link])
-
-    def set_push(self, link: str, force_world_n: np.ndarray | None) -> None:
-        """A force (world frame, N) at the site of ``link``; None ends it."""
-        self.check_link(link)
-        if force_world_n is None:
-            self.pushes.pop(link, None)
-        else:
-            self.pushes[link] = np.asarray(force_world_n, float)
 
     def push_torques(self, link: str, force_world_n: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
         """The axis loads J^T F of a force at the site of ``link`` (at ``q``, default now)."""
@@ -271,22 +280,12 @@ class CustomPlant:
         mujoco.mj_jacSite(self.model, d, jac, None, self._push_site[link])
         return (jac.T @ np.asarray(force_world_n, float))[self._dadr]
 
-    def _apply_pushes(self) -> None:
-        d = self.data
-        if not self.pushes and not self._pushed:
-            return
-        self._pushed = bool(self.pushes)
-        d.qfrc_applied[:] = 0.0
-        for link, f in sorted(self.pushes.items()):  # one order (the compiled pushes')
-            mujoco.mj_applyFT(self.model, d, f, np.zeros(3), d.site_xpos[self._push_site[link]],
-                              self._push_body[link], d.qfrc_applied)
-
     # -- stepping and sensing ------------------------------------------------------------------
     def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:
         """Hold the valve voltages (one per cylinder) for n physics substeps."""
-        self._apply_pushes()
+        self.apply_pushes()
         self.u_cmd[:] = u_volts
-        self._advance(n_substeps, self.u_cmd, self.states)
+        self._advance(n_substeps, self.u_cmd)
 
     @property
     def q(self) -> np.ndarray:
@@ -301,12 +300,10 @@ class CustomPlant:
         return self.data.actuator_length[self._aadr] - self._length0
 
     def compiled_ticks(self) -> CompiledTicks | None:
-        """The compiled loop's view of the robot (pneuarm.sim.compiled), or None while its
-        ticks need Python: noisy sensors."""
-        s = self.sensors
-        if s.position_noise_m or s.pressure_noise_pa:
-            return None
-        return self._compiled  # its push-force column is written by the runner, per tick
+        """The compiled loop's view of the robot (pneuarm.sim.compiled); its push-force column
+        is written by the runner, per tick."""
+        self._advance.kernel.clock[0] = self.data.time
+        return self._compiled
 
     def control_state(self) -> ControlState:
         """Axis positions, rates, MuJoCo's moment arms and gravity loads now."""
@@ -327,20 +324,11 @@ class CustomPlant:
         return self.data.site_xpos[self._frame_ids]
 
     def measure(self) -> list[Measurement]:
-        """Per axis: position (rad or m) and its cylinder's two chamber pressures."""
-        s, t = self.sensors, self.data.time
-        out = []
-        arms = self.moment_arms() if s.position_noise_m else None
-        for i in range(len(self.axes)):
-            x = self.data.qpos[self._qadr[i]]
-            p_a, p_b = self.states[i, STATE_P_A], self.states[i, STATE_P_B]
-            if s.position_noise_m:  # the stroke sensor's noise through the moment arm
-                x += s.position_noise_m / abs(arms[i]) * self.rng.standard_normal()
-            if s.pressure_noise_pa:
-                p_a += s.pressure_noise_pa * self.rng.standard_normal()
-                p_b += s.pressure_noise_pa * self.rng.standard_normal()
-            out.append(Measurement(t, x, p_a, p_b))
-        return out
+        """Per axis: position (rad or m) and its cylinder's two chamber pressures
+        (``pneuarm.plants.custom.readout.cylinder_measure``)."""
+        t = self.data.time
+        cylinder_measure(self._readout, self._advance.kernel, t, self.rng, self._y)
+        return measurements(t, self._y)
 
 
 def describe(robot: Robot, samples: int = 41) -> list[dict[str, float | str]]:

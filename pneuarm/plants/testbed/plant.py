@@ -1,21 +1,24 @@
 """The 1-DoF testbed plant: MuJoCo cart + pneumatic cylinder + shaker on a stinger (§3.3).
 
 One axis, ``x`` (the cart, m); a ``pneuarm.plants.base.Plant``. The shaker program of a run is
-the ``pneuarm.sim.events.Shaker`` event, which drives the shaker API below.
+the ``pneuarm.sim.events.Shaker`` event, which drives the shaker API below; a
+``pneuarm.sim.events.Push`` on the link ``cart`` is a force on the cart body at its site
+``push_cart`` (``qfrc_applied``, as the arm's pushes).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
 import numpy as np
-from dm_control import mjcf
 
+from pneuarm import arguments as arg
+from pneuarm.entity_table import EntityTable
+from pneuarm.gl import quiet_backend_probe
 from pneuarm.params import SensorParams, TestbedParams, end_stop_solimp, end_stop_solref
-from pneuarm.plants.base import Axis, ControlState
+from pneuarm.plants.base import Axis, ControlState, SitePushes
 from pneuarm.plants.kernel import (
     SRC_CONST,
     SRC_QPOS,
@@ -23,9 +26,18 @@ from pneuarm.plants.kernel import (
     SRC_SPRING,
     SRC_STATE,
     CompiledTicks,
-    make_advance,
+    PlantTicks,
+    RowSources,
+    Stepper,
 )
-from pneuarm.plants.sensing import DifferentiatedVelocity, PressureSensors
+from pneuarm.plants.sensing import (
+    differentiated,
+    is_ideal,
+    make_sensing,
+    measurements,
+    reset_sensing,
+)
+from pneuarm.plants.testbed.readout import CartReadout, cart_measure, stinger_force
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
     STATE_MDOT_A,
@@ -38,13 +50,16 @@ from pneuarm.pneumatics.cylinder import (
     equilibrium_state,
     transport_delay_substeps,
 )
-from pneuarm.signals import Measurement, PlantInfo, axis_columns
-from pneuarm.sim.record import EntityTable
+from pneuarm.signals import Y_SIZE, Measurement, PlantInfo, axis_columns
+
+with quiet_backend_probe():  # dm_control probes GLFW at import (no MUJOCO_GL is set for it)
+    from dm_control import mjcf
 
 MODELS_DIR = Path(__file__).resolve().parent  # the MJCF lives beside its code
 TESTBED_XML = MODELS_DIR / "testbed_1dof.xml"
 # Usable position range, App. B.2: 0...0.044 m of the stroke, centred in our 2" cylinder.
 RANGE_MARGIN_M = 0.0034
+PUSH_SITES = {"cart": "push_cart"}  # link -> the MJCF site where a push acts
 
 RECORDING = EntityTable(
     app_id="pneuarm-testbed", view="world", view_name="testbed (from the MJCF's geoms)",
@@ -53,7 +68,7 @@ RECORDING = EntityTable(
         "pressures/chambers_bar": (("x_p_a", "x_p_b"), ("cap (a)", "rod (b)"), 1e-5, "chamber pressures (bar abs.)"),
         "valves/voltage_v": (("x_u", "x_spool"), ("command", "spool"), 1.0, "valve voltage and spool (V)"),
         "forces/piston_n": (("x_f", "x_f_ref"), ("pressure force", "force reference"), 1.0, "piston force (N)"),
-        "forces/interaction_n": (("f_interaction",), ("stinger",), 1.0, "stinger force (N)"),
+        "forces/interaction_n": (("f_interaction", "push_n"), ("stinger", "push"), 1.0, "stinger force and push on the cart (N)"),
         "flows/mass_flow_g_per_s": (("x_mdot_a", "x_mdot_b"), ("into a", "into b"), 1e3, "mass flows into the chambers (g/s)"),
     })
 
@@ -83,7 +98,7 @@ def build_testbed_mjcf(p: TestbedParams) -> mjcf.RootElement:
     return root
 
 
-class Testbed:
+class Testbed(SitePushes):
     """The simulated testbed: step it with valve voltages, read its sensors."""
 
     __test__ = False  # not a pytest class
@@ -92,12 +107,14 @@ class Testbed:
     piston_motors = ("piston_force",)  # per axis: the motor the pressure force drives
     input = "voltage"
     state_columns = tuple(c for c in axis_columns("x") if c not in
-                          ("x_ref", "x_u", "x_f_ref", "x_cmd", "x_k_max")) + ("f_interaction", "shaker_x")
+                          ("x_ref", "x_u", "x_f_ref", "x_cmd", "x_k_max")) + ("f_interaction", "shaker_x", "push_n")
     frame_sites: tuple[str, ...] = ()
     recording = RECORDING
 
     def __init__(self, params: TestbedParams | None = None,
                  sensors: SensorParams | None = None) -> None:
+        arg.instance("params", params, TestbedParams, optional=True)
+        arg.instance("sensors", sensors, SensorParams, optional=True)
         self.params = params or TestbedParams()
         self.sensors = sensors or SensorParams()
         self.mjcf_root = build_testbed_mjcf(self.params)
@@ -107,8 +124,8 @@ class Testbed:
         self.const = actuator_const(self.params.actuator)
         transport_delay_substeps(self.const, self.params.timestep_s, "plant.actuator.cylinder.tube_length_m")
         self.states = np.zeros((1, STATE_SIZE))
-        self._advance = make_advance(self.model, self.data, (self.const,), [self.piston_joint],
-                                     list(self.piston_motors))
+        self._advance = Stepper(self.model, self.data, (self.const,), [self.piston_joint],
+                                list(self.piston_motors), self.states)
         m = self.model
         self._q_cart = m.jnt_qposadr[m.joint("cart_x").id]
         self._q_shaker = m.jnt_qposadr[m.joint("shaker_x").id]
@@ -116,6 +133,11 @@ class Testbed:
         self._servo = m.actuator("shaker_servo").id
         self._shaker_motor = m.actuator("shaker_force").id
         self._tendon = m.tendon("stinger").id
+        self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
+        self._push_body = {k: m.site_bodyid[i] for k, i in self._push_site.items()}
+        self.pushes: dict[str, np.ndarray] = {}
+        self._pushed = False
+        self.push_force_n = 0.0
         self._servo_gain = (m.actuator_gainprm[self._servo, 0], m.actuator_biasprm[self._servo, :3].copy())
         self._stinger = (m.tendon_stiffness[self._tendon], m.tendon_damping[self._tendon])
         self.u_cmd = np.zeros(1)
@@ -125,24 +147,27 @@ class Testbed:
         self.consts = (self.const,)
         self._unit = np.ones(1)
         self.timing = self.params.timing  # read by the closed loop (output delay, jitter)
-        self._pressure_sensors = PressureSensors(self.sensors, 1)
-        self._velocity = DifferentiatedVelocity(self.sensors, 1)  # realism: velocity = "differentiated"
-        s = self.sensors
-        self._ideal_sensors = not (s.position_noise_m or s.pressure_noise_pa or s.force_noise_n
-                                   or s.position_quantum_m or s.pressure_quantum_pa
-                                   or self._pressure_sensors.active or self._velocity.active)
+        self._sensing = make_sensing(self.sensors, 1)  # realism: noise, A/D, transducers, velocity
+        self._ideal_sensors = is_ideal(self._sensing)
         # trace_row()'s columns gathered in compiled code (compiled_ticks)
         state = (STATE_P_A, STATE_P_B, STATE_SPOOL, STATE_F, STATE_MDOT_A, STATE_MDOT_B)
         sources = ([(SRC_QPOS, self._q_cart, 0), (SRC_QVEL, self._v_cart, 0)]
                    + [(SRC_STATE, 0, k) for k in state]
                    + [(SRC_QPOS, self._q_cart, 0), (SRC_CONST, self._tendon, 0),
-                      (SRC_QPOS, self._q_shaker, 0)])
+                      (SRC_QPOS, self._q_shaker, 0), (SRC_CONST, 0, 0)])  # the push force last
         self._springs = np.zeros((1, 3))  # the stinger (SRC_SPRING row 0)
-        self._compiled = CompiledTicks(self._advance, self._advance.kernel_args(self.states), "slider",
-                                       self.u_cmd, np.array(sources, np.int64),
-                                       np.zeros(len(sources)), np.zeros(0, np.int64), -1,
-                                       self.data.qfrc_applied, self._springs,
-                                       np.array([self._q_cart], np.int64))  # the cart: the piston
+        d = self.data
+        gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), self._springs,
+                            d.ten_length, d.ten_velocity, np.zeros(0, np.int64), len(sources) - 1)
+        # the cart is the piston; the force sensor reads the stinger
+        self._stinger_on = np.zeros(1, bool)
+        self._readout = CartReadout(self._sensing, int(self._q_cart), int(self._v_cart),
+                                    int(self._tendon), m.tendon_stiffness, m.tendon_lengthspring,
+                                    m.tendon_damping, self._stinger_on, d.ten_length,
+                                    d.ten_velocity)
+        self._y = np.zeros((1, Y_SIZE))  # the measurement rows (measure, the compiled ticks)
+        ticks = PlantTicks(self._advance.kernel, self._readout, self._readout, gather, self._y)
+        self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     def info(self, axis: int, dt_s: float, at: np.ndarray | None = None) -> PlantInfo:
         """The controller's view of the cart (one axis; the same everywhere in the stroke)."""
@@ -166,11 +191,11 @@ class Testbed:
         self.u_cmd[0] = self.const.u_off
         self.rng = rng
         self.track_contact = False
+        self.pushes, self._pushed, self.push_force_n = {}, False, 0.0
         self.set_stinger(False)
         self.set_shaker_servo(True)
-        if self._pressure_sensors.active:
-            self._pressure_sensors.reset(rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
-        self._velocity.reset()
+        reset_sensing(self._sensing, rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
+        self._compiled = self._compiled._replace(rng=None if self._ideal_sensors else rng)
         mujoco.mj_forward(self.model, self.data)
 
     # -- shaker and stinger -------------------------------------------------------------
@@ -185,6 +210,7 @@ class Testbed:
             m.tendon_stiffness[t] = 0.0
             m.tendon_damping[t] = 0.0
         self.stinger_engaged = engaged
+        self._stinger_on[0] = engaged
 
     def set_shaker_servo(self, on: bool) -> None:
         """Switch the shaker's PD position servo on (method 1) or off (force source)."""
@@ -205,38 +231,42 @@ class Testbed:
 
     # -- stepping and sensing -------------------------------------------------------------
     def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:
-        """Hold the valve voltage (one per axis: ``[u]``) for n physics substeps."""
+        """Hold the valve voltage (one per axis: ``[u]``) for n physics substeps (with the
+        pushes acting)."""
+        self.apply_pushes()
         self.u_cmd[:] = u_volts
-        self._advance(n_substeps, self.u_cmd, self.states)
+        self._advance(n_substeps, self.u_cmd)
 
     def compiled_ticks(self) -> CompiledTicks | None:
-        """The compiled loop's view of the testbed (pneuarm.sim.compiled), or None while its
-        ticks need Python: sensors with noise, quantisation or dynamics. The stinger's force
+        """The compiled loop's view of the testbed (pneuarm.sim.compiled). The stinger's force
         is gathered as a spring (stiffness, rest length, damping now)."""
-        if not self._ideal_sensors:
-            return None
         m, t = self.model, self._tendon  # the stinger's force (0 disengaged) as in the trace
-        self._compiled.sources[9, 0] = SRC_SPRING if self.stinger_engaged else SRC_CONST
+        self._compiled.ticks.gather.sources[9, 0] = SRC_SPRING if self.stinger_engaged else SRC_CONST
         self._springs[0] = m.tendon_stiffness[t], m.tendon_lengthspring[t, 0], m.tendon_damping[t]
+        self._advance.kernel.clock[0] = self.data.time
         return self._compiled
 
     def control_state(self) -> ControlState:
         """Cart position and velocity (the differentiated measurement with that option);
         unit moment arm, no gravity along the rail."""
-        v = self._velocity.v.copy() if self._velocity.active else np.array([self.v_m_per_s])
+        v = self._sensing.v.copy() if differentiated(self._sensing) else np.array([self.v_m_per_s])
         return ControlState(np.array([self.x_m]), v, self._unit, self._unit * 0.0)
 
     def trace_row(self) -> tuple[float, ...]:
         """The values of ``state_columns`` now."""
         s, x = self.states[0], self.data.qpos[self._q_cart]
         return (x, self.data.qvel[self._v_cart], s[STATE_P_A], s[STATE_P_B], s[STATE_SPOOL], s[STATE_F],
-                s[STATE_MDOT_A], s[STATE_MDOT_B], x, self.interaction_force_n(), self.shaker_x_m)
+                s[STATE_MDOT_A], s[STATE_MDOT_B], x, self.interaction_force_n(), self.shaker_x_m,
+                self.push_force_n)
 
     def site_positions(self) -> np.ndarray:
         return np.zeros((0, 3))
 
+    # -- pushes on the cart ---------------------------------------------------------------
     def check_link(self, link: str) -> None:
-        raise ValueError(f"push/impact link {link!r}: the testbed has no links (use a Shaker)")
+        """A link a push can act at: the cart (the testbed has no hand to strike with)."""
+        if link not in PUSH_SITES:
+            raise ValueError(f"push link {link!r}: the testbed's only link is 'cart'")
 
     @property
     def time_s(self) -> float:
@@ -256,31 +286,11 @@ class Testbed:
 
     def interaction_force_n(self) -> float:
         """Force of the stinger on the cart along +x (the force sensor of §3.3)."""
-        if not self.stinger_engaged:
-            return 0.0
-        m, d, t = self.model, self.data, self._tendon
-        stretch = d.ten_length[t] - m.tendon_lengthspring[t, 0]
-        return m.tendon_stiffness[t] * stretch + m.tendon_damping[t] * d.ten_velocity[t]
+        return stinger_force(self._readout)
 
     def measure(self) -> list[Measurement]:
-        """Sensor readings (one axis) with the configured noise and quantisation."""
-        s, rng = self.sensors, self.rng
-        x = self.x_m
-        p_a, p_b = self.states[0, STATE_P_A], self.states[0, STATE_P_B]
-        f = self.interaction_force_n()
-        if self._pressure_sensors.active:
-            p_a, p_b = self._pressure_sensors.read(0, self.data.time, p_a, p_b)
-        if s.position_noise_m:
-            x += s.position_noise_m * rng.standard_normal()
-        if s.pressure_noise_pa:
-            p_a += s.pressure_noise_pa * rng.standard_normal()
-            p_b += s.pressure_noise_pa * rng.standard_normal()
-        if s.force_noise_n:
-            f += s.force_noise_n * rng.standard_normal()
-        if s.position_quantum_m:
-            x = s.position_quantum_m * round(x / s.position_quantum_m)
-        if s.pressure_quantum_pa:
-            q = s.pressure_quantum_pa
-            p_a, p_b = q * round(p_a / q), q * round(p_b / q)
-        v = self._velocity.read(0, self.data.time, x) if self._velocity.active else math.nan
-        return [Measurement(t=self.data.time, x_m=x, p_a_pa=p_a, p_b_pa=p_b, f_interaction_n=f, v_m_per_s=v)]
+        """Sensor readings (one axis) with the configured noise and quantisation
+        (``pneuarm.plants.testbed.readout.cart_measure``)."""
+        t = self.data.time
+        cart_measure(self._readout, self._advance.kernel, t, self.rng, self._y)
+        return measurements(t, self._y)

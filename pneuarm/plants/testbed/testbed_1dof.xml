@@ -28,6 +28,9 @@
 
   <asset>
     <texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.55 0.65" rgb2="0.1 0.1 0.12" width="32" height="512"/>
+    <!-- the floor look of pneuarm.plants.scene (a test keeps them equal); the renderers draw the plane -->
+    <texture name="floor" type="2d" builtin="checker" mark="edge" rgb1="0.2 0.3 0.4" rgb2="0.1 0.2 0.3" markrgb="0.8 0.8 0.8" width="300" height="300"/>
+    <material name="floor" texture="floor" texuniform="true" texrepeat="5 5" reflectance="0.2"/>
   </asset>
 
   <worldbody>
@@ -46,6 +49,7 @@
       <geom name="rod" class="visual" type="cylinder" size="0.004 0.05" pos="-0.07 0 0" euler="0 1.5708 0" rgba="0.8 0.8 0.8 1"/>
       <site name="piston_site" pos="-0.04 0 0"/>
       <site name="stinger_cart" pos="0.04 0 0"/>
+      <site name="push_cart" pos="0 0 0.03"/>  <!-- where a scenario's [[pushes]] on link "cart" act -->
     </body>
     <body name="shaker" pos="0.2 0 0.08">
       <joint name="shaker_x" class="axis" range="-0.1 0.1"/>
