@@ -172,7 +172,9 @@ def test_the_clamp_holds_and_its_load_cell_reads_the_pressure_force(ideal_log):
     for a, b, label in log.segments():
         if label.startswith("clamp/"):
             x = log["x_m"][a:b]
-            assert np.ptp(x) < 1e-6, label  # blocked under up to 300 N
+            # blocked under up to 300 N: MuJoCo's soft limit yields ~1.3 um at a valve step's onset
+            # (0.05 % of a dead volume) and takes it back within 10 ms
+            assert np.ptp(x) < 2e-6 and np.ptp(x[10:]) < 2e-7, label
             force = log["p_a_pa"][a:b] * c.area_a - log["p_b_pa"][a:b] * c.area_b - c.p_atm * (c.area_a - c.area_b)
             err = np.abs(log["f_load_n"][a:b] - force)  # at rest: eq. 9 (but where the force
             assert np.median(err) < 0.05 and np.mean(err > 0.5) < 0.02, label  # crosses zero)

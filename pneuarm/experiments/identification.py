@@ -58,7 +58,7 @@ def _plant(setup: Setup, p: ProgramParams):
     return plant, [a.name for a in plant.axes].index(p.axis)
 
 
-@register_experiment("identification", ProgramParams, IDENTIFICATION_KEYS)
+@register_experiment("identification", ProgramParams, IDENTIFICATION_KEYS, controller_output="voltage")
 def run(setup: Setup, p: ProgramParams) -> Result:
     """Run the identification program on a cylinder (clamped steps, free runs, chirp) and log it."""
     from pneuarm.identify.rig import run_program

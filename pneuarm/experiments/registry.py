@@ -25,19 +25,22 @@ class Experiment:
     run: Callable[[Setup, ParamSet], Result]
     metric_keys: tuple[str, ...]
     summary: str
+    controller_output: str = "position"  # "voltage": the experiment drives the valve (open-loop)
 
 
 _EXPERIMENTS: dict[str, Experiment] = {}
 
 
-def register_experiment(name: str, Params: type[ParamSet], metric_keys: tuple[str, ...]):
-    """Decorator registering ``run(setup, params) -> Result`` as experiment ``name``."""
+def register_experiment(name: str, Params: type[ParamSet], metric_keys: tuple[str, ...],
+                        controller_output: str = "position"):
+    """Decorator registering ``run(setup, params) -> Result`` as experiment ``name``;
+    ``controller_output = "voltage"`` for a test that drives the valve itself."""
 
     def deco(fn: Callable[[Setup, ParamSet], Result]) -> Callable[[Setup, ParamSet], Result]:
         if name in _EXPERIMENTS:
             raise ValueError(f"experiment {name!r} registered twice")
         summary = (fn.__doc__ or "").strip().splitlines()[0] if fn.__doc__ else ""
-        _EXPERIMENTS[name] = Experiment(name, Params, fn, tuple(metric_keys), summary)
+        _EXPERIMENTS[name] = Experiment(name, Params, fn, tuple(metric_keys), summary, controller_output)
         return fn
 
     return deco
@@ -72,7 +75,7 @@ def prepare_experiment(name: str, controller_name: str, overrides: dict[str, Any
     arg.instance("operating_point", operating_point, (int, str, OperatingPoint), optional=True)
     exp = reg[name]
     cls = controller_class(controller_name, "controller")
-    if cls.output == "voltage":  # every benchmark test hands the controller a position reference
+    if cls.output == "voltage" and exp.controller_output != "voltage":  # a position reference
         raise ValueError(f"--controller {controller_name!r}: takes valve voltages, not a position "
                          f"reference: the {name} experiment needs a position controller (pneuarm "
                          "controllers lists each one's output)")

@@ -20,7 +20,7 @@ segment (where the clamp held it, or the logged position), its velocity to rest 
 releases it and to the log's central difference after a move
 (elsewhere the replay keeps its own), so a position error in one phase does not carry into the
 next.
-The simulated pressures pass through the sensors' first-order bandwidth (``PressureSensors``'
+The simulated pressures pass through the sensors' first-order bandwidth (``pneuarm.plants.sensing.read_pressures``'
 zero-order-hold step) at the log's samples.
 """
 

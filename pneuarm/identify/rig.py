@@ -7,7 +7,7 @@ robot's other joints are clamped where they start.
 
 **The clamp** is physical: the clamped joint's MuJoCo range is set to the single position it is
 at, so both of its limit constraints hold it (at the end stops' stiffest setting,
-``params.END_STOP_IMPEDANCE``: the cart moves by nanometres under 300 N); its constraint force
+``params.END_STOP_IMPEDANCE``: the cart yields ~1 um at a 300 N step and takes it back within 10 ms); its constraint force
 is the load cell's reading. Releasing the clamp restores the range. Between clamp positions a
 proportional loop on the measured position brings the piston to the next one (the rig
 operator's job: the ``move`` phases).
@@ -29,7 +29,7 @@ import numpy as np
 from pneuarm.identify.logfile import Log
 from pneuarm.identify.program import RATE_HZ, Program
 from pneuarm.identify.target import axis_joint, stroke_table
-from pneuarm.plants.sensing import PressureSensors
+from pneuarm.plants.sensing import make_sensing, noisy_pressures, read_pressures, reset_sensing
 from pneuarm.pneumatics.cylinder import STATE_P_S
 
 
@@ -71,20 +71,17 @@ class _Clamp:
 
 
 class _SupplySensor:
-    """A supply-pressure transducer like the chamber ones (offset, bandwidth, noise, A/D)."""
+    """A supply-pressure transducer like the chamber ones (bandwidth, offset, noise, A/D:
+    ``pneuarm.plants.sensing``, one axis whose two readings are the same pressure)."""
 
-    def __init__(self, sensors, rng: np.random.Generator, p0: float) -> None:
-        self.s, self.rng = sensors, rng
-        self.filter = PressureSensors(sensors, 1)
-        self.filter.reset(rng, np.array([[p0, p0]]))
+    def __init__(self, sensors, rng: np.random.Generator, p0: float, t0_s: float) -> None:
+        self.rng = rng
+        self.sensing = make_sensing(sensors, 1)
+        reset_sensing(self.sensing, rng, np.array([[p0, p0]]), t0_s)
 
     def read(self, t: float, p: float) -> float:
-        y = self.filter.read(0, t, p, p)[0] if self.filter.active else p
-        if self.s.pressure_noise_pa:
-            y += self.s.pressure_noise_pa * self.rng.standard_normal()
-        if self.s.pressure_quantum_pa:
-            y = self.s.pressure_quantum_pa * round(y / self.s.pressure_quantum_pa)
-        return y
+        y, _ = read_pressures(self.sensing, 0, t, p, p)
+        return noisy_pressures(self.sensing, self.rng, y, y)[0]
 
 
 def run_program(plant, axis: int, program: Program, seed: int = 0, *,
@@ -116,7 +113,7 @@ def run_program(plant, axis: int, program: Program, seed: int = 0, *,
         if j != axis:
             cl.engage()
     substeps = int(round(plant.substeps_per_s / RATE_HZ))
-    supply = _SupplySensor(plant.sensors, rng.spawn(1)[0], c.p_s) if supply_sensor else None
+    supply = _SupplySensor(plant.sensors, rng.spawn(1)[0], c.p_s, _time_s(plant)) if supply_sensor else None
     cols = _record(plant, axis, program, clamps[axis], to_stroke, supply, delay, substeps)
     for cl in clamps:
         cl.release()
@@ -126,6 +123,11 @@ def run_program(plant, axis: int, program: Program, seed: int = 0, *,
             "substep_s": repr(1.0 / plant.substeps_per_s), "output_delay_ticks": str(delay),
             "hold": json.dumps(q_hold.tolist())}
     return Log(cols, meta, "simulated rig")
+
+
+def _time_s(plant) -> float:
+    """The plant's simulated time (the testbed's clock, a robot's MuJoCo time)."""
+    return plant.time_s if plant.name == "testbed" else float(plant.data.time)
 
 
 def _record(plant, axis, program, clamp, to_stroke, supply, delay, substeps) -> dict[str, np.ndarray]:
@@ -165,7 +167,7 @@ def _record(plant, axis, program, clamp, to_stroke, supply, delay, substeps) -> 
             out["p_a_pa"][i], out["p_b_pa"][i] = y.p_a_pa, y.p_b_pa
             if supply is not None:
                 p_s = plant.states[axis, STATE_P_S] if c.droop > 0.0 else c.p_s
-                out["p_s_pa"][i] = supply.read(plant.time_s if testbed else float(plant.data.time), p_s)
+                out["p_s_pa"][i] = supply.read(_time_s(plant), p_s)
             if testbed:
                 f = clamp.force_n() if ph.kind == "clamp" else 0.0
                 out["f_load_n"][i] = f + (force_noise * plant.rng.standard_normal() if force_noise else 0.0)
