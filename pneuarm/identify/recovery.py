@@ -184,13 +184,16 @@ def summary(cases: list[Case]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pneuarm.identify.recovery", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", type=int, default=20, help="hidden parameter sets")
+    ap.add_argument("--first", type=int, default=0, help="the first set's index (to split a study across processes)")
     ap.add_argument("--seed", type=int, default=0, help="seeds the draws and the sensor noise")
     ap.add_argument("--out", default="runs/recovery", help="folder for recovery.json")
     ap.add_argument("--closed-loop", action="store_true",
                     help="also compare the closed-loop results of the hidden and the identified plants")
     args = ap.parse_args(argv)
+    if args.sets < 1 or args.first < 0:
+        ap.error(f"--sets {args.sets} --first {args.first}: need --sets >= 1 and --first >= 0")
     cases, loops = [], {}
-    for i in range(args.sets):
+    for i in range(args.first, args.first + args.sets):
         c = run_case(i, args.seed)
         cases.append(c)
         print(f"set {i}: " + ", ".join(f"{k} {100 * v:+.2f} %" if k != "delay" else f"delay {v:+.0f}"
