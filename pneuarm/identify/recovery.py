@@ -140,24 +140,14 @@ CLOSED_LOOP = (("sine", "pid", {}, "rmse_mm"), ("sine", "mpc-v1", {}, "rmse_mm")
 CLOSED_LOOP_TOLERANCE = 0.10  # issue 30: the identified plant's results within 10 %
 
 
-def flat(table: dict[str, Any], prefix: str) -> dict[str, Any]:
-    """A nested table as dotted keys under ``prefix``."""
-    out: dict[str, Any] = {}
-    for k, v in table.items():
-        if isinstance(v, dict):
-            out.update(flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def closed_loop(case: Case, seed: int = 0) -> list[dict[str, Any]]:
     """Each ``CLOSED_LOOP`` run on the hidden plant and on the plant of the identified
     params.toml (the hardware preset under both, the same seed); their results and difference."""
     from pneuarm.experiments import run_experiment
     from pneuarm.identify.report import written
+    from pneuarm.scenarios.overrides import flat_keys
 
-    hidden = flat(plant_table(case.hidden), "plant.")
+    hidden = flat_keys(plant_table(case.hidden), "plant.")
     identified = {"plant.preset": "hardware", **written(case.estimate)}
     out = []
     for name, controller, settings, metric in CLOSED_LOOP:
