@@ -176,8 +176,9 @@ def test_the_clamp_holds_and_its_load_cell_reads_the_pressure_force(ideal_log):
             # (0.05 % of a dead volume) and takes it back within 10 ms
             assert np.ptp(x) < 2e-6 and np.ptp(x[10:]) < 2e-7, label
             force = log["p_a_pa"][a:b] * c.area_a - log["p_b_pa"][a:b] * c.area_b - c.p_atm * (c.area_a - c.area_b)
-            err = np.abs(log["f_load_n"][a:b] - force)  # at rest: eq. 9 (but where the force
-            assert np.median(err) < 0.05 and np.mean(err > 0.5) < 0.02, label  # crosses zero)
+            # at rest (after the soft limit's 10 ms yield above): eq. 9, but where the force crosses zero
+            err = np.abs(log["f_load_n"][a:b] - force)[10:]
+            assert np.median(err) < 0.05 and np.mean(err > 0.5) < 0.02, label
         else:
             assert np.all(log["f_load_n"][a:b] == 0.0)
 
