@@ -141,19 +141,22 @@ class Experiment:
     run: Callable[[Setup, ParamSet], Result]
     metric_keys: tuple[str, ...]
     summary: str
+    controller_output: str = "position"  # "voltage": the experiment drives the valve (open-loop)
 
 
 REGISTERED: dict[str, Experiment] = {}  # name -> experiment, filled as modules import
 
 
-def register_experiment(name: str, Params: type[ParamSet], metric_keys: tuple[str, ...]):
-    """Decorator registering ``run(setup, params) -> Result`` as experiment ``name``."""
+def register_experiment(name: str, Params: type[ParamSet], metric_keys: tuple[str, ...],
+                        controller_output: str = "position"):
+    """Decorator registering ``run(setup, params) -> Result`` as experiment ``name``;
+    ``controller_output = "voltage"`` for a test that drives the valve itself."""
 
     def deco(fn: Callable[[Setup, ParamSet], Result]) -> Callable[[Setup, ParamSet], Result]:
         if name in REGISTERED:
             raise ValueError(f"experiment {name!r} registered twice")
         summary = (fn.__doc__ or "").strip().splitlines()[0] if fn.__doc__ else ""
-        REGISTERED[name] = Experiment(name, Params, fn, tuple(metric_keys), summary)
+        REGISTERED[name] = Experiment(name, Params, fn, tuple(metric_keys), summary, controller_output)
         return fn
 
     return deco

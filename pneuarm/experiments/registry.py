@@ -49,7 +49,7 @@ def prepare_experiment(name: str, controller_name: str, overrides: dict[str, Any
     arg.instance("operating_point", operating_point, (int, str, OperatingPoint), optional=True)
     exp = reg[name]
     cls = controller_class(controller_name, "controller")
-    if cls.output == "voltage":  # every benchmark test hands the controller a position reference
+    if cls.output == "voltage" and exp.controller_output != "voltage":  # a position reference
         raise ValueError(f"--controller {controller_name!r}: takes valve voltages, not a position "
                          f"reference: the {name} experiment needs a position controller (pneuarm "
                          "controllers lists each one's output)")
