@@ -478,6 +478,14 @@ def build_parser() -> argparse.ArgumentParser:
                  epilog="examples:\n  pneuarm run --duration 2\n  pneuarm run --scenario testbed-sine "
                         "--set controller.kp_n_per_m=9000\n  pneuarm COMMAND --help")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    _add_run_commands(sub)
+    _add_reference_commands(sub)
+    _add_study_commands(sub)
+    return ap
+
+
+def _add_run_commands(sub) -> None:
+    """run, view, scenarios, robot: running and checking a plant."""
     p = _sub(sub, "run", "run a scenario (default: the main job, arm-track)",
              "Runs scenarios/NAME.toml (or a TOML file) and writes metrics.json (its wall-clock\n"
              "timings apart, in timings.json), a Rerun recording and, with --trace, every signal at\n"
@@ -527,6 +535,10 @@ pneuarm view --scenario testbed-sine --duration 10""")
     p.add_argument("model", help="the MJCF file")
     p.add_argument("actuators", help="its actuator table (TOML)")
     p.set_defaults(fn=cmd_robot)
+
+
+def _add_reference_commands(sub) -> None:
+    """controllers, params, bench: what there is and how fast it runs."""
     p = _sub(sub, "controllers", "list controllers and the keys of their parameters",
              "Every key printed is accepted by --set (run, experiment) and in sweep grids.",
              "pneuarm controllers\npneuarm controllers mpc-v1 --plant arm")
@@ -550,13 +562,18 @@ pneuarm view --scenario testbed-sine --duration 10""")
     p.add_argument("--workers", type=int, default=2, metavar="W", help="bench properties: processes")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/bench-<what>)")
     p.set_defaults(fn=cmd_bench)
+
+
+def _add_study_commands(sub) -> None:
+    """experiment, identify, sweep, plot: measuring controllers and plants."""
     p = _sub(sub, "experiment", "one benchmark test of one controller on the testbed (§4.1)",
              "Keys: controller.<p>, experiment.<p>, plant.<path>, sensors.<p>.",
              """pneuarm experiment sine --controller pid --set experiment.duration_s=4
 pneuarm experiment identification --set plant.preset=hardware --out runs/ident
 pneuarm experiment sine --controller pid --set plant.actuator.valve.area_max_m2=1.8e-6
 pneuarm experiment impedance --controller mpc-v1 --set controller.k_max_n_per_m=3000 --operating-point 3""")
-    p.add_argument("name", choices=("bandwidth", "sine", "impedance", "release", "identification"), help="the test")
+    p.add_argument("name", help="the test: bandwidth, sine, impedance, release, identification or any "
+                                "registered experiment (an unknown name exits 2 listing them)")
     p.add_argument("--controller", default=None,
                    help="a controller (pneuarm controllers); required except for identification")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=None,
@@ -616,8 +633,6 @@ pneuarm identify arm_log.parquet --out runs/arm1 --scenario arm-track --axis the
     p.add_argument("--title", default=None, help="plot title")
     p.add_argument("--all", action="store_true", help="keep configurations with nRMSvE > 15.5")
     p.set_defaults(fn=cmd_plot)
-    return ap
-
 
 def _quiet_stdout() -> None:
     """After a closed pipe: send further output (and the exit flush) to /dev/null."""

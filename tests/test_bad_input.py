@@ -166,7 +166,7 @@ CASES = [
     Case("set-empty-key", ["run", "--set", "=3"], ["--set '=3'", "empty key"]),
     Case("set-empty-value", ["run", "--set", "duration_s="], ["--set 'duration_s='", "no value"]),
     Case("set-empty-key-part", ["run", "--set", "plant..x=1"], ["plant..x=1", "empty key"]),
-    Case("experiment-unknown", ["experiment", "nope", "--controller", "pid"], ["invalid choice: 'nope'"]),
+    Case("experiment-unknown", ["experiment", "nope", "--controller", "pid"], ["unknown experiment 'nope'", "impedance"]),
     Case("experiment-no-controller", ["experiment", "sine"], ["--controller"]),
     Case("experiment-unknown-controller", ["experiment", "sine", "--controller", "nope"], ["controller = 'nope'"]),
     Case("experiment-controller-typo", ["experiment", "sine", "--controller", "pidd"], ["did you mean 'pid'"]),
