@@ -186,7 +186,8 @@ def test_per_joint_horizons_that_differ_run():
     metrics, trace, _ = simulate_scenario(load_scenario("arm-track", ["duration_s=1.0",
                                                                       "joints.theta35.controller.horizon=20"]))
     assert trace.duration_s == pytest.approx(1.0)
-    assert trace.compiled_ticks == len(trace["t"])
+    # every tick compiled but the MPCs' first two periods (the loop waits for their compiled steps)
+    assert trace.compiled_ticks >= len(trace["t"]) - 20
     assert [len(trace.diagnostics[j][-1]["plan_u_n"]) for j in (0, 1)] == [15, 20]
 
 

@@ -261,7 +261,7 @@ def test_retry_failed_reruns_the_failed_rows_only(tmp_path, capsys):
 
 @linux_only
 def test_ctrl_c_keeps_the_finished_rows_and_the_sweep_resumes(tmp_path):
-    path, log = write_sweep(tmp_path, [("none", [100.0 * k for k in range(1, 13)])], sleep_s=0.4)
+    path, log = write_sweep(tmp_path, [("none", [100.0 * k for k in range(1, 13)])], sleep_s=1.0)  # long enough that the interrupt lands mid-sweep on a loaded machine
     out = tmp_path / "out"
     marker = uuid.uuid4().hex
     # flush_s = 60: nothing is written before the interrupt unless the interrupt writes it

@@ -22,6 +22,7 @@ import numpy as np
 from pneuarm.identify.estimate import Estimate
 from pneuarm.identify.fit import SPECS
 from pneuarm.identify.target import FIELDS
+from pneuarm.study.figure import save_figure
 
 TUBE_SHARE_MAX = 0.5  # assumed: a tube holds at most half of the smaller chamber's total dead volume
 
@@ -149,43 +150,41 @@ def plot_fit(est: Estimate, log, out: Path) -> list[Path]:
     t, sim = log["t_s"], est.simulated
     paths = []
     fig, ax = plt.subplots(3, 1, figsize=(12, 8), sharex=True)
-    for a, (col, j, scale, label) in zip(ax, (("x_m", 0, 1e3, "position, mm"), ("p_a_pa", 1, 1e-5, "p_a, bar abs."),
-                                              ("p_b_pa", 2, 1e-5, "p_b, bar abs."))):
+    for a, (col, j, scale, label) in zip(ax, (("x_m", 0, 1e3, "position (mm)"),
+                                              ("p_a_pa", 1, 1e-5, "chamber A pressure (bar, absolute)"),
+                                              ("p_b_pa", 2, 1e-5, "chamber B pressure (bar, absolute)"))):
         a.plot(t, log[col] * scale, lw=0.6, label="log")
         a.plot(t, sim[:, j] * scale, lw=0.6, label="replay (identified)")
         a.set_ylabel(label)
         if math.isfinite(est.holdout_from_s):
             a.axvspan(est.holdout_from_s, t[-1], color="0.9", zorder=0)
     ax[0].legend(loc="upper right", fontsize=8)
-    ax[0].set_title(f"{est.target.plant} cylinder {est.target.axis}: log vs replay (grey: held out)")
-    ax[-1].set_xlabel("t, s")
-    paths.append(out / "fit_signals.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    fig.suptitle(f"{est.target.plant} cylinder {est.target.axis}: log vs replay (grey: held out)".replace("_", " "))
+    ax[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    paths.append(save_figure(fig, out / "fit_signals.png", dpi=90))
     steps = [(a, b) for a, b, lab in log.segments() if lab.startswith("clamp/step")][:4]
     if steps:
-        fig, ax = plt.subplots(1, len(steps), figsize=(3.2 * len(steps), 3.2), squeeze=False)
+        fig, ax = plt.subplots(1, len(steps), figsize=(3.2 * len(steps), 3.4), squeeze=False,
+                               sharey=True)
         for a_, (a, b) in zip(ax[0], steps):
             for col, j in (("p_a_pa", 1), ("p_b_pa", 2)):
                 a_.plot(t[a:b], log[col][a:b] * 1e-5, ".", ms=1.5)
                 a_.plot(t[a:b], sim[a:b, j] * 1e-5, lw=1)
-            a_.set_title(str(log["phase"][a]), fontsize=8)
-            a_.set_xlabel("t, s")
-        ax[0][0].set_ylabel("bar abs. (dots: log, lines: replay)")
+            a_.set_title(str(log["phase"][a]).replace("_", " "), fontsize=8)
+            a_.set_xlabel("time (s)")
+        ax[0][0].set_ylabel("pressure (bar, absolute)")
+        fig.suptitle("clamped valve steps: log (dots) vs replay (lines)", fontsize=9)
         fig.tight_layout()
-        paths.append(out / "fit_steps.png")
-        fig.savefig(paths[-1], dpi=90)
-        plt.close(fig)
+        paths.append(save_figure(fig, out / "fit_steps.png", dpi=90))
     if est.flow_map:
         fig, a = plt.subplots(figsize=(5, 3.5))
         op = [e["opening"] for e in est.flow_map]
         a.errorbar(op, [e["factor"] for e in est.flow_map], yerr=[e["factor_sd"] for e in est.flow_map], fmt="o")
         a.axhline(1.0, color="0.5", lw=0.8)
         a.set_xlabel("spool opening (signed fraction of the half range)")
-        a.set_ylabel("area / eq. 11's area")
+        a.set_ylabel("area over eq. 11's area (-)")
         a.set_title("flow-area map, one fit per clamped step", fontsize=9)
         fig.tight_layout()
-        paths.append(out / "flow_area_map.png")
-        fig.savefig(paths[-1], dpi=90)
-        plt.close(fig)
+        paths.append(save_figure(fig, out / "flow_area_map.png", dpi=90))
     return paths
