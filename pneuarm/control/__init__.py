@@ -1,11 +1,15 @@
-"""Controllers: the interface, the inner force loops and every registered position controller."""
+"""Controllers: the interface, the inner force loops and every registered position controller.
 
-import pneuarm.control.impedance  # noqa: F401  (registers "impedance")
-import pneuarm.control.iol  # noqa: F401  (registers force loop "iol")
-import pneuarm.control.lqt  # noqa: F401  (registers "lqt")
-import pneuarm.control.mpc  # noqa: F401  (registers "mpc-v1", "mpc-v2")
-import pneuarm.control.smc  # noqa: F401  (registers "smc")
-from pneuarm.control import open_loop, pid  # noqa: F401  (modules register their controllers)
+Every module of this package is imported here, and those that define a controller or a force
+loop register it (``@register``), so a new controller is one new file in this folder.
+"""
+
+import importlib
+import pkgutil
+
 from pneuarm.control.base import Controller, Measurement, PlantInfo, make_controller, registry
+
+for _module in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_module.name}")
 
 __all__ = ["Controller", "Measurement", "PlantInfo", "make_controller", "registry"]
