@@ -25,15 +25,14 @@ def _deg(x):
 
 
 def scenario_table() -> list[str]:
-    rows = ["| scenario | θ13 RMSE deg (piston mm) | θ35 RMSE deg (piston mm) | max deflection θ13 / θ35 deg | max interaction N | MPC solve median / p99 us | RTF |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| scenario | θ13 RMSE deg (piston mm) | θ35 RMSE deg (piston mm) | max deflection θ13 / θ35 deg | max interaction N |",
+            "|---|---|---|---|---|"]
     for name in sorted(n for n in list_scenarios() if n.startswith("arm-")):
         m, _ = run_arm_scenario(load_scenario(name))
         a, b = m["joints"]["theta13"], m["joints"]["theta35"]
         rows.append(f"| {name} | {a['rmse_deg']:.2f} ({a['rmse_piston_mm']:.2f}) | {b['rmse_deg']:.2f} ({b['rmse_piston_mm']:.2f}) | "
-                    f"{a['max_deflection_deg']:.1f} / {b['max_deflection_deg']:.1f} | {m['max_interaction_force_n']:.1f} | "
-                    f"{m['timings']['mpc_solve_us_median']:.0f} / {m['timings']['mpc_solve_us_p99']:.0f} | "
-                    f"{m['timings']['real_time_factor']:.1f} |")
+                    f"{a['max_deflection_deg']:.1f} / {b['max_deflection_deg']:.1f} | {m['max_interaction_force_n']:.1f} |")
+    # (speed: pneuarm bench arm; a scenario's timings.json has its wall time and solve times)
     return rows
 
 
