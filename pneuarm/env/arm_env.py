@@ -66,6 +66,7 @@ from pneuarm.plants.arm.model import ARM_JOINTS, build_arm_mjcf
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
 from pneuarm.plants.arm.plant import PISTONS, PUSH_SITES, ArmPlant
 from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B, actuator_const, pneumatic_force
+from pneuarm.references import Constant
 from pneuarm.signals import Measurement, Reference
 from pneuarm.sim.adapters import AxisAdapter, PistonAdapter
 from pneuarm.sim.events import Impact, Push
@@ -302,7 +303,7 @@ class PneumaticArmTask(composer.Task):
         for q in theta0:
             ctrl = HeldAction(output, hold)
             adapter = PistonAdapter(ctrl) if p.action == "force" else AxisAdapter(ctrl)
-            axes.append(AxisLoop(ctrl, _Hold(float(q)), adapter))
+            axes.append(AxisLoop(ctrl, Constant(float(q)), adapter))  # the start pose: x0, design range
         self.actions = [ax.controller for ax in axes]
         self.loop = ClosedLoop(self.plant, axes, events=self.pushes + self.impacts,
                                fast_hz=p.fast_hz, keep_diagnostics=False)
@@ -521,19 +522,6 @@ class JointTracking(PneumaticArmTask):
         """Where the end effector is at the reference angles now (m)."""
         ref = np.clip(self.reference(), *self._goal_bounds())
         return np.asarray(self.dynamics.site_position(ref, "end_effector"), float)
-
-
-@dataclass(frozen=True)
-class _Hold:
-    """The reference of a held action: the start pose (it only sets x0 and the design range)."""
-
-    value: float
-
-    def __call__(self, t):
-        return self.value + 0.0 * np.asarray(t, float) if np.ndim(t) else self.value
-
-    def derivatives(self, t: float) -> tuple[float, float, float]:
-        return self.value, 0.0, 0.0
 
 
 @dataclass(frozen=True)
