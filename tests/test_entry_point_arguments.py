@@ -190,6 +190,7 @@ def _testbed_run():
 RUN_LOOP_CASES = [
     ("plant", lambda p, a: run_loop(5, a, 0.01), "plant"),
     ("plant not a plant", lambda p, a: run_loop(object(), a, 0.01), "plant"),
+    ("plant not a plant, with x0", lambda p, a: run_loop(object(), a, 0.01, x0=[0.02]), "plant"),
     ("axes", lambda p, a: run_loop(p, 5, 0.01), "axes"),
     ("axes item", lambda p, a: run_loop(p, [a[0].controller], 0.01), "axes[0]"),
     ("axes count", lambda p, a: run_loop(p, a + a, 0.01), "axis loops"),

@@ -502,14 +502,14 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
     check.seed("seed", seed)
     check.number("frame_hz", frame_hz, 0.0, lo_open=True, unit="Hz")
     check.flag("compiled", compiled)
+    loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz,  # checks plant and axes
+                      keep_diagnostics=keep_diagnostics, on_control=on_control)
     if x0 is not None:
-        x0 = check.vector("x0", x0, len(plant.axes) if hasattr(plant, "axes") else len(axes))
+        x0 = check.vector("x0", x0, len(plant.axes))
         for ax, x in zip(plant.axes, x0):
             if not ax.lo - 1e-9 <= x <= ax.hi + 1e-9:
                 raise ValueError(f"x0 = {x0.tolist()}: {ax.name} = {x:g} {ax.unit} is outside "
                                  f"its range [{ax.lo:g}, {ax.hi:g}] {ax.unit}")
-    loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz,
-                      keep_diagnostics=keep_diagnostics, on_control=on_control)
     loop.start(np.random.default_rng(seed), x0)
     names, n_ax = loop.names, len(axes)
     n = int(round(duration_s * fast_hz))
