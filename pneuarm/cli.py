@@ -492,7 +492,7 @@ def _add_run_commands(sub) -> None:
              "1 kHz to trace.parquet.",
              """pneuarm run --duration 2
 pneuarm run --scenario testbed-sine --set controller.kp_n_per_m=9000 --set reference.freq_hz=2
-pneuarm run --set joints.theta13.controller.k_max_n_per_m=40 --set joints.theta35.controller=pid
+pneuarm run --set joints.theta13.controller.k_max_nm_per_rad=40 --set joints.theta35.controller=pid
 pneuarm run --scenario my-scenario.toml --out runs/mine
 pneuarm run --duration 5 --video runs/arm-track.mp4""")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
@@ -514,7 +514,7 @@ pneuarm run --duration 5 --video runs/arm-track.mp4""")
              "plant like a push. Keys: Up/Down multiply/divide the stiffness bound by 1.5 (1-9 pick an\n"
              "axis, 0 all), Space pauses. Needs a display.",
              """pneuarm view
-pneuarm view --scenario arm-push-link3 --set joints.theta35.controller.k_max_n_per_m=5
+pneuarm view --scenario arm-push-link3 --set joints.theta35.controller.k_max_nm_per_rad=5
 pneuarm view --scenario testbed-sine --duration 10""")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
                    help="a scenario name (pneuarm scenarios) or a .toml file (default: arm-track)")

@@ -11,8 +11,8 @@ import math
 UNIT_SUFFIXES = {"deg": "deg", "rad": "rad", "mm": "mm", "m": "m", "bar": "bar", "pa": "Pa",
                  "v": "V", "n": "N", "nm": "N m", "g_per_s": "g/s", "us": "µs", "s": "s",
                  "hz": "Hz", "kg": "kg", "db": "dB", "n_per_m": "N/m", "ns_per_m": "N s/m",
-                 "nm_per_rad": "N m/rad", "m_per_s": "m/s", "rad_per_s": "rad/s",
-                 "kg_m2": "kg m²", "pct": "%"}
+                 "nm_per_rad": "N m/rad", "nms_per_rad": "N m s/rad", "m_per_s": "m/s", "rad_per_s": "rad/s",
+                 "kg_m2": "kg m²", "kgm2": "kg m²", "pct": "%"}
 """Name suffixes and the units they stand for."""
 
 METRICS: dict[str, tuple[str, str]] = {
@@ -56,6 +56,10 @@ PARAMETER_NAMES = {
     "kp_n_per_m": "proportional gain K_p", "ki_n_per_m_s": "integral gain K_i",
     "kd_ns_per_m": "derivative gain K_d", "q_position": "position weight Q", "lambda_per_s": "sliding-surface slope λ",
     "target_mass_kg": "target mass m_d", "damping_ns_per_m": "target damping b",
+    # the same on a joint (pneuarm.hinge_units)
+    "k_max_nm_per_rad": "stiffness bound K_max", "stiffness_nm_per_rad": "target stiffness k",
+    "kp_nm_per_rad": "proportional gain K_p", "ki_nm_per_rad_s": "integral gain K_i",
+    "kd_nms_per_rad": "derivative gain K_d", "target_mass_kgm2": "target inertia m_d",
 }
 """Controller parameter name -> its name in words (the unit comes from the parameter's own
 definition, ``pneuarm.params.param``)."""

@@ -51,7 +51,7 @@ def test_push_on_link3_deflects_and_returns_without_large_overshoot():
     deflections = {}
     for k_max in (1000.0, 2.0):
         metrics, (trace, _) = _run("arm-push-link3", "duration_s=11",
-                                   f"joints.theta13.controller.k_max_n_per_m={k_max}")
+                                   f"joints.theta13.controller.k_max_nm_per_rad={k_max}")
         e13, _ = _errors_deg(trace)
         defl = deflections[k_max] = metrics["joints"]["theta13"]["max_deflection_deg"]
         t = trace["t"]
@@ -138,7 +138,7 @@ def test_theta13_bound_raises_its_error_and_theta35_motion_hardly_disturbs_it():
 
     rms = lambda e, w: float(np.sqrt(np.mean(e[w] ** 2)))  # noqa: E731
     t, e13, th35, r35 = run()
-    _, e13_free, _, _ = run("joints.theta13.controller.k_max_n_per_m=1000")
+    _, e13_free, _, _ = run("joints.theta13.controller.k_max_nm_per_rad=1000")
     _, e13_held, th35_held, _ = run("joints.theta35.reference.amplitude_deg=0")
     before, after = (t > 2.0) & (t < t_switch), t > t_switch + 0.5
     # the bound binds: θ13 tracks measurably worse than under the unbounded MPC

@@ -53,8 +53,8 @@ def test_set_overrides_reach_the_controller(tmp_path):
         (["run", "--scenario", "testbed-sine", "--set", "controller.zz=1"], "'controller.zz' is not a key"),
         (["run", "--scenario", "testbed-sine", "--set", "controller.kp_n_per_m=-5"], "controller.kp_n_per_m = -5.0"),
         (["run", "--scenario", "testbed-sine", "--set", "plant.actuator.cylinder.bore_m=0"], "plant.actuator.cylinder.bore_m"),
-        (["run", "--set", "joints.theta99.controller.k_max_n_per_m=3"], "'joints.theta99.controller.k_max_n_per_m'"),
-        (["run", "--set", "joints.theta13.controller.k_max_n_per_m=-3"], "joints.theta13.controller.k_max_n_per_m = -3.0"),
+        (["run", "--set", "joints.theta99.controller.k_max_nm_per_rad=3"], "'joints.theta99.controller.k_max_nm_per_rad'"),
+        (["run", "--set", "joints.theta13.controller.k_max_nm_per_rad=-3"], "joints.theta13.controller.k_max_nm_per_rad = -3.0"),
         (["run", "--set", "plant.arm.l_ab_m=-1"], "plant.arm.l_ab_m"),
         (["run", "--set", "joints.theta13.controller=nope"], "joints.theta13.controller.name = 'nope'"),
         (["run", "--set", "duration_s=-1"], "duration_s = -1"),
@@ -76,7 +76,7 @@ def test_listings(capsys):
     assert "controller.kp_n_per_m = 6000.0 [N/m]" in out
     assert main(["controllers", "pid", "--plant", "arm"]) == 0
     out = capsys.readouterr().out
-    assert "joints.theta13.controller.kp_n_per_m = 6000.0 [N/m]" in out
+    assert "joints.theta13.controller.kp_nm_per_rad = 6000.0 [N m/rad]" in out
     assert main(["params", "--assumed"]) == 0
     out = capsys.readouterr().out
     assert "bore_m" in out and "assumed" in out
@@ -97,7 +97,7 @@ def test_switching_a_joint_controller_keeps_only_its_parameters():
     from pneuarm.scenarios.schema import load_scenario
 
     spec = load_scenario("arm-track", ["joints.theta13.controller=pid",
-                                       "joints.theta13.controller.kp_n_per_m=40"])
+                                       "joints.theta13.controller.kp_nm_per_rad=40"])
     ax = spec.axes["theta13"]
     assert ax.controller == "pid" and ax.controller_params.kp_n_per_m == 40.0
     assert ax.controller_params.ki_n_per_m_s == type(ax.controller_params)().ki_n_per_m_s

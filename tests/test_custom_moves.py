@@ -66,7 +66,7 @@ def _leg_reach(tmp_path: Path) -> Path:
     reaching, as pendulum-lift), hip 0 -> 25 deg (move), knee 10 -> 40 deg (ramp)."""
     text = (ROOT / "scenarios" / "leg-hold.toml").read_text()
     text = text[:text.index("[[pushes]]")].replace('"../models/', f'"{ROOT / "models"}/')
-    text = re.sub(r"k_max_n_per_m = [0-9.]+", "k_max_n_per_m = 1000.0", text)
+    text = re.sub(r"k_max_nm_per_rad = [0-9.]+", "k_max_nm_per_rad = 1000.0", text)
     text = text.replace('disturbance_model = "estimate"', 'disturbance_model = "none"')
     text = text.replace("duration_s = 9.0", "duration_s = 4.0")
     text = text.replace('[joints.hip]\nfeedforward = "gravity"', '[joints.hip]\nfeedforward = "gravity"\nstart_deg = 0.0')
@@ -175,10 +175,10 @@ def test_set_reaches_a_custom_robots_events():
     scn = load_scenario("pendulum-hold", ["pushes.2.link=load", "pushes.2.start_s=8.2",
                                           "pushes.2.duration_s=0.5", "pushes.2.force_n=[0,0,-5]"])
     assert [(p.start_s, p.force_n) for p in _pushes(scn)][2] == (8.2, (0.0, 0.0, -5.0))
-    scn = load_scenario("pendulum-hold", ["bound_changes.0.params.k_max_n_per_m=25"])
+    scn = load_scenario("pendulum-hold", ["bound_changes.0.params.k_max_nm_per_rad=25"])
     assert _bound_changes(scn)[0].params == {"k_max_n_per_m": 25.0}
     scn = load_scenario("pendulum-hold", ["bound_changes.1.t_s=7", "bound_changes.1.joint=shoulder",
-                                          "bound_changes.1.params={k_max_n_per_m=30.0}"])
+                                          "bound_changes.1.params={k_max_nm_per_rad=30.0}"])
     assert [(b.t_s, b.params) for b in _bound_changes(scn)] == [(4.5, {"k_max_n_per_m": 20.0}),
                                                                   (7.0, {"k_max_n_per_m": 30.0})]
     for sets, match in ((["bound_changes.0.params.horizon=10"], r"cannot change it during a run"),

@@ -359,9 +359,9 @@ def test_a_custom_robot_records_to_rerun(tmp_path):
 
 
 CONTROLLERS = {  # joint units on the pendulum (inertia 0.177 kg m^2 at mid-range)
-    "pid": 'name = "pid"\nkp_n_per_m = 60.0\nki_n_per_m_s = 150.0\nkd_ns_per_m = 3.0\nforce_limit_n = 10.0\n',
-    "impedance": ('name = "impedance"\nform = "simple"\nstiffness_n_per_m = 30.0\n'
-                  'target_mass_kg = 0.177\n'),
+    "pid": 'name = "pid"\nkp_nm_per_rad = 60.0\nki_nm_per_rad_s = 150.0\nkd_nms_per_rad = 3.0\nforce_limit_nm = 10.0\n',
+    "impedance": ('name = "impedance"\nform = "simple"\nstiffness_nm_per_rad = 30.0\n'
+                  'target_mass_kgm2 = 0.177\n'),
 }
 
 
@@ -510,10 +510,10 @@ def test_a_slide_and_a_tendon_cylinder_in_one_robot(tmp_path):
         "table.toml", "t.toml").replace("duration_s = 1.0", "duration_s = 1.5") + """
 [joints.shoulder.controller]
 name = "pid"
-kp_n_per_m = 60.0
-ki_n_per_m_s = 150.0
-kd_ns_per_m = 3.0
-force_limit_n = 10.0
+kp_nm_per_rad = 60.0
+ki_nm_per_rad_s = 150.0
+kd_nms_per_rad = 3.0
+force_limit_nm = 10.0
 [joints.shoulder.reference]
 kind = "constant"
 value_deg = 10.0

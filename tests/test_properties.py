@@ -58,7 +58,7 @@ def test_generator_is_seeded_and_draws_valid_parameters():
     assert prop.generate(30, master_seed=8) != a
     for case in a:
         for params in case.params:
-            make_controller(case.controller, params)  # validated against the metadata
+            make_controller(case.controller, params, hinge=case.plant == "arm")  # validated against the metadata
             for key, (p_lo, p_hi) in prop.SPACES[case.plant][case.controller].items():
                 assert p_lo <= params[key] <= p_hi, (case.index, key)
         if case.controller != "open-loop":

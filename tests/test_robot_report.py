@@ -30,15 +30,15 @@ PENDULUM = (MODELS / "pendulum.xml", MODELS / "pendulum_actuators.toml")
 TILT = (MODELS / "tilt.xml", MODELS / "tilt_actuators.toml")
 LIFT_MPC = """[joints.shoulder.controller]
 name = "mpc-v1"
-k_max_n_per_m = 1000.0
-b_max_ns_per_m = 3.0
-f_max_n = 10.0
-du_max_n = 0.5
-kf_sigma_x_m = 1e-4
-kf_sigma_f_n = 0.05
-kf_sigma_u_n = 0.05
-kf_sigma_d_n_per_s = 50.0
-integral_clamp_m_s = 0.05
+k_max_nm_per_rad = 1000.0
+b_max_nms_per_rad = 3.0
+f_max_nm = 10.0
+du_max_nm = 0.5
+kf_sigma_x_rad = 1e-4
+kf_sigma_f_nm = 0.05
+kf_sigma_u_nm = 0.05
+kf_sigma_d_nm_per_s = 50.0
+integral_clamp_rad_s = 0.05
 rate_hz = {rate}
 """
 
@@ -165,7 +165,7 @@ def test_an_mpc_left_at_the_piston_unit_defaults_is_warned_of(tmp_path):
     with pytest.warns(RobotWarning) as caught:
         build_run(load_scenario(tmp_path / "s.toml"))
     (message,) = [str(w.message) for w in caught]
-    for name in ("k_max_n_per_m = 5000", "b_max_ns_per_m = 100", "f_max_n = 100", "du_max_n = 10"):
+    for name in ("k_max_nm_per_rad = 5000", "b_max_nms_per_rad = 100", "f_max_nm = 100", "du_max_nm = 10"):
         assert name in message, message
 
 

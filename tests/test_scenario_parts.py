@@ -226,7 +226,8 @@ def test_set_reaches_every_field_of_every_event_and_appends_one():
     assert len(base.events) == 2 and len(scn.events) == 3
     assert scn.events[0].force_n == (0.0, 0.0, -12.0) and scn.events[0].start_s == base.events[0].start_s
     assert scn.events[1].ramp_s == 0.1 and scn.events[2].link == "link5" and scn.events[2].force_n == (3.0, 0.0, 0.0)
-    steps = load_scenario("arm-stiffness-steps", ["bound_changes.1.params.k_max_n_per_m=2.5"])
+    steps = load_scenario("arm-stiffness-steps", ["bound_changes.1.params.k_max_nm_per_rad=2.5"])
+    # written in the joint's units, run by the controller's own field names (pneuarm.hinge_units)
     assert [e.params for e in steps.events if hasattr(e, "params")] == [{"k_max_n_per_m": 10.0}, {"k_max_n_per_m": 2.5}]
     assert load_scenario("arm-stiffness-steps", ["bound_changes.0.t_s=3"]).events[0].t_s == 3.0
 

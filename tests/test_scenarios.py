@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pneuarm.cli import main
+from pneuarm.hinge_units import from_axis
 from pneuarm.scenarios.overrides import axis_prefixes, listed_plants
 from pneuarm.scenarios.schema import list_scenarios, load_scenario
 
@@ -73,7 +74,7 @@ def test_every_listed_controller_key_is_accepted(plant, capsys):
     rows = _listed(["controllers", "--plant", plant], capsys)
     name_keys = {k for k, _ in rows if k.endswith("controller")}
     example = load_scenario(listed_plants()[plant].example)  # one prefix per axis of the plant
-    assert name_keys == set(axis_prefixes(plant)) == {f"{a.axis.prefix}controller" for a in example.axes.values()}
+    assert name_keys == {pre for pre, _ in axis_prefixes(plant)} == {f"{a.axis.prefix}controller" for a in example.axes.values()}
     current: dict[str, str] = {}
     checked = 0
     for key, value in rows:
@@ -87,14 +88,15 @@ def test_every_listed_controller_key_is_accepted(plant, capsys):
         axis = next(a for a in spec.axes.values() if f"{a.axis.prefix}controller" == prefix)
         field_ = key.rsplit(".", 1)[1]
         assert axis.controller == name.strip('"')
-        assert getattr(axis.controller_params, field_) == getattr(type(axis.controller_params)(), field_)
+        written = from_axis(axis.controller_params, axis.axis.rotary)  # the keys as written
+        assert getattr(written, field_) == getattr(type(written)(), field_)
         checked += 1
     assert checked > 100
 
 
 def test_switching_the_controller_keeps_only_its_parameters():
     spec = load_scenario("arm-track", ["joints.theta13.controller=pid",
-                                       "joints.theta13.controller.kp_n_per_m=40"])
+                                       "joints.theta13.controller.kp_nm_per_rad=40"])
     ax = spec.axes["theta13"]
     assert ax.controller == "pid" and ax.controller_params.kp_n_per_m == 40.0
     # the file's MPC parameters were dropped, not carried over or rejected
@@ -107,7 +109,7 @@ def test_switching_the_controller_keeps_only_its_parameters():
 def test_types_are_kept():
     spec = load_scenario("arm-track", ["seed=7", "joints.theta13.controller.horizon=12",
                                        "joints.theta13.controller.dual_mode=true",
-                                       "joints.theta13.controller.k_max_n_per_m=40"])
+                                       "joints.theta13.controller.k_max_nm_per_rad=40"])
     p = spec.axes["theta13"].controller_params
     assert type(spec.seed) is int and spec.seed == 7
     assert type(p.horizon) is int and p.horizon == 12
@@ -132,7 +134,7 @@ def test_overrides_on_the_arm_change_the_metrics(tmp_path, capsys):
     default since issue 14) the run tracks better: 0.141 as written, 0.156 at twice the
     frequency."""
     base = _arm_metrics(tmp_path)
-    soft = _arm_metrics(tmp_path, "joints.theta13.controller.k_max_n_per_m=2")
+    soft = _arm_metrics(tmp_path, "joints.theta13.controller.k_max_nm_per_rad=2")
     fast = _arm_metrics(tmp_path, "joints.theta13.reference.freq_hz=0.5")
     pid = _arm_metrics(tmp_path, "joints.theta13.controller=pid")
     small_valve = _arm_metrics(tmp_path, "plant.actuator.valve.area_max_m2=1.8e-6")

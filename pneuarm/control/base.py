@@ -37,6 +37,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from pneuarm.dispatch import generic
+from pneuarm.hinge_units import params_class, to_axis
 from pneuarm.params import ParamSet
 from pneuarm.signals import Measurement, PlantInfo, Reference
 
@@ -162,14 +163,16 @@ def registry() -> dict[str, type[Controller]]:
     return dict(_REGISTRY)
 
 
-def make_controller(name: str, overrides: dict[str, Any] | None = None) -> Controller:
-    """Instantiate a registered controller with parameter overrides (unknown keys raise)."""
+def make_controller(name: str, overrides: dict[str, Any] | None = None, *,
+                    hinge: bool = False) -> Controller:
+    """Instantiate a registered controller with parameter overrides (unknown keys raise);
+    ``hinge``: the overrides are in a hinge's units (``k_max_nm_per_rad``, ``pneuarm.hinge_units``)."""
     reg = registry()
     if name not in reg:
         raise ValueError(f"unknown controller {name!r}; known: {sorted(reg)}")
     cls = reg[name]
-    params = cls.Params().with_overrides(overrides or {}, prefix="controller")
-    return cls(params)
+    params = params_class(cls.Params, hinge)().with_overrides(overrides or {}, prefix="controller")
+    return cls(to_axis(params))
 
 
 def describe_params(params: ParamSet) -> list[tuple[str, Any, str, str]]:

@@ -62,6 +62,11 @@ class ScenarioAxis:
     range_name: str = ""  # how messages name its range ("stroke"; default: the axis name)
 
     @property
+    def rotary(self) -> bool:
+        """A hinge: its controller's keys are in N m and rad (``pneuarm.hinge_units``)."""
+        return self.unit == "rad"
+
+    @property
     def table(self) -> tuple[str, ...]:
         """The path of its table in the document (``()``: the top level)."""
         return tuple(self.prefix.split(".")[:-1])

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pneuarm.control.base import describe_params, registry
+from pneuarm.hinge_units import params_class, user_name
 from pneuarm.params import ParamSet, nearest
 from pneuarm.plants.scenario import PlantScenario, plant_part, plant_parts
 
@@ -133,11 +134,12 @@ def controller_class(name: Any, where: str):
     return reg[name]
 
 
-def controller_keys(name: str, prefix: str = "controller") -> dict[str, Key]:
-    """The ``<prefix>.<p>`` keys of controller ``name`` (``pneuarm controllers NAME``)."""
+def controller_keys(name: str, prefix: str = "controller", rotary: bool = False) -> dict[str, Key]:
+    """The ``<prefix>.<p>`` keys of controller ``name`` (``pneuarm controllers NAME``), in a
+    hinge's units on a hinge (``rotary``: ``pneuarm.hinge_units``)."""
     cls = controller_class(name, prefix)
     return {f"{prefix}.{p}": Key(f"{prefix}.{p}", d, u, doc)
-            for p, d, u, doc in describe_params(cls.Params())}
+            for p, d, u, doc in describe_params(params_class(cls.Params, rotary)())}
 
 
 def check_param_values(ps: ParamSet, values: Mapping[str, Any], prefix: str) -> ParamSet:
@@ -221,10 +223,11 @@ def controller_registry() -> dict[str, Any]:
     return registry()
 
 
-def axis_prefixes(plant: str) -> list[str]:
-    """The controller key prefixes of a plant: ``controller`` or ``joints.<j>.controller``."""
+def axis_prefixes(plant: str) -> list[tuple[str, bool]]:
+    """The controller key prefixes of a plant (``controller`` or ``joints.<j>.controller``),
+    each with whether its axis is a hinge."""
     part = listed_plant(plant)
-    return [f"{axis.prefix}controller" for axis in part.axes(part.default_params())]
+    return [(f"{axis.prefix}controller", axis.rotary) for axis in part.axes(part.default_params())]
 
 
 def describe_controller(name: str, plant: str = "testbed", full: bool = False) -> str:
@@ -232,15 +235,16 @@ def describe_controller(name: str, plant: str = "testbed", full: bool = False) -
     cls = controller_class(name, "controller")
     doc = (cls.__doc__ or "").strip()
     summary = doc.split("\n\n")[0] if full else doc.splitlines()[0] if doc else ""
-    dom = f"; dominant parameter: {cls.dominant}" if cls.dominant else ""
-    lines = [f"{name}: {' '.join(summary.split())}  [output: {cls.output}{dom}]"]
     part = listed_plant(plant)
+    hinges = all(a.rotary for a in part.axes(part.default_params()))
+    dom = f"; dominant parameter: {user_name(cls.Params, cls.dominant, hinges)}" if cls.dominant else ""
+    lines = [f"{name}: {' '.join(summary.split())}  [output: {cls.output}{dom}]"]
     if cls.output != "force" and any(a.joint_space for a in part.axes(part.default_params())):
         lines.append(f"    (not for the {plant}: its joints need a controller with a force (torque) output)")
         return "\n".join(lines)
-    for pre in axis_prefixes(plant):
+    for pre, rotary in axis_prefixes(plant):
         lines.append(f"    {pre} = {toml_literal(name)}")
-        for key in controller_keys(name, pre).values():
+        for key in controller_keys(name, pre, rotary).values():
             unit = f" [{key.unit}]" if key.unit and key.unit != "-" else ""
             lines.append(f"    {key.key} = {toml_literal(key.default)}{unit}  {key.doc}")
     return "\n".join(lines)

@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from pneuarm.hinge_units import from_axis, params_class, to_axis
 from pneuarm.params import ParamSet, SensorParams, check_type, nearest, read_toml
 from pneuarm.plants.scenario import (
     LOOP_HZ,
@@ -83,7 +84,7 @@ class AxisSpec:
     its own keys (``options``, the plant's declaration: a joint's feedforward, a cart's start)."""
 
     controller: str
-    controller_params: ParamSet
+    controller_params: ParamSet  # the controller's own Params (a hinge's keys converted: hinge_units)
     reference: Any  # a pneuarm.references object
     reference_spec: Mapping[str, Any]  # the [reference] table as written
     options: ParamSet
@@ -157,7 +158,7 @@ def accepted_keys(doc: Mapping[str, Any]) -> dict[str, ov.Key]:
         name = _name_of(doc, (*axis.table, "controller", "name"))
         out[f"{pre}controller.name"] = ov.Key(f"{pre}controller.name", name, "-", "a registered controller")
         if isinstance(name, str) and name in ov.controller_registry():
-            out.update(ov.controller_keys(name, f"{pre}controller"))
+            out.update(ov.controller_keys(name, f"{pre}controller", axis.rotary))
         kind = _name_of(doc, (*axis.table, "reference", "kind"))
         out.update(reference_keys(axis.unit, kind, f"{pre}reference"))
         out.update(ov.param_keys(axis.prefix.rstrip("."), axis.options))
@@ -192,7 +193,7 @@ def _bound_keys(doc: Mapping[str, Any], part: PlantScenario, pre: str, entry: An
     name = None if axis is None else _name_of(doc, (*axis.table, "controller", "name"))
     if not (isinstance(name, str) and name in ov.controller_registry()):
         return {}
-    return ov.controller_keys(name, f"{pre}.params")
+    return ov.controller_keys(name, f"{pre}.params", axis.rotary)
 
 
 def joint_controllers() -> list[str]:
@@ -293,7 +294,10 @@ def _apply(doc: dict[str, Any], key: str, value: Any) -> None:
     elif path[-2:] == ["controller", "name"]:
         cls = ov.controller_class(value, key)
         table = _name_of(doc, path[:-1], {})
-        keep = {f.name for f in dataclasses.fields(cls.Params)}  # drop what it does not have
+        prefix = ".".join(path[:-1]) + "."
+        axis = next((a for a in _doc_axes(_part(doc), doc) if f"{a.prefix}controller." == prefix), None)
+        rotary = axis is not None and axis.rotary  # drop what it does not have:
+        keep = {f.name for f in dataclasses.fields(params_class(cls.Params, rotary))}
         table = {k: v for k, v in table.items() if k in keep} if isinstance(table, dict) else {}
         ov.nested_set(doc, path[:-1], {**table, "name": value}, key)
     elif path[-2:] == ["reference", "kind"]:
@@ -444,8 +448,8 @@ def _axis(part: PlantScenario, plant_params: Any, axis: ScenarioAxis, table: Map
     if not isinstance(ctrl, Mapping) or "name" not in ctrl:
         raise ValueError(f"{pre}controller.name: missing (a [{pre}controller] table with a name)")
     cls = ov.controller_class(ctrl["name"], f"{pre}controller.name")
-    params = ov.check_param_values(cls.Params(), {k: v for k, v in ctrl.items() if k != "name"},
-                                   f"{pre}controller")
+    params = ov.check_param_values(params_class(cls.Params, axis.rotary)(),
+                                   {k: v for k, v in ctrl.items() if k != "name"}, f"{pre}controller")
     if axis.joint_space:
         _check_joint_units(cls, params, pre)
     rate_hz = getattr(params, "rate_hz", 100.0)
@@ -467,7 +471,7 @@ def _axis(part: PlantScenario, plant_params: Any, axis: ScenarioAxis, table: Map
         raise ValueError(f"{pre}model_update_s = {options.model_update_s!r}: controller {cls.name!r} "
                          "has no model to update (only the MPCs do)")
     part.check_axis(plant_params, axis, options, voltage)
-    return AxisSpec(controller=cls.name, controller_params=params, reference=reference,
+    return AxisSpec(controller=cls.name, controller_params=to_axis(params), reference=reference,
                     reference_spec=dict(spec), options=options, axis=axis)
 
 
@@ -502,8 +506,9 @@ def _events(part: PlantScenario, doc: Mapping[str, Any], plant_params: Any,
     """The event objects of every registered type the document names (in registration
     order); ``duration_s`` is the run as written (events must lie inside it)."""
     ctx = EventContext(duration_s, part.links(plant_params), {
-        name: EventAxis(ax.axis.prefix.rstrip(".") or f"axis {name}", ax.controller, ax.controller_params,
-                        ax.axis.lo, ax.axis.hi, changeable_params(ov.controller_class(ax.controller, name)))
+        name: EventAxis(ax.axis.prefix.rstrip(".") or f"axis {name}", ax.controller,
+                        from_axis(ax.controller_params, ax.axis.rotary), ax.axis.lo, ax.axis.hi,
+                        changeable_params(ov.controller_class(ax.controller, name), ax.axis.rotary))
         for name, ax in axes.items()})
     out = []
     for key, cls in scenario_events().items():

@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
+from pneuarm.hinge_units import piston_names, user_name
 from pneuarm.params import ParamSet, nearest, param
 
 MAX_SPEED_M_PER_S = 10.0  # a hand faster than this is no longer an impact of §6.4.2
@@ -68,9 +69,12 @@ BOUNDS = ("k_max_n_per_m", "b_max_ns_per_m", "m_max_kg")
 reset (a PID's gains), so a change during a run would be ignored or half applied."""
 
 
-def changeable_params(controller_cls: type) -> tuple[str, ...]:
-    """The parameters a ``BoundChange`` may change on a controller of this class."""
-    return BOUNDS if hasattr(controller_cls, "set_bounds") else ()
+def changeable_params(controller_cls: type, rotary: bool = False) -> tuple[str, ...]:
+    """The parameters a ``BoundChange`` may change on a controller of this class, by the
+    names its user writes on the axis (a hinge's units on a hinge: ``pneuarm.hinge_units``)."""
+    if not hasattr(controller_cls, "set_bounds"):
+        return ()
+    return tuple(user_name(controller_cls.Params, n, rotary) for n in BOUNDS)
 
 
 class EventAxis(NamedTuple):
@@ -78,7 +82,7 @@ class EventAxis(NamedTuple):
 
     where: str  # how messages name it: "joints.theta13", or "axis x" on a one-axis plant
     controller: str  # its controller's registered name
-    params: ParamSet  # that controller's parameters in this scenario
+    params: ParamSet  # that controller's parameters in this scenario, in the axis's units
     lo: float  # its usable range (m or rad)
     hi: float
     changeable: tuple[str, ...] = ()  # what a BoundChange may change (``changeable_params``)
@@ -484,7 +488,8 @@ class BoundChange(ScenarioEvent):
                                  "during a run" + (f" (it can change {', '.join(axis.changeable)})"
                                                    if axis.changeable else " (only the MPCs' bounds can change)"))
         changed = axis.params.with_overrides(dict(table), prefix=f"{where}.params")
-        return BoundChange(self.t_s, self.joint, {k: getattr(changed, k) for k in table})
+        # the run's change, by the controller's own field names
+        return BoundChange(self.t_s, self.joint, piston_names(type(changed), {k: getattr(changed, k) for k in table}))
 
     @staticmethod
     def schedule(changes: list[BoundChange], plant, loop) -> Callable[[float], None]:

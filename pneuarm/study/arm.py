@@ -70,7 +70,7 @@ def stiffness_steps() -> list[str]:
 def push_link3_bounds() -> list[str]:
     rows = ["| θ13 bound N m/rad | θ13 deflection under 9 N on link 3, deg |", "|---|---|"]
     for k in (1000.0, 50.0, 10.0, 5.0, 2.0, 1.0):
-        m, _ = run_arm_scenario(load_scenario("arm-push-link3", [f"joints.theta13.controller.k_max_n_per_m={k}"]))
+        m, _ = run_arm_scenario(load_scenario("arm-push-link3", [f"joints.theta13.controller.k_max_nm_per_rad={k}"]))
         rows.append(f"| {k:g} | {m['joints']['theta13']['max_deflection_deg']:.1f} |")
     return rows
 
@@ -80,7 +80,7 @@ def theta13_bound() -> list[str]:
     rows = ["| arm-theta13-bound variant | θ13 RMSE 1-10 s deg | θ13 RMSE 10.5-20 s deg | θ35 range 1-10 s / 10.5-20 s deg |",
             "|---|---|---|---|"]
     for label, sets in (("40 N m/rad, θ35 moves from 10 s (scenario)", []),
-                        ("unbounded θ13 (1000 N m/rad)", ["joints.theta13.controller.k_max_n_per_m=1000"]),
+                        ("unbounded θ13 (1000 N m/rad)", ["joints.theta13.controller.k_max_nm_per_rad=1000"]),
                         ("40 N m/rad, θ35 held throughout", ["joints.theta35.reference.amplitude_deg=0"])):
         _, (tr, _) = run_arm_scenario(load_scenario("arm-theta13-bound", sets))
         t, e13, th35 = tr["t"], _deg(tr["theta13"] - tr["theta13_ref"]), _deg(tr["theta35"])

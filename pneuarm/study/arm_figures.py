@@ -196,8 +196,8 @@ FIGURES: dict[str, tuple[str, tuple[str, ...], Callable[[Any, float], dict[str, 
     "fig60": ("arm-mpc-pid", (), read_push),
     "fig61": ("arm-stiffness-steps", (), read_stiffness_steps),
     "fig62": ("arm-theta13-bound", (), read_theta13_bound),
-    "fig62_text50": ("arm-theta13-bound", ("joints.theta13.controller.k_max_n_per_m=50",), read_theta13_bound),
-    "fig62_unbounded": ("arm-theta13-bound", ("joints.theta13.controller.k_max_n_per_m=1000",), read_theta13_bound),
+    "fig62_text50": ("arm-theta13-bound", ("joints.theta13.controller.k_max_nm_per_rad=50",), read_theta13_bound),
+    "fig62_unbounded": ("arm-theta13-bound", ("joints.theta13.controller.k_max_nm_per_rad=1000",), read_theta13_bound),
     "fig62_held": ("arm-theta13-bound", ("joints.theta35.reference.amplitude_deg=0",), read_theta13_bound),
 }
 

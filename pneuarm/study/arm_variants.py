@@ -41,7 +41,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "thesis, exact arms, secant K": (THESIS, EXACT_ARMS, SECANT),
     "thesis, integral 1e4": (THESIS, *STRONG_INTEGRAL),
     "thesis, exact arms, integral 1e4": (THESIS, EXACT_ARMS, *STRONG_INTEGRAL),
-    "thesis, du_max 0.63 N m": (THESIS, "joints.theta13.controller.du_max_n=0.63"),
+    "thesis, du_max 0.63 N m": (THESIS, "joints.theta13.controller.du_max_nm=0.63"),
 }
 """The variants: pneuarm's configuration, without its feedforward, the thesis's, and the
 thesis's with one reading changed: exact force maps instead of eqs. 101-102 (which are 1.2-1.7x
@@ -74,7 +74,7 @@ def measure_variant(sets: tuple[str, ...]) -> dict[str, float]:
         out.update({f"{name}.{k}": v for k, v in push_deflections(trace, twin).items()})
     for label, k_max in (("40", 40.0), ("unbounded", 1000.0)):
         bound = load_scenario("arm-theta13-bound", [*sets, f"duration_s={BOUND_S}",
-                                                    f"joints.theta13.controller.k_max_n_per_m={k_max}"])
+                                                    f"joints.theta13.controller.k_max_nm_per_rad={k_max}"])
         out[f"fig62.{label}.theta13.rmse_deg"] = read_theta13_bound(bound, 0.0)["theta13.rmse_before_deg"]
     return out
 

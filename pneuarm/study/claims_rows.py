@@ -370,7 +370,7 @@ def _torque_limit(c: Cells, col: str) -> dict[str, float]:
         from pneuarm.study.arm_figures import measure_figure
 
         c.store[key] = measure_figure("fig55", ARM_COLUMNS[col], c.starts,
-                                      sets=("joints.theta35.controller.f_max_n=6.0",))
+                                      sets=("joints.theta35.controller.f_max_nm=6.0",))
     return {"half": half["theta35.rmse_deg"], "full": c.store[key]["theta35.rmse_deg"]["mean"]}
 
 

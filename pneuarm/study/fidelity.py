@@ -274,7 +274,7 @@ def bounds_table() -> str:
         cells = []
         for k in BOUNDS_N_M_PER_RAD:
             m, tr = _arm("arm-push-link3", {**effect_values("arm", effect),
-                                            "joints.theta13.controller.k_max_n_per_m": k}, 8.0, trace=True)
+                                            "joints.theta13.controller.k_max_nm_per_rad": k}, 8.0, trace=True)
             t = tr["t"]
             w = (t >= 1.0) & (t < 5.0)
             free = float(np.max(np.abs(np.degrees(tr["theta13"] - tr["theta13_ref"])[w])))

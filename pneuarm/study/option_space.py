@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from pneuarm.hinge_units import from_axis
 from pneuarm.invariants import InvariantViolation, SimulationDiverged
 from pneuarm.params import ParamSet, SensorParams
 
@@ -125,7 +126,7 @@ def controller_options(spec) -> list[Option]:
     out = []
     for axis, ax in spec.axes.items():
         prefix = "controller" if spec.plant == "testbed" else f"joints.{axis}.controller"
-        params = registry()[ax.controller](ax.controller_params).params
+        params = from_axis(registry()[ax.controller](ax.controller_params).params, ax.axis.rotary)
         for o in options_of(params, prefix):
             if not o.key.endswith(".rate_hz"):  # drawn from the divisors of the fast tick below
                 out.append(o)

@@ -47,6 +47,7 @@ import numpy as np
 
 from pneuarm import references
 from pneuarm.control.base import make_controller, registry
+from pneuarm.hinge_units import params_class, piston_names, user_name
 from pneuarm.invariants import SimulationDiverged
 from pneuarm.scenarios.schema import PISTON_UNIT_OPTIONS
 from pneuarm.sim.events import BoundChange, Impact, Push, Shaker
@@ -82,12 +83,12 @@ REFERENCE_KINDS = ("constant", "sine", "chirp", "steps")
 
 # Sampled sub-ranges (log-uniform) of the numeric parameters; the rest keep their defaults or
 # the values in BASE. Testbed values in piston units (m, N); arm values in joint units (rad,
-# N m), around the tuning of the arm scenarios (scenarios/arm-*.toml). The testbed ranges
+# N m: the keys of pneuarm.hinge_units), around the tuning of the arm scenarios (scenarios/arm-*.toml). The testbed ranges
 # follow Fig. 32's tuning spans where the thesis gives one.
 _MPC_TESTBED = {"k_max_n_per_m": (300.0, 2e4), "b_max_ns_per_m": (10.0, 300.0),
                 "du_max_n": (3.0, 30.0), "f_max_n": (50.0, 200.0), "horizon": (8, 25)}
-_MPC_ARM = {"k_max_n_per_m": (5.0, 1000.0), "b_max_ns_per_m": (0.5, 5.0),
-            "du_max_n": (0.2, 0.6), "f_max_n": (3.0, 10.0), "horizon": (8, 25)}
+_MPC_ARM = {"k_max_nm_per_rad": (5.0, 1000.0), "b_max_nms_per_rad": (0.5, 5.0),
+            "du_max_nm": (0.2, 0.6), "f_max_nm": (3.0, 10.0), "horizon": (8, 25)}
 SPACES: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
     "testbed": {
         "pid": {"kp_n_per_m": (1e3, 2e4), "ki_n_per_m_s": (3e3, 1e5), "kd_ns_per_m": (20.0, 300.0),
@@ -100,40 +101,45 @@ SPACES: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
         "mpc-v1": _MPC_TESTBED, "mpc-v2": _MPC_TESTBED, "open-loop": {},
     },
     "arm": {
-        "pid": {"kp_n_per_m": (20.0, 120.0), "ki_n_per_m_s": (50.0, 500.0), "kd_ns_per_m": (0.3, 4.0),
-                "force_limit_n": (3.0, 10.0), "derivative_cutoff_hz": (10.0, 30.0)},
+        "pid": {"kp_nm_per_rad": (20.0, 120.0), "ki_nm_per_rad_s": (50.0, 500.0), "kd_nms_per_rad": (0.3, 4.0),
+                "force_limit_nm": (3.0, 10.0), "derivative_cutoff_hz": (10.0, 30.0)},
         "lqt": {"q_position": (3e3, 1e5), "q_integral": (1e4, 1e6), "force_loop_hz": (20.0, 60.0),
                 "force_loop_zeta": (0.3, 1.0)},
-        "impedance": {"stiffness_n_per_m": (5.0, 100.0), "damping_ratio": (0.5, 2.0),
-                      "target_mass_kg": (0.005, 0.05)},
+        "impedance": {"stiffness_nm_per_rad": (5.0, 100.0), "damping_ratio": (0.5, 2.0),
+                      "target_mass_kgm2": (0.005, 0.05)},
         "mpc-v1": _MPC_ARM, "mpc-v2": _MPC_ARM,
     },
 }
 # Fixed values besides the defaults: the arm's joint units (from scenarios/arm-*.toml).
-_ARM_MPC_BASE = {"kf_sigma_x_m": 1e-4, "kf_sigma_f_n": 0.05, "kf_sigma_u_n": 0.05,
-                 "kf_sigma_d_n_per_s": 50.0, "integral_clamp_m_s": 0.05}
+_ARM_MPC_BASE = {"kf_sigma_x_rad": 1e-4, "kf_sigma_f_nm": 0.05, "kf_sigma_u_nm": 0.05,
+                 "kf_sigma_d_nm_per_s": 50.0, "integral_clamp_rad_s": 0.05}
 BASE: dict[str, dict[str, dict[str, Any]]] = {
     "testbed": {},
     "arm": {"mpc-v1": _ARM_MPC_BASE, "mpc-v2": _ARM_MPC_BASE,
-            "lqt": {"r_force": 1.0, "viscous_kg_per_s": 0.05, "force_limit_n": 10.0},
-            "impedance": {"mass_estimate_kg": 0.02, "damping_estimate_ns_per_m": 0.05,
-                          "friction_estimate_n": 0.1, "force_limit_n": 10.0}},
+            "lqt": {"r_force": 1.0, "viscous_kgm2_per_s": 0.05, "force_limit_nm": 10.0},
+            "impedance": {"mass_estimate_kgm2": 0.02, "damping_estimate_nms_per_rad": 0.05,
+                          "friction_estimate_nm": 0.1, "force_limit_nm": 10.0}},
 }
 RATES_HZ = (100.0, 200.0, 250.0)  # controller rates drawn (divisors of the 1 kHz fast tick)
 # Documented choices not drawn on the arm: the options the scenario schema refuses on an arm
 # joint (``PISTON_UNIT_OPTIONS``: they compute in piston units whatever the axis).
 EXCLUDED_CHOICES = {"arm": PISTON_UNIT_OPTIONS}
-# What a bound change changes: the MPCs' bounds (Fig. 61), else the dominant gain.
+# What a bound change changes: the MPCs' bounds (Fig. 61), else the dominant gain (the
+# controllers' own field names; on the arm their joint-unit keys, ``_params_class``).
 BOUND_KEYS = {"mpc-v1": ("k_max_n_per_m", "b_max_ns_per_m"), "mpc-v2": ("k_max_n_per_m", "b_max_ns_per_m"),
               "pid": ("kp_n_per_m",), "impedance": ("stiffness_n_per_m",), "smc": ("lambda_per_s",)}
 
 
+def _params_class(plant: str, name: str) -> type:
+    """The parameter set the plant's scenario keys of controller ``name`` follow."""
+    return params_class(registry()[name].Params, plant == "arm")
+
+
 def check_spaces() -> None:
     """Every sampled sub-range lies inside its field's documented range (ValueError if not)."""
-    reg = registry()
     for plant, spaces in SPACES.items():
         for name, space in spaces.items():
-            fields = {f.name: f for f in dataclasses.fields(reg[name].Params)}
+            fields = {f.name: f for f in dataclasses.fields(_params_class(plant, name))}
             for key, (lo, hi) in {**space, **{k: (v, v) for k, v in BASE[plant].get(name, {}).items()}}.items():
                 if key not in fields:
                     raise ValueError(f"SPACES[{plant!r}][{name!r}]: {name} has no parameter {key!r}")
@@ -153,7 +159,7 @@ def draw_params(rng: np.random.Generator, plant: str, name: str) -> dict[str, An
     for key, (lo, hi) in SPACES[plant].get(name, {}).items():  # a new controller: its defaults
         params[key] = int(rng.integers(lo, hi + 1)) if isinstance(lo, int) else _log_uniform(rng, lo, hi)
     excluded = EXCLUDED_CHOICES.get(plant, {})
-    for f in dataclasses.fields(registry()[name].Params):
+    for f in dataclasses.fields(_params_class(plant, name)):
         choices = [c for c in f.metadata.get("choices", ()) if c not in excluded.get(f.name, ())]
         if choices:
             params[f.name] = choices[int(rng.integers(len(choices)))]
@@ -199,11 +205,12 @@ def draw_events(rng: np.random.Generator, kind: str, plant: str, name: str,
     if kind == "bound-change":
         t = float(rng.uniform(0.2, t_end))
         space = SPACES[plant].get(name, {})
-        if not all(k in space for k in BOUND_KEYS[name]):
+        keys = [user_name(registry()[name].Params, k, plant == "arm") for k in BOUND_KEYS[name]]
+        if not all(k in space for k in keys):
             return []
         axes = ("x",) if plant == "testbed" else ("theta13", "theta35")
         return [{"kind": "bound-change", "t_s": t, "joint": str(rng.choice(axes)),
-                 "params": {k: _log_uniform(rng, *space[k]) for k in BOUND_KEYS[name]}}]
+                 "params": {k: _log_uniform(rng, *space[k]) for k in keys}}]
     start = float(rng.uniform(0.2, 0.5 * t_end))
     length = float(rng.uniform(0.2, t_end - start))
     if kind == "shaker-force":
@@ -328,14 +335,17 @@ def build(case: Case):
     plant = make_plant(case.plant)
     refs = [make_reference(r) for r in case.references]
     axes = []
+    keys = _params_class(case.plant, case.controller)  # the case's keys: joint units on the arm
     for params, ref in zip(case.params, refs):
-        ctrl = make_controller(case.controller, params)
+        ctrl = make_controller(case.controller, params, hinge=case.plant == "arm")
         if case.plant == "arm":
             from pneuarm.sim.adapters import JointAdapter
             axes.append(AxisLoop(ctrl, ref, JointAdapter(ctrl, case.feedforward)))
         else:
             axes.append(AxisLoop(ctrl, ref))
-    return plant, axes, [_event(e, refs) for e in case.events]
+    events = [{**e, "params": piston_names(keys, e["params"])} if e["kind"] == "bound-change" else e
+              for e in case.events]
+    return plant, axes, [_event(e, refs) for e in events]
 
 
 MPC_COUNTERS = ("mpc_steps", "mpc_infeasible_steps", "mpc_fallback_steps", "mpc_solver_failures")

@@ -26,9 +26,9 @@ settings) chatters or oscillates when its inertia J < this x T^1.5, T the MPC's 
 between 12 and 20 at 100-1000 Hz; the bore, du_max_n, K_max below 1000 N m/rad and the Kalman
 filter's noise settings do not move it; B_max 1 or 10 instead of 3, a K_max of 1e4 and the
 force-loop model's omega_n x 2 raise it, up to 4x)."""
-PISTON_UNIT_DEFAULTS = ("k_max_n_per_m", "b_max_ns_per_m", "f_max_n", "du_max_n")
-"""MPC parameters whose defaults are the testbed's piston figures (N, N/step, N/m, N s/m):
-on a joint they read as N m, N m/step, N m/rad, N m s/rad; with all of them (and the rest at
+PISTON_UNIT_DEFAULTS = ("k_max_nm_per_rad", "b_max_nms_per_rad", "f_max_nm", "du_max_nm")
+"""MPC parameters (their keys on a joint) whose defaults are the testbed's piston figures
+(N/m, N s/m, N, N/step), taken as N m/rad, N m s/rad, N m, N m/step on a joint; with all of them (and the rest at
 their defaults) the MPC chatters on the measured joints at every inertia and rate
 (scripts/robot_rate_study.py, ``mpc-default``)."""
 MPC_NAMES = ("mpc-v1", "mpc-v2")  # the MPCs, whose bounds default to the piston figures
@@ -181,13 +181,14 @@ def advice(robot: Robot, rows: list[dict], rate_hz: float = DEFAULT_MPC_RATE_HZ)
 
 
 def defaults_warning(c: Cylinder, params: Any) -> str:
-    """The warning for a joint's MPC left at the piston-unit defaults ("" if none is)."""
+    """The warning for a joint's MPC left at the piston-unit defaults ("" if none is);
+    ``params`` in the joint's units (``pneuarm.hinge_units``)."""
     default = type(params)()
     left = [n for n in PISTON_UNIT_DEFAULTS if getattr(params, n) == getattr(default, n)]
     if not left:
         return ""
     return (f"{c.name}: its MPC keeps the testbed's piston-unit defaults {', '.join(f'{n} = {getattr(default, n):g}' for n in left)} "
-            "(N, N/step, N/m, N s/m), read here in joint units (N m, N m/step, N m/rad, N m s/rad); with "
+            "(the testbed's N/m, N s/m, N, N/step, read here as N m/rad, N m s/rad, N m, N m/step); with "
             "them the measured MPC chatters at any inertia (docs/your_robot.md): give them for this joint")
 
 

@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pneuarm.hinge_units import from_axis
 from pneuarm.params import ParamSet, SensorParams, param
 from pneuarm.plants.custom.plant import CustomPlant
 from pneuarm.plants.custom.report import RobotWarning, scenario_advice
@@ -129,7 +130,7 @@ class CustomScenario(PlantScenario):
         starts = [ax.options.start for ax in axes]
         x0 = None if all(math.isnan(s) for s in starts) else [
             float(ax.reference(0.0)) if math.isnan(s) else s for ax, s in zip(axes, starts)]
-        for line in scenario_advice(plant, {a: (ax.controller, ax.controller_params)
+        for line in scenario_advice(plant, {a: (ax.controller, from_axis(ax.controller_params, ax.axis.rotary))
                                             for a, ax in zip(plant.robot.axes, axes)}):
             warnings.warn(f"{scn.name}: {line}", RobotWarning, stacklevel=2)
         return PlantRun(plant, tuple(joint_adapter(ax.options) for ax in axes), x0)
