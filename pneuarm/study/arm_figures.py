@@ -1,7 +1,12 @@
 """The arm's figures of §6.4 (Figs. 55-62) read as their captions read them, under the pneuarm
 and the thesis-faithful configuration, each over perturbed starts (docs/fidelity.md).
 
-    nice -n 10 python -m pneuarm.study.arm_figures --starts 4 --out runs/arm_figures
+    nice -n 10 python -m pneuarm.study.arm_figures --starts 5 --out runs/arm_figures
+
+Each (figure, configuration) runs from ``starts`` starts: the scenario's own and ``starts`` - 1
+moved on both joints by offsets drawn uniformly in ±1e-12 rad from seed ``START_SEED``
+(``pneuarm.study.spread.start_offsets``; the arm's loop amplifies round-off, docs/arm_control.md);
+the tables give the mean and the range over them.
 
 The configurations: ``pneuarm`` (the scenario files as they are: the full model's inertia,
 exact moment arms, gravity fed forward), ``thesis`` (``plant.configuration = "thesis"``: App.
@@ -31,6 +36,7 @@ from pneuarm.plants.scenario import RECOVERY_S, SETTLE_S, tracking_windows
 from pneuarm.study.spread import run_from_start, spread
 
 JOINTS = ("theta13", "theta35")
+STARTS, START_DELTA_RAD, START_SEED = 5, 1e-12, 0  # the perturbed starts of every figure
 THESIS = 'plant.configuration="thesis"'
 NO_FEEDFORWARD = ('joints.theta13.feedforward="none"', 'joints.theta35.feedforward="none"')
 CONFIGURATIONS: dict[str, tuple[str, ...]] = {
@@ -75,6 +81,7 @@ def tracking(trace, plant) -> dict[str, float]:
         out[f"{joint}.rmse_deg"] = _rms(e[free])
         out[f"{joint}.rmse_piston_mm"] = 1e3 * _rms(e_piston[j][free])
         out[f"{joint}.max_error_deg"] = float(np.max(np.abs(e[free])))
+        out[f"{joint}.max_torque_nm"] = float(np.max(np.abs(trace[joint + "_cmd"][free])))
     return out
 
 
@@ -211,17 +218,18 @@ def figure_sets(figure: str, configuration: str) -> list[str]:
     return [*CONFIGURATIONS[configuration], *extra, *sets]
 
 
-def measure_figure(figure: str, configuration: str, starts: int, delta: float = 1e-12,
+def measure_figure(figure: str, configuration: str, starts: int = STARTS, delta: float = START_DELTA_RAD,
                    sets: tuple[str, ...] = ()) -> dict[str, dict[str, float]]:
     """One figure's numbers under one configuration: mean, std, min, max over ``starts``
-    starts (``pneuarm.study.spread``; ``starts`` = 1: the scenario's own start only)."""
+    starts drawn from ``START_SEED`` (``pneuarm.study.spread``; ``starts`` = 1: the
+    scenario's own start only)."""
     from pneuarm.scenarios.schema import load_scenario
 
     scenario, _, reading = FIGURES[figure]
     scn = load_scenario(scenario, figure_sets(figure, configuration) + list(sets))
     if starts == 1:
         return {k: dict(mean=v, std=0.0, min=v, max=v, values=[v]) for k, v in reading(scn, 0.0).items()}
-    return spread(scn, starts, delta, measure=reading)
+    return spread(scn, starts, delta, measure=reading, seed=START_SEED)
 
 
 def run(figures: list[str], configurations: list[str], starts: int, out: Path | None = None,
@@ -264,18 +272,25 @@ FIGURE_ROWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
 )
 
 
+def mean_and_range(s: dict[str, float]) -> str:
+    """"mean (min-max)" of one number's spread, two decimals below 10, one above."""
+    fmt = ".2f" if abs(s["mean"]) < 10 else ".1f"
+    if s["min"] == s["max"]:
+        return format(s["mean"], fmt)
+    return f"{s['mean']:{fmt}} ({s['min']:{fmt}}-{s['max']:{fmt}})"
+
+
 def table_from_cells(cells: dict[str, Any], starts: int) -> list[str]:
     """Markdown of the figures (``FIGURE_ROWS``) per configuration from stored spreads
-    (``docs/claims.json``'s cells: ``["arm", figure, configuration, starts]``), mean ± std."""
+    (``docs/claims.json``'s cells: ``["arm", figure, configuration, starts]``): per number its
+    mean and, where the starts differ, its range (min-max)."""
     cfgs = list(CONFIGURATIONS)
     lines = ["| figure: numbers | " + " | ".join(cfgs) + " |", "|---|" + "---|" * len(cfgs)]
     for fig, label, keys in FIGURE_ROWS:
         cells_row = []
         for cfg in cfgs:
             spread_ = cells.get(json.dumps(["arm", fig, cfg, starts]))
-            cells_row.append("–" if spread_ is None else " / ".join(
-                f"{spread_[k]['mean']:.2f} ± {spread_[k]['std']:.2f}" if spread_[k]["mean"] < 10
-                else f"{spread_[k]['mean']:.1f} ± {spread_[k]['std']:.1f}" for k in keys))
+            cells_row.append("–" if spread_ is None else " / ".join(mean_and_range(spread_[k]) for k in keys))
         lines.append(f"| {label} | " + " | ".join(cells_row) + " |")
     return lines
 
@@ -284,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pneuarm.study.arm_figures", description=__doc__.split("\n\n")[0])
     ap.add_argument("--figures", nargs="*", default=list(FIGURES), choices=list(FIGURES), metavar="FIG")
     ap.add_argument("--configurations", nargs="*", default=list(CONFIGURATIONS), choices=list(CONFIGURATIONS))
-    ap.add_argument("--starts", type=int, default=4, help="perturbed starts per run (1: the scenario's own)")
+    ap.add_argument("--starts", type=int, default=STARTS, help="perturbed starts per run (1: the scenario's own)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="applied to every run")
     ap.add_argument("--out", type=Path, default=None, help="folder for arm_figures.json (resumes it)")
     ap.add_argument("--from-claims", type=Path, default=None, metavar="JSON",

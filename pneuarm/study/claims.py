@@ -189,6 +189,7 @@ def _finite(numbers: dict[str, float]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from pneuarm.study.arm_figures import STARTS
     from pneuarm.study.claims_rows import CLAIMS, Cells
 
     ap = argparse.ArgumentParser(prog="python -m pneuarm.study.claims", description=__doc__.split("\n\n")[0])
@@ -197,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from-results", action="store_true", help="tabulate --results without running")
     ap.add_argument("--only", nargs="*", default=None, metavar="CLAIM", help="re-measure only these claims (the others kept)")
     ap.add_argument("--resume", action="store_true", help="reuse the runs --results holds (a run that stopped)")
-    ap.add_argument("--starts", type=int, default=4, help="perturbed starts of each arm figure")
+    ap.add_argument("--starts", type=int, default=STARTS, help="perturbed starts of each arm figure")
     args = ap.parse_args(argv)
     keys = [c.key for c in CLAIMS]
     bad = [k for k in args.only or [] if k not in keys]

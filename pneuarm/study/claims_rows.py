@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from pneuarm.study.arm_figures import STARTS
 from pneuarm.study.claims import HARDWARE, IDEAL, THESIS, Claim
 from pneuarm.study.fidelity import CHIRP, EXTRA, SINE_S, effect_values, experiment_metrics
 
@@ -29,6 +30,19 @@ TESTBED_COLUMNS = {
 }
 ARM_COLUMNS = {IDEAL: "pneuarm", HARDWARE: "hardware preset", THESIS: "thesis",
                "no feedforward": "no feedforward"}
+DELAY, SENSED_V = "output delay 1 period", "position sensor + differentiated velocity"
+SENSED_V40 = SENSED_V + ", 40-sample average"
+TESTBED_COLUMNS[SENSED_V40] = {**TESTBED_COLUMNS[SENSED_V], "sensors.velocity_average_ticks": 40}
+NO_INTEGRAL, SIMPLE_IMPEDANCE = "PID without integral", "impedance in the simple form (no eq. 50 compensation)"
+B_MAX_50, THIN_LAYER = "B_max 50 N s/m", "SMC boundary layer 1 m/s² (thesis Φ = 10)"
+CONTROLLER_COLUMNS: dict[str, tuple[str, dict[str, Any]]] = {
+    # a column that changes one controller's parameters on the ideal plant (the other
+    # controllers of the claim run as in the ideal column)
+    NO_INTEGRAL: ("pid", {"ki_n_per_m_s": 0.0}),
+    SIMPLE_IMPEDANCE: ("impedance", {"form": "simple"}),
+    B_MAX_50: ("mpc-v1", {"b_max_ns_per_m": 50.0}),
+    THIN_LAYER: ("smc", {"boundary_layer": 1.0}),
+}
 VARIANT = "variant: "  # an arm column measured by pneuarm.study.arm_variants (its variant's name follows)
 AMPLITUDE_MM = 15.4  # centre-large's sine amplitude (tests/test_tracking_targets.py)
 
@@ -38,10 +52,13 @@ class Cells:
     controller, parameters, column), arm figures by (figure, configuration), arm variants by
     name. ``store`` is what ``docs/claims.json`` keeps as its ``cells``."""
 
-    def __init__(self, store: dict[str, Any], starts: int = 4) -> None:
+    def __init__(self, store: dict[str, Any], starts: int = STARTS) -> None:
         self.store, self.starts = store, starts
 
     def testbed(self, experiment: str, controller: str, column: str, **params: Any) -> dict[str, Any]:
+        if column in CONTROLLER_COLUMNS:  # the ideal plant, this controller's parameters changed
+            target, extra = CONTROLLER_COLUMNS[column]
+            return self.testbed(experiment, controller, IDEAL, **(params | extra if controller == target else params))
         key = json.dumps(["testbed", experiment, controller, column, params], sort_keys=True)
         if key not in self.store:
             overrides = {**TESTBED_COLUMNS[column], **{f"controller.{k}": v for k, v in params.items()
@@ -371,7 +388,9 @@ def _torque_limit(c: Cells, col: str) -> dict[str, float]:
 
         c.store[key] = measure_figure("fig55", ARM_COLUMNS[col], c.starts,
                                       sets=("joints.theta35.controller.f_max_n=6.0",))
-    return {"half": half["theta35.rmse_deg"], "full": c.store[key]["theta35.rmse_deg"]["mean"]}
+    full = {k: v["mean"] for k, v in c.store[key].items()}
+    return {"half": half["theta35.rmse_deg"], "full": full["theta35.rmse_deg"],
+            "half_torque": half.get("theta35.max_torque_nm"), "full_torque": full.get("theta35.max_torque_nm")}
 
 
 ARM_PUSH_VARIANTS = tuple(VARIANT + v for v in ("no feedforward", "thesis, exact arms", "thesis, secant K",
@@ -400,12 +419,12 @@ CLAIMS: list[Claim] = [
     Claim("compliance", "§2.2.4", "stiffness under 4 N/mm at the actuator with damping under 100 N s/m (MPC v1 additive, K_max 3 kN/m, fitted K and B)",
           "K < 4000 N/m, B < 100 N s/m", "both", "testbed", _compliance,
           lambda n: n["k"] < 4000.0 and n["b"] < 100.0, lambda n: f"K {_f(n['k'], '.0f')} N/m, B {_f(n['b'], '.0f')} N s/m",
-          (DATASHEET,)),
+          (DATASHEET, DELAY, B_MAX_50)),
     # Chapter 4: the benchmarks (§4.3)
     Claim("smc_stiff", "§4.3.3, Figs. 34, 38", "SMC always stiff (λ = 20, 50, 75 1/s: fitted K)", "never below 5000 N/m",
           "every K ≥ 5000 N/m", "testbed", _sweep("impedance", "smc", "lambda_per_s", (20.0, 50.0, 75.0), "stiffness_n_per_m"),
           lambda n: min(n.values()) >= 5000.0, lambda n: " / ".join(f"{_f(v, '.0f')}" for v in n.values()) + " N/m",
-          (DATASHEET,)),
+          (DATASHEET, DELAY)),
     Claim("smc_accurate", "§4.3.3", "SMC mostly accurate (λ = 20, 50, 75 1/s: 1 Hz RMSE)", "majority < 4 mm",
           "2 of 3 < 4 mm", "testbed", _sweep("sine", "smc", "lambda_per_s", (20.0, 50.0, 75.0), "rmse_mm"),
           lambda n: sum(v < 4.0 for v in n.values()) >= 2, lambda n: " / ".join(_f(v) for v in n.values()) + " mm",
@@ -413,20 +432,20 @@ CLAIMS: list[Claim] = [
     Claim("smc_chatter", "§4.3.2", "SMC's simulated error turns up again from λ ≈ 50 (chatter; 1 Hz RMSE at λ = 30, 50, 75, 100)",
           "minimum at λ ≈ 50", "smallest RMSE at λ = 50", "testbed",
           _sweep("sine", "smc", "lambda_per_s", (30.0, 50.0, 75.0, 100.0), "rmse_mm"),
-          lambda n: min(n, key=n.get) == "50", lambda n: " / ".join(_f(v) for v in n.values()) + " mm", (DATASHEET,)),
+          lambda n: min(n, key=n.get) == "50", lambda n: " / ".join(_f(v) for v in n.values()) + " mm", (DATASHEET, DELAY, THIN_LAYER)),
     Claim("lqr_stiff", "§4.3.3, Figs. 34, 38", "LQR never below ~3 kN/m (Q = 1e6 ... 1e9: fitted K)", "≥ ~3000 N/m",
           "every K ≥ 2700 N/m (~3 kN/m, 10 %)", "testbed",
           _sweep("impedance", "lqt", "q_position", (1e6, 1e7, 1e8, 1e9), "stiffness_n_per_m"),
-          lambda n: min(n.values()) >= 2700.0, lambda n: " / ".join(_f(v, '.0f') for v in n.values()) + " N/m", (DATASHEET,)),
+          lambda n: min(n.values()) >= 2700.0, lambda n: " / ".join(_f(v, '.0f') for v in n.values()) + " N/m", (DATASHEET, DELAY)),
     Claim("lqr_bandwidth", "§4.3.3, Fig. 38", "LQR's bandwidth (Q = 1e7, 1e8)", "3-5 Hz", "both in 3-5 Hz", "testbed",
           _bandwidths((("1e7", ("lqt", {"q_position": 1e7})), ("1e8", ("lqt", {"q_position": 1e8})))),
           lambda n: all(3.0 <= n[q] <= 5.0 and n[q + "_crossed"] for q in ("1e7", "1e8")),
-          lambda n: " / ".join(_bw_text(n[q], n[q + "_crossed"]) for q in ("1e7", "1e8")) + " Hz", (DATASHEET,)),
+          lambda n: " / ".join(_bw_text(n[q], n[q + "_crossed"]) for q in ("1e7", "1e8")) + " Hz", (DATASHEET, DELAY)),
     Claim("stiff_bandwidth", "§4.3.3, Fig. 38", "PID (K_p 15 kN/m) and impedance (k = 10 kN/m) bandwidth at the stiff end",
           "4-10 Hz", "both in 4-10 Hz", "testbed",
           _bandwidths((("pid", ("pid", {"kp_n_per_m": 15000.0})), ("impedance", ("impedance", {"stiffness_n_per_m": 10000.0})))),
           lambda n: all(4.0 <= n[k] <= 10.0 and n[k + "_crossed"] for k in ("pid", "impedance")),
-          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("pid", "impedance")) + " Hz", (DATASHEET,)),
+          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("pid", "impedance")) + " Hz", (DATASHEET, DELAY)),
     Claim("imp_bandwidth", "§4.3.3, §5.5", "impedance control's bandwidth below 3000 N/m (k = 2000 N/m)", "< 1 Hz",
           "< 1 Hz", "testbed", _bandwidths((("k2000", ("impedance", {"stiffness_n_per_m": 2000.0})),)),
           lambda n: n["k2000"] < 1.0 and bool(n["k2000_crossed"]),
@@ -434,7 +453,7 @@ CLAIMS: list[Claim] = [
     Claim("hold_force", "§4.3.3, Fig. 36", "the most accurate benchmarks' interaction force (release test, 15 mm push: PID K_p 15 kN/m, impedance k = 10 kN/m)",
           "150-200 N", "the larger within 150-200 N ± 25 %", "testbed", _hold_forces,
           lambda n: 112.5 <= max(n.values()) <= 250.0, lambda n: f"{_f(n['pid'], '.0f')} / {_f(n['impedance'], '.0f')} N",
-          (DATASHEET,), note="PID's integral winds up against the push to its 250 N limit (docs/benchmarks.md)"),
+          (DATASHEET, NO_INTEGRAL), note="PID's integral winds up against the push to its 250 N limit (docs/benchmarks.md)"),
     Claim("release_target", "§4.3.3, Fig. 37", "only impedance control approaches zero overshoot and steady-state error after release (|overshoot| + SS error, default gains, 15 mm push)",
           "impedance nearest zero", "impedance's is the smallest and < 1 mm", "testbed", _release_targets,
           lambda n: min(n, key=n.get) == "impedance" and n["impedance"] < 1.0,
@@ -470,7 +489,7 @@ CLAIMS: list[Claim] = [
     Claim("friction_hw", "§5.4.2", "... and fails on the hardware (the rig's velocity was differentiated)", "fails; the reference velocity was used",
           "measured ≥ none (no better than no compensation)", "testbed", _friction_velocity,
           lambda n: n["estimate"] >= n["none"],
-          lambda n: f"{_f(n['estimate'])} / {_f(n['reference'])} / {_f(n['none'])} mm", ("position sensor + differentiated velocity", DATASHEET)),
+          lambda n: f"{_f(n['estimate'])} / {_f(n['reference'])} / {_f(n['none'])} mm", (SENSED_V, SENSED_V40, DELAY, DATASHEET)),
     Claim("friction_needed", "§5.5, Fig. 47", "friction compensation is necessary for the best MPC (v1 K_max 5 kN/m: none / additive / cascaded)",
           "necessary", "additive ≤ 0.7 × none", "testbed", _compensations("mpc-v1", k_max_n_per_m=5000.0),
           lambda n: n["additive"] <= 0.7 * n["none"], lambda n: " / ".join(_f(v) for v in n.values()) + " mm", (DATASHEET,)),
@@ -482,11 +501,11 @@ CLAIMS: list[Claim] = [
           _bandwidths((("2000", ("mpc-v2", {"k_max_n_per_m": 2000.0, "friction": "additive"})),
                        ("3000", ("mpc-v2", {"k_max_n_per_m": 3000.0, "friction": "additive"})))),
           lambda n: all(2.5 <= n[k] < 4.5 and n[k + "_crossed"] for k in ("2000", "3000")),
-          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("2000", "3000")) + " Hz", (DATASHEET,)),
+          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("2000", "3000")) + " Hz", (DATASHEET, DELAY, SENSED_V)),
     Claim("level_off", "§5.5, Fig. 50", "MPC's fitted stiffness levels off with a high bound (v1 additive, K_max 8 / 30 kN/m)",
           "levels at 3000-5000 N/m", "both in 3000-5000 N/m, within 10 % of each other", "testbed", _level_off,
           lambda n: all(3000.0 <= v <= 5000.0 for v in n.values()) and abs(n["30000"] / n["8000"] - 1.0) <= 0.1,
-          lambda n: f"{_f(n['8000'], '.0f')} / {_f(n['30000'], '.0f')} N/m", (DATASHEET,)),
+          lambda n: f"{_f(n['8000'], '.0f')} / {_f(n['30000'], '.0f')} N/m", (DATASHEET, DELAY, SENSED_V)),
     Claim("admittance_bound", "§5.5, Fig. 51", "admittance-constrained MPC respects the bound in the perturbation stiffness; impedance control meets its target (release stiffness / bound: v2 at 3, 8 kN/m; impedance k = 3 kN/m)",
           "v2 ≤ bound, impedance ≈ target", "v2 ≤ 1.05 bound, impedance within 5 %", "testbed", _admittance_release,
           lambda n: n["v2_3000"] <= 1.05 and n["v2_8000"] <= 1.05 and abs(n["impedance_3000"] - 1.0) <= 0.05,
@@ -494,7 +513,7 @@ CLAIMS: list[Claim] = [
     Claim("matches_benchmarks", "§5.5, Fig. 46", "MPC's tracking at least matches a benchmark's at the same stiffness (v1 additive K_max 3 kN/m vs impedance k = 3 kN/m: RMSE at fitted K)",
           "matches or improves", "MPC RMSE ≤ impedance's", "testbed", _matched, lambda n: n["mpc"] <= n["impedance"],
           lambda n: f"{_f(n['mpc'])} mm at {_f(n['mpc_k'], '.0f')} vs {_f(n['impedance'])} mm at {_f(n['impedance_k'], '.0f')} N/m",
-          (DATASHEET,)),
+          (DATASHEET, SIMPLE_IMPEDANCE)),
     Claim("best_mpc", "§5.5, §6.4.1", "the best MPC tracking (v1 additive, K_max 5 / 30 kN/m: 1 Hz RMSE)", "1-2 mm (hardware)",
           "the best in 0.75-2.5 mm (1-2 mm ± 25 %)", "testbed", _best_mpc,
           lambda n: 0.75 <= min(n.values()) <= 2.5, lambda n: f"{_f(n['5000'])} / {_f(n['30000'])} mm", (DATASHEET,)),
@@ -560,7 +579,8 @@ CLAIMS: list[Claim] = [
           lambda n: f"{_f(n['40.theta13.rmse_after_deg'])} / {_f(n['held.theta13.rmse_after_deg'])}°", ("no feedforward",)),
     Claim("torque_limit", "§6.3.2", "too high a torque limit is detrimental on θ35 (θ35 RMSE at half / full limit, 3 / 6 N m)",
           "half the limit better", "half < full", "arm", _torque_limit, lambda n: n["half"] < n["full"],
-          lambda n: f"{_f(n['half'])} / {_f(n['full'])}°", ("no feedforward",)),
+          lambda n: f"{_f(n['half'])} / {_f(n['full'])}° (largest θ35 command {_f(n.get('half_torque'))} / {_f(n.get('full_torque'))} N m)",
+          ("no feedforward",)),
     Claim("tet", "§6.4.4", "two MPCs cost more than one (controller time per tick, mean: arm-mpc-pid / arm-track)",
           "1.5 / 4.3 ms (2.9x)", "ratio in 2-3.5", "arm", _tet,
           lambda n: 2.0 <= n["two"] / n["one"] <= 3.5,

@@ -1,8 +1,9 @@
 """How many digits of a scenario's metrics mean something: the scenario from starts moved by
-k * delta (k = 0 .. starts - 1) on every axis, and per numeric metric its mean, standard
-deviation, minimum and maximum over the starts.
+k * delta (k = 0 .. starts - 1) on every axis, or (``--seed``) by offsets drawn uniformly in
+[-delta, delta] from that seed (start 0 the scenario's own), and per numeric metric its mean,
+standard deviation, minimum and maximum over the starts.
 
-    python -m pneuarm.study.spread --scenario arm-track --starts 8 --delta 1e-12 [--set key=value]
+    python -m pneuarm.study.spread --scenario arm-track --starts 8 --delta 1e-12 [--seed 0] [--set key=value]
 
 A closed loop that amplifies round-off (the arm's: two MPCs, stiff seal friction, DAQP's active
 sets) gives a different trajectory from a start 1e-12 rad away, with the same statistics; its
@@ -59,17 +60,29 @@ def scenario_measure(scn, offset: float) -> dict[str, float]:
                          if k != "timings"})
 
 
+def start_offsets(starts: int, delta: float, seed: int | None = None) -> list[float]:
+    """The start offsets (m or rad, the same on every axis): k * ``delta``, or with ``seed``
+    0 then ``starts`` - 1 draws uniform in [-``delta``, ``delta``] from ``default_rng(seed)``."""
+    if seed is None:
+        return [k * delta for k in range(starts)]
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed = {seed!r}: must be an integer or None")
+    draws = np.random.default_rng(seed).uniform(-delta, delta, starts - 1)
+    return [0.0, *(float(d) for d in draws)]
+
+
 def spread(scn, starts: int = 8, delta: float = 1e-12,
-           measure: Callable[[Any, float], dict[str, float]] | None = None) -> dict[str, dict[str, float]]:
+           measure: Callable[[Any, float], dict[str, float]] | None = None,
+           seed: int | None = None) -> dict[str, dict[str, float]]:
     """Per number of ``measure(scn, offset)`` (default: the scenario's metrics): mean, std,
     min, max and the values over ``starts`` runs from the scenario's start moved by
-    k * ``delta`` (axis units: m or rad) on every axis."""
+    ``start_offsets(starts, delta, seed)`` (axis units: m or rad) on every axis."""
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 2:
         raise ValueError(f"starts = {starts!r}: must be an integer >= 2")
     if not (isinstance(delta, (int, float)) and math.isfinite(delta) and delta >= 0):
         raise ValueError(f"delta = {delta!r}: must be a finite number >= 0")
     measure = measure or scenario_measure
-    rows = [measure(scn, k * delta) for k in range(starts)]
+    rows = [measure(scn, offset) for offset in start_offsets(starts, delta, seed)]
     keys = [key for key in rows[0] if all(key in r for r in rows)]
     out = {}
     for key in keys:
@@ -96,11 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="arm-track")
     ap.add_argument("--starts", type=int, default=8)
     ap.add_argument("--delta", type=float, default=1e-12, help="start offset per run (m or rad)")
+    ap.add_argument("--seed", type=int, default=None, help="draw the offsets in [-delta, delta] from this seed")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", type=Path, default=None, help="folder for spread.json")
     args = ap.parse_args(argv)
     try:
-        result = spread(load_scenario(args.scenario, args.set), args.starts, args.delta)
+        result = spread(load_scenario(args.scenario, args.set), args.starts, args.delta, seed=args.seed)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
