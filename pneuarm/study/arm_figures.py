@@ -280,16 +280,25 @@ def mean_and_range(s: dict[str, float]) -> str:
     return f"{s['mean']:{fmt}} ({s['min']:{fmt}}-{s['max']:{fmt}})"
 
 
-def table_from_cells(cells: dict[str, Any], starts: int) -> list[str]:
+def stored_spread(cells: dict[str, Any], figure: str, configuration: str) -> tuple[int, dict[str, Any] | None]:
+    """(starts, spread) of the stored cell ``["arm", figure, configuration, starts]`` with the
+    most starts (0, None: none stored)."""
+    stored = [(n, cells[key]) for n in range(64, 0, -1)
+              if (key := json.dumps(["arm", figure, configuration, n])) in cells]
+    return stored[0] if stored else (0, None)
+
+
+def table_from_cells(cells: dict[str, Any]) -> list[str]:
     """Markdown of the figures (``FIGURE_ROWS``) per configuration from stored spreads
-    (``docs/claims.json``'s cells: ``["arm", figure, configuration, starts]``): per number its
-    mean and, where the starts differ, its range (min-max)."""
+    (``docs/claims.json``'s cells: ``["arm", figure, configuration, starts]``, the most starts
+    stored): per number its mean and, where the starts differ, its range (min-max)."""
     cfgs = list(CONFIGURATIONS)
-    lines = ["| figure: numbers | " + " | ".join(cfgs) + " |", "|---|" + "---|" * len(cfgs)]
+    head = [f"{cfg} ({stored_spread(cells, 'fig55', cfg)[0]} starts)" for cfg in cfgs]
+    lines = ["| figure: numbers | " + " | ".join(head) + " |", "|---|" + "---|" * len(cfgs)]
     for fig, label, keys in FIGURE_ROWS:
         cells_row = []
         for cfg in cfgs:
-            spread_ = cells.get(json.dumps(["arm", fig, cfg, starts]))
+            spread_ = stored_spread(cells, fig, cfg)[1]
             cells_row.append("–" if spread_ is None else " / ".join(mean_and_range(spread_[k]) for k in keys))
         lines.append(f"| {label} | " + " | ".join(cells_row) + " |")
     return lines
@@ -306,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="tabulate the figures docs/claims.json measured instead of running")
     args = ap.parse_args(argv)
     if args.from_claims is not None:
-        print("\n".join(table_from_cells(json.loads(args.from_claims.read_text())["cells"], args.starts)))
+        print("\n".join(table_from_cells(json.loads(args.from_claims.read_text())["cells"])))
         return 0
     if args.starts < 1:
         print(f"error: starts = {args.starts}: must be >= 1", file=sys.stderr)

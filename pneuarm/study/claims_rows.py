@@ -43,6 +43,8 @@ CONTROLLER_COLUMNS: dict[str, tuple[str, dict[str, Any]]] = {
     B_MAX_50: ("mpc-v1", {"b_max_ns_per_m": 50.0}),
     THIN_LAYER: ("smc", {"boundary_layer": 1.0}),
 }
+FIGURE_CONFIGURATIONS = ("pneuarm", "thesis")  # every arm figure over ``STARTS`` starts under these
+INTERVENTION_STARTS = 2  # the no-feedforward and hardware-preset columns: interventions, fewer starts
 VARIANT = "variant: "  # an arm column measured by pneuarm.study.arm_variants (its variant's name follows)
 AMPLITUDE_MM = 15.4  # centre-large's sine amplitude (tests/test_tracking_targets.py)
 
@@ -54,6 +56,11 @@ class Cells:
 
     def __init__(self, store: dict[str, Any], starts: int = STARTS) -> None:
         self.store, self.starts = store, starts
+
+    def arm_starts(self, configuration: str) -> int:
+        """The starts of one configuration's figures: ``starts`` for the two configurations
+        the figures are read under, ``INTERVENTION_STARTS`` for the others."""
+        return self.starts if configuration in FIGURE_CONFIGURATIONS else min(self.starts, INTERVENTION_STARTS)
 
     def testbed(self, experiment: str, controller: str, column: str, **params: Any) -> dict[str, Any]:
         if column in CONTROLLER_COLUMNS:  # the ideal plant, this controller's parameters changed
@@ -77,9 +84,9 @@ class Cells:
         from pneuarm.study.arm_figures import measure_figure
 
         cfg = ARM_COLUMNS[column]
-        key = json.dumps(["arm", figure, cfg, self.starts])
+        key = json.dumps(["arm", figure, cfg, self.arm_starts(cfg)])
         if key not in self.store:
-            self.store[key] = measure_figure(figure, cfg, self.starts)
+            self.store[key] = measure_figure(figure, cfg, self.arm_starts(cfg))
         return {k: v["mean"] for k, v in self.store[key].items()}
 
     def all_figures(self) -> None:
@@ -382,11 +389,12 @@ def _tet(c: Cells, col: str) -> dict[str, float]:
 
 def _torque_limit(c: Cells, col: str) -> dict[str, float]:
     half = c.arm("fig55", col)
-    key = json.dumps(["arm-full-limit", ARM_COLUMNS[col], c.starts])
+    starts = c.arm_starts(ARM_COLUMNS[col])
+    key = json.dumps(["arm-full-limit", ARM_COLUMNS[col], starts])
     if key not in c.store:
         from pneuarm.study.arm_figures import measure_figure
 
-        c.store[key] = measure_figure("fig55", ARM_COLUMNS[col], c.starts,
+        c.store[key] = measure_figure("fig55", ARM_COLUMNS[col], starts,
                                       sets=("joints.theta35.controller.f_max_n=6.0",))
     full = {k: v["mean"] for k, v in c.store[key].items()}
     return {"half": half["theta35.rmse_deg"], "full": full["theta35.rmse_deg"],
@@ -424,7 +432,7 @@ CLAIMS: list[Claim] = [
     Claim("smc_stiff", "§4.3.3, Figs. 34, 38", "SMC always stiff (λ = 20, 50, 75 1/s: fitted K)", "never below 5000 N/m",
           "every K ≥ 5000 N/m", "testbed", _sweep("impedance", "smc", "lambda_per_s", (20.0, 50.0, 75.0), "stiffness_n_per_m"),
           lambda n: min(n.values()) >= 5000.0, lambda n: " / ".join(f"{_f(v, '.0f')}" for v in n.values()) + " N/m",
-          (DATASHEET, DELAY)),
+          (DATASHEET,)),
     Claim("smc_accurate", "§4.3.3", "SMC mostly accurate (λ = 20, 50, 75 1/s: 1 Hz RMSE)", "majority < 4 mm",
           "2 of 3 < 4 mm", "testbed", _sweep("sine", "smc", "lambda_per_s", (20.0, 50.0, 75.0), "rmse_mm"),
           lambda n: sum(v < 4.0 for v in n.values()) >= 2, lambda n: " / ".join(_f(v) for v in n.values()) + " mm",
@@ -436,16 +444,16 @@ CLAIMS: list[Claim] = [
     Claim("lqr_stiff", "§4.3.3, Figs. 34, 38", "LQR never below ~3 kN/m (Q = 1e6 ... 1e9: fitted K)", "≥ ~3000 N/m",
           "every K ≥ 2700 N/m (~3 kN/m, 10 %)", "testbed",
           _sweep("impedance", "lqt", "q_position", (1e6, 1e7, 1e8, 1e9), "stiffness_n_per_m"),
-          lambda n: min(n.values()) >= 2700.0, lambda n: " / ".join(_f(v, '.0f') for v in n.values()) + " N/m", (DATASHEET, DELAY)),
+          lambda n: min(n.values()) >= 2700.0, lambda n: " / ".join(_f(v, '.0f') for v in n.values()) + " N/m", (DATASHEET,)),
     Claim("lqr_bandwidth", "§4.3.3, Fig. 38", "LQR's bandwidth (Q = 1e7, 1e8)", "3-5 Hz", "both in 3-5 Hz", "testbed",
           _bandwidths((("1e7", ("lqt", {"q_position": 1e7})), ("1e8", ("lqt", {"q_position": 1e8})))),
           lambda n: all(3.0 <= n[q] <= 5.0 and n[q + "_crossed"] for q in ("1e7", "1e8")),
-          lambda n: " / ".join(_bw_text(n[q], n[q + "_crossed"]) for q in ("1e7", "1e8")) + " Hz", (DATASHEET, DELAY)),
+          lambda n: " / ".join(_bw_text(n[q], n[q + "_crossed"]) for q in ("1e7", "1e8")) + " Hz", (DATASHEET,)),
     Claim("stiff_bandwidth", "§4.3.3, Fig. 38", "PID (K_p 15 kN/m) and impedance (k = 10 kN/m) bandwidth at the stiff end",
           "4-10 Hz", "both in 4-10 Hz", "testbed",
           _bandwidths((("pid", ("pid", {"kp_n_per_m": 15000.0})), ("impedance", ("impedance", {"stiffness_n_per_m": 10000.0})))),
           lambda n: all(4.0 <= n[k] <= 10.0 and n[k + "_crossed"] for k in ("pid", "impedance")),
-          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("pid", "impedance")) + " Hz", (DATASHEET, DELAY)),
+          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("pid", "impedance")) + " Hz", (DATASHEET,)),
     Claim("imp_bandwidth", "§4.3.3, §5.5", "impedance control's bandwidth below 3000 N/m (k = 2000 N/m)", "< 1 Hz",
           "< 1 Hz", "testbed", _bandwidths((("k2000", ("impedance", {"stiffness_n_per_m": 2000.0})),)),
           lambda n: n["k2000"] < 1.0 and bool(n["k2000_crossed"]),
@@ -501,11 +509,11 @@ CLAIMS: list[Claim] = [
           _bandwidths((("2000", ("mpc-v2", {"k_max_n_per_m": 2000.0, "friction": "additive"})),
                        ("3000", ("mpc-v2", {"k_max_n_per_m": 3000.0, "friction": "additive"})))),
           lambda n: all(2.5 <= n[k] < 4.5 and n[k + "_crossed"] for k in ("2000", "3000")),
-          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("2000", "3000")) + " Hz", (DATASHEET, DELAY, SENSED_V)),
+          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("2000", "3000")) + " Hz", (DATASHEET, DELAY)),
     Claim("level_off", "§5.5, Fig. 50", "MPC's fitted stiffness levels off with a high bound (v1 additive, K_max 8 / 30 kN/m)",
           "levels at 3000-5000 N/m", "both in 3000-5000 N/m, within 10 % of each other", "testbed", _level_off,
           lambda n: all(3000.0 <= v <= 5000.0 for v in n.values()) and abs(n["30000"] / n["8000"] - 1.0) <= 0.1,
-          lambda n: f"{_f(n['8000'], '.0f')} / {_f(n['30000'], '.0f')} N/m", (DATASHEET, DELAY, SENSED_V)),
+          lambda n: f"{_f(n['8000'], '.0f')} / {_f(n['30000'], '.0f')} N/m", (DATASHEET, DELAY)),
     Claim("admittance_bound", "§5.5, Fig. 51", "admittance-constrained MPC respects the bound in the perturbation stiffness; impedance control meets its target (release stiffness / bound: v2 at 3, 8 kN/m; impedance k = 3 kN/m)",
           "v2 ≤ bound, impedance ≈ target", "v2 ≤ 1.05 bound, impedance within 5 %", "testbed", _admittance_release,
           lambda n: n["v2_3000"] <= 1.05 and n["v2_8000"] <= 1.05 and abs(n["impedance_3000"] - 1.0) <= 0.05,
