@@ -387,15 +387,20 @@ def _tet(c: Cells, col: str) -> dict[str, float]:
     return c.store[key]
 
 
+LINK5_LIMIT = {"pneuarm, 9 N on link 5 (Fig. 57)": "pneuarm", "thesis, 9 N on link 5 (Fig. 57)": "thesis"}
+"""Torque-limit columns on Fig. 57's push (θ35 takes it), where arm-track's commands stay far
+below the limit: tracking outside the push at the half and the full limit."""
+
+
 def _torque_limit(c: Cells, col: str) -> dict[str, float]:
-    half = c.arm("fig55", col)
-    starts = c.arm_starts(ARM_COLUMNS[col])
-    key = json.dumps(["arm-full-limit", ARM_COLUMNS[col], starts])
+    figure, cfg = ("fig57", LINK5_LIMIT[col]) if col in LINK5_LIMIT else ("fig55", ARM_COLUMNS[col])
+    half = c.arm(figure, {v: k for k, v in ARM_COLUMNS.items()}[cfg])
+    starts = c.arm_starts(cfg)
+    key = json.dumps(["arm-full-limit", cfg, starts] + ([figure] if figure != "fig55" else []))
     if key not in c.store:
         from pneuarm.study.arm_figures import measure_figure
 
-        c.store[key] = measure_figure("fig55", ARM_COLUMNS[col], starts,
-                                      sets=("joints.theta35.controller.f_max_n=6.0",))
+        c.store[key] = measure_figure(figure, cfg, starts, sets=("joints.theta35.controller.f_max_n=6.0",))
     full = {k: v["mean"] for k, v in c.store[key].items()}
     return {"half": half["theta35.rmse_deg"], "full": full["theta35.rmse_deg"],
             "half_torque": half.get("theta35.max_torque_nm"), "full_torque": full.get("theta35.max_torque_nm")}
@@ -432,7 +437,7 @@ CLAIMS: list[Claim] = [
     Claim("smc_stiff", "§4.3.3, Figs. 34, 38", "SMC always stiff (λ = 20, 50, 75 1/s: fitted K)", "never below 5000 N/m",
           "every K ≥ 5000 N/m", "testbed", _sweep("impedance", "smc", "lambda_per_s", (20.0, 50.0, 75.0), "stiffness_n_per_m"),
           lambda n: min(n.values()) >= 5000.0, lambda n: " / ".join(f"{_f(v, '.0f')}" for v in n.values()) + " N/m",
-          (DATASHEET,)),
+          (DATASHEET, DELAY, THIN_LAYER)),
     Claim("smc_accurate", "§4.3.3", "SMC mostly accurate (λ = 20, 50, 75 1/s: 1 Hz RMSE)", "majority < 4 mm",
           "2 of 3 < 4 mm", "testbed", _sweep("sine", "smc", "lambda_per_s", (20.0, 50.0, 75.0), "rmse_mm"),
           lambda n: sum(v < 4.0 for v in n.values()) >= 2, lambda n: " / ".join(_f(v) for v in n.values()) + " mm",
@@ -444,16 +449,16 @@ CLAIMS: list[Claim] = [
     Claim("lqr_stiff", "§4.3.3, Figs. 34, 38", "LQR never below ~3 kN/m (Q = 1e6 ... 1e9: fitted K)", "≥ ~3000 N/m",
           "every K ≥ 2700 N/m (~3 kN/m, 10 %)", "testbed",
           _sweep("impedance", "lqt", "q_position", (1e6, 1e7, 1e8, 1e9), "stiffness_n_per_m"),
-          lambda n: min(n.values()) >= 2700.0, lambda n: " / ".join(_f(v, '.0f') for v in n.values()) + " N/m", (DATASHEET,)),
+          lambda n: min(n.values()) >= 2700.0, lambda n: " / ".join(_f(v, '.0f') for v in n.values()) + " N/m", (DATASHEET, DELAY)),
     Claim("lqr_bandwidth", "§4.3.3, Fig. 38", "LQR's bandwidth (Q = 1e7, 1e8)", "3-5 Hz", "both in 3-5 Hz", "testbed",
           _bandwidths((("1e7", ("lqt", {"q_position": 1e7})), ("1e8", ("lqt", {"q_position": 1e8})))),
           lambda n: all(3.0 <= n[q] <= 5.0 and n[q + "_crossed"] for q in ("1e7", "1e8")),
-          lambda n: " / ".join(_bw_text(n[q], n[q + "_crossed"]) for q in ("1e7", "1e8")) + " Hz", (DATASHEET,)),
+          lambda n: " / ".join(_bw_text(n[q], n[q + "_crossed"]) for q in ("1e7", "1e8")) + " Hz", (DATASHEET, DELAY)),
     Claim("stiff_bandwidth", "§4.3.3, Fig. 38", "PID (K_p 15 kN/m) and impedance (k = 10 kN/m) bandwidth at the stiff end",
           "4-10 Hz", "both in 4-10 Hz", "testbed",
           _bandwidths((("pid", ("pid", {"kp_n_per_m": 15000.0})), ("impedance", ("impedance", {"stiffness_n_per_m": 10000.0})))),
           lambda n: all(4.0 <= n[k] <= 10.0 and n[k + "_crossed"] for k in ("pid", "impedance")),
-          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("pid", "impedance")) + " Hz", (DATASHEET,)),
+          lambda n: " / ".join(_bw_text(n[k], n[k + "_crossed"]) for k in ("pid", "impedance")) + " Hz", (DATASHEET, DELAY)),
     Claim("imp_bandwidth", "§4.3.3, §5.5", "impedance control's bandwidth below 3000 N/m (k = 2000 N/m)", "< 1 Hz",
           "< 1 Hz", "testbed", _bandwidths((("k2000", ("impedance", {"stiffness_n_per_m": 2000.0})),)),
           lambda n: n["k2000"] < 1.0 and bool(n["k2000_crossed"]),
@@ -588,7 +593,7 @@ CLAIMS: list[Claim] = [
     Claim("torque_limit", "§6.3.2", "too high a torque limit is detrimental on θ35 (θ35 RMSE at half / full limit, 3 / 6 N m)",
           "half the limit better", "half < full", "arm", _torque_limit, lambda n: n["half"] < n["full"],
           lambda n: f"{_f(n['half'])} / {_f(n['full'])}° (largest θ35 command {_f(n.get('half_torque'))} / {_f(n.get('full_torque'))} N m)",
-          ("no feedforward",)),
+          ("no feedforward", *LINK5_LIMIT), note="the RMSE outside the pushes; the largest command over the same ticks"),
     Claim("tet", "§6.4.4", "two MPCs cost more than one (controller time per tick, mean: arm-mpc-pid / arm-track)",
           "1.5 / 4.3 ms (2.9x)", "ratio in 2-3.5", "arm", _tet,
           lambda n: 2.0 <= n["two"] / n["one"] <= 3.5,
