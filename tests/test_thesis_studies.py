@@ -54,7 +54,7 @@ def test_a_figure_runs_from_the_seeded_starts_and_keeps_every_value(monkeypatch)
 
 def test_the_figures_table_gives_mean_and_range():
     spread = {k: dict(mean=1.0, std=0.5, min=0.5, max=1.5) for k in ("theta13.rmse_deg", "theta35.rmse_deg")}
-    spread |= {k: dict(mean=12.34, std=0.0, min=12.34, max=12.34)
+    spread |= {k: dict(mean=12.34, std=1e-9, min=12.34 - 1e-9, max=12.34 + 1e-9)  # rounds to one value
                for k in ("theta13.rmse_piston_mm", "theta35.rmse_piston_mm")}
     cells = {json.dumps(["arm", "fig55", "thesis", 5]): spread}
     lines = table_from_cells(cells)

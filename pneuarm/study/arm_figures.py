@@ -273,11 +273,11 @@ FIGURE_ROWS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
 
 
 def mean_and_range(s: dict[str, float]) -> str:
-    """"mean (min-max)" of one number's spread, two decimals below 10, one above."""
+    """"mean (min-max)" of one number's spread, two decimals below 10, one above; the mean
+    alone where the range rounds to one value."""
     fmt = ".2f" if abs(s["mean"]) < 10 else ".1f"
-    if s["min"] == s["max"]:
-        return format(s["mean"], fmt)
-    return f"{s['mean']:{fmt}} ({s['min']:{fmt}}-{s['max']:{fmt}})"
+    lo, hi = format(s["min"], fmt), format(s["max"], fmt)
+    return format(s["mean"], fmt) if lo == hi else f"{s['mean']:{fmt}} ({lo}-{hi})"
 
 
 def stored_spread(cells: dict[str, Any], figure: str, configuration: str) -> tuple[int, dict[str, Any] | None]:
