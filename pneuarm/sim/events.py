@@ -32,6 +32,7 @@ from numba.extending import register_jitable
 from pneuarm.params import ParamSet, nearest, param
 
 MAX_SPEED_M_PER_S = 10.0  # a hand faster than this is no longer an impact of §6.4.2
+END_MARGIN_S = 1e-6  # a strike's last compiled tick ends this much before the strike: below a tick
 MAX_FORCE_N = 1000.0  # a scenario's push: beyond it no longer a push by hand (§6.4.2: 9 N)
 
 _EVENT_TYPES: list[type] = []
@@ -426,7 +427,11 @@ class Impact(ScenarioEvent):
 
     @staticmethod
     def schedule(impacts: list[Impact], plant, loop) -> Callable[[float], None]:
-        """Move the plant's hand (``set_hand``) from each strike's start."""
+        """Move the plant's hand (``set_hand``) from each strike's start. Python acts at a
+        strike's first tick (where the hand sets off from the site's position then) and at the
+        tick after its end (the hand parked); between them the compiled ticks write the
+        drive's commands along the path (``commands``: ``plant.hand_command``, the values
+        ``set_hand`` writes), if the plant runs its ticks compiled with the hand out."""
         for imp in impacts:
             plant.check_link(imp.link)
         plant.track_contact = True
@@ -445,11 +450,31 @@ class Impact(ScenarioEvent):
                         plant.park_hand()
                         done.add(k)
 
-        def next_busy(t: float) -> float:  # the hand moves every tick of a strike: Python
-            return min((max(imp.start_s, t) for k, imp in enumerate(impacts) if k not in done),
-                       default=math.inf)
+        def next_busy(t: float) -> float:
+            """The first time >= t at which a strike needs Python: its start (not begun), or a
+            microsecond before its end (begun; the tick after the end parks the hand)."""
+            return min((max(imp.start_s if k not in origin else imp.window()[1] - END_MARGIN_S, t)
+                        for k, imp in enumerate(impacts) if k not in done), default=math.inf)
+
+        def commands(times: np.ndarray) -> CtrlProgram:
+            """The hand's drive commands at the ticks ``times`` (no strike begins or ends among
+            them, ``next_busy``): the last moving strike's, as ``tick`` leaves them."""
+            moving = sorted(k for k in origin if k not in done)  # tick: the last one sets the hand
+            if not moving:
+                return CtrlProgram.of([], [], np.zeros((len(times), 0)))
+            index = plant.hand_controls()
+            values = np.empty((len(times), len(index)))
+            for r, t in enumerate(times.tolist()):
+                for k in moving:
+                    pos = impacts[k].position(t, origin[k])
+                    if pos is None:
+                        raise RuntimeError(f"impact {k}: compiled ticks at t = {t} s, after the strike ended")
+                    values[r] = plant.hand_command(pos, impacts[k].velocity(t))
+            return CtrlProgram.of(index, np.full(len(index), -1), values)
 
         tick.next_busy = next_busy
+        if hasattr(plant, "hand_command"):
+            tick.commands = commands
         return tick
 
 

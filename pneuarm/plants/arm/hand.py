@@ -19,8 +19,13 @@ contact parameters the pair's.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
+
+from pneuarm.plants.kernel import SliderKernel, advance, advance_kernel
 
 HAND_RADIUS_M = 0.02  # assumed: a fist-sized striker
 HAND_MASS_KG = 0.6  # ISO/TS 15066:2016, Table A.3: effective mass of the hands and fingers
@@ -34,14 +39,18 @@ HAND_CONTACT_IMPEDANCE = 0.99  # solimp d: hard enough that a pressed hand sinks
 HAND_PARK = np.array([0.6, 0.0, 0.05])  # out of reach of the arm
 HAND_JOINTS = ("hand_x", "hand_y", "hand_z")
 HAND_GEOM = "hand"
+HAND_CONTACT_SENSOR = "hand_contact"  # MuJoCo's contact sensor on the hand: (found, force) per slot
+HAND_CONTACT_SLOTS = 8  # assumed: a fist meets at most a few link geoms at once (2 in the strikes)
 
 
 def _f(x: float) -> str:
     return f"{x:.10g}"
 
 
-def with_hand(xml: str) -> str:
-    """The arm's MJCF (``build_arm_mjcf``) with the hand body and its drive added."""
+def with_hand(xml: str, contact_sensor: bool = False) -> str:
+    """The arm's MJCF (``build_arm_mjcf``) with the hand body and its drive added, and with
+    ``contact_sensor`` the hand's contact sensor (``HAND_CONTACT_SENSOR``: the contact forces
+    the trace shows, readable in compiled code)."""
     k, b, m = HAND_STIFFNESS_N_PER_M, HAND_DAMPING_NS_PER_M, HAND_MASS_KG
     inertia = 0.4 * m * HAND_RADIUS_M**2  # a solid sphere
     d = HAND_CONTACT_IMPEDANCE
@@ -63,6 +72,11 @@ def with_hand(xml: str) -> str:
     if xml.count("</worldbody>") != 1 or xml.count("</actuator>") != 1:
         raise ValueError("the arm's MJCF must have one <worldbody> and one <actuator> section")
     xml = xml.replace("\n  </worldbody>", body, 1)
+    if contact_sensor:
+        if xml.count("</sensor>") != 1:
+            raise ValueError("the arm's MJCF must have one <sensor> section")
+        xml = xml.replace("\n  </sensor>", f'\n    <contact name="{HAND_CONTACT_SENSOR}" geom1="{HAND_GEOM}" '
+                          f'num="{HAND_CONTACT_SLOTS}" data="found force"/>\n  </sensor>', 1)
     return xml.replace("\n  </actuator>", drive + "\n  </actuator>", 1)
 
 
@@ -83,3 +97,36 @@ def strike_force_bound_n(speed_m_per_s: float, overtravel_m: float) -> float:
     drive = (HAND_DRIVE_N_PER_M * (overtravel_m + 2 * HAND_RADIUS_M)
              + HAND_DRIVE_NS_PER_M * speed_m_per_s)
     return impact + drive
+
+
+@register_jitable
+def contact_force_n(sensordata: np.ndarray, adr: int) -> float:
+    """The summed magnitudes of the hand's contact forces, from its contact sensor at
+    ``adr`` (slots of (found, f_normal, f_tangent1, f_tangent2): MuJoCo's ``mj_contactForce``
+    of each contact with the hand; the Python and the compiled ticks add them alike)."""
+    total = 0.0
+    found = min(int(sensordata[adr]), HAND_CONTACT_SLOTS)
+    for s in range(found):
+        f0, f1, f2 = sensordata[adr + 4 * s + 1], sensordata[adr + 4 * s + 2], sensordata[adr + 4 * s + 3]
+        total += math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    return total
+
+
+HandKernel = NamedTuple("HandKernel", [*SliderKernel.__annotations__.items(),
+                                       ("sensordata", np.ndarray), ("contact_adr", int),
+                                       ("hand_qadr", np.ndarray), ("park", np.ndarray)])
+HandKernel.__doc__ = """The arm's kernel record in the compiled ticks: a ``SliderKernel`` whose
+``aux`` holds, after each tick's substeps, the hand's contact force (``contact_force_n``) and
+its position ``park + qpos[hand_qadr]`` (what the trace row shows, gathered as ``SRC_AUX``),
+so that the ticks of a strike run compiled too."""
+
+
+@advance_kernel.register(HandKernel)
+@njit(cache=True)
+def advance_with_hand(k, n, u_cmd):
+    """``advance`` (pneumatics + ``mj_step``), then the hand's trace values into ``k.aux``."""
+    code = advance(k, n, u_cmd)
+    k.aux[0] = contact_force_n(k.sensordata, k.contact_adr)
+    for c in range(3):
+        k.aux[1 + c] = k.park[c] + k.qpos[k.hand_qadr[c]]
+    return code

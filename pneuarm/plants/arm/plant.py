@@ -27,7 +27,16 @@ from pneuarm.entity_table import EntityTable
 from pneuarm.params import ActuatorParams, SensorParams, TimingParams
 from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.dynamics import FullArmDynamics, SimplifiedArmDynamics, joint_linearisation
-from pneuarm.plants.arm.hand import HAND_GEOM, HAND_JOINTS, HAND_PARK, drive_command, with_hand
+from pneuarm.plants.arm.hand import (
+    HAND_CONTACT_SENSOR,
+    HAND_GEOM,
+    HAND_JOINTS,
+    HAND_PARK,
+    HandKernel,
+    contact_force_n,
+    drive_command,
+    with_hand,
+)
 from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
 from pneuarm.plants.arm.params import ArmDesignParams, ArmParams, default_arm_params
 from pneuarm.plants.arm.readout import (
@@ -38,6 +47,7 @@ from pneuarm.plants.arm.readout import (
 )
 from pneuarm.plants.base import Axis, ControlState, SitePushes
 from pneuarm.plants.kernel import (
+    SRC_AUX,
     SRC_CONST,
     SRC_QPOS,
     SRC_QVEL,
@@ -157,7 +167,7 @@ class ArmPlant(SitePushes):
         self.actuators = arm_actuators(self.arm, self.actuator)
         self.consts = tuple(actuator_const(a) for a in self.actuators)
         if model is None:
-            spec = mujoco.MjSpec.from_string(with_hand(build_arm_mjcf(self.arm)))
+            spec = mujoco.MjSpec.from_string(with_hand(build_arm_mjcf(self.arm), contact_sensor=True))
             for link in ("link3", "link5"):  # only the hand collides, and only with the links
                 spec.geom(link).conaffinity = 2
             model = spec.compile()
@@ -233,11 +243,22 @@ class ArmPlant(SitePushes):
         for i in range(2):
             sources += ([(SRC_QPOS, self._qj[i], 0), (SRC_QVEL, self._dj[i], 0)]
                         + [(SRC_STATE, i, k) for k in state] + [(SRC_QPOS, self._qp[i], 0)])
-        sources += [(SRC_CONST, 0, 0)] * 5 + [(SRC_SITE, self._ee_site, k) for k in range(3)]
+        # the push force (the runner's), then the hand's contact force and position: with the
+        # hand's contact sensor the kernel gathers them (``HandKernel``: a strike runs compiled)
+        sensor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SENSOR, HAND_CONTACT_SENSOR)
+        self._contact_adr = int(self.model.sensor_adr[sensor]) if sensor >= 0 else -1
+        kernel = self._advance.kernel
+        if self._contact_adr >= 0:
+            kernel = HandKernel(*kernel._replace(aux=np.zeros(4)), self.data.sensordata,
+                                self._contact_adr, self._hand_qadr.astype(np.int64), HAND_PARK.copy())
+            sources += [(SRC_CONST, 0, 0)] + [(SRC_AUX, k, 0) for k in range(4)]
+        else:
+            sources += [(SRC_CONST, 0, 0)] * 5
+        sources += [(SRC_SITE, self._ee_site, k) for k in range(3)]
         d = self.data
         gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
                             d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64), 18)
-        ticks = PlantTicks(self._advance.kernel, self._readout, self._control, gather, self._y)
+        ticks = PlantTicks(kernel, self._readout, self._control, gather, self._y)
         self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     def _design_tables(self) -> tuple[JointTables, ArmReadout]:
@@ -353,11 +374,20 @@ class ArmPlant(SitePushes):
         if self.hand_parked:
             d.qpos[self._hand_qadr] = np.asarray(pos_world_m, float) - HAND_PARK
             d.qvel[self._hand_dadr] = vel
-        d.ctrl[self._hand_ctrl] = drive_command(pos_world_m, vel)
+        d.ctrl[self._hand_ctrl] = self.hand_command(pos_world_m, vel)
         self.hand_m = HAND_PARK + d.qpos[self._hand_qadr]
         self.model.geom_contype[self._hand_geom] = self._hand_contype
         self.hand_parked = False
         self.track_contact = True
+
+    def hand_controls(self) -> np.ndarray:
+        """The ``ctrl`` indices of the hand's drive (``hand_command`` writes them)."""
+        return self._hand_ctrl.copy()
+
+    def hand_command(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray) -> np.ndarray:
+        """What ``set_hand`` writes into the drive's ``ctrl`` for a path point and velocity
+        (the compiled ticks of a strike write the same values: ``Impact.schedule``)."""
+        return drive_command(pos_world_m, vel_world_m_per_s)
 
     def hand_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The hand's position and velocity now (world frame, m and m/s)."""
@@ -367,6 +397,8 @@ class ArmPlant(SitePushes):
     def contact_force_n(self) -> float:
         """Magnitude of the hand's contact force on the arm (0 when not touching)."""
         d, total = self.data, 0.0
+        if self._contact_adr >= 0:  # the hand's contact sensor (as the compiled ticks read it)
+            return contact_force_n(d.sensordata, self._contact_adr)
         for i in range(d.ncon):
             con = d.contact[i]
             if self._hand_geom in (con.geom1, con.geom2):
@@ -396,10 +428,12 @@ class ArmPlant(SitePushes):
                            self._cadr, self.model.opt.timestep)
 
     def compiled_ticks(self) -> CompiledTicks | None:
-        """The compiled loop's view of the arm (pneuarm.sim.compiled), or None while its ticks
-        need Python: a hand out of its park (its contact force is traced; parked, it does not
-        collide). (Pushes run compiled: the loop hands over its Push program.)"""
-        if not self.hand_parked:
+        """The compiled loop's view of the arm (pneuarm.sim.compiled). With the hand's contact
+        sensor (the plant's own model) its kernel gathers the hand's contact force and position,
+        so a strike runs compiled (the hand's drive commands: ``Impact.schedule``); on a model
+        without it (None) the ticks with the hand out of its park are Python's. (Pushes run
+        compiled: the loop hands over its Push program.)"""
+        if not self.hand_parked and self._contact_adr < 0:  # no sensor: the hand's ticks are Python's
             return None
         c = self._compiled.ticks.gather.constants  # contact force (no hand traced), hand
         c[19], c[20:23] = 0.0, self.hand_m  # position; the push force (18) is the runner's
@@ -424,7 +458,8 @@ class ArmPlant(SitePushes):
         dj0, dj1 = self._dj
         s0, s1 = st[0], st[1]
         ee = self.data.site_xpos[self._ee_site]
-        hand = self.hand_m if self.hand_parked else HAND_PARK + self.data.qpos[self._hand_qadr]
+        hand = (self.hand_m if self.hand_parked and self._contact_adr < 0
+                else HAND_PARK + self.data.qpos[self._hand_qadr])
         return (q[qj0], qd[dj0], s0[STATE_P_A], s0[STATE_P_B], s0[STATE_SPOOL], s0[STATE_F],
                 s0[STATE_MDOT_A], s0[STATE_MDOT_B], q[qp0],
                 q[qj1], qd[dj1], s1[STATE_P_A], s1[STATE_P_B], s1[STATE_SPOOL], s1[STATE_F],
