@@ -1,0 +1,134 @@
+"""``pneuarm bench robots``: the bundled robots with realistic sensors and strikes against the
+same runs without (wall-time ratios in one process), and what ``pneuarm view`` spends per
+frame on each robot: physics (the viewer's ticks) and drawing (a 640 x 480 frame offscreen).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from pneuarm.params import HARDWARE_PRESET
+
+# the hardware preset's sensors (noise, A/D steps, offsets, bandwidth, differentiated
+# velocity), as a custom robot's ``sensors.*`` keys take them
+HARDWARE_SENSORS = tuple(f"sensors.{k}={v}" for k, v in HARDWARE_PRESET["arm"]["sensors"].items())
+# (label, scenario, duration s, sets of the run, sets of its baseline, drop its events)
+RATIO_RUNS = (
+    ("pendulum-hold, hardware sensors", "pendulum-hold", 10.0, HARDWARE_SENSORS, (), False),
+    ("leg-hold, hardware sensors", "leg-hold", 10.0, HARDWARE_SENSORS, (), False),
+    ("arm-impacts, strikes / none", "arm-impacts", 16.0, (), (), True),
+)
+VIEW_ROBOTS = ("arm-track", "leg-hold", "pendulum-hold", "tilt-reach", "testbed-sine")
+VIEW_FRAME_S = 1.0 / 60.0  # pneuarm.sim.viewer.FRAME_S
+VIEW_SIZE = (480, 640)
+
+
+def _run(name: str, duration_s: float, sets, no_events: bool = False):
+    """A scenario's run (``run_loop`` after the scenario's warm-up): its trace."""
+    from pneuarm.scenarios.run import build_run, warm_up
+    from pneuarm.scenarios.schema import load_scenario
+    from pneuarm.sim.loop import run_loop
+
+    scn = load_scenario(name, [f"duration_s={duration_s:g}", *sets])
+    plant, axes, events, x0 = build_run(scn)
+    events = [] if no_events else events
+    warm_up(scn, plant, axes, events, x0)  # numba loads what the run calls
+    return run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
+
+
+def bench_ratios(repeats: int = 3) -> list[dict[str, Any]]:
+    """Per ``RATIO_RUNS`` row: the best wall time of ``repeats`` runs with the option and
+    without it (interleaved), their ratio and the compiled tick fractions."""
+    rows = []
+    for label, name, dur, sets, base_sets, drop in RATIO_RUNS:
+        walls: dict[str, list[float]] = {"with": [], "without": []}
+        fraction = {}
+        for _ in range(repeats):
+            for key, s, no_ev in (("with", sets, False), ("without", base_sets, drop)):
+                tr = _run(name, dur, s, no_ev)
+                walls[key].append(tr.wall_s)
+                fraction[key] = tr.compiled_ticks / len(tr["t"])
+        w, wo = min(walls["with"]), min(walls["without"])
+        rows.append(dict(run=label, sim_s=dur, wall_s=w, baseline_wall_s=wo, ratio=w / wo,
+                         compiled_tick_fraction=fraction["with"],
+                         baseline_compiled_tick_fraction=fraction["without"]))
+    return rows
+
+
+def _view_physics_s(plant, axes, events, seed, x0, sim_s: float) -> float:
+    """Wall seconds of ``sim_s`` of the viewer's ticks (``pneuarm.sim.viewer.view_loop``:
+    ``ClosedLoop``'s tick and the plant's ``advance``, every tick in Python)."""
+    from pneuarm.sim.loop import ClosedLoop
+
+    loop = ClosedLoop(plant, axes, events=events, keep_diagnostics=False)
+    tick = loop.start(np.random.default_rng(seed), x0)
+    sub, advance = loop.substeps, plant.advance
+    n = int(round(sim_s * 1000.0))
+    t0 = time.perf_counter()
+    for i in range(n):
+        advance(sub, tick(i))
+    return time.perf_counter() - t0
+
+
+def _frame_s(plant, frames: int, shadows: bool) -> float:
+    """Mean wall seconds of one 640 x 480 frame of the plant offscreen (the scene updated
+    from its data, the floor added, drawn and read back), its lights casting shadows or not."""
+    from pneuarm.sim.render import add_floor, camera_of, offscreen_renderer
+
+    model = plant.model
+    cast = model.light_castshadow.copy()
+    model.light_castshadow[:] = shadows
+    renderer = offscreen_renderer(model, *VIEW_SIZE)
+    camera = camera_of(model)
+    try:
+        renderer.update_scene(plant.data, camera=camera)
+        renderer.render()  # the first frame uploads the model
+        t0 = time.perf_counter()
+        for _ in range(frames):
+            renderer.update_scene(plant.data, camera=camera)
+            add_floor(renderer.scene, model)
+            renderer.render()
+        return (time.perf_counter() - t0) / frames
+    finally:
+        renderer.close()
+        model.light_castshadow[:] = cast
+
+
+def bench_view(sim_s: float = 2.0, frames: int = 60) -> list[dict[str, Any]]:
+    """Per bundled robot (``VIEW_ROBOTS``): the physics of one viewer frame (1/60 s of
+    simulated time) in the viewer's Python ticks and in ``run_loop``'s compiled ticks, and the
+    drawing of one 640 x 480 frame with shadows off (the arm's light settings) and on."""
+    from pneuarm.scenarios.run import build_run
+    from pneuarm.scenarios.schema import load_scenario
+
+    rows = []
+    for name in VIEW_ROBOTS:
+        scn = load_scenario(name)
+        plant, axes, events, x0 = build_run(scn)
+        _view_physics_s(plant, axes, events, scn.seed, x0, 0.05)  # warm-up
+        python_s = _view_physics_s(plant, axes, events, scn.seed, x0, sim_s)
+        compiled_s = _run(name, sim_s, ()).wall_s
+        per_frame = VIEW_FRAME_S / sim_s
+        frame_off, frame_on = _frame_s(plant, frames, False), _frame_s(plant, frames, True)
+        physics = python_s * per_frame
+        rows.append(dict(robot=name, physics_ms=1e3 * physics, compiled_physics_ms=1e3 * compiled_s * per_frame,
+                         frame_ms=1e3 * frame_off, frame_shadows_ms=1e3 * frame_on,
+                         real_time_factor=VIEW_FRAME_S / max(physics + frame_off, VIEW_FRAME_S) if math.isfinite(physics) else math.nan))
+    return rows
+
+
+def format_tables(ratios: list[dict[str, Any]], view: list[dict[str, Any]]) -> str:
+    """The two tables as Markdown."""
+    lines = ["| run | wall s | without | ratio | compiled ticks (with / without) |", "|---|---|---|---|---|"]
+    lines += [f"| {r['run']} ({r['sim_s']:g} s) | {r['wall_s']:.3f} | {r['baseline_wall_s']:.3f} | "
+              f"{r['ratio']:.2f} | {r['compiled_tick_fraction']:.3f} / {r['baseline_compiled_tick_fraction']:.3f} |"
+              for r in ratios]
+    lines += ["", "| robot | physics per frame, viewer (ms) | compiled ticks (ms) | frame 640x480, shadows off (ms) | shadows on (ms) | viewer real-time factor |",
+              "|---|---|---|---|---|---|"]
+    lines += [f"| {v['robot']} | {v['physics_ms']:.1f} | {v['compiled_physics_ms']:.1f} | {v['frame_ms']:.1f} | "
+              f"{v['frame_shadows_ms']:.1f} | {v['real_time_factor']:.2f} |" for v in view]
+    return "\n".join(lines)
