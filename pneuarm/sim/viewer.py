@@ -38,7 +38,10 @@ from pneuarm.sim.render import add_floor, add_push_arrows, light_like_the_arm, v
 
 BOUND_STEP = 1.5  # factor of one Up / Down key press on the stiffness bound
 FRAME_S = 1.0 / 60.0  # the viewer is synced at about 60 Hz
-MAX_LAG_S = 0.1  # a loop slower than real time drops behind by at most this, then runs slow
+# a loop slower than real time drops behind by at most this, then runs slow, this much simulated
+# time per frame: a frame that takes long to draw (software GL: 60-100 ms at 640 x 480) is
+# caught up with in the next one's ticks, so the physics keeps real time with fewer frames
+MAX_LAG_S = 0.25
 KEY_SPACE, KEY_UP, KEY_DOWN, KEY_0 = 32, 265, 264, 48  # GLFW key codes
 
 
@@ -202,9 +205,9 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
                 clock_i, clock_wall = i, frame_start
             else:
                 due = clock_i + int((frame_start - clock_wall) * realtime * fast_hz)
-                if due - i > MAX_LAG_S * fast_hz:  # slower than real time: do not catch up
+                if due - i > MAX_LAG_S * realtime * fast_hz:  # slower than real time: do not catch up
                     clock_i, clock_wall = i, frame_start
-                    due = i + int(FRAME_S * realtime * fast_hz)
+                    due = i + int(MAX_LAG_S * realtime * fast_hz)
                 if n_end is not None:
                     due = min(due, n_end)
                 with handle.lock():  # the viewer draws between, never during, substeps
