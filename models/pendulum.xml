@@ -5,12 +5,9 @@
 <mujoco model="pendulum">
   <compiler angle="degree" autolimits="true"/>
   <option gravity="0 0 -9.81"/>
-  <visual>  <!-- the arm's light settings: no specular headlight, no shadows (they tripled its frame time) -->
-    <headlight diffuse="0.5 0.5 0.5" ambient="0.25 0.25 0.25" specular="0 0 0"/>
-  </visual>
   <worldbody>
     <camera name="front" pos="0.15 -1.3 0.55" xyaxes="1 0 0 0 0 1"/>
-    <light pos="0 -1 1.5" dir="0 1 -0.8" directional="true" castshadow="false"/>
+    <light pos="0 -1 1.5" dir="0 1 -0.8" directional="true"/>
     <geom name="floor" type="plane" size="1 1 0.05" rgba="0.25 0.3 0.35 1" contype="0" conaffinity="0"/>
     <body name="frame" pos="0 0 0.6">
       <!-- assumed: a rigid post holding the hinge and the cylinder's rear pivot -->

@@ -10,12 +10,9 @@
     <geom contype="0" conaffinity="0"/>
     <site size="0.008"/>
   </default>
-  <visual>  <!-- the arm's light settings: no specular headlight, no shadows (they tripled its frame time) -->
-    <headlight diffuse="0.5 0.5 0.5" ambient="0.25 0.25 0.25" specular="0 0 0"/>
-  </visual>
   <worldbody>
     <camera name="front" pos="0.12 -1.1 0.35" xyaxes="1 0 0 0 0 1"/>
-    <light pos="0 -1 1.5" dir="0 1 -0.8" directional="true" castshadow="false"/>
+    <light pos="0 -1 1.5" dir="0 1 -0.8" directional="true"/>
     <geom name="floor" type="plane" size="1 1 0.05" rgba="0.25 0.3 0.35 1"/>
     <body name="base" pos="0 0 0.3">
       <!-- assumed: a rigid base holding the hinge and the cylinder's rear pivot -->

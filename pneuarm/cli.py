@@ -6,7 +6,7 @@
     pneuarm scenarios
     pneuarm controllers [NAME] [--plant testbed|arm]
     pneuarm params [--plant testbed|arm] [--assumed] [--markdown]
-    pneuarm bench {sim,mpc,arm,env,sweep,properties} [--out DIR] [--runs N] [--workers W]
+    pneuarm bench {sim,mpc,arm,env,sweep,properties,robots} [--out DIR] [--runs N] [--workers W]
     pneuarm experiment {bandwidth,sine,impedance,release} --controller NAME [--set k=v ...] [...]
     pneuarm experiment identification [--set k=v ...] [--out DIR]
     pneuarm identify LOG --out DIR [--params GROUPS] [--holdout-from S] [--set plant.k=v ...]
@@ -325,6 +325,13 @@ def cmd_bench(args) -> int:
         print(f"random actions, {r['n_steps']} steps per run, best of {r['repeats']}; bare mj_step of "
               f"the same model from the environment's reset state, bracketing each run:")
         print(format_table(r))
+    elif args.what == "robots":
+        from pneuarm.bench.robots import bench_ratios, bench_view, format_tables
+        from pneuarm.bench.sim import write_bench_json
+
+        r = {"ratios": bench_ratios(), "view": bench_view()}  # best of 3 runs each
+        write_bench_json(out, r)
+        print(format_tables(r["ratios"], r["view"]))
     elif args.what == "mpc":
         from pneuarm.bench.mpc import bench_mpc
 
@@ -555,7 +562,7 @@ def _add_reference_commands(sub) -> None:
     p.set_defaults(fn=cmd_params)
     p = _sub(sub, "bench", "benchmarks (ratios against an in-process baseline)",
              "Writes bench.json; timings are noisy on a loaded machine.", "pneuarm bench sim")
-    p.add_argument("what", choices=("sim", "mpc", "arm", "env", "sweep", "properties"),
+    p.add_argument("what", choices=("sim", "mpc", "arm", "env", "sweep", "properties", "robots"),
                    help="which benchmark (env: the Gymnasium environments' steps/s; properties: "
                         "randomised runs over the option space)")
     p.add_argument("--runs", type=int, default=5000, metavar="N", help="bench properties: number of runs")

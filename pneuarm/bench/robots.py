@@ -5,7 +5,6 @@ frame on each robot: physics (the viewer's ticks) and drawing (a 640 x 480 frame
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -115,9 +114,9 @@ def bench_view(sim_s: float = 2.0, frames: int = 60) -> list[dict[str, Any]]:
         per_frame = VIEW_FRAME_S / sim_s
         frame_off, frame_on = _frame_s(plant, frames, False), _frame_s(plant, frames, True)
         physics = python_s * per_frame
-        rows.append(dict(robot=name, physics_ms=1e3 * physics, compiled_physics_ms=1e3 * compiled_s * per_frame,
+        rows.append(dict(robot=name, shadow_lights=int(plant.model.light_castshadow.sum()), physics_ms=1e3 * physics, compiled_physics_ms=1e3 * compiled_s * per_frame,
                          frame_ms=1e3 * frame_off, frame_shadows_ms=1e3 * frame_on,
-                         real_time_factor=VIEW_FRAME_S / max(physics + frame_off, VIEW_FRAME_S) if math.isfinite(physics) else math.nan))
+                         physics_real_time_factor=VIEW_FRAME_S / physics))
     return rows
 
 
@@ -127,8 +126,8 @@ def format_tables(ratios: list[dict[str, Any]], view: list[dict[str, Any]]) -> s
     lines += [f"| {r['run']} ({r['sim_s']:g} s) | {r['wall_s']:.3f} | {r['baseline_wall_s']:.3f} | "
               f"{r['ratio']:.2f} | {r['compiled_tick_fraction']:.3f} / {r['baseline_compiled_tick_fraction']:.3f} |"
               for r in ratios]
-    lines += ["", "| robot | physics per frame, viewer (ms) | compiled ticks (ms) | frame 640x480, shadows off (ms) | shadows on (ms) | viewer real-time factor |",
-              "|---|---|---|---|---|---|"]
-    lines += [f"| {v['robot']} | {v['physics_ms']:.1f} | {v['compiled_physics_ms']:.1f} | {v['frame_ms']:.1f} | "
-              f"{v['frame_shadows_ms']:.1f} | {v['real_time_factor']:.2f} |" for v in view]
+    lines += ["", "| robot | lights casting shadows | physics per frame, viewer (ms) | compiled ticks (ms) | frame 640x480, shadows off (ms) | shadows on (ms) | physics real-time factor |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {v['robot']} | {v['shadow_lights']} | {v['physics_ms']:.1f} | {v['compiled_physics_ms']:.1f} | {v['frame_ms']:.1f} | "
+              f"{v['frame_shadows_ms']:.1f} | {v['physics_real_time_factor']:.1f} |" for v in view]
     return "\n".join(lines)

@@ -376,8 +376,8 @@ class Impact(ScenarioEvent):
     ``approach_m + overtravel_m`` (past where the link was at the start), returns, and then
     withdraws out of reach (``park_hand``): a hand left standing where the strike began would
     be struck again by the arm swinging back (389 N against the θ35 end stop in arm-impacts,
-    2 s after the 7 s strike had ended). Parked, the hand does not collide, so the ticks
-    between strikes run compiled (``next_busy``). The contact force depends on how the arm
+    2 s after the 7 s strike had ended). Parked, the hand does not collide; the ticks of a
+    strike run compiled too, but for its first and its last (``schedule``). The contact force depends on how the arm
     gives way, its impedance, and on the hand's own compliance.
     """
 

@@ -102,12 +102,6 @@ def stamp_time(frame: np.ndarray, t: float) -> np.ndarray:
     return np.asarray(image)
 
 
-def light_like_the_arm(model: mujoco.MjModel) -> None:
-    """The arm's light settings on any model (the viewer's and the videos'): no light casts a
-    shadow (shadows tripled the arm's frame time; visual only, the physics reads no light)."""
-    model.light_castshadow[:] = False
-
-
 def offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
     """A renderer of ``model`` no larger than its offscreen buffer; a clear error without GL."""
     height = min(height, int(model.vis.global_.offheight))
@@ -192,7 +186,6 @@ class VideoRecorder:
 
         self.plant, self.path, self.fps = plant, check_video_path(path), check_fps(fps, "fps")
         self.events = tuple(events)  # pushes among them are drawn as arrows
-        light_like_the_arm(plant.model)
         self.renderer = offscreen_renderer(plant.model, height, width)
         self.camera = camera_of(plant.model)
         self.frames = 0

@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 
 from pneuarm.sim.loop import AxisLoop, ClosedLoop
-from pneuarm.sim.render import add_floor, add_push_arrows, light_like_the_arm, view_pose
+from pneuarm.sim.render import add_floor, add_push_arrows, view_pose
 
 BOUND_STEP = 1.5  # factor of one Up / Down key press on the stiffness bound
 FRAME_S = 1.0 / 60.0  # the viewer is synced at about 60 Hz
@@ -189,7 +189,6 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
     i = 0
     units = [ax.unit for ax in plant.axes]
     open_on_front_view(model, data)
-    light_like_the_arm(model)
     before = set(threading.enumerate())
     with launch(model, data, key_callback=keys, show_left_ui=show_ui, show_right_ui=show_ui) as handle:
         with handle.lock():
