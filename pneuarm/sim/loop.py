@@ -18,8 +18,9 @@ the next tick of a controller stepped in Python (force loops, substeps, trace; c
 with a compiled step, ``pneuarm.control.base.Controller.compiled_step``, step inside them)
 are one compiled call. The loop knows no concrete controller: it asks each for its compiled
 step, its rate, its force loop and its stiffness bound through ``Controller``'s methods.
-Ticks that need Python (a strike, while the hand moves; the shaker engaging or releasing)
-run through ``tail`` one by one; pushes, the shaker's commands, the sensors (noise,
+Ticks that need Python (a strike's first tick and the tick after it, where the hand is placed
+and parked; the shaker engaging or releasing) run through ``tail`` one by one; pushes, the
+hand's drive along a strike, the shaker's commands, the sensors (noise,
 quantisation, filters: ``pneuarm.plants.sensing``) and the output timing (delays, jitter,
 lost steps: ``pneuarm.sim.output_timing``) run in the compiled ticks.
 """
