@@ -238,8 +238,8 @@ def test_joint_estimators_work_in_joint_units():
     sets = ["duration_s=3"]
     for j, limit in (("theta13", 10.0), ("theta35", 3.0)):
         sets += [f'joints.{j}.controller="lqt"', f"joints.{j}.controller.q_position=1e4",
-                 f"joints.{j}.controller.q_integral=0", f"joints.{j}.controller.viscous_kg_per_s=0.05",
-                 f"joints.{j}.controller.force_limit_n={limit}"]
+                 f"joints.{j}.controller.q_integral=0", f"joints.{j}.controller.viscous_kgm2_per_s=0.05",
+                 f"joints.{j}.controller.force_limit_nm={limit}"]
     metrics, _ = _run("arm-track", *sets)
     assert metrics["joints"]["theta13"]["rmse_deg"] < 0.5
     assert metrics["joints"]["theta35"]["rmse_deg"] < 0.8
