@@ -457,6 +457,14 @@ HARDWARE_PRESET: dict[str, dict[str, dict[str, Any]]] = {
                   "arm.cylinder1.tube_length_m": 0.3, "arm.cylinder2.tube_length_m": 0.3},
         "sensors": dict(_HARDWARE_SENSORS),
     },
+    # a custom robot (pneuarm.plants.custom): every cylinder of its actuator table as the
+    # testbed's, under the values its table gives; its pressures through the testbed's A/D;
+    # no force_noise_n (a robot has no load cell)
+    "custom": {
+        "plant": {**_HARDWARE_SHARED, "actuator.cylinder.supply_droop_pa_s_per_kg": 1.5e7,
+                  "actuator.cylinder.tube_length_m": 0.3},
+        "sensors": {**_HARDWARE_SENSORS, "pressure_quantum_pa": 210.0},
+    },
 }
 
 

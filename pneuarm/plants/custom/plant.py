@@ -107,6 +107,7 @@ class CustomPlant(SitePushes):
         arg.instance("sensors", sensors, SensorParams, optional=True)
         self.robot = robot
         self.sensors = sensors or SensorParams()
+        self.timing = robot.timing  # read by the closed loop (output delay, jitter, overruns)
         self.model = m = robot.compile()
         self.data = mujoco.MjData(m)
         self._scratch = mujoco.MjData(m)  # configurations for g(q), M(q) (never stepped)

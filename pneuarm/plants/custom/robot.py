@@ -31,6 +31,7 @@ puts the joint's end stops where the stroke ends (the cylinder's end caps; stiff
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ import numpy as np
 
 from pneuarm.params import (
     ActuatorParams,
+    TimingParams,
     check_type,
     end_stop_solimp,
     end_stop_solref,
@@ -75,7 +77,9 @@ PLANT_FIELDS = {"timestep_s": "s: physics substep"}
 class Cylinder:
     """One validated cylinder of a table; ``q_retracted``/``q_extended``: the joint positions
     (rad or m) at which its stroke ends (set by the geometry check); ``friction_given``: the
-    table sets its seal friction (a ``friction`` field here or in ``defaults.actuator``)."""
+    table sets its seal friction (a ``friction`` field here or in ``defaults.actuator``);
+    ``actuator_keys``: the dotted ``ActuatorParams`` keys the table sets for it (in
+    ``defaults.actuator`` or its own ``actuator``), which a preset does not change."""
 
     name: str
     joint: str
@@ -87,6 +91,7 @@ class Cylinder:
     q_retracted: float = math.nan
     q_extended: float = math.nan
     friction_given: bool = True  # the table sets a friction field (else pneuarm's default fit)
+    actuator_keys: frozenset[str] = frozenset()
 
     @property
     def motor(self) -> str:
@@ -100,7 +105,9 @@ class Cylinder:
 
 @dataclass(frozen=True)
 class Robot:
-    """A validated robot: the composed model (``MjSpec``) and its cylinders in axis order."""
+    """A validated robot: the composed model (``MjSpec``) and its cylinders in axis order;
+    ``timing``: when its controllers' outputs reach the valves (a scenario's ``plant.timing``,
+    :func:`on_rig`; default the ideal loop)."""
 
     name: str
     model_path: str
@@ -109,6 +116,7 @@ class Robot:
     cylinders: tuple[Cylinder, ...]
     links: Mapping[str, str]  # link name -> site
     units: tuple[str, ...]  # per axis "rad" (hinge) or "m" (slide)
+    timing: TimingParams = field(default_factory=TimingParams)
 
     @property
     def axes(self) -> tuple[str, ...]:
@@ -262,7 +270,56 @@ def _cylinder(spec: mujoco.MjSpec, name: str, entry: Any, base: ActuatorParams,
     friction_given = any(k == "friction" or k.startswith("friction.")
                          for table in (defaults, overrides) for k in table)
     return Cylinder(name=name, joint=joint, kind=kind, tendon=tendon, length0_m=length0,
-                    min_moment_arm_m=min_arm, actuator=actuator, friction_given=friction_given)
+                    min_moment_arm_m=min_arm, actuator=actuator, friction_given=friction_given,
+                    actuator_keys=frozenset(dotted(defaults)) | frozenset(dotted(overrides)))
+
+
+def dotted(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested table's leaves by dotted key (``{"valve": {"hysteresis_v": 0}}`` ->
+    ``{"valve.hysteresis_v": 0}``)."""
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if isinstance(value, Mapping):
+            out.update(dotted(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def nested(keys: Mapping[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`dotted`."""
+    out: dict[str, Any] = {}
+    for key, value in keys.items():
+        *path, last = key.split(".")
+        node = out
+        for part in path:
+            node = node.setdefault(part, {})
+        node[last] = value
+    return out
+
+
+def on_rig(robot: Robot, timing: TimingParams, preset: Mapping[str, Any],
+           actuator: Mapping[str, Any], where: str = "plant.actuator") -> Robot:
+    """The robot as a scenario runs it: each cylinder's ``ActuatorParams`` with the preset's
+    values (``preset``, dotted keys as ``pneuarm.params.HARDWARE_PRESET``'s ``actuator.``
+    entries less that prefix) where its table sets none, then the scenario's own ``actuator``
+    table (``where``: ``plant.actuator``) over every cylinder; and the output ``timing``.
+
+    The precedence is the arm's (``pneuarm.params.apply_preset``: values written beside the
+    preset win over it), with the actuator table one of those writings: ideal defaults <
+    preset < the table (``defaults.actuator``, then ``cylinders.<name>.actuator``) <
+    ``plant.actuator``. A value out of range raises a ``ValueError`` naming the key.
+    """
+    own = dotted(actuator)
+    cylinders = []
+    for c in robot.cylinders:
+        under = {k: v for k, v in preset.items() if k not in c.actuator_keys}
+        act = c.actuator.with_overrides(nested(under), prefix=f"plant.preset (cylinders.{c.name}.actuator)")
+        act = act.with_overrides(dict(actuator), prefix=where)
+        friction = c.friction_given or any(k.startswith("friction.") for k in own)
+        cylinders.append(dataclasses.replace(c, actuator=act, friction_given=friction,
+                                             actuator_keys=c.actuator_keys | frozenset(own)))
+    return dataclasses.replace(robot, cylinders=tuple(cylinders), timing=timing)
 
 
 def _transmission(spec: mujoco.MjSpec, name: str, entry: Mapping[str, Any], jtype) -> tuple[str, str]:

@@ -4,8 +4,11 @@
 (``docs/your_robot.md``), relative to the scenario file; one ``[joints.<axis>]`` table per
 cylinder of the table, as on the arm (degrees on a hinge, metres on a slide joint), with the
 joint's start pose (``start_deg`` / ``start_m``; default: its reference at t = 0); pushes
-act at the table's ``[links]``. Its metrics: tracking per axis outside the pushes, and each
-push's deflection against the stiffness bound (:func:`push_deflections`).
+act at the table's ``[links]``. ``plant.preset`` ("hardware": ``HARDWARE_PRESET["custom"]``
+in ``pneuarm.params``), ``plant.actuator.<path>`` (over every cylinder) and
+``plant.timing.<p>`` put the realism layer on the robot (``pneuarm.plants.custom.robot.on_rig``
+gives the precedence). Its metrics: tracking per axis outside the pushes, and each push's
+deflection against the stiffness bound (:func:`push_deflections`).
 """
 
 from __future__ import annotations
@@ -14,16 +17,24 @@ import math
 import os
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from pneuarm.params import ParamSet, SensorParams, param
+from pneuarm.params import (
+    PRESETS,
+    ActuatorParams,
+    ParamSet,
+    SensorParams,
+    TimingParams,
+    apply_preset,
+    param,
+)
 from pneuarm.plants.custom.plant import CustomPlant
 from pneuarm.plants.custom.report import RobotWarning, scenario_advice
-from pneuarm.plants.custom.robot import Robot, load_robot, show_position
+from pneuarm.plants.custom.robot import Robot, dotted, load_robot, on_rig, show_position
 from pneuarm.plants.scenario import (
     JointOptions,
     PlantRun,
@@ -37,13 +48,23 @@ from pneuarm.plants.scenario import (
 BASELINE_S = 1.0  # a push's deflection is measured against the mean error over the second before it
 
 
+_SOURCES = {"model": "a MuJoCo MJCF file", "actuators": "its actuator table, TOML (docs/your_robot.md)"}
+# the cylinder's geometry stays the actuator table's: the geometry check (the stroke's joint
+# range) and the seal friction's bore scaling read it there
+GEOMETRY_KEYS = ("bore_m", "rod_m", "stroke_m")
+
+
 @dataclass(frozen=True)
 class RobotFiles(ParamSet):
-    """The two files of a robot (``[plant]`` of a custom scenario)."""
+    """A custom scenario's ``[plant]`` table: the robot's two files, the preset, the actuator
+    values over every cylinder and the output timing."""
 
     _name: ClassVar[str] = "plant"
     model: str = param("", "-", "a MuJoCo MJCF file (relative to the scenario file)", required=True)
     actuators: str = param("", "-", "its actuator table, TOML (docs/your_robot.md)", required=True)
+    preset: str = param("ideal", "-", "named configuration: 'ideal' (the thesis's simulation) or 'hardware' (HARDWARE_PRESET['custom'] in pneuarm/params.py on every cylinder and the sensors); the actuator table's own values and the keys set beside it win", choices=PRESETS)
+    actuator: ActuatorParams = field(default_factory=ActuatorParams)  # plant.actuator.<path>: every cylinder
+    timing: TimingParams = field(default_factory=TimingParams)
 
 
 @dataclass(frozen=True)
@@ -91,8 +112,11 @@ class CustomScenario(PlantScenario):
     capabilities = frozenset({"links"})
     lists_params = False  # its parameters are its files' (pneuarm robot MODEL TABLE)
     # every sensor option acts on a robot (pneuarm.plants.custom.readout) but the force
-    # sensor's: a robot has no load cell
-    unused = {"sensors.force_noise_n": "a custom robot has no force sensor (the testbed's load cell)"}
+    # sensor's: a robot has no load cell; each cylinder's geometry is its table's
+    unused = {"sensors.force_noise_n": "a custom robot has no force sensor (the testbed's load cell)",
+              **{f"plant.actuator.cylinder.{k}": f"a cylinder's geometry is its actuator table's "
+                 f"(cylinders.<name>.actuator.cylinder.{k}), where the geometry check reads it"
+                 for k in GEOMETRY_KEYS}}
 
     def default_params(self) -> RobotFiles:
         return RobotFiles()
@@ -103,8 +127,24 @@ class CustomScenario(PlantScenario):
                 table[key] = os.path.normpath(base / table[key])
 
     def load(self, table: Mapping[str, Any], sensors: Mapping[str, Any]) -> tuple[Robot, SensorParams]:
-        files = RobotFiles.from_table(table, "plant")
-        return cached_robot(files.model, files.actuators), SensorParams().with_overrides(dict(sensors), prefix="sensors")
+        """The robot on its rig (``on_rig``: the preset's actuator values under its table's,
+        ``plant.actuator`` over both, ``plant.timing``) and its sensors (the preset's under
+        ``[sensors]``), every key checked by name."""
+        table = dict(table)
+        for name in ("model", "actuators"):
+            if name not in table:
+                raise ValueError(f"plant.{name}: missing ({_SOURCES[name]})")
+        own = table.get("actuator", {})
+        for key in dotted(own) if isinstance(own, Mapping) else ():
+            why = self.unused.get(f"plant.actuator.{key}")
+            if why:
+                raise ValueError(f"plant.actuator.{key}: not a key of a custom scenario ({why})")
+        plant_table, sensors_table = apply_preset("custom", table, dict(sensors))
+        opts = RobotFiles().with_overrides(plant_table, prefix="plant")
+        preset, _ = apply_preset("custom", {"preset": opts.preset}, {})
+        robot = on_rig(cached_robot(opts.model, opts.actuators), opts.timing,
+                       dotted(preset.get("actuator", {})), own)
+        return robot, SensorParams().with_overrides(sensors_table, prefix="sensors")
 
     def axes(self, robot: Robot) -> tuple[ScenarioAxis, ...]:
         return tuple(ScenarioAxis(c.name, f"joints.{c.name}.", unit, *c.range, c.actuator,
