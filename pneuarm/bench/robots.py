@@ -1,6 +1,8 @@
-"""``pneuarm bench robots``: the bundled robots with realistic sensors and strikes against the
-same runs without (wall-time ratios in one process), and what ``pneuarm view`` spends per
-frame on each robot: physics (the viewer's ticks) and drawing (a 640 x 480 frame offscreen).
+"""``pneuarm bench robots``: the bundled robots under ``plant.preset = "hardware"`` and with
+strikes against the same runs without (wall-time ratios in one process, issue 27's goal <=
+1.2), the preset's pieces one at a time on pendulum-hold (where its cost goes), and what
+``pneuarm view`` spends per frame on each robot: physics (the viewer's ticks) and drawing (a
+640 x 480 frame offscreen).
 """
 
 from __future__ import annotations
@@ -12,14 +14,19 @@ import numpy as np
 
 from pneuarm.params import HARDWARE_PRESET
 
-# the hardware preset's sensors (noise, A/D steps, offsets, bandwidth, differentiated
-# velocity), as a custom robot's ``sensors.*`` keys take them
-HARDWARE_SENSORS = tuple(f"sensors.{k}={v}" for k, v in HARDWARE_PRESET["arm"]["sensors"].items())
+HARDWARE = ("plant.preset=hardware",)
+_PRESET = HARDWARE_PRESET["custom"]
+# the preset's pieces, each alone as the keys the preset sets: the sensors (noise, A/D steps,
+# offsets, bandwidth, differentiated velocity), the output delay, each valve and chamber option
+PRESET_PIECES = {"sensors": tuple(f"sensors.{k}={v}" for k, v in _PRESET["sensors"].items()),
+                 **{k.rpartition(".")[2]: (f"plant.{k}={v}",) for k, v in _PRESET["plant"].items()}}
 # (label, scenario, duration s, sets of the run, sets of its baseline, drop its events)
 RATIO_RUNS = (
-    ("pendulum-hold, hardware sensors", "pendulum-hold", 10.0, HARDWARE_SENSORS, (), False),
-    ("leg-hold, hardware sensors", "leg-hold", 10.0, HARDWARE_SENSORS, (), False),
+    ("pendulum-hold, plant.preset=hardware", "pendulum-hold", 10.0, HARDWARE, (), False),
+    ("leg-hold, plant.preset=hardware", "leg-hold", 10.0, HARDWARE, (), False),
     ("arm-impacts, strikes / none", "arm-impacts", 16.0, (), (), True),
+    *((f"pendulum-hold, preset piece: {piece}", "pendulum-hold", 10.0, sets, (), False)
+      for piece, sets in PRESET_PIECES.items()),
 )
 VIEW_ROBOTS = ("arm-track", "leg-hold", "pendulum-hold", "tilt-reach", "testbed-sine")
 VIEW_FRAME_S = 1.0 / 60.0  # pneuarm.sim.viewer.FRAME_S
