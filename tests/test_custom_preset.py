@@ -14,7 +14,7 @@ import pytest
 
 from pneuarm.params import AREA_MAX_THESIS_M2, HARDWARE_PRESET
 from pneuarm.plants.custom.robot import dotted
-from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B
+from pneuarm.pneumatics.cylinder import STATE_MDOT_A, STATE_P_A, STATE_P_B
 from pneuarm.scenarios.run import build_run
 from pneuarm.scenarios.schema import load_scenario
 from pneuarm.sim.loop import run_loop
@@ -126,28 +126,30 @@ def test_the_sensors_read_on_the_encoders_step_with_the_presets_noise():
             assert abs(np.mean(reads[:, k]) - p_true[k - 1]) > 10.0  # the offset (sd 1.7 kPa)
 
 
-def _cap_rise_pa(sets, ms: int = 10) -> float:
-    """The cap chamber's pressure rise over ``ms`` after the valve steps to 10 V from rest."""
+def _cap_step(sets, substeps: int) -> tuple[float, float]:
+    """The cap chamber's inflow (kg/s) and pressure rise (Pa) ``substeps`` (5 kHz) after the
+    valve steps to 10 V from rest."""
     plant = _plant(sets)
     p0 = plant.states[0, STATE_P_A]
-    for _ in range(ms):
-        plant.advance(5, np.array([10.0]))
-    return float(plant.states[0, STATE_P_A] - p0)
+    for _ in range(substeps):
+        plant.advance(1, np.array([10.0]))
+    return float(plant.states[0, STATE_MDOT_A]), float(plant.states[0, STATE_P_A] - p0)
 
 
 def test_the_valves_reduced_area_slows_a_step_response():
-    """A 10 V step from rest: under the preset the cap pressure rises over 10 ms by about
-    the area ratio 1.8e-6 / 1.05e-5 = 0.17 of the ideal rise (choked inflow is linear in the
-    area; the tube's volume and delay and the spool's slew slow it a little more); with the
-    preset's area overridden by plant.actuator.valve.plant_area_max_m2 = 0 (the design area)
-    it rises by most of the ideal's."""
-    ideal = _cap_rise_pa([])
-    hw = _cap_rise_pa(HW)
-    design_area = _cap_rise_pa(HW + ["plant.actuator.valve.plant_area_max_m2=0"])
+    """A 10 V step from rest, the preset against the preset with its valve area overridden by
+    plant.actuator.valve.plant_area_max_m2 = 0 (the design area 1.05e-5 m²; every other
+    effect the same): 1.6 ms in, the inflow is the area ratio 1.8e-6 / 1.05e-5 = 0.171 of the
+    design area's (measured 0.194: the choked flow is linear in the area, the leak and the
+    underlap's port pressures are not); over 3 ms the cap pressure rises by 0.21 of it. The
+    tube's 0.8 ms delay and volume slow the design-area valve against the ideal plant's too
+    (0.44 of its rise)."""
     ratio = PRESET["plant"]["actuator.valve.plant_area_max_m2"] / AREA_MAX_THESIS_M2
-    assert ideal > 0
-    assert 0.5 * ratio < hw / ideal < 1.1 * ratio, (hw, ideal)
-    assert design_area / ideal > 0.6, (design_area, ideal)
+    design = HW + ["plant.actuator.valve.plant_area_max_m2=0"]
+    (flow_hw, _), (flow_design, _) = _cap_step(HW, 8), _cap_step(design, 8)
+    assert 0.9 * ratio < flow_hw / flow_design < 1.25 * ratio, (flow_hw, flow_design)
+    rise_ideal, rise_hw, rise_design = (_cap_step(s, 15)[1] for s in ([], HW, design))
+    assert rise_hw / rise_design < 0.3 and 0.3 < rise_design / rise_ideal < 0.6, (rise_hw, rise_design, rise_ideal)
 
 
 def _run(sets, seed: int = 0, compiled: bool = True, duration_s: float = 2.0):
