@@ -220,6 +220,17 @@ def nearest(key: str, options: Iterable[str]) -> str:
     return " (did you mean " + " or ".join(repr(c) for c in close) + "?)" if close else ""
 
 
+def flat_keys(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables -> dotted keys (lists are values)."""
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        if isinstance(v, Mapping):
+            out.update(flat_keys(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def check_type(value: Any, current: Any, where: str, unit: str = "") -> Any:
     """``value`` as the type of ``current``, strictly: no truncation, no bool as a number.
 

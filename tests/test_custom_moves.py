@@ -206,6 +206,8 @@ def _generic(key: str, doc: dict) -> str:
         parts[1] = "<axis>"
         if parts[2] == "controller" and parts[3] != "name":
             parts[3:] = ["<p>"]
+    elif parts[:2] == ["plant", "actuator"]:  # ActuatorParams over every cylinder
+        parts[2:] = ["<path>"]
     elif parts[0] in ("pushes", "bound_changes"):
         parts[1] = "<i>"
         if len(parts) > 3 and parts[2] == "params":

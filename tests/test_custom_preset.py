@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuarm.params import AREA_MAX_THESIS_M2, HARDWARE_PRESET
-from pneuarm.plants.custom.robot import dotted
+from pneuarm.params import AREA_MAX_THESIS_M2, HARDWARE_PRESET, flat_keys
 from pneuarm.pneumatics.cylinder import STATE_MDOT_A, STATE_P_A, STATE_P_B
 from pneuarm.scenarios.run import build_run
 from pneuarm.scenarios.schema import load_scenario
@@ -79,7 +78,7 @@ def test_keys_beside_the_preset_and_the_table_win(tmp_path):
     assert c.actuator.valve.spool_rate_v_per_s == PRESET["plant"]["actuator.valve.spool_rate_v_per_s"]
     c = load_scenario("pendulum-hold", sets + HW + ["plant.actuator.valve.hysteresis_v=0"]).plant_params.cylinders[0]
     assert c.actuator.valve.hysteresis_v == 0.0
-    assert "valve.hysteresis_v" in dotted({"valve": {"hysteresis_v": 0}})
+    assert "valve.hysteresis_v" in flat_keys({"valve": {"hysteresis_v": 0}})
 
 
 @pytest.mark.parametrize("sets, message", [

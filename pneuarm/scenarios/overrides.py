@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pneuarm.control.base import describe_params, registry
-from pneuarm.params import ParamSet, nearest
+from pneuarm.params import ParamSet, flat_keys, nearest  # noqa: F401 (flat_keys: ov.flat_keys)
 from pneuarm.plants.scenario import PlantScenario, plant_part, plant_parts
 
 
@@ -179,17 +179,6 @@ def split_experiment_overrides(overrides: Mapping[str, Any] | None, controller: 
                              f"{nearest(str(key), valid) or hint}")
         scope, *path = key.split(".")
         nested_set(out[scope], path, value, key)
-    return out
-
-
-def flat_keys(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested tables -> dotted keys (lists are values)."""
-    out: dict[str, Any] = {}
-    for k, v in tree.items():
-        if isinstance(v, Mapping):
-            out.update(flat_keys(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
     return out
 
 

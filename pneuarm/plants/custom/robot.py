@@ -15,6 +15,9 @@ The table (``docs/your_robot.md``) declares one pneumatic cylinder per actuated 
     [links]
     arm = "arm_tip"                      # push sites: link name -> MJCF site
 
+A scenario's ``plant.preset``, ``plant.actuator`` and ``plant.timing`` put the realism layer
+on a loaded robot (:func:`on_rig`: a new ``Robot``, the table's cylinders with their realism).
+
 A cylinder is either a *tendon* cylinder (``sites`` = two sites, or ``tendon`` = a spatial
 tendon of the MJCF; its length is the stroke coordinate, stroke = length - length_retracted_m,
 and the piston force acts along it) or a *slide* cylinder (no sites: ``joint`` is a slide joint,
@@ -47,6 +50,7 @@ from pneuarm.params import (
     check_type,
     end_stop_solimp,
     end_stop_solref,
+    flat_keys,
     nearest,
     read_toml,
 )
@@ -271,23 +275,11 @@ def _cylinder(spec: mujoco.MjSpec, name: str, entry: Any, base: ActuatorParams,
                          for table in (defaults, overrides) for k in table)
     return Cylinder(name=name, joint=joint, kind=kind, tendon=tendon, length0_m=length0,
                     min_moment_arm_m=min_arm, actuator=actuator, friction_given=friction_given,
-                    actuator_keys=frozenset(dotted(defaults)) | frozenset(dotted(overrides)))
-
-
-def dotted(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """A nested table's leaves by dotted key (``{"valve": {"hysteresis_v": 0}}`` ->
-    ``{"valve.hysteresis_v": 0}``)."""
-    out: dict[str, Any] = {}
-    for key, value in table.items():
-        if isinstance(value, Mapping):
-            out.update(dotted(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
+                    actuator_keys=frozenset(flat_keys(defaults)) | frozenset(flat_keys(overrides)))
 
 
 def nested(keys: Mapping[str, Any]) -> dict[str, Any]:
-    """The inverse of :func:`dotted`."""
+    """The inverse of ``pneuarm.params.flat_keys``: dotted keys -> nested tables."""
     out: dict[str, Any] = {}
     for key, value in keys.items():
         *path, last = key.split(".")
@@ -310,7 +302,7 @@ def on_rig(robot: Robot, timing: TimingParams, preset: Mapping[str, Any],
     preset < the table (``defaults.actuator``, then ``cylinders.<name>.actuator``) <
     ``plant.actuator``. A value out of range raises a ``ValueError`` naming the key.
     """
-    own = dotted(actuator)
+    own = flat_keys(actuator)
     cylinders = []
     for c in robot.cylinders:
         under = {k: v for k, v in preset.items() if k not in c.actuator_keys}

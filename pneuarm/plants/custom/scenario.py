@@ -30,11 +30,12 @@ from pneuarm.params import (
     SensorParams,
     TimingParams,
     apply_preset,
+    flat_keys,
     param,
 )
 from pneuarm.plants.custom.plant import CustomPlant
 from pneuarm.plants.custom.report import RobotWarning, scenario_advice
-from pneuarm.plants.custom.robot import Robot, dotted, load_robot, on_rig, show_position
+from pneuarm.plants.custom.robot import Robot, load_robot, on_rig, show_position
 from pneuarm.plants.scenario import (
     JointOptions,
     PlantRun,
@@ -135,7 +136,7 @@ class CustomScenario(PlantScenario):
             if name not in table:
                 raise ValueError(f"plant.{name}: missing ({_SOURCES[name]})")
         own = table.get("actuator", {})
-        for key in dotted(own) if isinstance(own, Mapping) else ():
+        for key in flat_keys(own) if isinstance(own, Mapping) else ():
             why = self.unused.get(f"plant.actuator.{key}")
             if why:
                 raise ValueError(f"plant.actuator.{key}: not a key of a custom scenario ({why})")
@@ -143,7 +144,7 @@ class CustomScenario(PlantScenario):
         opts = RobotFiles().with_overrides(plant_table, prefix="plant")
         preset, _ = apply_preset("custom", {"preset": opts.preset}, {})
         robot = on_rig(cached_robot(opts.model, opts.actuators), opts.timing,
-                       dotted(preset.get("actuator", {})), own)
+                       flat_keys(preset.get("actuator", {})), own)
         return robot, SensorParams().with_overrides(sensors_table, prefix="sensors")
 
     def axes(self, robot: Robot) -> tuple[ScenarioAxis, ...]:
