@@ -220,6 +220,17 @@ def nearest(key: str, options: Iterable[str]) -> str:
     return " (did you mean " + " or ".join(repr(c) for c in close) + "?)" if close else ""
 
 
+def flat_keys(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables -> dotted keys (lists are values)."""
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        if isinstance(v, Mapping):
+            out.update(flat_keys(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def check_type(value: Any, current: Any, where: str, unit: str = "") -> Any:
     """``value`` as the type of ``current``, strictly: no truncation, no bool as a number.
 
@@ -456,6 +467,14 @@ HARDWARE_PRESET: dict[str, dict[str, dict[str, Any]]] = {
                   "arm.cylinder2.supply_droop_pa_s_per_kg": 1.5e7,
                   "arm.cylinder1.tube_length_m": 0.3, "arm.cylinder2.tube_length_m": 0.3},
         "sensors": dict(_HARDWARE_SENSORS),
+    },
+    # a custom robot (pneuarm.plants.custom): every cylinder of its actuator table as the
+    # testbed's, under the values its table gives; its pressures through the testbed's A/D;
+    # no force_noise_n (a robot has no load cell)
+    "custom": {
+        "plant": {**_HARDWARE_SHARED, "actuator.cylinder.supply_droop_pa_s_per_kg": 1.5e7,
+                  "actuator.cylinder.tube_length_m": 0.3},
+        "sensors": {**_HARDWARE_SENSORS, "pressure_quantum_pa": 210.0},
     },
 }
 
