@@ -14,7 +14,7 @@ parameters over the part of the log that informs them:
 Channel weights are the residuals' own RMS (the noise of each sensor and what the model misses),
 re-estimated between stages. The pressure sensors' constant offsets are fitted by projection:
 for any parameters the best offset of a channel is its mean residual. Uncertainties come from
-the Jacobian at the optimum, C = s^2 (J^T J)^-1; a parameter whose relative standard deviation
+the Jacobian at the optimum, by a delete-one-segment jackknife (``covariance``); a parameter whose relative standard deviation
 exceeds ``UNDETERMINED_REL`` (for the droop: ``UNDETERMINED_DROOP``) is reported as undetermined,
 put back to its base value and the others fitted again without it.
 """
@@ -354,22 +354,38 @@ def profile_delay(prob: Problem, names: list[str], k1: int, max_nfev: int = 8,
 
 
 def covariance(jac: np.ndarray, r: np.ndarray, groups: np.ndarray) -> np.ndarray:
-    """The cluster-robust ("sandwich") covariance (J^T J)^-1 (sum_g J_g^T r_g r_g^T J_g) (J^T J)^-1
-    with the log's segments as clusters: residuals within a segment share what the model
-    misses, so they are not independent (with white residuals it is s^2 (J^T J)^-1). A
-    pseudo-inverse where J^T J is singular (a flat direction: an infinite variance)."""
-    u, sv, vt = np.linalg.svd(jac, full_matrices=False)
-    ok = sv > sv[0] * 1e-10 if len(sv) and sv[0] > 0 else np.zeros(len(sv), bool)
-    inv = np.where(ok, 1.0 / np.where(ok, sv, 1.0) ** 2, 0.0)
-    bread = (vt.T * inv) @ vt
-    meat = np.zeros_like(bread)
+    """The delete-one-segment jackknife covariance, linearised: with the log's segment g left
+    out, Gauss-Newton moves the optimum by d_g = (J^T J - J_g^T J_g)^-1 J_g^T r_g, and
+    C = (G - 1) / G sum_g (d_g - mean d)(d_g - mean d)^T over the G segments.
+
+    Why not s^2 (J^T J)^-1, nor the cluster-robust sandwich it replaced: residuals within a
+    segment share what the model misses (they are not independent), and with the few free
+    segments that inform the friction (some 15) the sandwich understated the spread: on the
+    21 recovery sets the viscous slope's errors were up to 13 times its standard deviation
+    (docs/identification.md). The jackknife asks how much the answer depends on each segment,
+    which is what a segment the model fits worse than the rest moves. A direction the data do
+    not see (J^T J singular), or only one segment sees (singular without it), has an infinite
+    variance."""
+    jtj = jac.T @ jac
+    scale = float(np.max(np.abs(np.diag(jtj)))) if jtj.size else 0.0
+    flat: list[np.ndarray] = []
+
+    def inverse(a: np.ndarray) -> np.ndarray:
+        w, v = np.linalg.eigh(0.5 * (a + a.T))
+        ok = w > 1e-13 * scale if scale > 0 else np.zeros(len(w), bool)
+        flat.extend(v[:, ~ok].T)
+        return (v[:, ok] / w[ok]) @ v[:, ok].T
+
+    inverse(jtj)
+    deltas = []
     for g in np.unique(groups):
-        s = jac[groups == g].T @ r[groups == g]
-        meat += np.outer(s, s)
-    cov = bread @ meat @ bread
-    flat = vt[~ok]  # directions the data do not see
-    if len(flat):
-        cov = cov + 1e30 * flat.T @ flat
+        jg, rg = jac[groups == g], r[groups == g]
+        deltas.append(inverse(jtj - jg.T @ jg) @ (jg.T @ rg))
+    d = np.array(deltas).reshape(-1, jac.shape[1])
+    n_g = len(d)
+    cov = (n_g - 1) / n_g * (d - d.mean(axis=0)).T @ (d - d.mean(axis=0)) if n_g > 1 else np.zeros_like(jtj)
+    for f in flat:  # directions the data do not see, or one segment alone sees
+        cov = cov + 1e30 * np.outer(f, f)
     return cov
 
 
