@@ -20,7 +20,15 @@ from pneuarm.identify.logfile import (
     write_log,
 )
 from pneuarm.identify.program import ProgramParams, Valve, build_program
-from pneuarm.identify.recovery import TOLERANCE, plant_table, truth_of
+from pneuarm.identify.recovery import (
+    CLOSED_LOOP,
+    CLOSED_LOOP_TOLERANCE,
+    TOLERANCE,
+    closed_loop,
+    hidden_keys,
+    plant_table,
+    truth_of,
+)
 from pneuarm.identify.replay import initial_checkpoint, replay, replay_input
 from pneuarm.identify.rig import run_program
 from pneuarm.identify.target import LoadTable
@@ -266,3 +274,18 @@ def test_the_experiment_writes_log_and_schedule(tmp_path, capsys):
     assert metrics["clamp_s"] > 0 and metrics["free_s"] > 0 and metrics["log_samples"] == len(read_log(tmp_path / "log.parquet"))
     assert main(["experiment", "identification", "--controller", "pid", "--out", str(tmp_path / "x")]) == 2
     assert "--controller open-loop" in capsys.readouterr().err
+
+
+def test_the_identified_plant_reproduces_the_closed_loop(identified):
+    """Issue 30: the plant of the identified params.toml gives the hidden plant's 1 Hz sine
+    RMSE under PID and the impedance experiment's stiffness within 10 % (MPC v1 and every
+    recovery set: ``python -m pneuarm.identify.recovery --closed-loop``, tests/test_identify_recovery.py);
+    the hardware preset's own values miss the sine's RMSE by more (the comparison can fail)."""
+    _, _, d = identified
+    keys = {k: float(v) for k, v in (a.split("=", 1) for a in json.loads((d / "fit" / "report.json").read_text())["set_args"])}
+    sine_pid, impedance_pid = CLOSED_LOOP[0], CLOSED_LOOP[2]
+    rows = closed_loop(hidden_keys(HIDDEN), keys, runs=(sine_pid, impedance_pid))
+    for r in rows:
+        assert abs(r["relative_difference"]) <= CLOSED_LOOP_TOLERANCE, r
+    preset = closed_loop(hidden_keys(HIDDEN), {}, runs=(sine_pid,))[0]
+    assert abs(preset["relative_difference"]) > CLOSED_LOOP_TOLERANCE, preset

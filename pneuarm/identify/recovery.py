@@ -7,12 +7,13 @@ and slew, heat transfer, the output delay). The identification program runs on t
 (``pneuarm.identify.rig``); the identifier gets the log, the hardware preset as its base (the values it
 does not fit) and the pressure sensors' bandwidth, and none of the hidden values.
 
-    python -m pneuarm.identify.recovery --sets 20 --out runs/recovery
-    python -m pneuarm.identify.recovery --sets 5 --closed-loop --out runs/recovery-cl
+    python -m pneuarm.identify.recovery --sets 21 --out runs/recovery
+    python -m pneuarm.identify.recovery --from runs/recovery/recovery.json --closed-loop --out runs/recovery-cl
 
-prints the table of docs/identification.md and writes ``recovery.json``. ``--closed-loop``
+prints the tables of docs/identification.md and writes ``recovery.json``. ``--closed-loop``
 also runs the 1 Hz sine (PID, MPC v1) and the impedance experiment on each hidden plant and on
-the plant built from its identified ``params.toml``, and compares them.
+the plant built from its identified ``params.toml``, and compares them; ``--from`` takes the
+cases of earlier recovery.json files (merged) instead of identifying them again.
 
 The ranges (``HIDDEN``): the params.py ranges are bounds of validity (most are only > 0), so the
 draws span the documented values instead: the valve area from the datasheet-derived 1.8e-6 to the
@@ -140,38 +141,118 @@ CLOSED_LOOP = (("sine", "pid", {}, "rmse_mm"), ("sine", "mpc-v1", {}, "rmse_mm")
 CLOSED_LOOP_TOLERANCE = 0.10  # issue 30: the identified plant's results within 10 %
 
 
-def closed_loop(case: Case, seed: int = 0) -> list[dict[str, Any]]:
-    """Each ``CLOSED_LOOP`` run on the hidden plant and on the plant of the identified
-    params.toml (the hardware preset under both, the same seed); their results and difference."""
+def closed_loop(hidden: dict[str, Any], identified: dict[str, Any], seed: int = 0,
+                runs: tuple = CLOSED_LOOP) -> list[dict[str, Any]]:
+    """Each of ``runs`` (default ``CLOSED_LOOP``) on the hidden plant (``plant.*`` keys of the
+    hidden set) and on the identified one (the keys its params.toml holds), the hardware preset
+    under both, the same seed; their results and relative difference."""
     from pneuarm.experiments import run_experiment
-    from pneuarm.identify.report import written
-    from pneuarm.scenarios.overrides import flat_keys
 
-    hidden = flat_keys(plant_table(case.hidden), "plant.")
-    identified = {"plant.preset": "hardware", **written(case.estimate)}
     out = []
-    for name, controller, settings, metric in CLOSED_LOOP:
-        a = run_experiment(name, controller, {**settings, **hidden}, seed=seed).metrics[metric]
-        b = run_experiment(name, controller, {**settings, **identified}, seed=seed).metrics[metric]
+    for name, controller, settings, metric in runs:
+        a = run_experiment(name, controller, {**settings, "plant.preset": "hardware", **hidden}, seed=seed).metrics[metric]
+        b = run_experiment(name, controller, {**settings, "plant.preset": "hardware", **identified},
+                           seed=seed).metrics[metric]
         out.append({"experiment": name, "controller": controller, "metric": metric, "hidden": a,
                     "identified": b, "relative_difference": b / a - 1.0})
     return out
 
 
-def summary(cases: list[Case]) -> dict[str, Any]:
-    """Per parameter: worst and median error, how many within the tolerance, how many undetermined."""
-    out = {}
-    for name, tol in TOLERANCE.items():
-        errs = np.array([c.errors[name] for c in cases])
-        det = errs[np.isfinite(errs)]
-        out[name] = {"tolerance": tol, "within": int(np.sum(np.abs(det) <= tol + 1e-12)), "determined": len(det),
-                     "undetermined": int(np.sum(~np.isfinite(errs))), "cases": len(cases),
-                     "median_abs": float(np.median(np.abs(det))) if len(det) else math.nan,
-                     "max_abs": float(np.max(np.abs(det))) if len(det) else math.nan}
+def hidden_keys(hidden: dict[str, float]) -> dict[str, Any]:
+    """A hidden set as flat ``plant.*`` keys."""
+    from pneuarm.scenarios.overrides import flat_keys
+
+    return flat_keys(plant_table(hidden), "plant.")
+
+
+def identified_keys(case: dict[str, Any]) -> dict[str, Any]:
+    """The keys a case of recovery.json wrote to params.toml (rebuilt from its values in a file
+    written before recovery.json stored them)."""
+    from types import SimpleNamespace
+
+    from pneuarm.identify.report import written
+
+    if "written" in case:
+        return dict(case["written"])
+    est = SimpleNamespace(target=testbed_target({"preset": "hardware"}), fitted=list(case["relative_sd"]),
+                          values=case["identified"], undetermined=case["undetermined"])
+    return written(est)
+
+
+def closed_loop_summary(loops: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Per comparison of ``CLOSED_LOOP``: sets within the tolerance, median and worst difference."""
+    out = []
+    for k, (name, controller, _, metric) in enumerate(CLOSED_LOOP):
+        d = np.array([abs(rows[k]["relative_difference"]) for rows in loops.values()])
+        out.append({"experiment": name, "controller": controller, "metric": metric, "sets": len(d),
+                    "within": int(np.sum(d <= CLOSED_LOOP_TOLERANCE)), "median_abs": float(np.median(d)),
+                    "max_abs": float(np.max(d)),
+                    "worst_set": int(list(loops)[int(np.argmax(d))])})
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+COVERAGE_SD = 2.0  # the uncertainty's check: an error within 2 standard deviations (95 % if normal)
+
+
+def case_doc(c: Case) -> dict[str, Any]:
+    """A case as recovery.json holds it."""
+    from pneuarm.identify.report import written
+
+    return {"index": c.index, "hidden": c.hidden, "truth": c.truth, "identified": c.estimate.values,
+            "relative_sd": c.estimate.rel_sd, "errors": c.errors, "undetermined": c.estimate.undetermined,
+            "written": written(c.estimate), "wall_s": c.estimate.wall_s}
+
+
+def summary(cases: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per parameter over recovery.json's cases: worst and median error, how many within the
+    tolerance, how many undetermined, and how many errors lie within ``COVERAGE_SD`` of the
+    reported standard deviations (the delay has none: its profile decides)."""
+    out = {}
+    for name, tol in TOLERANCE.items():
+        errs = np.array([c["errors"][name] for c in cases], float)
+        det = np.isfinite(errs)
+        sd = np.array([c["relative_sd"].get(name, math.nan) for c in cases], float)
+        out[name] = {"tolerance": tol, "within": int(np.sum(np.abs(errs[det]) <= tol + 1e-12)),
+                     "determined": int(det.sum()), "undetermined": int(np.sum(~det)), "cases": len(cases),
+                     "median_abs": float(np.median(np.abs(errs[det]))) if det.any() else math.nan,
+                     "max_abs": float(np.max(np.abs(errs[det]))) if det.any() else math.nan,
+                     "worst_set": int(cases[int(np.nanargmax(np.abs(np.where(det, errs, np.nan))))]["index"])
+                     if det.any() else -1,
+                     "within_2sd": int(np.sum(np.abs(errs[det]) <= COVERAGE_SD * sd[det])) if name != "delay" else -1}
+    return out
+
+
+def _table(s: dict[str, Any]) -> str:
+    """docs/identification.md's recovery table."""
+    label = {"area": "flow area", "v_dead_a": "dead volume a", "v_dead_b": "dead volume b", "f_static": "F_S",
+             "f_coulomb": "F_C", "c_viscous": "C_v", "spool_hz": "spool cut-off", "delay": "transport delay"}
+    rows = ["| parameter | tolerance (issue 30) | within | undetermined | median error | worst error (set) "
+            "| error within 2 sd |", "|---|---|---|---|---|---|---|"]
+    for name, r in s.items():
+        delay = name == "delay"
+        tol = "1 substep" if delay else f"{100 * r['tolerance']:g} %"
+        fmt = (lambda e: f"{e:.0f}") if delay else (lambda e: f"{100 * e:.2g} %")
+        cover = "-" if delay else f"{r['within_2sd']}/{r['determined']}"
+        rows.append(f"| {label[name]} | {tol} | {r['within']}/{r['determined']} | {r['undetermined']} | "
+                    f"{fmt(r['median_abs'])} | {fmt(r['max_abs'])} ({r['worst_set']}) | {cover} |")
+    return "\n".join(rows)
+
+
+def _closed_loop_table(rows: list[dict[str, Any]]) -> str:
+    out = ["| comparison | sets within 10 % | median difference | worst difference (set) |", "|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['experiment']} {r['metric']}, {r['controller']} | {r['within']}/{r['sets']} | "
+                   f"{100 * r['median_abs']:.2g} % | {100 * r['max_abs']:.2g} % ({r['worst_set']}) |")
+    return "\n".join(out)
+
+
+def _print_loop(i: int, rows: list[dict[str, Any]]) -> None:
+    print(f"set {i} closed loop: " + ", ".join(f"{r['experiment']} {r['controller']} {r['metric']} {r['hidden']:.4g} -> "
+                                               f"{r['identified']:.4g} ({100 * r['relative_difference']:+.1f} %)"
+                                               for r in rows), flush=True)
+
+
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m pneuarm.identify.recovery", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", type=int, default=20, help="hidden parameter sets")
     ap.add_argument("--first", type=int, default=0, help="the first set's index (to split a study across processes)")
@@ -179,37 +260,57 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="runs/recovery", help="folder for recovery.json")
     ap.add_argument("--closed-loop", action="store_true",
                     help="also compare the closed-loop results of the hidden and the identified plants")
+    ap.add_argument("--from", dest="from_files", nargs="+", metavar="RECOVERY_JSON",
+                    help="take the cases from these recovery.json files instead of identifying again (merged; "
+                         "with --closed-loop: run the comparisons on each of them); prints the tables")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
     args = ap.parse_args(argv)
     if args.sets < 1 or args.first < 0:
         ap.error(f"--sets {args.sets} --first {args.first}: need --sets >= 1 and --first >= 0")
-    cases, loops = [], {}
-    for i in range(args.first, args.first + args.sets):
-        c = run_case(i, args.seed)
-        cases.append(c)
-        print(f"set {i}: " + ", ".join(f"{k} {100 * v:+.2f} %" if k != "delay" else f"delay {v:+.0f}"
-                                       for k, v in c.errors.items())
-              + f"  ({c.estimate.wall_s:.0f} s; undetermined: {', '.join(c.estimate.undetermined) or 'none'})",
-              flush=True)
-        if args.closed_loop:
-            loops[i] = closed_loop(c, args.seed)
-            print("    closed loop: " + ", ".join(f"{r['experiment']} {r['controller']} {r['metric']} "
-                                                 f"{r['hidden']:.4g} -> {r['identified']:.4g} "
-                                                 f"({100 * r['relative_difference']:+.1f} %)" for r in loops[i]),
+    if args.from_files:
+        docs = []
+        for f in args.from_files:
+            try:
+                docs += json.loads(Path(f).read_text())["cases"]
+            except (OSError, ValueError, KeyError) as exc:
+                ap.error(f"--from {f}: not a recovery.json ({exc})")
+        docs.sort(key=lambda c: c["index"])
+    else:
+        docs = []
+        for i in range(args.first, args.first + args.sets):
+            c = run_case(i, args.seed)
+            docs.append(case_doc(c))
+            print(f"set {i}: " + ", ".join(f"{k} {100 * v:+.2f} %" if k != "delay" else f"delay {v:+.0f}"
+                                           for k, v in c.errors.items())
+                  + f"  ({c.estimate.wall_s:.0f} s; undetermined: {', '.join(c.estimate.undetermined) or 'none'})",
                   flush=True)
-    s = summary(cases)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = {"summary": s, "cases": [{"index": c.index, "hidden": c.hidden, "truth": c.truth,
-                                    "identified": c.estimate.values, "relative_sd": c.estimate.rel_sd,
-                                    "errors": c.errors,
-                                    "undetermined": c.estimate.undetermined, "wall_s": c.estimate.wall_s,
-                                    "closed_loop": loops.get(c.index, [])}
-                                   for c in cases]}
-    (out / "recovery.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
-    for name, r in s.items():
-        print(f"{name:10s} within {r['within']}/{r['determined']} (tolerance {r['tolerance']:g}), median "
-              f"{r['median_abs']:.4g}, worst {r['max_abs']:.4g}, undetermined {r['undetermined']}")
+    if args.closed_loop:
+        for c in docs:
+            c["closed_loop"] = closed_loop(hidden_keys(c["hidden"]), identified_keys(c), args.seed)
+            _print_loop(c["index"], c["closed_loop"])
+            _write(out, docs)  # after every set: a long study's partial results are kept
+    s, doc = _write(out, docs)
+    print(_table(s))
+    if "closed_loop_summary" in doc:
+        print(_closed_loop_table(doc["closed_loop_summary"]))
     return 0
+
+
+def _write(out: Path, docs: list[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """recovery.json of ``docs`` in ``out``; returns (summary, the document)."""
+    s = summary(docs)
+    doc: dict[str, Any] = {"summary": s, "cases": docs}
+    loops = {c["index"]: c["closed_loop"] for c in docs if c.get("closed_loop")}
+    if loops:
+        doc["closed_loop_summary"] = closed_loop_summary(loops)
+    (out / "recovery.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
+    return s, doc
 
 
 if __name__ == "__main__":

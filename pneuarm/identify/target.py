@@ -167,12 +167,13 @@ def robot_load(plant, j: int, hold: np.ndarray) -> LoadTable:
     return LoadTable(s, m, np.gradient(m, s), g, damping)
 
 
-def robot_target(scenario: str, axis: str) -> tuple[Target, Any]:
-    """A robot's cylinder from a scenario (name or file) and the plant built for it."""
+def robot_target(scenario: str, axis: str, overrides: tuple[str, ...] = ()) -> tuple[Target, Any]:
+    """A robot's cylinder from a scenario (name or file, with ``KEY=VALUE`` overrides as
+    ``--set`` takes them) and the plant built for it."""
     from pneuarm.scenarios.run import build_run
     from pneuarm.scenarios.schema import load_scenario
 
-    spec = load_scenario(scenario)
+    spec = load_scenario(scenario, list(overrides))
     if spec.plant == "testbed":
         raise ValueError(f"experiment.scenario = {scenario!r}: a testbed scenario; the testbed is the "
                          "default (leave experiment.scenario and experiment.axis empty)")
