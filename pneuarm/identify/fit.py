@@ -360,9 +360,9 @@ def covariance(jac: np.ndarray, r: np.ndarray, groups: np.ndarray) -> np.ndarray
 
     Why not s^2 (J^T J)^-1, nor the cluster-robust sandwich it replaced: residuals within a
     segment share what the model misses (they are not independent), and with the few free
-    segments that inform the friction (some 15) the sandwich understated the spread: on the
-    21 recovery sets the viscous slope's errors were up to 13 times its standard deviation
-    (docs/identification.md). The jackknife asks how much the answer depends on each segment,
+    segments that inform the friction (some 15) the sandwich understated the spread (recovery
+    set 11's viscous slope: an error of 10 % at a standard deviation of 0.8 %; measured,
+    docs/identification.md has the coverage now). The jackknife asks how much the answer depends on each segment,
     which is what a segment the model fits worse than the rest moves. A direction the data do
     not see (J^T J singular), or only one segment sees (singular without it), has an infinite
     variance."""

@@ -263,6 +263,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--from", dest="from_files", nargs="+", metavar="RECOVERY_JSON",
                     help="take the cases from these recovery.json files instead of identifying again (merged; "
                          "with --closed-loop: run the comparisons on each of them); prints the tables")
+    ap.add_argument("--index", type=int, nargs="+", metavar="I",
+                    help="with --from: only these sets of its files")
     return ap
 
 
@@ -279,6 +281,13 @@ def main(argv: list[str] | None = None) -> int:
             except (OSError, ValueError, KeyError) as exc:
                 ap.error(f"--from {f}: not a recovery.json ({exc})")
         docs.sort(key=lambda c: c["index"])
+        if args.index:
+            missing = sorted(set(args.index) - {c["index"] for c in docs})
+            if missing:
+                ap.error(f"--index {missing}: not a set of the --from files")
+            docs = [c for c in docs if c["index"] in args.index]
+    elif args.index:
+        ap.error("--index: goes with --from")
     else:
         docs = []
         for i in range(args.first, args.first + args.sets):
