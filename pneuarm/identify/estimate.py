@@ -23,6 +23,8 @@ from pneuarm.identify.fit import (
     STAGE_MECHANIC,
     STAGE_PNEUMATIC,
     STEP_V,
+    UNDETERMINED_DROOP,
+    UNDETERMINED_REL,
     Channels,
     Problem,
     base_values,
@@ -366,8 +368,8 @@ def _cost(prob: Problem, free_start: int, start) -> float:
 def _judge(prob: Problem, names: list[str], undetermined: dict[str, str], base: dict[str, float],
            groups: tuple[str, ...]):
     """The Jacobian of every fitted parameter on the whole fit part at the stages' optimum, its
-    (jackknife) covariance; a parameter found undetermined is put back to its base value
-    and its stage refitted without it, until none is. Returns the determined names, their
+    (jackknife) covariance; the least determined of the undetermined parameters is put back
+    to its base value and its stage refitted without it, until none is. Returns the determined names, their
     uncertainties and covariance."""
     while names:
         prob.simulate(prob.values, None, prob.fit_end)
@@ -378,13 +380,16 @@ def _judge(prob: Problem, names: list[str], undetermined: dict[str, str], base: 
         bad = [n for n in names if is_undetermined(n, *unc[n])]
         if not bad:
             return names, unc, cov
-        for n in bad:
-            sd, rel = unc[n]
-            undetermined[n] = (f"relative standard deviation {100 * rel:.3g} %" if n != "droop"
-                               else f"standard deviation {sd:.3g} Pa s/kg") + " (left at its base value)"
-            prob.values[n] = base[n]
-        names = [n for n in names if n not in bad]
-        _stages(prob, groups, keep=names, redo=[SPECS[n].group for n in bad])
+        # the least determined first, alone: a flat direction (e.g. v_S where F_C = F_S) makes
+        # its neighbours' variances infinite too until it is out (hidden set 10: F_C and C_v
+        # were put back with v_S, determined once it alone was; measured)
+        n = max(bad, key=lambda m: unc[m][0] / UNDETERMINED_DROOP if m == "droop" else unc[m][1] / UNDETERMINED_REL)
+        sd, rel = unc[n]
+        undetermined[n] = (f"relative standard deviation {100 * rel:.3g} %" if n != "droop"
+                           else f"standard deviation {sd:.3g} Pa s/kg") + " (left at its base value)"
+        prob.values[n] = base[n]
+        names = [m for m in names if m != n]
+        _stages(prob, groups, keep=names, redo=[SPECS[n].group])
     return names, {}, np.zeros((0, 0))
 
 

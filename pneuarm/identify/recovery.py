@@ -261,7 +261,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--closed-loop", action="store_true",
                     help="also compare the closed-loop results of the hidden and the identified plants")
     ap.add_argument("--from", dest="from_files", nargs="+", metavar="RECOVERY_JSON",
-                    help="take the cases from these recovery.json files instead of identifying again (merged; "
+                    help="take the cases from these recovery.json files instead of identifying again (merged, a "
+                         "later file's set replacing an earlier's; "
                          "with --closed-loop: run the comparisons on each of them); prints the tables")
     ap.add_argument("--index", type=int, nargs="+", metavar="I",
                     help="with --from: only these sets of its files")
@@ -280,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
                 docs += json.loads(Path(f).read_text())["cases"]
             except (OSError, ValueError, KeyError) as exc:
                 ap.error(f"--from {f}: not a recovery.json ({exc})")
-        docs.sort(key=lambda c: c["index"])
+        docs = sorted({c["index"]: c for c in docs}.values(), key=lambda c: c["index"])  # a later file's set wins
         if args.index:
             missing = sorted(set(args.index) - {c["index"] for c in docs})
             if missing:
