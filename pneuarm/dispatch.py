@@ -3,7 +3,7 @@
 The compiled loop (pneuarm.sim.compiled) calls a controller's step, a plant's kernel or its
 control state without knowing whose: it calls a generic function on the record the
 controller or plant handed it, and numba picks the implementation registered for that
-record's type while it compiles (``numba.extending.overload``: no indirection at run time,
+record's type while it compiles (a ``numba.extending.intrinsic``: no indirection at run time,
 no function object in the signature, so the runner stays cacheable on disk)::
 
     compiled_step = generic("compiled_step", ("data", "y", "row"))
@@ -27,12 +27,12 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from numba.core import types
-from numba.extending import overload
+from numba.extending import intrinsic
 
 
 def generic(name: str, args: Sequence[str]) -> Callable:
-    """A compiled function dispatched on the type of its first argument: a plain function
-    (what compiled code calls) carrying ``register``, ``implementation`` and ``is_external``
+    """A compiled function dispatched on the type of its first argument: a numba intrinsic
+    (what compiled code calls; Python cannot) carrying ``register``, ``implementation`` and ``is_external``
     (``Generic``'s methods).
 
     Parameters
@@ -48,23 +48,20 @@ def generic(name: str, args: Sequence[str]) -> Callable:
 
 class Generic:
     """The registry behind ``generic``: the implementations by record type, and the
-    ``numba.extending.overload`` of the stub that picks one while numba compiles."""
+    intrinsic stub that picks one while numba compiles."""
 
     def __init__(self, name: str, args: Sequence[str]) -> None:
         self.name, self.args = name, tuple(args)
         self._impls: dict[type, Callable] = {}
-        ns: dict = {}
         params = ", ".join(self.args)
-        # the stub numba overloads: a plain function with the generic's own signature
-        exec(f"def {name}({params}):\n    raise TypeError('{name} runs in compiled code only')", ns)
-        self.stub = ns[name]
+        # the stub: a numba intrinsic with the generic's own signature, whose call compiles to
+        # a direct call of the implementation (no wrapper function: a wrapper is a library of
+        # its own, which LLVM optimises and emits with the implementation's whole call tree
+        # again, about 2 s of a cold compile per record type)
+        ns: dict = {"call": self._call}
+        exec(f"def {name}(typingctx, {params}):\n    return call(typingctx, {params})", ns)
+        self.stub = intrinsic(ns[name])
         self.stub.__doc__ = f"Generic compiled function {name}({params}) (pneuarm.dispatch)."
-        typer = self._typer
-
-        # cache=False: the runner that calls it is cached with this code inlined; a cached
-        # dispatch of its own would go stale when an implementation outside pneuarm changes
-        overload(self.stub, jit_options={"cache": False})(eval(
-            f"lambda {params}: typer({params})", {"typer": typer}))
 
     def register(self, record_type: type) -> Callable[[Callable], Callable]:
         """Decorator: ``fn`` (an ``@njit`` function of ``args``) implements this function for
@@ -104,9 +101,17 @@ class Generic:
                 return fn
         return None
 
-    def _typer(self, record, *rest):
+    def _call(self, typingctx, record, *rest):
+        """The intrinsic's typing: the implementation for ``record``'s type compiled for
+        these argument types (None: numba reports "no implementation" with the types), and
+        the code that calls it."""
         fn = self._lookup(record)
         if fn is None:
-            return None  # numba reports "no implementation" with the argument types
-        params = ", ".join(self.args)  # the implementation must take the stub's arguments
-        return eval(f"lambda {params}: fn({params})", {"fn": fn})
+            return None
+        fn_type = typingctx.resolve_value_type(fn)
+        sig = fn_type.get_call_type(typingctx, (record, *rest), {})
+
+        def codegen(context, builder, signature, args):
+            return context.get_function(fn_type, sig)(builder, args)
+
+        return sig, codegen

@@ -138,7 +138,7 @@ def new_step_data(a):
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def estimate(k):
     """The estimator's step: ``kf_w = [s, u, y]`` (its state, input and measurement,
     ``kf_m`` its one-step map) predicted with the input of the last period and corrected with
@@ -226,7 +226,7 @@ def prepare_step(k):
     io[O_VHAT], io[O_DHAT] = v_hat, d_hat
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, sig, hold, inf, lo, hi):
     """Bounds of v2's admittance rows (eq. 67; see :func:`admittance`).
 
@@ -256,7 +256,7 @@ def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, sig, hold, inf, lo
             lo[2 * k + 1], hi[2 * k + 1] = -ps, inf
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def admittance(k):
     """Bounds of v2's admittance rows |u_k| <= |Z e_k| with the sign frozen (eq. 67).
 
@@ -340,7 +340,9 @@ def lean_step(k, fresh, cold):
         finite, s_max = plan(k.su, k.y, k.su.shape[1], k.z_aff, k.z)
     io[O_FINITE], io[O_SMAX] = finite, s_max
     if finite:
-        finish(k, True, 0.0, False, False)
+        # bool(): typed as the Python caller's flags (numba types a literal flag as a
+        # constant and would compile a second specialisation of finish)
+        finish(k, bool(True), 0.0, bool(False), bool(False))
     io[O_KERNEL_US] = clock_us(k.ts) - t0
     return finite
 
@@ -356,7 +358,7 @@ def mpc_compiled_step(k, y, row) -> int:
     io = k.io
     io[I_X], io[I_PA], io[I_PB], io[I_V], io[I_F] = y[Y_X], y[Y_PA], y[Y_PB], y[Y_V], y[Y_F]
     io[I_T], io[I_KF] = y[Y_T], 1.0
-    if not lean_step(k, False, k.st[S_COLD] != 0.0):
+    if not lean_step(k, bool(False), k.st[S_COLD] != 0.0):  # bool(): see lean_step
         return 1
     k.st[S_COLD] = 0.0
     y[Y_CMD] = io[O_F]
@@ -369,7 +371,7 @@ def mpc_compiled_step(k, y, row) -> int:
 D_IO = D_STEP
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def diagnostics_row(k, row) -> None:
     """What ``diagnostics()`` reads of a successful step, into ``row`` (built into the
     dict after the compiled ticks, ``book_compiled``): io, the active flags

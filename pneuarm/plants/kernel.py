@@ -159,7 +159,7 @@ def advance(k, n, u_cmd):
     return code
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sync_chambers(qpos, states, consts, qadr) -> None:
     """Bring every actuator's chambers to the piston position MuJoCo is at now (``compress``),
     so that pressures and forces read between substeps belong to the current qpos."""
@@ -167,7 +167,7 @@ def sync_chambers(qpos, states, consts, qadr) -> None:
         compress(states[i], qpos[qadr[i]], consts[i])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def check_invariants(x, qvel, states, consts, qadr, checks, report) -> int:
     """The invariants of one substep; returns the first broken one's code (0 if none).
 
@@ -218,13 +218,13 @@ def check_invariants(x, qvel, states, consts, qadr, checks, report) -> int:
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _report(report, code, index, value, chamber) -> int:
     report[0], report[1], report[2], report[3] = code, index, value, chamber
     return code
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def piston_drive(state, x, v, u_cmd, c, dt):
     """Valve and chambers of one substep at stroke ``x`` (§3.1), then the motor command: the
     pressure force less the seal friction (eq. 12) linearised about ``v``, whose slope the
@@ -239,7 +239,7 @@ def piston_drive(state, x, v, u_cmd, c, dt):
     return f - (fr - slope * v), slope
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, consts, u_cmd, qadr, dadr,
                        cadr, dt):
     """The pneumatics of one substep, before its ``mj_step``: valve and chambers (§3.1), the

@@ -134,14 +134,14 @@ def _no_step(data, y, row) -> int:
 NO_STEPS = (None,)  # numba cannot unroll an empty tuple; its step axis is -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _push_tick(t, p) -> None:
     """``pneuarm.sim.events.Push.schedule``'s tick at time ``t``: the same code as its Python
     tick (``pneuarm.sim.events.push_tick``: each push's profile and wrench, summed per link)."""
     push_tick(t, p)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _apply_pushes(kernel, p) -> None:
     """The plant's ``apply_pushes``: the links' forces and torques (about their push sites)
     at their sites into ``qfrc_applied`` (cleared once after the last push ends), in link
@@ -163,7 +163,7 @@ def _apply_pushes(kernel, p) -> None:
                         point.ctypes.data, p.bodies[k], p.qfrc.ctypes.data)
 
 
-@register_jitable
+@njit(inline="always")  # inlined per step type into the runner: no library of its own
 def _step_axis(t, j, data, ctl, yj, loops) -> bool:
     """Axis ``j``'s compiled step at ``t`` on its measurement ``yj``: its reference (its
     compiled form) and adapter (a joint adapter's effort from eq. 9 through the moment arm
@@ -193,7 +193,7 @@ def _step_axis(t, j, data, ctl, yj, loops) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inputs(i, loops, y, cmd, rec, queue) -> None:
     """Tick ``i``'s per-axis inputs: the outputs due (``release_outputs``, where the plant
     delays them), then the force PID (eq. 9 on the measured pressures) or the held input;
@@ -210,7 +210,7 @@ def _inputs(i, loops, y, cmd, rec, queue) -> None:
         rec.cmd_rows[i, j] = cmd[j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _commands(k, ctrl, qpos, commands) -> None:
     """Tick ``k``'s actuator commands (``pneuarm.sim.events.CtrlProgram``: the shaker)."""
     index, source, values = commands.index, commands.source, commands.values
@@ -218,7 +218,7 @@ def _commands(k, ctrl, qpos, commands) -> None:
         ctrl[index[w]] = values[k, w] if source[w] < 0 else qpos[source[w]]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _record(i, kernel, gather, rec) -> None:
     """Tick ``i``'s trace row (``gather.sources``: one (SRC_*, a, b) per column) and, every
     ``frame_div`` ticks, the world positions of the frame sites."""
