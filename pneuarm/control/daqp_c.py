@@ -185,7 +185,8 @@ def solve_into(work: int, prob: int, res: int, res_i32: np.ndarray, x: np.ndarra
     _clock_gettime(_CLOCK, ts[2:].ctypes.data)
     flag, it = res_i32[RES_EXITFLAG], res_i32[RES_ITER]
     if flag > 0:
-        y[:] = x
+        for i in range(y.shape[0]):  # (a loop: a slice assignment compiles in its error message)
+            y[i] = x[i]
     return flag, it, ((ts[2] - ts[0]) * 1e9 + (ts[3] - ts[1])) * 1e-3
 
 

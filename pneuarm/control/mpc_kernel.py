@@ -139,6 +139,15 @@ def new_step_data(a):
 
 
 @njit(cache=True, inline="always")
+def _copy_into(dst, at, src, n) -> None:
+    """``dst[at:at + n] = src[:n]`` as a loop: numba's slice assignment from an array
+    compiles in its shape-mismatch message (string formatting), which LLVM then optimises
+    again in every function that calls this one (seconds of a cold compile)."""
+    for i in range(n):
+        dst[at + i] = src[i]
+
+
+@njit(cache=True, inline="always")
 def estimate(k):
     """The estimator's step: ``kf_w = [s, u, y]`` (its state, input and measurement,
     ``kf_m`` its one-step map) predicted with the input of the last period and corrected with
@@ -161,7 +170,7 @@ def estimate(k):
         if kf_w.shape[0] > 7:
             kf_w[7] = f_meas
         np.dot(k.kf_m, kf_w, k.kf_next)
-        kf_w[:5] = k.kf_next
+        _copy_into(kf_w, 0, k.kf_next, k.kf_next.shape[0])
     io[I_KF] = 0.0
 
 
@@ -299,8 +308,8 @@ def finish(k, ok, dv, fallback, infeasible):
             infeasible = True
             for j in range(slack_idx.shape[0]):
                 cnt[C_SOFT + j] += y[slack_idx[j]] > tol
-        k.prev_v[:] = y[:k.prev_v.shape[0]]
-        k.prev_z[:] = k.z
+        _copy_into(k.prev_v, 0, y, k.prev_v.shape[0])
+        _copy_into(k.prev_z, 0, k.z, k.z.shape[0])
         st[S_HAS_PLAN], st[S_PLAN_AGE] = 1.0, 0.0
     cnt[C_STEPS] += 1
     cnt[C_INFEASIBLE] += infeasible
@@ -377,14 +386,14 @@ def diagnostics_row(k, row) -> None:
     dict after the compiled ticks, ``book_compiled``): io, the active flags
     (``CondensedMPC.active_flags``), y, z."""
     a = k.io.shape[0]
-    row[:a] = k.io
+    _copy_into(row, 0, k.io, a)
     m_d = k.act_g.shape[0]
     active_rows(k.gv_d, k.y[:k.su.shape[1]], k.g2[:m_d], k.lohi[:m_d], k.lohi[m_d:], k.y,
                  k.act_starts, k.act_slack, ACTIVE_TOL, k.act_g, k.act_out)
     for j in range(k.act_out.shape[0]):
         row[a + j] = k.act_out[j]
     a += k.act_out.shape[0]
-    row[a:a + k.y.shape[0]] = k.y
+    _copy_into(row, a, k.y, k.y.shape[0])
     a += k.y.shape[0]
-    row[a:a + k.z.shape[0]] = k.z
+    _copy_into(row, a, k.z, k.z.shape[0])
 

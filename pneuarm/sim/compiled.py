@@ -156,9 +156,10 @@ def _apply_pushes(kernel, p) -> None:
     force, torque, point = p.scratch[0], p.scratch[1], p.scratch[2]
     for k in range(p.on.shape[0]):
         if p.on[k]:
-            force[:] = p.totals[k, :3]
-            torque[:] = p.totals[k, 3:]
-            point[:] = kernel.site_xpos[p.sites[k]]
+            for x in range(3):  # (loops: a slice assignment compiles in its error message)
+                force[x] = p.totals[k, x]
+                torque[x] = p.totals[k, 3 + x]
+                point[x] = kernel.site_xpos[p.sites[k], x]
             _mj_applyFT(kernel.m_addr, kernel.d_addr, force.ctypes.data, torque.ctypes.data,
                         point.ctypes.data, p.bodies[k], p.qfrc.ctypes.data)
 
