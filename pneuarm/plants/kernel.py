@@ -77,6 +77,21 @@ def actuator_table(consts: tuple) -> np.ndarray:
     return table
 
 
+def _actuator_reader():
+    """``actuator(consts, i)``: row ``i`` of an ``ACTUATOR_DTYPE`` table as an
+    ``ActuatorConst``, for compiled code (inlined: read once per substep into values that
+    LLVM keeps in registers, as the kernel's float rows were before the typed record; code
+    reading the row's fields in memory reloads them after every store into the chamber
+    states and recomputes what it derived from them)."""
+    fields = ", ".join(f"row.{name}" for name in ActuatorConst._fields)
+    ns = {"ActuatorConst": ActuatorConst}
+    exec(f"def actuator(consts, i):\n    row = consts[i]\n    return ActuatorConst({fields})", ns)
+    return njit(inline="always")(ns["actuator"])
+
+
+actuator = _actuator_reader()
+
+
 advance_kernel = generic("advance_kernel", ("kernel", "n", "u_cmd"))
 """``code = advance_kernel(kernel, n, u_cmd)``: ``n`` physics substeps of a plant's kernel
 record (``SliderKernel``, ``TransmissionKernel``) holding the inputs ``u_cmd``; returns the
@@ -164,7 +179,7 @@ def sync_chambers(qpos, states, consts, qadr) -> None:
     """Bring every actuator's chambers to the piston position MuJoCo is at now (``compress``),
     so that pressures and forces read between substeps belong to the current qpos."""
     for i in range(consts.shape[0]):
-        compress(states[i], qpos[qadr[i]], consts[i])
+        compress(states[i], qpos[qadr[i]], actuator(consts, i))
 
 
 @njit(cache=True, inline="always")
@@ -185,7 +200,7 @@ def check_invariants(x, qvel, states, consts, qadr, checks, report) -> int:
         if not math.isfinite(qvel[j]):
             return _report(report, inv.FINITE, j, qvel[j], -1)
     for i in range(consts.shape[0]):
-        c = consts[i]
+        c = actuator(consts, i)
         xi = x[qadr[i]]
         if xi < c.x_lo or xi > c.x_hi:
             return _report(report, inv.PISTON_POSITION, i, xi, -1)
@@ -247,7 +262,8 @@ def pneumatics_substep(qpos, qvel, ctrl, dof_damping, states, consts, u_cmd, qad
     piston's ``dof_damping``. Also the body of the dm-control environment's ``before_substep``."""
     for i in range(consts.shape[0]):
         ctrl[cadr[i]], dof_damping[dadr[i]] = piston_drive(states[i], qpos[qadr[i]],
-                                                           qvel[dadr[i]], u_cmd[i], consts[i], dt)
+                                                           qvel[dadr[i]], u_cmd[i],
+                                                           actuator(consts, i), dt)
 
 
 # How a plant's trace row is gathered in compiled code (pneuarm.sim.compiled): per column,
@@ -423,7 +439,8 @@ def advance_transmission(k, n, u_cmd):
         for i in range(consts.shape[0]):
             a = k.aadr[i]
             k.ctrl[k.cadr[i]], slope = piston_drive(states[i], act_length[a] - length0[i],
-                                                    k.act_velocity[a], u_cmd[i], consts[i], k.dt)
+                                                    k.act_velocity[a], u_cmd[i],
+                                                    actuator(consts, i), k.dt)
             k.biasprm[a, 2] = -slope
         _mj_step2(k.m_addr, k.d_addr)
         _mj_step1(k.m_addr, k.d_addr)
@@ -437,7 +454,7 @@ def advance_transmission(k, n, u_cmd):
         if code != 0:
             return code
     for i in range(consts.shape[0]):
-        compress(states[i], act_length[k.aadr[i]] - length0[i], consts[i])
+        compress(states[i], act_length[k.aadr[i]] - length0[i], actuator(consts, i))
     return code
 
 

@@ -298,7 +298,10 @@ def _run_ticks(i0, n_ticks, clock, plant, ctl, loops, steps, events, rec, rng, q
     return n_ticks
 
 
-run_ticks = njit(cache=True)(_run_ticks)
+# _nrt=False: the runner allocates nothing, and without numba's reference counting it does not
+# count a reference up and down (atomic operations) for every array it reads out of a record,
+# every tick (that was most of what the records cost the testbed's compiled ticks)
+run_ticks = njit(cache=True, _nrt=False)(_run_ticks)
 # the same runner, not cached: for steps whose implementation lives outside pneuarm (numba's
 # cache would keep their old code after an edit of their file)
-run_ticks_fresh = njit(cache=False)(_run_ticks)
+run_ticks_fresh = njit(cache=False, _nrt=False)(_run_ticks)
