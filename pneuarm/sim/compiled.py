@@ -263,45 +263,47 @@ def _run_ticks(i0, n_ticks, clock, plant, ctl, loops, steps, events, rec, rng, q
     completed: fewer than ``n_ticks`` when an invariant broke in the last one (its code in
     the kernel's ``report[0]``) or a controller handed the next one back to Python
     (``ctl.status``)."""
-    kernel, pushes, gather = plant.kernel, events.pushes, plant.gather
-    div, status = ctl.div, ctl.status
+    # every array the ticks read out of a record, read once here (each read in the loop would
+    # count its reference up and down, atomically, every tick)
+    kernel, pushes, gather, sensing, control = (plant.kernel, events.pushes, plant.gather,
+                                                plant.sensing, plant.control)
+    div, status, step_axis, cs, cmd, y = ctl.div, ctl.status, ctl.step_axis, ctl.cs, ctl.cmd, plant.y
+    clock_s, ctrl, qpos, commands = kernel.clock, kernel.ctrl, kernel.qpos, events.commands
+    constants, push_state, u_cmd = gather.constants, pushes.state, loops.u_cmd
     for k in range(n_ticks):
         i = i0 + k
         if k > 0:
-            measure_axes(plant.sensing, kernel, kernel.clock[0], rng, plant.y)
+            measure_axes(sensing, kernel, clock_s[0], rng, y)
             have_cs, ok, s = False, True, 0
             # (numba unrolls this loop over the steps' record types: no continue, break or return)
             for data in literal_unroll(steps):
-                j = ctl.step_axis[s]
+                j = step_axis[s]
                 s += 1
                 if ok and j >= 0 and i % div[j] == 0:
                     if not have_cs:  # the state every controller stepping now sees
                         have_cs = True
-                        if not control_state(plant.control, kernel, ctl.cs):
+                        if not control_state(control, kernel, cs):
                             status[0], status[1] = HANDED_BACK, -1
                             ok = False
                     if ok:
-                        ok = _step_axis(i / clock.fast_hz, j, data, ctl, plant.y[j], loops)
+                        ok = _step_axis(i / clock.fast_hz, j, data, ctl, y[j], loops)
                         if ok and queue is not None:
-                            schedule_output(queue, queue_rng, j, i, ctl.cmd[j])
+                            schedule_output(queue, queue_rng, j, i, cmd[j])
             if not ok:
                 return k
             _push_tick(i / clock.fast_hz, pushes)
-            _commands(k, kernel.ctrl, kernel.qpos, events.commands)
-        _inputs(i, loops, plant.y, ctl.cmd, rec, queue)
+            _commands(k, ctrl, qpos, commands)
+        _inputs(i, loops, y, cmd, rec, queue)
         _apply_pushes(kernel, pushes)
         if gather.push_col >= 0:
-            gather.constants[gather.push_col] = pushes.state[MAGNITUDE]
-        if advance_kernel(kernel, clock.substeps, loops.u_cmd) != 0:
+            constants[gather.push_col] = push_state[MAGNITUDE]
+        if advance_kernel(kernel, clock.substeps, u_cmd) != 0:
             return k
         _record(i, kernel, gather, rec)
     return n_ticks
 
 
-# _nrt=False: the runner allocates nothing, and without numba's reference counting it does not
-# count a reference up and down (atomic operations) for every array it reads out of a record,
-# every tick (that was most of what the records cost the testbed's compiled ticks)
-run_ticks = njit(cache=True, _nrt=False)(_run_ticks)
+run_ticks = njit(cache=True)(_run_ticks)
 # the same runner, not cached: for steps whose implementation lives outside pneuarm (numba's
 # cache would keep their old code after an edit of their file)
-run_ticks_fresh = njit(cache=False, _nrt=False)(_run_ticks)
+run_ticks_fresh = njit(cache=False)(_run_ticks)
