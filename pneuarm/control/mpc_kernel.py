@@ -138,6 +138,13 @@ def new_step_data(a):
     return k
 
 
+@njit(inline="always")
+def _flag(value):
+    """``value`` as a plain bool, the type the Python callers pass: numba types a literal flag
+    as a constant and would compile its callee again for it (lean_step, finish, solve_into)."""
+    return bool(value)
+
+
 @njit(cache=True, inline="always")
 def _copy_into(dst, at, src, n) -> None:
     """``dst[at:at + n] = src[:n]`` as a loop: numba's slice assignment from an array
@@ -349,9 +356,7 @@ def lean_step(k, fresh, cold):
         finite, s_max = plan(k.su, k.y, k.su.shape[1], k.z_aff, k.z)
     io[O_FINITE], io[O_SMAX] = finite, s_max
     if finite:
-        # bool(): typed as the Python caller's flags (numba types a literal flag as a
-        # constant and would compile a second specialisation of finish)
-        finish(k, bool(True), 0.0, bool(False), bool(False))
+        finish(k, _flag(True), 0.0, _flag(False), _flag(False))
     io[O_KERNEL_US] = clock_us(k.ts) - t0
     return finite
 
@@ -367,7 +372,7 @@ def mpc_compiled_step(k, y, row) -> int:
     io = k.io
     io[I_X], io[I_PA], io[I_PB], io[I_V], io[I_F] = y[Y_X], y[Y_PA], y[Y_PB], y[Y_V], y[Y_F]
     io[I_T], io[I_KF] = y[Y_T], 1.0
-    if not lean_step(k, bool(False), k.st[S_COLD] != 0.0):  # bool(): see lean_step
+    if not lean_step(k, _flag(False), k.st[S_COLD] != 0.0):
         return 1
     k.st[S_COLD] = 0.0
     y[Y_CMD] = io[O_F]

@@ -16,8 +16,8 @@ records they handed it (``pneuarm.dispatch``): ``compiled_step`` on each control
 arms, gravity, the ideal measurement), ``advance_kernel`` on the plant's kernel record. numba
 compiles one runner per combination of record types and caches it on disk (the runner
 that calls an implementation outside pneuarm is compiled afresh in each process:
-``run_ticks_fresh``). The functions that see the controllers' records are compiled inside
-the runner (``register_jitable``), not as cached functions of their own: numba's index of a
+``run_ticks_fresh``). The functions that see the controllers' records are inlined into the
+runner (``njit(inline="always")``), not cached functions of their own: numba's index of a
 cached function would name an outside record's module, and a later process that cannot
 import it would fail to load the index.
 
@@ -32,7 +32,6 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import literal_unroll, njit, types
-from numba.extending import register_jitable
 
 from pneuarm.control.base import D_FF, D_STEP, D_T, compiled_step
 from pneuarm.control.force_loop import force_pid_step
