@@ -138,7 +138,23 @@ def new_step_data(a):
     return k
 
 
-@njit(cache=True)
+@njit(inline="always")
+def _flag(value):
+    """``value`` as a plain bool, the type the Python callers pass: numba types a literal flag
+    as a constant and would compile its callee again for it (lean_step, finish, solve_into)."""
+    return bool(value)
+
+
+@njit(cache=True, inline="always")
+def _copy_into(dst, at, src, n) -> None:
+    """``dst[at:at + n] = src[:n]`` as a loop: numba's slice assignment from an array
+    compiles in its shape-mismatch message (string formatting), which LLVM then optimises
+    again in every function that calls this one (seconds of a cold compile)."""
+    for i in range(n):
+        dst[at + i] = src[i]
+
+
+@njit(cache=True, inline="always")
 def estimate(k):
     """The estimator's step: ``kf_w = [s, u, y]`` (its state, input and measurement,
     ``kf_m`` its one-step map) predicted with the input of the last period and corrected with
@@ -161,7 +177,7 @@ def estimate(k):
         if kf_w.shape[0] > 7:
             kf_w[7] = f_meas
         np.dot(k.kf_m, kf_w, k.kf_next)
-        kf_w[:5] = k.kf_next
+        _copy_into(kf_w, 0, k.kf_next, k.kf_next.shape[0])
     io[I_KF] = 0.0
 
 
@@ -226,7 +242,7 @@ def prepare_step(k):
     io[O_VHAT], io[O_DHAT] = v_hat, d_hat
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, sig, hold, inf, lo, hi):
     """Bounds of v2's admittance rows (eq. 67; see :func:`admittance`).
 
@@ -256,7 +272,7 @@ def _admittance_bounds(psi_map, r, plan_rows, z_row, psi, ze, sig, hold, inf, lo
             lo[2 * k + 1], hi[2 * k + 1] = -ps, inf
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def admittance(k):
     """Bounds of v2's admittance rows |u_k| <= |Z e_k| with the sign frozen (eq. 67).
 
@@ -299,8 +315,8 @@ def finish(k, ok, dv, fallback, infeasible):
             infeasible = True
             for j in range(slack_idx.shape[0]):
                 cnt[C_SOFT + j] += y[slack_idx[j]] > tol
-        k.prev_v[:] = y[:k.prev_v.shape[0]]
-        k.prev_z[:] = k.z
+        _copy_into(k.prev_v, 0, y, k.prev_v.shape[0])
+        _copy_into(k.prev_z, 0, k.z, k.z.shape[0])
         st[S_HAS_PLAN], st[S_PLAN_AGE] = 1.0, 0.0
     cnt[C_STEPS] += 1
     cnt[C_INFEASIBLE] += infeasible
@@ -340,7 +356,7 @@ def lean_step(k, fresh, cold):
         finite, s_max = plan(k.su, k.y, k.su.shape[1], k.z_aff, k.z)
     io[O_FINITE], io[O_SMAX] = finite, s_max
     if finite:
-        finish(k, True, 0.0, False, False)
+        finish(k, _flag(True), 0.0, _flag(False), _flag(False))
     io[O_KERNEL_US] = clock_us(k.ts) - t0
     return finite
 
@@ -356,7 +372,7 @@ def mpc_compiled_step(k, y, row) -> int:
     io = k.io
     io[I_X], io[I_PA], io[I_PB], io[I_V], io[I_F] = y[Y_X], y[Y_PA], y[Y_PB], y[Y_V], y[Y_F]
     io[I_T], io[I_KF] = y[Y_T], 1.0
-    if not lean_step(k, False, k.st[S_COLD] != 0.0):
+    if not lean_step(k, _flag(False), k.st[S_COLD] != 0.0):
         return 1
     k.st[S_COLD] = 0.0
     y[Y_CMD] = io[O_F]
@@ -369,20 +385,20 @@ def mpc_compiled_step(k, y, row) -> int:
 D_IO = D_STEP
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def diagnostics_row(k, row) -> None:
     """What ``diagnostics()`` reads of a successful step, into ``row`` (built into the
     dict after the compiled ticks, ``book_compiled``): io, the active flags
     (``CondensedMPC.active_flags``), y, z."""
     a = k.io.shape[0]
-    row[:a] = k.io
+    _copy_into(row, 0, k.io, a)
     m_d = k.act_g.shape[0]
     active_rows(k.gv_d, k.y[:k.su.shape[1]], k.g2[:m_d], k.lohi[:m_d], k.lohi[m_d:], k.y,
                  k.act_starts, k.act_slack, ACTIVE_TOL, k.act_g, k.act_out)
     for j in range(k.act_out.shape[0]):
         row[a + j] = k.act_out[j]
     a += k.act_out.shape[0]
-    row[a:a + k.y.shape[0]] = k.y
+    _copy_into(row, a, k.y, k.y.shape[0])
     a += k.y.shape[0]
-    row[a:a + k.z.shape[0]] = k.z
+    _copy_into(row, a, k.z, k.z.shape[0])
 

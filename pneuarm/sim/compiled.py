@@ -16,8 +16,8 @@ records they handed it (``pneuarm.dispatch``): ``compiled_step`` on each control
 arms, gravity, the ideal measurement), ``advance_kernel`` on the plant's kernel record. numba
 compiles one runner per combination of record types and caches it on disk (the runner
 that calls an implementation outside pneuarm is compiled afresh in each process:
-``run_ticks_fresh``). The functions that see the controllers' records are compiled inside
-the runner (``register_jitable``), not as cached functions of their own: numba's index of a
+``run_ticks_fresh``). The functions that see the controllers' records are inlined into the
+runner (``njit(inline="always")``), not cached functions of their own: numba's index of a
 cached function would name an outside record's module, and a later process that cannot
 import it would fail to load the index.
 
@@ -32,7 +32,6 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import literal_unroll, njit, types
-from numba.extending import register_jitable
 
 from pneuarm.control.base import D_FF, D_STEP, D_T, compiled_step
 from pneuarm.control.force_loop import force_pid_step
@@ -134,14 +133,14 @@ def _no_step(data, y, row) -> int:
 NO_STEPS = (None,)  # numba cannot unroll an empty tuple; its step axis is -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _push_tick(t, p) -> None:
     """``pneuarm.sim.events.Push.schedule``'s tick at time ``t``: the same code as its Python
     tick (``pneuarm.sim.events.push_tick``: each push's profile and wrench, summed per link)."""
     push_tick(t, p)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _apply_pushes(kernel, p) -> None:
     """The plant's ``apply_pushes``: the links' forces and torques (about their push sites)
     at their sites into ``qfrc_applied`` (cleared once after the last push ends), in link
@@ -156,14 +155,15 @@ def _apply_pushes(kernel, p) -> None:
     force, torque, point = p.scratch[0], p.scratch[1], p.scratch[2]
     for k in range(p.on.shape[0]):
         if p.on[k]:
-            force[:] = p.totals[k, :3]
-            torque[:] = p.totals[k, 3:]
-            point[:] = kernel.site_xpos[p.sites[k]]
+            for x in range(3):  # (loops: a slice assignment compiles in its error message)
+                force[x] = p.totals[k, x]
+                torque[x] = p.totals[k, 3 + x]
+                point[x] = kernel.site_xpos[p.sites[k], x]
             _mj_applyFT(kernel.m_addr, kernel.d_addr, force.ctypes.data, torque.ctypes.data,
                         point.ctypes.data, p.bodies[k], p.qfrc.ctypes.data)
 
 
-@register_jitable
+@njit(inline="always")  # inlined per step type into the runner: no library of its own
 def _step_axis(t, j, data, ctl, yj, loops) -> bool:
     """Axis ``j``'s compiled step at ``t`` on its measurement ``yj``: its reference (its
     compiled form) and adapter (a joint adapter's effort from eq. 9 through the moment arm
@@ -193,7 +193,7 @@ def _step_axis(t, j, data, ctl, yj, loops) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inputs(i, loops, y, cmd, rec, queue) -> None:
     """Tick ``i``'s per-axis inputs: the outputs due (``release_outputs``, where the plant
     delays them), then the force PID (eq. 9 on the measured pressures) or the held input;
@@ -210,7 +210,7 @@ def _inputs(i, loops, y, cmd, rec, queue) -> None:
         rec.cmd_rows[i, j] = cmd[j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _commands(k, ctrl, qpos, commands) -> None:
     """Tick ``k``'s actuator commands (``pneuarm.sim.events.CtrlProgram``: the shaker)."""
     index, source, values = commands.index, commands.source, commands.values
@@ -218,7 +218,7 @@ def _commands(k, ctrl, qpos, commands) -> None:
         ctrl[index[w]] = values[k, w] if source[w] < 0 else qpos[source[w]]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _record(i, kernel, gather, rec) -> None:
     """Tick ``i``'s trace row (``gather.sources``: one (SRC_*, a, b) per column) and, every
     ``frame_div`` ticks, the world positions of the frame sites."""
@@ -262,36 +262,41 @@ def _run_ticks(i0, n_ticks, clock, plant, ctl, loops, steps, events, rec, rng, q
     completed: fewer than ``n_ticks`` when an invariant broke in the last one (its code in
     the kernel's ``report[0]``) or a controller handed the next one back to Python
     (``ctl.status``)."""
-    kernel, pushes, gather = plant.kernel, events.pushes, plant.gather
-    div, status = ctl.div, ctl.status
+    # every array the ticks read out of a record, read once here (each read in the loop would
+    # count its reference up and down, atomically, every tick)
+    kernel, pushes, gather, sensing, control = (plant.kernel, events.pushes, plant.gather,
+                                                plant.sensing, plant.control)
+    div, status, step_axis, cs, cmd, y = ctl.div, ctl.status, ctl.step_axis, ctl.cs, ctl.cmd, plant.y
+    clock_s, ctrl, qpos, commands = kernel.clock, kernel.ctrl, kernel.qpos, events.commands
+    constants, push_state, u_cmd = gather.constants, pushes.state, loops.u_cmd
     for k in range(n_ticks):
         i = i0 + k
         if k > 0:
-            measure_axes(plant.sensing, kernel, kernel.clock[0], rng, plant.y)
+            measure_axes(sensing, kernel, clock_s[0], rng, y)
             have_cs, ok, s = False, True, 0
             # (numba unrolls this loop over the steps' record types: no continue, break or return)
             for data in literal_unroll(steps):
-                j = ctl.step_axis[s]
+                j = step_axis[s]
                 s += 1
                 if ok and j >= 0 and i % div[j] == 0:
                     if not have_cs:  # the state every controller stepping now sees
                         have_cs = True
-                        if not control_state(plant.control, kernel, ctl.cs):
+                        if not control_state(control, kernel, cs):
                             status[0], status[1] = HANDED_BACK, -1
                             ok = False
                     if ok:
-                        ok = _step_axis(i / clock.fast_hz, j, data, ctl, plant.y[j], loops)
+                        ok = _step_axis(i / clock.fast_hz, j, data, ctl, y[j], loops)
                         if ok and queue is not None:
-                            schedule_output(queue, queue_rng, j, i, ctl.cmd[j])
+                            schedule_output(queue, queue_rng, j, i, cmd[j])
             if not ok:
                 return k
             _push_tick(i / clock.fast_hz, pushes)
-            _commands(k, kernel.ctrl, kernel.qpos, events.commands)
-        _inputs(i, loops, plant.y, ctl.cmd, rec, queue)
+            _commands(k, ctrl, qpos, commands)
+        _inputs(i, loops, y, cmd, rec, queue)
         _apply_pushes(kernel, pushes)
         if gather.push_col >= 0:
-            gather.constants[gather.push_col] = pushes.state[MAGNITUDE]
-        if advance_kernel(kernel, clock.substeps, loops.u_cmd) != 0:
+            constants[gather.push_col] = push_state[MAGNITUDE]
+        if advance_kernel(kernel, clock.substeps, u_cmd) != 0:
             return k
         _record(i, kernel, gather, rec)
     return n_ticks
