@@ -237,7 +237,12 @@ class ArmPlant(SitePushes):
         self.park_hand()
         self.push_force_n = 0.0
         self.track_contact = False
-        # trace_row()'s columns gathered in compiled code (compiled_ticks)
+        self._compiled = self._make_compiled_ticks()
+
+    def _make_compiled_ticks(self) -> CompiledTicks:
+        """The compiled ticks' records: the kernel (with the hand's contact sensor, a
+        ``HandKernel``), the readout, the control state and trace_row()'s columns gathered in
+        compiled code."""
         state = (STATE_P_A, STATE_P_B, STATE_SPOOL, STATE_F, STATE_MDOT_A, STATE_MDOT_B)
         sources = []
         for i in range(2):
@@ -259,7 +264,7 @@ class ArmPlant(SitePushes):
         gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
                             d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64), 18)
         ticks = PlantTicks(kernel, self._readout, self._control, gather, self._y)
-        self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
+        return CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     def _design_tables(self) -> tuple[JointTables, ArmReadout]:
         """The controllers' control-state tables and record (``control_state``): the plant's
