@@ -15,7 +15,7 @@ import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 import pytest  # noqa: E402
 
-from pneuarm.study.figure import column_label, figure_problems, save_figure  # noqa: E402
+from pneuarm.figure import column_label, figure_problems, save_figure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,7 +74,8 @@ def test_axis_labels_come_from_the_parameter_and_metric_definitions():
 
 
 def test_the_sweep_figures_pass_the_check(tmp_path):
-    from pneuarm.study.figures_benchmarks import fig32
+    from pneuarm.figures_benchmarks import fig32
+
     from pneuarm.study.plots import plot
 
     path = tmp_path / "results.parquet"

@@ -20,7 +20,13 @@ from pneuarm.identify.logfile import (
     write_log,
 )
 from pneuarm.identify.program import ProgramParams, Valve, build_program
-from pneuarm.identify.recovery import (
+from pneuarm.identify.replay import initial_checkpoint, replay, replay_input
+from pneuarm.identify.rig import run_program
+from pneuarm.identify.target import LoadTable
+from pneuarm.params import SensorParams, TestbedParams, apply_preset, read_toml
+from pneuarm.plants.testbed.plant import Testbed
+from pneuarm.pneumatics.cylinder import actuator_const
+from pneuarm.study.recovery import (
     CLOSED_LOOP,
     CLOSED_LOOP_TOLERANCE,
     TOLERANCE,
@@ -29,14 +35,8 @@ from pneuarm.identify.recovery import (
     plant_table,
     truth_of,
 )
-from pneuarm.identify.replay import initial_checkpoint, replay, replay_input
-from pneuarm.identify.rig import run_program
-from pneuarm.identify.target import LoadTable
-from pneuarm.params import SensorParams, TestbedParams, apply_preset, read_toml
-from pneuarm.plants.testbed.plant import Testbed
-from pneuarm.pneumatics.cylinder import actuator_const
 
-# a hidden testbed away from every default (the recovery's ranges, HIDDEN in recovery.py)
+# a hidden testbed away from every default (the recovery's ranges, HIDDEN in pneuarm/study/recovery.py)
 HIDDEN = {"plant_area_max_m2": 4.2e-6, "dead_volume_cap_m3": 3.1e-6, "dead_volume_rod_m3": 6.3e-6,
           "tube_length_m": 0.52, "spool_cutoff_hz": 62.0, "supply_droop_pa_s_per_kg": 1.1e7,
           "f_static_n": 11.0, "f_coulomb_fraction": 0.7, "c_viscous_kg_per_s": 7.5,
@@ -279,7 +279,7 @@ def test_the_experiment_writes_log_and_schedule(tmp_path, capsys):
 def test_the_identified_plant_reproduces_the_closed_loop(identified):
     """Issue 30: the plant of the identified params.toml gives the hidden plant's 1 Hz sine
     RMSE under PID and the impedance experiment's stiffness within 10 % (MPC v1 and every
-    recovery set: ``python -m pneuarm.identify.recovery --closed-loop``, tests/test_identify_recovery.py);
+    recovery set: ``python -m pneuarm.study.recovery --closed-loop``, tests/test_identify_recovery.py);
     the hardware preset's own values miss the sine's RMSE by more (the comparison can fail)."""
     _, _, d = identified
     keys = {k: float(v) for k, v in (a.split("=", 1) for a in json.loads((d / "fit" / "report.json").read_text())["set_args"])}

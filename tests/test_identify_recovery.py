@@ -1,12 +1,12 @@
 """Issue 30's done-when over every hidden set of the recovery study (slow: about 3 minutes a
 set; ``pytest -m slow tests/test_identify_recovery.py``; the same as
-``python -m pneuarm.identify.recovery --sets 21 --closed-loop``): each determined parameter
+``python -m pneuarm.study.recovery --sets 21 --closed-loop``): each determined parameter
 within its tolerance and the identified plant's closed-loop results (1 Hz sine RMSE with PID and MPC v1, the
 impedance experiment's stiffness) within 10 % of the hidden plant's."""
 
 import pytest
 
-from pneuarm.identify.recovery import (
+from pneuarm.study.recovery import (
     CLOSED_LOOP_TOLERANCE,
     TOLERANCE,
     case_doc,

@@ -2,7 +2,7 @@
 clamped: the arm's theta13 cylinder and the tilt robot's (models/tilt.xml) lift cylinder, each
 logged with hidden valve and dead-volume values and identified blind from the scenario's own
 (default) values. The clamped phases alone (valve steps at two positions): the flow area within
-5 %, the dead volumes within 10 % (issue 30's tolerances, ``pneuarm.identify.recovery.TOLERANCE``)."""
+5 %, the dead volumes within 10 % (issue 30's tolerances, ``pneuarm.study.recovery.TOLERANCE``)."""
 
 from dataclasses import replace
 from pathlib import Path
@@ -10,9 +10,9 @@ from pathlib import Path
 from pneuarm.identify.estimate import estimate
 from pneuarm.identify.fit import base_values
 from pneuarm.identify.program import Program, ProgramParams, Valve, build_program
-from pneuarm.identify.recovery import TOLERANCE
 from pneuarm.identify.rig import run_program
 from pneuarm.identify.target import plant_actuator, robot_target
+from pneuarm.study.recovery import TOLERANCE
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECKED = ("area", "v_dead_a", "v_dead_b")

@@ -14,8 +14,10 @@ One topic per module, in the order data flows:
 - ``forcebalance``: the friction's first estimate from eq. 9's force balance;
 - ``flowmap``: each clamped step's own flow area (the map over the spool range);
 - ``estimate``: the whole identification of one log;
-- ``report``: params.toml, report.json, plots; ``command``: ``pneuarm identify``;
-- ``recovery``: validation on hidden parameter sets (``python -m pneuarm.identify.recovery``).
+- ``report``: params.toml, report.json, plots; ``command``: ``pneuarm identify``.
+
+Its validation on hidden parameter sets, which runs the experiments on the identified plants,
+is a study: ``python -m pneuarm.study.recovery``.
 
 docs/identification.md is the user's guide.
 """

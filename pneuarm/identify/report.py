@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from pneuarm.figure import save_figure
 from pneuarm.identify.estimate import Estimate
 from pneuarm.identify.fit import SPECS
 from pneuarm.identify.target import FIELDS
-from pneuarm.study.figure import save_figure
 
 TUBE_SHARE_MAX = 0.5  # assumed: a tube holds at most half of the smaller chamber's total dead volume
 

@@ -593,7 +593,7 @@ def figure(res: CaseResult, sp: ArmModelsParams, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pneuarm.study.figure import save_figure
+    from pneuarm.figure import save_figure
 
     if res.case.free_joint:
         j = res.case.free_joint - 1

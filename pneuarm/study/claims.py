@@ -21,46 +21,23 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pneuarm.study.arm_figures import STARTS
+from pneuarm.study.claims_rows import (  # noqa: F401 (the claims' names, as this module's)
+    CLAIMS,
+    HARDWARE,
+    IDEAL,
+    MAIN_COLUMNS,
+    THESIS,
+    Cells,
+    Claim,
+)
+
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 BEGIN, END = "<!-- claims:begin -->", "<!-- claims:end -->"
-IDEAL, HARDWARE, THESIS = "ideal", "hardware preset", "thesis"
-MAIN_COLUMNS = (IDEAL, HARDWARE, THESIS)
-
-
-@dataclass(frozen=True)
-class Claim:
-    """One quantitative claim of the thesis and how a column's numbers are judged.
-
-    ``measure(cells, column)`` returns the column's numbers (floats), ``holds(numbers)``
-    whether the claim's ``rule`` holds in them, ``show(numbers)`` the cell's text. ``plant``:
-    "testbed", "arm" or "generic" (a model without a plant: the ideal column only). The
-    columns are the three main ones (the thesis column only on the arm; the testbed's
-    controllers are App. B.2's in every column) and ``interventions``."""
-
-    key: str
-    section: str
-    statement: str
-    thesis: str
-    rule: str
-    plant: str
-    measure: Callable[[Any, str], dict[str, float]]
-    holds: Callable[[dict[str, float]], bool]
-    show: Callable[[dict[str, float]], str]
-    interventions: tuple[str, ...] = ()
-    note: str = ""  # where the claim can be read two ways, or what the measurement cannot say
-    hardware: bool = True  # whether the hardware preset applies (not to a timing of this machine)
-
-    def columns(self) -> tuple[str, ...]:
-        """The columns this claim is measured in, in verdict order."""
-        if self.plant == "generic":
-            return (IDEAL, *self.interventions)
-        main = MAIN_COLUMNS if self.plant == "arm" else (IDEAL, HARDWARE)
-        return (*(c for c in main if self.hardware or c != HARDWARE), *self.interventions)
 
 
 def holds(claim: Claim, numbers: dict[str, float]) -> bool:
@@ -189,9 +166,6 @@ def _finite(numbers: dict[str, float]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pneuarm.study.arm_figures import STARTS
-    from pneuarm.study.claims_rows import CLAIMS, Cells
-
     ap = argparse.ArgumentParser(prog="python -m pneuarm.study.claims", description=__doc__.split("\n\n")[0])
     ap.add_argument("--results", type=Path, default=DOCS / "claims.json", help="the measurements (JSON)")
     ap.add_argument("--docs", type=Path, default=DOCS / "fidelity.md", help="the page the table goes into")

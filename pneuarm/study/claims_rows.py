@@ -12,13 +12,49 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pneuarm.study.arm_figures import STARTS
-from pneuarm.study.claims import HARDWARE, IDEAL, THESIS, Claim
 from pneuarm.study.fidelity import CHIRP, EXTRA, SINE_S, effect_values, experiment_metrics
+
+IDEAL, HARDWARE, THESIS = "ideal", "hardware preset", "thesis"
+MAIN_COLUMNS = (IDEAL, HARDWARE, THESIS)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One quantitative claim of the thesis and how a column's numbers are judged.
+
+    ``measure(cells, column)`` returns the column's numbers (floats), ``holds(numbers)``
+    whether the claim's ``rule`` holds in them, ``show(numbers)`` the cell's text. ``plant``:
+    "testbed", "arm" or "generic" (a model without a plant: the ideal column only). The
+    columns are the three main ones (the thesis column only on the arm; the testbed's
+    controllers are App. B.2's in every column) and ``interventions``."""
+
+    key: str
+    section: str
+    statement: str
+    thesis: str
+    rule: str
+    plant: str
+    measure: Callable[[Any, str], dict[str, float]]
+    holds: Callable[[dict[str, float]], bool]
+    show: Callable[[dict[str, float]], str]
+    interventions: tuple[str, ...] = ()
+    note: str = ""  # where the claim can be read two ways, or what the measurement cannot say
+    hardware: bool = True  # whether the hardware preset applies (not to a timing of this machine)
+
+    def columns(self) -> tuple[str, ...]:
+        """The columns this claim is measured in, in verdict order."""
+        if self.plant == "generic":
+            return (IDEAL, *self.interventions)
+        main = MAIN_COLUMNS if self.plant == "arm" else (IDEAL, HARDWARE)
+        return (*(c for c in main if self.hardware or c != HARDWARE), *self.interventions)
+
 
 DATASHEET = "datasheet valve area"
 TESTBED_COLUMNS = {

@@ -355,7 +355,7 @@ def figure(results: dict[str, dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pneuarm.study.figure import save_figure
+    from pneuarm.figure import save_figure
 
     fig, axes = plt.subplots(2, 2, figsize=(12.5, 9.0), dpi=110)
     for ax, (row, key, title, xlabel, (lo, hi)) in zip(axes.flat, FIGURE_PANELS):

@@ -198,7 +198,7 @@ def plot_comparison(results: dict[float, dict[str, GenericResult]], out_png: str
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pneuarm.study.figure import save_figure
+    from pneuarm.figure import save_figure
 
     fig, axes = plt.subplots(len(results), 1, figsize=(7, 2.2 * len(results) + 0.6), dpi=80,
                              sharex=True)

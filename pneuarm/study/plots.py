@@ -15,8 +15,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from pneuarm.experiments.metrics import NRMSVE_BOUND
+from pneuarm.figure import column_label, save_figure
 from pneuarm.params import nearest
-from pneuarm.study.figure import column_label, save_figure
 
 
 def combination_points(rows: list[dict], x: str, y: str, nrmsve_bound: float | None = NRMSVE_BOUND,

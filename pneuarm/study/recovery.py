@@ -7,8 +7,8 @@ and slew, heat transfer, the output delay). The identification program runs on t
 (``pneuarm.identify.rig``); the identifier gets the log, the hardware preset as its base (the values it
 does not fit) and the pressure sensors' bandwidth, and none of the hidden values.
 
-    python -m pneuarm.identify.recovery --sets 21 --out runs/recovery
-    python -m pneuarm.identify.recovery --from runs/recovery/recovery.json --closed-loop --out runs/recovery-cl
+    python -m pneuarm.study.recovery --sets 21 --out runs/recovery
+    python -m pneuarm.study.recovery --from runs/recovery/recovery.json --closed-loop --out runs/recovery-cl
 
 prints the tables of docs/identification.md and writes ``recovery.json``. ``--closed-loop``
 also runs the 1 Hz sine (PID, MPC v1) and the impedance experiment on each hidden plant and on
@@ -253,7 +253,7 @@ def _print_loop(i: int, rows: list[dict[str, Any]]) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m pneuarm.identify.recovery", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m pneuarm.study.recovery", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", type=int, default=20, help="hidden parameter sets")
     ap.add_argument("--first", type=int, default=0, help="the first set's index (to split a study across processes)")
     ap.add_argument("--seed", type=int, default=0, help="seeds the draws and the sensor noise")
