@@ -4,7 +4,7 @@ Fig. 32 draws each benchmark's dominant tuning parameter against its 1 Hz sine R
 per operating point, with runs over the nRMSvE bound (§4.3.2) marked as crosses. Figs. 34-38
 are combination plots with per-controller convex hulls (:func:`pneuarm.study.plots.plot`).
 
-Run ``python -m pneuarm.figures_benchmarks`` after
+Run ``python -m pneuarm.study.figures_benchmarks`` after
 ``pneuarm sweep sweeps/benchmarks_tuning.toml --out runs/benchmarks_tuning`` and
 ``pneuarm sweep sweeps/benchmarks_compliance.toml --out runs/benchmarks_compliance``.
 """
