@@ -75,7 +75,6 @@ def test_axis_labels_come_from_the_parameter_and_metric_definitions():
 
 def test_the_sweep_figures_pass_the_check(tmp_path):
     from pneuarm.study.figures_benchmarks import fig32
-
     from pneuarm.study.plots import plot
 
     path = tmp_path / "results.parquet"
