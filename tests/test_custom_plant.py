@@ -51,6 +51,41 @@ def test_pendulum_geometry_matches_the_analytic_maps():
     assert info.stiffness_n_per_m == pytest.approx(9.81 * 0.46 * math.sin(0.2), rel=1e-6)  # -dg/dq
 
 
+def test_the_compiled_control_state_is_mujocos_at_any_state():
+    """``control_state`` (compiled: the actuator moments and ``mj_rne`` at rest through MuJoCo's
+    C API) at states the robot moves through: the pendulum's against the analytic maps, the
+    leg's (two joints, cross-coupled) against ``moment_arms`` and ``gravity_torque`` (MuJoCo's
+    Python bindings) bit for bit, the rates the true ones; with a differentiated velocity
+    the rates are the sensor's."""
+    from pneuarm.params import SensorParams
+
+    plant = CustomPlant(load_robot(*PENDULUM))
+    plant.reset([0.0], np.random.default_rng(0))
+    for q, qd in ((-0.3, 0.7), (0.2, -1.5), (0.5, 0.0)):
+        plant.data.qpos[plant._qadr] = q
+        plant.data.qvel[plant._dadr] = qd
+        plant._advance.forward()
+        cs = plant.control_state()
+        assert (cs.q[0], cs.q_dot[0]) == (q, qd)
+        assert cs.moment_arms[0] == pytest.approx(0.009 * math.cos(q) / pendulum_length(q), rel=1e-12)
+        assert cs.gravity[0] == pytest.approx(9.81 * 0.46 * math.cos(q), rel=1e-12)
+    leg = CustomPlant(load_robot(*LEG))
+    rng = np.random.default_rng(1)
+    leg.reset([0.5 * (lo + hi) for lo, hi in leg.ranges], rng)
+    for _ in range(4):
+        leg.advance(50, rng.uniform(2.0, 8.0, 2))
+        cs = leg.control_state()
+        assert np.array_equal(cs.q, leg.q) and np.array_equal(cs.q_dot, leg.q_dot)
+        assert np.array_equal(cs.moment_arms, leg.moment_arms())
+        assert np.array_equal(cs.gravity, leg.gravity_torque(leg.q))
+        assert np.all(cs.q_dot != 0.0) and np.all(cs.gravity != 0.0)
+    noisy = CustomPlant(load_robot(*PENDULUM), SensorParams(velocity="differentiated"))
+    noisy.reset([0.1], np.random.default_rng(0))
+    noisy.advance(20, np.array([7.0]))
+    noisy.measure()
+    assert noisy.control_state().q_dot[0] == noisy._sensing.v[0] != noisy.q_dot[0]
+
+
 def _assert_bound_held(metrics, tol):
     for push in metrics["pushes"]:
         for axis, row in push["axes"].items():

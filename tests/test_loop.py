@@ -264,6 +264,12 @@ def _assert_same_diagnostics(a, b) -> None:
     ("testbed-sine", ("controller=mpc-v2",), 8),
     # not lean: the ticks wait three periods for its compiled step, then a call per period
     ("testbed-sine", ("controller=mpc-v1", "controller.dual_mode=true"), 197),
+    # custom robots: MuJoCo's moment arms and gravity loads in compiled code (one axis, two
+    # axes, the hardware preset's sensors and timing); the cross-joint terms: Python
+    ("pendulum-hold", (), 8),
+    ("leg-hold", (), 8),
+    ("pendulum-hold", ("plant.preset=hardware",), 8),
+    ("leg-hold", ("joints.hip.feedforward=full",), 199),
 ])
 def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
     """The MPCs step inside the compiled ticks (``mpc_compiled_step``; on the arm through the

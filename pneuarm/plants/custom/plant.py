@@ -25,7 +25,12 @@ from pneuarm import arguments as arg
 from pneuarm.entity_table import EntityTable
 from pneuarm.params import SensorParams
 from pneuarm.plants.base import Axis, ControlState, SitePushes
-from pneuarm.plants.custom.readout import CylinderReadout, cylinder_measure
+from pneuarm.plants.custom.readout import (
+    CylinderControl,
+    CylinderReadout,
+    control_state_now,
+    cylinder_measure,
+)
 from pneuarm.plants.custom.robot import Robot, show_position
 from pneuarm.plants.kernel import (
     SRC_AUX,
@@ -157,9 +162,12 @@ class CustomPlant(SitePushes):
                                         d.moment_rowadr, d.moment_rownnz, d.moment_colind,
                                         d.actuator_moment)
         self._y = np.zeros((len(cyl), Y_SIZE))  # the measurement rows (measure, the compiled ticks)
-        # no compiled control state (MuJoCo's moment arms and gravity loads): the controllers
-        # step in Python
-        ticks = PlantTicks(self._advance.kernel, self._readout, None, gather, self._y)
+        # the control state's scratch data: its own (configure() may move the other one's
+        # axes between ticks)
+        self._control_data = sd = mujoco.MjData(m)
+        self._control = CylinderControl(self._readout, m._address, sd._address, sd.qpos, sd.qvel,
+                                        np.zeros(m.nv))
+        ticks = PlantTicks(self._advance.kernel, self._readout, self._control, gather, self._y)
         self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     @property
@@ -306,9 +314,13 @@ class CustomPlant(SitePushes):
         return self._compiled
 
     def control_state(self) -> ControlState:
-        """Axis positions, rates, MuJoCo's moment arms and gravity loads now."""
-        q = self.q
-        return ControlState(q, self.q_dot, self.moment_arms(), self.gravity_torque(q))
+        """Axis positions, rates (the differentiated measurement with that option), MuJoCo's
+        moment arms and gravity loads now: the compiled ticks' code
+        (``pneuarm.plants.custom.readout.cylinder_control_state``; ``gravity_torque`` and
+        ``moment_arms`` give the same numbers)."""
+        out = np.full((4, len(self.axes)), math.nan)
+        control_state_now(self._control, self._advance.kernel, out)
+        return ControlState(out[0], out[1], out[2], out[3])
 
     def trace_row(self) -> tuple[float, ...]:
         q, qd, st, strokes = self.data.qpos, self.data.qvel, self.states, self.strokes

@@ -4,8 +4,13 @@ Per axis its position (rad on a hinge, m on a slide), its cylinder's two pressur
 that option, the differentiated velocity. The potentiometer reads the cylinder's stroke: the
 position noise and the A/D step act on the stroke and reach the axis through MuJoCo's moment
 arm (d stroke / d q, from the actuator's moment). What the Python ticks and the compiled ticks
-(pneuarm.sim.compiled) read is the same code (``register_jitable``) on the same arrays. (Its
-control state, MuJoCo's gravity loads, is Python's: its controllers step in Python.)
+(pneuarm.sim.compiled) read is the same code (``register_jitable``) on the same arrays.
+
+The control state (``cylinder_control_state``) is MuJoCo's own, in compiled code too: the
+moment arms are the actuator moments of the current state, the gravity loads ``mj_rne`` at
+rest on a scratch ``mjData`` at the current positions, called through MuJoCo's C API as
+the kernel calls ``mj_step`` (the same calls, in the same order, as
+``CustomPlant.gravity_torque``).
 """
 
 from __future__ import annotations
@@ -14,9 +19,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 from numba.extending import register_jitable
 
+from pneuarm.plants.kernel import control_state
 from pneuarm.plants.sensing import (
     S_POSITION_NOISE,
     S_POSITION_QUANTUM,
@@ -33,6 +39,14 @@ from pneuarm.plants.sensing import (
     read_velocity,
 )
 from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B
+
+# MuJoCo's C functions (m, d[, flg_acc, result]), pointers as integers (the library is loaded
+# by pneuarm.plants.kernel)
+_MD = types.void(types.intp, types.intp)
+_mj_kinematics = types.ExternalFunction("mj_kinematics", _MD)
+_mj_comPos = types.ExternalFunction("mj_comPos", _MD)
+_mj_comVel = types.ExternalFunction("mj_comVel", _MD)
+_mj_rne = types.ExternalFunction("mj_rne", types.void(types.intp, types.intp, types.intc, types.intp))
 
 
 class CylinderReadout(NamedTuple):
@@ -92,3 +106,53 @@ def cylinder_measure(r, kernel, t, rng, y) -> None:
 @njit(cache=True)
 def _measure(r, kernel, t, rng, y) -> None:
     cylinder_measure(r, kernel, t, rng, y)
+
+
+class CylinderControl(NamedTuple):
+    """The robot's control state's record (``cylinder_control_state``): its readout (axes'
+    addresses, actuator moments, sensors), the model's and a scratch ``mjData``'s addresses
+    (never stepped), the scratch's qpos and qvel (views) and the rne result (nv)."""
+
+    readout: CylinderReadout
+    m_addr: int
+    scratch_addr: int
+    scratch_qpos: np.ndarray
+    scratch_qvel: np.ndarray
+    rne: np.ndarray
+
+
+@register_jitable
+def cylinder_control_state(c, kernel, cs) -> bool:
+    """``CustomPlant.control_state`` into cs = (q, q̇, d stroke/dq, g(q)), each per axis: the
+    positions and rates (the differentiated measurement's with that option), the moment arms
+    (``moment_arm``), and g(q) = ``mj_rne`` at rest (no acceleration, no velocity) on the
+    scratch data at the current positions after ``mj_kinematics`` and ``mj_comPos``. False
+    if the state is not finite."""
+    r = c.readout
+    qpos, sq, sv = kernel.qpos, c.scratch_qpos, c.scratch_qvel
+    velocity = r.sensing.par[S_VELOCITY] != 0.0
+    for i in range(r.qadr.shape[0]):
+        cs[0, i] = qpos[r.qadr[i]]
+        cs[1, i] = r.sensing.v[i] if velocity else kernel.qvel[r.dadr[i]]
+        cs[2, i] = moment_arm(r, i)
+    if not math.isfinite(cs[0].sum() + kernel.states.sum()):
+        return False
+    for j in range(qpos.shape[0]):
+        sq[j] = qpos[j]
+    for j in range(sv.shape[0]):
+        sv[j] = 0.0
+    _mj_kinematics(c.m_addr, c.scratch_addr)
+    _mj_comPos(c.m_addr, c.scratch_addr)
+    _mj_comVel(c.m_addr, c.scratch_addr)
+    _mj_rne(c.m_addr, c.scratch_addr, 0, c.rne.ctypes.data)
+    for i in range(r.qadr.shape[0]):
+        cs[3, i] = c.rne[r.dadr[i]]
+    return True
+
+
+@control_state.register(CylinderControl)
+@njit(cache=True)
+def control_state_now(c, kernel, cs) -> bool:
+    """``cylinder_control_state`` as the compiled ticks call it, and the Python ticks
+    (``CustomPlant.control_state``)."""
+    return cylinder_control_state(c, kernel, cs)
