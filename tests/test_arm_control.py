@@ -9,7 +9,7 @@ import pytest
 
 from pneuarm.params import ActuatorParams, ValveParams
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.arm.hand import strike_force_bound_n
+from pneuarm.plants.hand import strike_force_bound_n
 from pneuarm.plants.arm.params import default_arm_params
 from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.scenarios.run import simulate_scenario

@@ -7,7 +7,7 @@ under arm-track's MPCs, docs/arm_control.md): the time step made no difference (
 size did (0.005 s: 24.7 kN, 0.05 s: 3.1 kN; radius 1 / 4 cm: 6.6 / 15.7 kN) with the
 penetration (31 mm) the same: the kinematic hand of infinite mass ran its path 3 cm past a link
 that could not give way (θ13 on its end stop, piston 1 bottomed) and the number was the soft
-contact's restoring force at that depth. The hand is now a human hand (pneuarm.plants.arm.hand).
+contact's restoring force at that depth. The hand is now a human hand (pneuarm.plants.hand).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pneuarm.plants.arm import hand as H
+from pneuarm.plants import hand as H
 from pneuarm.plants.arm.plant import ArmPlant
 from pneuarm.scenarios.run import simulate_scenario
 from pneuarm.scenarios.schema import load_scenario

@@ -52,7 +52,7 @@ def test_the_pendulum_starts_at_its_pose_and_ramps_onto_the_target():
         sets = LIFT_MPC + [s.format(kind=kind) for s in PENDULUM_REACH]
         metrics, trace, plant = simulate_scenario(load_scenario("pendulum-lift", sets))
         out[kind] = _reach_numbers(trace, "shoulder")
-        assert metrics["compiled_tick_fraction"] == 1.0
+        assert metrics["compiled_tick_fraction"] >= 1.0 - 10 / len(trace["t"])  # but its first period
         assert metrics["mpc"] == {"infeasible_steps": 0, "fallback_steps": 0}
     for kind, n in out.items():
         assert n["start"] == pytest.approx(-20.0, abs=1e-3) and n["rest_before"] < 0.05, (kind, n)
@@ -85,7 +85,7 @@ def test_the_leg_starts_at_its_pose_and_moves_both_joints_onto_their_targets(tmp
     0.0000 deg after 2 s of hold), overshoots it by under a degree and tracks the moves to
     2.1 and 1.3 deg (the joints load each other through the off-diagonal inertia)."""
     metrics, trace, plant = simulate_scenario(load_scenario(_leg_reach(tmp_path)))
-    assert metrics["compiled_tick_fraction"] == 1.0
+    assert metrics["compiled_tick_fraction"] >= 1.0 - 10 / len(trace["t"])  # but the MPCs' first period
     for axis, start in (("hip", 0.0), ("knee", 10.0)):
         n = _reach_numbers(trace, axis)
         assert n["start"] == pytest.approx(start, abs=1e-3) and n["rest_before"] < 0.05, (axis, n)
@@ -208,7 +208,7 @@ def _generic(key: str, doc: dict) -> str:
             parts[3:] = ["<p>"]
     elif parts[:2] == ["plant", "actuator"]:  # ActuatorParams over every cylinder
         parts[2:] = ["<path>"]
-    elif parts[0] in ("pushes", "bound_changes"):
+    elif parts[0] in ("pushes", "impacts", "bound_changes"):
         parts[1] = "<i>"
         if len(parts) > 3 and parts[2] == "params":
             parts[3:] = ["<p>"]
@@ -259,6 +259,6 @@ def test_the_tilt_tray_starts_at_rest_and_moves_its_box_onto_each_set_point(recw
     assert metrics["joints"]["lift"]["max_abs_error_deg"] < 0.2
     (push,) = metrics["pushes"]
     assert push["axes"]["lift"]["stiffness"] == pytest.approx(200.0, rel=0.05)
-    assert metrics["compiled_tick_fraction"] == 1.0
+    assert metrics["compiled_tick_fraction"] >= 1.0 - 10 / len(trace["t"])  # but the MPC's first period
     assert not [w for w in recwarn if "tilt" in str(w.message)]
     assert main(["robot", str(ROOT / "models" / "tilt.xml"), str(ROOT / "models" / "tilt_actuators.toml")]) == 0

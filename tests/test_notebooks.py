@@ -73,7 +73,7 @@ def test_notebook_runs_in_short_mode(name, kernel_path, tmp_path, monkeypatch):
     written = {p.name for p in (out / "figures").glob("*.png") if p.stat().st_size > 10_000}
     assert FIGURES[name] <= written
     if name == "03_arm.ipynb":  # Fig. 58: both arms struck, each giving way, each force bounded
-        from pneuarm.plants.arm.hand import strike_force_bound_n
+        from pneuarm.plants.hand import strike_force_bound_n
 
         fig58 = json.loads((out / "03_fig58_peaks.json").read_text())
         # (the MPC against the stiff PID, measured with the compliant hand: docs/fidelity.md's

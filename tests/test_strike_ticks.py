@@ -1,6 +1,6 @@
 """Strikes of the compliant hand in the compiled ticks (issue 27): the hand's drive commands
 along a strike's path (``Impact.schedule``'s ``commands``) and its contact force and position
-gathered by the arm's kernel (``pneuarm.plants.arm.hand.HandKernel``) give the Python ticks'
+gathered by the arm's kernel (``pneuarm.plants.hand.SliderHandKernel``) give the Python ticks'
 trace bit for bit, with Python left only at each strike's start and end."""
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The pneumatic CRR arm as a ``dm_control.composer`` environment (``dm_env`` interface).
 
 The environment composes the pieces of ``pneuarm run``: the arm's MJCF
-(``pneuarm.plants.arm.model.build_arm_mjcf`` plus the striking hand, ``pneuarm.plants.arm.hand``) is a composer
+(``pneuarm.plants.arm.model.build_arm_mjcf`` plus the striking hand, ``pneuarm.plants.hand``) is a composer
 :class:`ArmEntity`, and an :class:`pneuarm.plants.arm.plant.ArmPlant` is bound to the
 environment's own MuJoCo model and data. Its ``reset``, ``measure`` (angle and pressure noise),
 tabulated moment arms, pushes, hand and contact force are the plant's; the fast tick (events,
@@ -61,7 +61,7 @@ from pneuarm.env.physics import LoopEnvironment, TickRunner
 from pneuarm.gl import quiet_backend_probe, use_headless_gl
 from pneuarm.params import ActuatorParams, ParamSet, SensorParams, param
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.arm.hand import with_hand
+from pneuarm.plants.hand import with_hand
 from pneuarm.plants.arm.model import ARM_JOINTS, build_arm_mjcf
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
 from pneuarm.plants.arm.plant import PISTONS, PUSH_SITES, ArmPlant

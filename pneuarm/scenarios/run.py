@@ -78,7 +78,8 @@ def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: b
     """(metrics, trace, plant, body poses or None): the run after its ``warm_up``, filmed and
     its body poses kept (for the recording's geometry) on request."""
     plant, axes, events, x0 = build_run(scn)
-    compile_s = warm_up(scn, plant, axes, events, x0, progress)
+    hooked = video is not None or (poses and hasattr(plant, "model"))  # an on_control below
+    compile_s = warm_up(scn, plant, axes, events, x0, progress, hooked)
     hooks: list = []
     camera = body_poses = None
     if video is not None:  # before the run: a missing OpenGL fails here
@@ -112,14 +113,16 @@ def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: b
 
 
 def warm_up(scn: ScenarioSpec, plant, axes: list[AxisLoop], events: list, x0,
-            progress: Callable[[str], Any] | None = None) -> float:
+            progress: Callable[[str], Any] | None = None, hooked: bool = False) -> float:
     """Run the scenario's first ``WARM_UP_S`` on its own plant and controllers, so that numba
     compiles (or loads from its cache) what the run calls before the run's clock starts: the
     run's ``wall_s``, real-time factor and solve times then hold no compilation. ``run_loop``
     resets the plant and every controller, so the run after it is the same bit for bit as
     one without it (tests/test_scenarios.py). ``progress`` gets a line once the warm-up has
     taken ``PROGRESS_AFTER_S`` (it is compiling), one every ``PROGRESS_EVERY_S``, and how
-    long it took. Returns its wall time, s."""
+    long it took. ``hooked``: the run has an ``on_control`` callback (a video, the recording's
+    body poses), whose controllers step in Python: so does the warm-up's (a no-op callback),
+    compiling the same runner. Returns its wall time, s."""
     done = threading.Event()
     t0 = time.perf_counter()
 
@@ -136,7 +139,7 @@ def warm_up(scn: ScenarioSpec, plant, axes: list[AxisLoop], events: list, x0,
         ticker.start()
     try:
         run_loop(plant, axes, min(WARM_UP_S, scn.duration_s), events=events, seed=scn.seed,
-                 x0=x0, keep_diagnostics=False)
+                 x0=x0, keep_diagnostics=False, on_control=_no_hook if hooked else None)
     finally:
         done.set()
         if ticker is not None:
@@ -145,6 +148,10 @@ def warm_up(scn: ScenarioSpec, plant, axes: list[AxisLoop], events: list, x0,
     if progress is not None and wall > PROGRESS_AFTER_S:
         progress(f"compiled in {wall:.1f} s")
     return wall
+
+
+def _no_hook(axis: int, t: float) -> None:
+    """The warm-up's ``on_control`` in place of the run's."""
 
 
 def build_run(scn: ScenarioSpec):

@@ -375,7 +375,7 @@ class PushProgram:
 class Impact(ScenarioEvent):
     """A hand driven along a straight line through a link's push site and back.
 
-    The hand (``pneuarm.plants.arm.hand``: a human hand's mass and contact stiffness, pulled
+    The hand (``pneuarm.plants.hand``: a human hand's mass and contact stiffness, pulled
     along the path by the spring of the person's arm) starts ``approach_m`` before the site (along -direction), moves at ``speed`` for
     ``approach_m + overtravel_m`` (past where the link was at the start), returns, and then
     withdraws out of reach (``park_hand``): a hand left standing where the strike began would

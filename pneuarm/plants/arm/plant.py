@@ -6,7 +6,7 @@ Each cylinder is the actuator of pneuarm.pneumatics (its own bore and stroke fro
 substep and writes its force into the piston motor.
 
 Disturbances: prescribed pushes at the link sites (the thesis's spring scale, §6.4.2) through
-``qfrc_applied``, and a compliant hand (``pneuarm.plants.arm.hand``: a human hand's mass and
+``qfrc_applied``, and a compliant hand (``pneuarm.plants.hand``: a human hand's mass and
 stiffness, driven along the strike's path by a spring) that strikes the links through contact,
 so that the impact force depends on the arm's impedance (``contact_force_n`` measures it). The events of
 ``pneuarm.sim.events`` (``Push``, ``Impact``) drive them. A ``pneuarm.plants.base.Plant`` with
@@ -27,16 +27,6 @@ from pneuarm.entity_table import EntityTable
 from pneuarm.params import ActuatorParams, SensorParams, TimingParams
 from pneuarm.plants.arm import geometry as geo
 from pneuarm.plants.arm.dynamics import FullArmDynamics, SimplifiedArmDynamics, joint_linearisation
-from pneuarm.plants.arm.hand import (
-    HAND_CONTACT_SENSOR,
-    HAND_GEOM,
-    HAND_JOINTS,
-    HAND_PARK,
-    HandKernel,
-    contact_force_n,
-    drive_command,
-    with_hand,
-)
 from pneuarm.plants.arm.model import build_arm_mjcf, set_configuration
 from pneuarm.plants.arm.params import ArmDesignParams, ArmParams, default_arm_params
 from pneuarm.plants.arm.readout import (
@@ -46,6 +36,7 @@ from pneuarm.plants.arm.readout import (
     joint_control_state_compiled,
 )
 from pneuarm.plants.base import Axis, ControlState, SitePushes
+from pneuarm.plants.hand import HAND_CONTACT_BIT, HAND_PARK, Hand, HandPlant, with_hand
 from pneuarm.plants.kernel import (
     SRC_AUX,
     SRC_CONST,
@@ -130,7 +121,7 @@ def arm_actuators(arm: ArmParams, actuator: ActuatorParams) -> tuple[ActuatorPar
             dataclasses.replace(actuator, cylinder=arm.cylinder2))
 
 
-class ArmPlant(SitePushes):
+class ArmPlant(HandPlant, SitePushes):
     """Step the arm with two valve voltages; read joint angles, strokes, pressures, forces."""
 
     name = "arm"
@@ -169,7 +160,7 @@ class ArmPlant(SitePushes):
         if model is None:
             spec = mujoco.MjSpec.from_string(with_hand(build_arm_mjcf(self.arm), contact_sensor=True))
             for link in ("link3", "link5"):  # only the hand collides, and only with the links
-                spec.geom(link).conaffinity = 2
+                spec.geom(link).conaffinity = HAND_CONTACT_BIT
             model = spec.compile()
             data = mujoco.MjData(model)
         self.model, self.data = model, data
@@ -193,12 +184,7 @@ class ArmPlant(SitePushes):
         self._qj = [m.joint(j).qposadr[0] for j in JOINTS]
         self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
         self._qp = [m.joint(p).qposadr[0] for p in PISTONS]
-        self._hand_geom = m.geom(HAND_GEOM).id
-        self._hand_contype = int(m.geom_contype[self._hand_geom])
-        self._hand_qadr = np.array([m.joint(j).qposadr[0] for j in HAND_JOINTS])
-        self._hand_dadr = np.array([m.joint(j).dofadr[0] for j in HAND_JOINTS])
-        self._hand_ctrl = np.array([m.actuator(f"{j}_drive").id for j in HAND_JOINTS])
-        self._hand_body = m.body("hand").id
+        self.hand = Hand(m, self.data, HAND_PARK)
         self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
         self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
         self.ranges = (geo.theta13_range(self.arm), geo.theta35_range(self.arm))
@@ -234,14 +220,13 @@ class ArmPlant(SitePushes):
         self._y = np.zeros((2, Y_SIZE))  # the measurement rows (measure, the compiled ticks)
         self._ee_site = m.site("end_effector").id
         self._frame_ids = [m.site(name).id for name in FRAME_SITES]
-        self.park_hand()
         self.push_force_n = 0.0
         self.track_contact = False
         self._compiled = self._make_compiled_ticks()
 
     def _make_compiled_ticks(self) -> CompiledTicks:
         """The compiled ticks' records: the kernel (with the hand's contact sensor, a
-        ``HandKernel``), the readout, the control state and trace_row()'s columns gathered in
+        ``SliderHandKernel``), the readout, the control state and trace_row()'s columns gathered in
         compiled code."""
         state = (STATE_P_A, STATE_P_B, STATE_SPOOL, STATE_F, STATE_MDOT_A, STATE_MDOT_B)
         sources = []
@@ -249,13 +234,11 @@ class ArmPlant(SitePushes):
             sources += ([(SRC_QPOS, self._qj[i], 0), (SRC_QVEL, self._dj[i], 0)]
                         + [(SRC_STATE, i, k) for k in state] + [(SRC_QPOS, self._qp[i], 0)])
         # the push force (the runner's), then the hand's contact force and position: with the
-        # hand's contact sensor the kernel gathers them (``HandKernel``: a strike runs compiled)
-        sensor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SENSOR, HAND_CONTACT_SENSOR)
-        self._contact_adr = int(self.model.sensor_adr[sensor]) if sensor >= 0 else -1
+        # hand's contact sensor the kernel gathers them (``SliderHandKernel``: a strike runs
+        # compiled)
         kernel = self._advance.kernel
-        if self._contact_adr >= 0:
-            kernel = HandKernel(*kernel._replace(aux=np.zeros(4)), self.data.sensordata,
-                                self._contact_adr, self._hand_qadr.astype(np.int64), HAND_PARK.copy())
+        if self.hand.contact_adr >= 0:
+            kernel = self.hand.kernel(kernel, 0)
             sources += [(SRC_CONST, 0, 0)] + [(SRC_AUX, k, 0) for k in range(4)]
         else:
             sources += [(SRC_CONST, 0, 0)] * 5
@@ -358,62 +341,6 @@ class ArmPlant(SitePushes):
         self.check_link(link)
         return tuple(int(self.model.site(name).id) for name in LINK_ENDS[link])
 
-    def park_hand(self) -> None:
-        """Withdraw the hand out of the arm's reach (where it waits before a strike), at rest
-        with its drive holding it there; parked, it does not collide, so that its contact force
-        is 0 by construction (and the ticks can run compiled)."""
-        d = self.data
-        d.qpos[self._hand_qadr] = 0.0
-        d.qvel[self._hand_dadr] = 0.0
-        d.ctrl[self._hand_ctrl] = 0.0
-        self.hand_m = HAND_PARK.copy()
-        self.model.geom_contype[self._hand_geom] = 0
-        self.hand_parked = True
-
-    def set_hand(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray | None = None) -> None:
-        """Drive the hand along a strike's path: its spring pulls it to ``pos_world_m`` moving
-        at ``vel_world_m_per_s`` (default at rest); the first call after the park puts it
-        there with that velocity (the strike begins out of contact, at speed)."""
-        vel = np.zeros(3) if vel_world_m_per_s is None else np.asarray(vel_world_m_per_s, float)
-        d = self.data
-        if self.hand_parked:
-            d.qpos[self._hand_qadr] = np.asarray(pos_world_m, float) - HAND_PARK
-            d.qvel[self._hand_dadr] = vel
-        d.ctrl[self._hand_ctrl] = self.hand_command(pos_world_m, vel)
-        self.hand_m = HAND_PARK + d.qpos[self._hand_qadr]
-        self.model.geom_contype[self._hand_geom] = self._hand_contype
-        self.hand_parked = False
-        self.track_contact = True
-
-    def hand_controls(self) -> np.ndarray:
-        """The ``ctrl`` indices of the hand's drive (``hand_command`` writes them)."""
-        return self._hand_ctrl.copy()
-
-    def hand_command(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray) -> np.ndarray:
-        """What ``set_hand`` writes into the drive's ``ctrl`` for a path point and velocity
-        (the compiled ticks of a strike write the same values: ``Impact.schedule``)."""
-        return drive_command(pos_world_m, vel_world_m_per_s)
-
-    def hand_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """The hand's position and velocity now (world frame, m and m/s)."""
-        d = self.data
-        return HAND_PARK + d.qpos[self._hand_qadr], d.qvel[self._hand_dadr].copy()
-
-    def contact_force_n(self) -> float:
-        """Magnitude of the hand's contact force on the arm (0 when not touching)."""
-        d, total = self.data, 0.0
-        if self._contact_adr >= 0:  # the hand's contact sensor (as the compiled ticks read it)
-            return contact_force_n(d.sensordata, self._contact_adr)
-        for i in range(d.ncon):
-            con = d.contact[i]
-            if self._hand_geom in (con.geom1, con.geom2):
-                mujoco.mj_contactForce(self.model, d, i, self._force6)
-                total += math.hypot(*self._force6[:3])
-        return total
-
-    def site_position(self, site: str) -> np.ndarray:
-        return self.data.site(site).xpos.copy()
-
     # -- stepping and sensing --------------------------------------------------------------
     def advance(self, n_substeps: int, u_volts: np.ndarray) -> None:
         """Hold the two valve voltages for n physics substeps."""
@@ -438,10 +365,10 @@ class ArmPlant(SitePushes):
         so a strike runs compiled (the hand's drive commands: ``Impact.schedule``); on a model
         without it (None) the ticks with the hand out of its park are Python's. (Pushes run
         compiled: the loop hands over its Push program.)"""
-        if not self.hand_parked and self._contact_adr < 0:  # no sensor: the hand's ticks are Python's
+        if not self.hand.parked and self.hand.contact_adr < 0:  # no sensor: the hand's ticks are Python's
             return None
         c = self._compiled.ticks.gather.constants  # contact force (no hand traced), hand
-        c[19], c[20:23] = 0.0, self.hand_m  # position; the push force (18) is the runner's
+        c[19], c[20:23] = 0.0, self.hand.position_m  # position; the push force (18) is the runner's
         self._advance.kernel.clock[0] = self.data.time
         return self._compiled
 
@@ -463,8 +390,8 @@ class ArmPlant(SitePushes):
         dj0, dj1 = self._dj
         s0, s1 = st[0], st[1]
         ee = self.data.site_xpos[self._ee_site]
-        hand = (self.hand_m if self.hand_parked and self._contact_adr < 0
-                else HAND_PARK + self.data.qpos[self._hand_qadr])
+        hand = (self.hand.position_m if self.hand.parked and self.hand.contact_adr < 0
+                else HAND_PARK + self.data.qpos[self.hand.qadr])
         return (q[qj0], qd[dj0], s0[STATE_P_A], s0[STATE_P_B], s0[STATE_SPOOL], s0[STATE_F],
                 s0[STATE_MDOT_A], s0[STATE_MDOT_B], q[qp0],
                 q[qj1], qd[dj1], s1[STATE_P_A], s1[STATE_P_B], s1[STATE_SPOOL], s1[STATE_F],

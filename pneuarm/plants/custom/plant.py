@@ -10,7 +10,9 @@ the moment arms d(stroke)/dq are the motors' rows of ``actuator_moment`` (the te
 after the position stage, the gravity torques g(q) come from ``mj_rne`` at zero velocity, the
 design inertia of an axis is the diagonal of ``mj_fullM`` and its gravity stiffness -dg/dq
 (eq. 105) a central difference. Pushes act at the ``push_<link>`` sites of the table's
-``[links]`` (``pneuarm.sim.events.Push``).
+``[links]`` (``pneuarm.sim.events.Push``); with ``strikes`` the robot gets the compliant hand
+(``pneuarm.plants.hand``), which strikes through the same sites and collides only with the
+links' geoms (``pneuarm.sim.events.Impact``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from pneuarm.plants.custom.readout import (
     cylinder_measure,
 )
 from pneuarm.plants.custom.robot import Robot, show_position
+from pneuarm.plants.hand import ROBOT_HAND_PREFIX, Hand, HandPlant, add_hand, park_above
 from pneuarm.plants.kernel import (
     SRC_AUX,
     SRC_CONST,
@@ -43,6 +46,7 @@ from pneuarm.plants.kernel import (
     RowSources,
     TransmissionStepper,
 )
+from pneuarm.plants.scene import dress
 from pneuarm.plants.sensing import is_ideal, make_sensing, measurements, reset_sensing
 from pneuarm.pneumatics.cylinder import (
     STATE_F,
@@ -59,14 +63,16 @@ from pneuarm.pneumatics.cylinder import (
 from pneuarm.signals import Y_SIZE, Measurement, PlantInfo, axis_columns
 
 _LOOP_SUFFIXES = ("_ref", "_u", "_f_ref", "_cmd", "_k_max")
+HAND_COLUMNS = ("contact_n", "hand_x", "hand_y", "hand_z")  # with strikes, after push_n
 GRAVITY_STEP = 1e-6  # rad or m: central difference of g(q) for the gravity stiffness
 _PALETTE = ((60, 110, 200), (90, 160, 90), (200, 120, 60), (150, 90, 180))
 _ROD = (230, 140, 40)
 
 
-def recording_table(robot: Robot, model: mujoco.MjModel) -> EntityTable:
+def recording_table(robot: Robot, model: mujoco.MjModel, strikes: bool = False) -> EntityTable:
     """What a recording of the robot shows: per axis position, stroke, pressures, valve, forces
-    and bound; in 3-D each cylinder pin to pin and each body through its sites."""
+    and bound, the push (and the hand's contact) force; in 3-D each cylinder pin to pin, each
+    body through its sites (and the strikes at the hand)."""
     series = {}
     for name, unit in zip(robot.axes, robot.units):
         scale, shown = (180 / math.pi, "deg") if unit == "rad" else (1e3, "mm")
@@ -81,7 +87,9 @@ def recording_table(robot: Robot, model: mujoco.MjModel) -> EntityTable:
         series[f"{name}/piston_force_n"] = ((name + "_f", name + "_f_ref"), ("pressure force", "reference"), 1.0,
                                             f"{name} piston force (N)")
         series[f"{name}/k_max_{k_suffix}"] = ((name + "_k_max",), ("K_max",), 1.0, f"{name} stiffness bound K_max ({k_unit})")
-    series["interaction/push_n"] = (("push_n",), ("push",), 1.0, "push force on the robot (N)")
+    series["interaction/push_n"] = ((("push_n", "contact_n"), ("push", "hand contact"), 1.0,
+                                     "interaction forces on the robot (N)") if strikes else
+                                    (("push_n",), ("push",), 1.0, "push force on the robot (N)"))
     strips: dict[str, tuple[tuple[str, ...], tuple[int, int, int]]] = {}
     for k, body in enumerate(range(1, model.nbody)):
         names = tuple(model.site(i).name for i in range(model.nsite)
@@ -98,23 +106,32 @@ def recording_table(robot: Robot, model: mujoco.MjModel) -> EntityTable:
             strips[f"robot/cylinders/{c.name}"] = (pins, _ROD)
     return EntityTable(app_id=f"pneuarm-{robot.name}", view="robot", view_name=robot.name,
                        series=series, tabs={"motion": len(robot.axes)}, strips=strips,
-                       pushes="robot/pushes" if robot.links else "", side_by_side=True)
+                       pushes="robot/pushes" if robot.links else "", side_by_side=True,
+                       strikes=("robot/strikes", HAND_COLUMNS[1:], HAND_COLUMNS[0]) if strikes else ())
 
 
-class CustomPlant(SitePushes):
-    """Step a user's robot with one valve voltage per cylinder; a ``Plant``."""
+class CustomPlant(HandPlant, SitePushes):
+    """Step a user's robot with one valve voltage per cylinder; a ``Plant``. With ``strikes``
+    the model has the striking hand (``hand``; ``None`` without)."""
 
     name = "custom"
     input = "voltage"
 
-    def __init__(self, robot: Robot, sensors: SensorParams | None = None) -> None:
+    def __init__(self, robot: Robot, sensors: SensorParams | None = None, strikes: bool = False) -> None:
         arg.instance("robot", robot, Robot)
         arg.instance("sensors", sensors, SensorParams, optional=True)
+        arg.instance("strikes", strikes, bool)
         self.robot = robot
         self.sensors = sensors or SensorParams()
         self.timing = robot.timing  # read by the closed loop (output delay, jitter, overruns)
         self.model = m = robot.compile()
+        if strikes:  # the hand waits above the robot, struck bodies: the links' sites' bodies
+            park = park_above(m)
+            bodies = [m.body(m.site_bodyid[m.site(site).id]).name for site in robot.links.values()]
+            self.model = m = add_hand(dress(robot.spec.copy()), park, bodies).compile()
         self.data = mujoco.MjData(m)
+        self.hand = Hand(m, self.data, park, ROBOT_HAND_PREFIX) if strikes else None
+        self.track_contact = False
         self._scratch = mujoco.MjData(m)  # configurations for g(q), M(q) (never stepped)
         cyl = robot.cylinders
         self.actuators = tuple(c.actuator for c in cyl)
@@ -133,9 +150,11 @@ class CustomPlant(SitePushes):
         self._length0 = np.array([c.length0_m for c in cyl])
         self.state_columns = tuple(col for c in cyl for col in axis_columns(c.name)
                                    if not any(col == c.name + s for s in _LOOP_SUFFIXES)) + ("push_n",)
+        if strikes:
+            self.state_columns += HAND_COLUMNS
         self.frame_sites = tuple(m.site(i).name for i in range(m.nsite) if m.site(i).name)
         self._frame_ids = [m.site(n).id for n in self.frame_sites]
-        self.recording = recording_table(robot, m)
+        self.recording = recording_table(robot, m, strikes)
         self._push_site = {k: m.site(f"push_{k}").id for k in robot.links}
         self._push_body = {k: m.site_bodyid[i] for k, i in self._push_site.items()}
         self.pushes: dict[str, np.ndarray] = {}
@@ -152,9 +171,14 @@ class CustomPlant(SitePushes):
             sources += ([(SRC_QPOS, self._qadr[i], 0), (SRC_QVEL, self._dadr[i], 0)]
                         + [(SRC_STATE, i, k) for k in state] + [(SRC_AUX, i, 0)])
         sources.append((SRC_CONST, 0, 0))  # the push force
+        push_col = len(sources) - 1
+        kernel = self._advance.kernel
+        if strikes:  # the hand's contact force and position, after the strokes in aux
+            kernel = self.hand.kernel(kernel, len(cyl))
+            sources += [(SRC_AUX, len(cyl) + k, 0) for k in range(4)]
         gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
                             d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64),
-                            len(sources) - 1)
+                            push_col)
         self._sensing = make_sensing(self.sensors, len(cyl))
         self._ideal_sensors = is_ideal(self._sensing, force_sensor=False)
         self._readout = CylinderReadout(self._sensing, self._qadr.astype(np.int64),
@@ -167,7 +191,7 @@ class CustomPlant(SitePushes):
         self._control_data = sd = mujoco.MjData(m)
         self._control = CylinderControl(self._readout, m._address, sd._address, sd.qpos, sd.qvel,
                                         np.zeros(m.nv))
-        ticks = PlantTicks(self._advance.kernel, self._readout, self._control, gather, self._y)
+        ticks = PlantTicks(kernel, self._readout, self._control, gather, self._y)
         self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     @property
@@ -270,6 +294,9 @@ class CustomPlant(SitePushes):
                 self.states[i, 1] = c.p_atm * (c.v_dead_a + c.area_a * stroke) / (c.r_gas * c.t_supply)
             self.u_cmd[i] = c.u_off
         self.pushes, self._pushed, self.push_force_n = {}, False, 0.0
+        if self.hand is not None:
+            self.park_hand()
+        self.track_contact = False
         self.rng = rng
         reset_sensing(self._sensing, rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
         self._compiled = self._compiled._replace(rng=None if self._ideal_sensors else rng)
@@ -330,6 +357,9 @@ class CustomPlant(SitePushes):
             row += (q[self._qadr[i]], qd[self._dadr[i]], s[STATE_P_A], s[STATE_P_B], s[STATE_SPOOL],
                     s[STATE_F], s[STATE_MDOT_A], s[STATE_MDOT_B], strokes[i])
         row.append(self.push_force_n)
+        if self.hand is not None:
+            row.append(self.contact_force_n() if self.track_contact else 0.0)
+            row += self.hand.state()[0].tolist()
         return tuple(row)
 
     def site_positions(self) -> np.ndarray:

@@ -4,7 +4,8 @@
 (``docs/your_robot.md``), relative to the scenario file; one ``[joints.<axis>]`` table per
 cylinder of the table, as on the arm (degrees on a hinge, metres on a slide joint), with the
 joint's start pose (``start_deg`` / ``start_m``; default: its reference at t = 0); pushes
-act at the table's ``[links]``. ``plant.preset`` ("hardware": ``HARDWARE_PRESET["custom"]``
+act at the table's ``[links]``, and so do strikes (``[[impacts]]``: the model gets the
+compliant hand, ``pneuarm.plants.hand``). ``plant.preset`` ("hardware": ``HARDWARE_PRESET["custom"]``
 in ``pneuarm.params``), ``plant.actuator.<path>`` (over every cylinder) and
 ``plant.timing.<p>`` put the realism layer on the robot (``pneuarm.plants.custom.robot.on_rig``
 gives the precedence). Its metrics: tracking per axis outside the pushes, and each push's
@@ -111,7 +112,7 @@ class CustomScenario(PlantScenario):
     name = "custom"
     summary = "a user's robot: any MJCF with an actuator table (docs/your_robot.md)"
     example = "pendulum-lift"
-    capabilities = frozenset({"links"})
+    capabilities = frozenset({"links", "hand"})  # the hand: added to the model with strikes
     lists_params = False  # its parameters are its files' (pneuarm robot MODEL TABLE)
     # every sensor option acts on a robot (pneuarm.plants.custom.readout) but the force
     # sensor's: a robot has no load cell; each cylinder's geometry is its table's
@@ -166,7 +167,8 @@ class CustomScenario(PlantScenario):
                              f"[{show_position(axis.unit, axis.lo)}, {show_position(axis.unit, axis.hi)}]")
 
     def build(self, scn: Any) -> PlantRun:
-        plant = CustomPlant(scn.plant_params, scn.sensors)
+        strikes = any(type(ev).requires == "hand" for ev in scn.events)  # pneuarm.sim.events.Impact
+        plant = CustomPlant(scn.plant_params, scn.sensors, strikes=strikes)
         axes = [scn.axes[a] for a in plant.robot.axes]
         starts = [ax.options.start for ax in axes]
         x0 = None if all(math.isnan(s) for s in starts) else [
@@ -193,6 +195,7 @@ class CustomScenario(PlantScenario):
         mpc = [m for m in trace.run_metrics if "mpc_steps" in m]
         return {"robot": plant.robot.name, "joints": joints, "pushes": push_deflections(trace, plant),
                 "max_push_n": float(np.max(trace["push_n"])),
+                **({"max_contact_force_n": float(np.max(trace["contact_n"]))} if "contact_n" in trace.data else {}),
                 "mpc": dict(infeasible_steps=int(sum(m["mpc_infeasible_steps"] for m in mpc)),
                             fallback_steps=int(sum(m["mpc_fallback_steps"] for m in mpc)))}
 

@@ -1,0 +1,120 @@
+"""Strikes on a user's robot (issue 27): the compliant hand (pneuarm.plants.hand) added to a
+custom robot's model when its run has ``[[impacts]]``, striking through a link's push site.
+
+The pendulum (models/pendulum.xml) holds its 1 kg load raised 10 deg under an MPC with a
+stiffness bound; the hand strikes the load from above. What must hold: the strike's ticks run
+compiled and equal the Python ticks bit for bit; the contact obeys momentum (the hand's
+momentum change is the contact's and the drive's impulse); the hand touches only the link's
+geoms; and a softer bound gives way more and presses less (§6.4.2's claim for the arm).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from pneuarm.plants import hand as H
+from pneuarm.plants.custom.plant import CustomPlant
+from pneuarm.plants.custom.robot import load_robot
+from pneuarm.scenarios.run import build_run
+from pneuarm.scenarios.schema import load_scenario
+from pneuarm.sim.events import Impact
+from pneuarm.sim.loop import run_loop
+
+ROOT = Path(__file__).resolve().parents[1]
+PENDULUM = (ROOT / "models" / "pendulum.xml", ROOT / "models" / "pendulum_actuators.toml")
+STRIKE = ("impacts.0.link=load", "impacts.0.start_s=0.5", "impacts.0.speed_m_per_s=0.5",
+          "impacts.0.direction=[0.0, 0.0, -1.0]")
+
+
+def _run(sets, compiled=True):
+    scn = load_scenario("pendulum-hold", ["duration_s=1.2", *STRIKE, *sets])
+    plant, axes, events, x0 = build_run(scn)
+    return run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
+                    compiled=compiled), plant
+
+
+@pytest.mark.parametrize("sets", [(), ("plant.preset=hardware",)])
+def test_a_robots_strike_runs_compiled_and_equals_the_python_ticks(sets):
+    """Every column (contact force and hand position included) and frame equal compiled and in
+    Python; Python ran only the MPC's first period and a tick at the strike's start and end;
+    the hand pressed the load during the strike (0 N parked, before it)."""
+    (fast, plant), (slow, _) = _run(sets), _run(sets, compiled=False)
+    assert isinstance(plant, CustomPlant) and plant.hand is not None
+    n = len(fast["t"])
+    assert slow.compiled_ticks == 0 and fast.compiled_ticks >= n - 10 - 4
+    assert set(fast.data) == set(slow.data) >= {"contact_n", "hand_x", "hand_y", "hand_z"}
+    for col in slow.data:
+        assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
+    assert np.array_equal(fast.frames, slow.frames)
+    t, force = fast["t"], fast["contact_n"]
+    assert np.all(force[t < 0.5] == 0.0)
+    assert force[(t > 0.5) & (t < 0.82)].max() > 20.0
+    assert np.all(fast["hand_z"][t < 0.49] == fast["hand_z"][0])  # parked above the robot
+
+
+def test_without_strikes_the_robot_has_no_hand():
+    """The hand is added only to runs with strikes: the model and the trace stay the robot's."""
+    scn = load_scenario("pendulum-hold", ["duration_s=0.1"])
+    plant, *_ = build_run(scn)
+    assert plant.hand is None and "contact_n" not in plant.state_columns
+    assert plant.model.nbody == load_robot(*PENDULUM).compile().nbody
+
+
+def test_the_strike_conserves_momentum_and_touches_only_the_link():
+    """Substep by substep, valves centred: m_h (v1 - v0) = the contact impulse on the hand
+    (mj_contactForce, world frame) plus its drive's, to 3 %; every contact of the hand is with
+    a geom of the struck link's body; the reported magnitude integrates to at least the
+    impulse's size."""
+    plant = CustomPlant(load_robot(*PENDULUM), strikes=True)
+    plant.reset([math.radians(10.0)], np.random.default_rng(0))
+    m, d = plant.model, plant.data
+    imp = Impact("load", 0.0, 0.8, (0.0, 0.0, -1.0))
+    origin = plant.site_position("push_load")
+    hand, arm, out = plant.hand.geom, m.body("arm").id, np.zeros(6)
+    u = np.array([c.u_off for c in plant.consts])
+    contact, drive, reported, v0 = np.zeros(3), np.zeros(3), 0.0, None
+    dt, t = m.opt.timestep, 0.0
+    while (pos := imp.position(t, origin)) is not None:
+        plant.set_hand(pos, imp.velocity(t))
+        if v0 is None:
+            v0 = plant.hand_state()[1]
+        plant.advance(1, u)
+        t += dt
+        for i in range(d.ncon):
+            con = d.contact[i]
+            if hand in (con.geom1, con.geom2):
+                other = con.geom1 if con.geom2 == hand else con.geom2
+                assert m.geom_bodyid[other] == arm, m.geom(other).name
+                mujoco.mj_contactForce(m, d, i, out)
+                f = con.frame.reshape(3, 3).T @ out[:3]  # on geom2, world frame
+                contact += (f if con.geom2 == hand else -f) * dt
+        drive += np.array([d.actuator_force[m.actuator(f"{H.ROBOT_HAND_PREFIX}{j}_drive").id]
+                           for j in H.HAND_JOINTS]) * dt
+        reported += plant.contact_force_n() * dt
+    v1 = plant.hand_state()[1]
+    assert np.linalg.norm(contact) > 0.1  # a real strike (the hand's momentum is 0.48 N s)
+    err = np.linalg.norm(H.HAND_MASS_KG * (v1 - v0) - (contact + drive))
+    assert err < 0.03 * np.linalg.norm(contact), (H.HAND_MASS_KG * (v1 - v0), contact, drive)
+    assert reported >= 0.99 * np.linalg.norm(contact)
+
+
+def test_a_softer_bound_gives_way_more_and_presses_less():
+    """The same strike under K_max = 10 and 80 N m/rad: the first impact's peak is the hand's
+    momentum against the load's inertia, the same under both bounds (to 5 %; the controller has
+    no time to act); once the pendulum moves with the hand, the soft one deflects more and the
+    hand presses it with half the force or less (after the first 30 ms of contact; the
+    compliance claim of §6.4.2, here on a user's robot), and with a smaller impulse."""
+    runs = {k: _run((f"joints.shoulder.controller.k_max_nm_per_rad={k}",))[0] for k in (10.0, 80.0)}
+    force = {k: tr["contact_n"] for k, tr in runs.items()}
+    first = {k: int(np.flatnonzero(f > 0.0)[0]) for k, f in force.items()}
+    pressing = {k: f[first[k] + 30:].max() for k, f in force.items()}
+    give = {k: np.abs(tr["shoulder"] - tr["shoulder_ref"]).max() for k, tr in runs.items()}
+    assert force[10.0].max() == pytest.approx(force[80.0].max(), rel=0.05)
+    assert pressing[10.0] < 0.6 * pressing[80.0], pressing
+    assert force[10.0].sum() < 0.8 * force[80.0].sum()
+    assert give[10.0] > give[80.0] + math.radians(0.5), give
