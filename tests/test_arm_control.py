@@ -9,9 +9,9 @@ import pytest
 
 from pneuarm.params import ActuatorParams, ValveParams
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.hand import strike_force_bound_n
 from pneuarm.plants.arm.params import default_arm_params
 from pneuarm.plants.arm.plant import ArmPlant
+from pneuarm.plants.hand import strike_force_bound_n
 from pneuarm.scenarios.run import simulate_scenario
 from pneuarm.scenarios.schema import list_scenarios, load_scenario
 

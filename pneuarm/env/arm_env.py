@@ -61,10 +61,10 @@ from pneuarm.env.physics import LoopEnvironment, TickRunner
 from pneuarm.gl import quiet_backend_probe, use_headless_gl
 from pneuarm.params import ActuatorParams, ParamSet, SensorParams, param
 from pneuarm.plants.arm import geometry as geo
-from pneuarm.plants.hand import with_hand
 from pneuarm.plants.arm.model import ARM_JOINTS, build_arm_mjcf
 from pneuarm.plants.arm.params import ArmParams, default_arm_params
 from pneuarm.plants.arm.plant import PISTONS, PUSH_SITES, ArmPlant
+from pneuarm.plants.hand import with_hand
 from pneuarm.pneumatics.cylinder import STATE_P_A, STATE_P_B, actuator_const, pneumatic_force
 from pneuarm.references import Constant
 from pneuarm.signals import Measurement, Reference

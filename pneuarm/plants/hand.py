@@ -27,8 +27,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numpy as np
 import mujoco
+import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
