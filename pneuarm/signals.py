@@ -104,8 +104,12 @@ class Trace:
     frame_sites: tuple[str, ...] = ()
     frame_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     frames: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
-    compiled_ticks: int = 0  # fast ticks the loop ran in compiled code (pneuarm.sim.compiled)
     """World positions of ``frame_sites`` at ``frame_t`` (for a 3-D view; empty if none)."""
+    compiled_ticks: int = 0  # fast ticks the loop ran in compiled code (pneuarm.sim.compiled)
+    frame_qpos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """The plant model's ``qpos`` at the times ``frame_qpos_t`` (the frame rate; empty
+    without a MuJoCo model): its bodies' poses for the recording."""
+    frame_qpos_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.data[key]

@@ -182,6 +182,8 @@ def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, frac
     for col in slow.data:
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
     assert np.array_equal(fast.frames, slow.frames)
+    assert len(fast.frame_qpos) == len(fast.frame_qpos_t) == math.ceil(n / 20)  # 50 Hz
+    assert np.array_equal(fast.frame_qpos, slow.frame_qpos)  # the recording's body poses
     untimed = [[{k: v for k, v in m.items() if "_us" not in k} for m in t.run_metrics] for t in (fast, slow)]
     assert untimed[0] == untimed[1]
 

@@ -78,32 +78,23 @@ def _simulate(scn: ScenarioSpec, video: Path | None, fps: float | None, poses: b
     """(metrics, trace, plant, body poses or None): the run after its ``warm_up``, filmed and
     its body poses kept (for the recording's geometry) on request."""
     plant, axes, events, x0 = build_run(scn)
-    hooked = video is not None or (poses and hasattr(plant, "model"))  # an on_control below
-    compile_s = warm_up(scn, plant, axes, events, x0, progress, hooked)
-    hooks: list = []
+    compile_s = warm_up(scn, plant, axes, events, x0, progress, hooked=video is not None)
     camera = body_poses = None
     if video is not None:  # before the run: a missing OpenGL fails here
         from pneuarm.sim.render import DEFAULT_FPS, VideoRecorder
 
         camera = VideoRecorder(plant, video, DEFAULT_FPS if fps is None else fps, events=events)
-        hooks.append(camera.on_control)
-    if poses and hasattr(plant, "model"):  # a plant with a MuJoCo model: draw its geoms
-        from pneuarm.sim.record import BodyPoses
-
-        body_poses = BodyPoses(plant)
-        hooks.append(body_poses.on_control)
-
-    def on_control(axis: int, t: float) -> None:
-        for hook in hooks:
-            hook(axis, t)
-
     try:
         run = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
-                       on_control=on_control if hooks else None)
+                       on_control=camera.on_control if camera is not None else None)
     except BaseException:
         if camera is not None:
             camera.abort()
         raise
+    if poses and hasattr(plant, "model"):  # a plant with a MuJoCo model: draw its geoms
+        from pneuarm.sim.record import BodyPoses
+
+        body_poses = BodyPoses(plant, run)
     metrics = scenario_metrics(scn, run, plant, axes)
     metrics["timings"]["warm_up_s"] = compile_s
     if camera is not None:
@@ -120,8 +111,7 @@ def warm_up(scn: ScenarioSpec, plant, axes: list[AxisLoop], events: list, x0,
     resets the plant and every controller, so the run after it is the same bit for bit as
     one without it (tests/test_scenarios.py). ``progress`` gets a line once the warm-up has
     taken ``PROGRESS_AFTER_S`` (it is compiling), one every ``PROGRESS_EVERY_S``, and how
-    long it took. ``hooked``: the run has an ``on_control`` callback (a video, the recording's
-    body poses), whose controllers step in Python: so does the warm-up's (a no-op callback),
+    long it took. ``hooked``: the run has an ``on_control`` callback (a video), whose controllers step in Python: so does the warm-up's (a no-op callback),
     compiling the same runner. Returns its wall time, s."""
     done = threading.Event()
     t0 = time.perf_counter()

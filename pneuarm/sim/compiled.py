@@ -99,7 +99,7 @@ class Controllers(NamedTuple):
 class Recorder(NamedTuple):
     """Where tick ``i``'s row goes: the plant's trace row (gathered by ``RowSources``), the
     loop's per-axis input, force reference and command, and every ``frame_div`` ticks the
-    frame sites' world positions."""
+    frame sites' world positions and the model's ``qpos`` (the recording's body poses)."""
 
     rows: np.ndarray
     u_rows: np.ndarray
@@ -107,6 +107,7 @@ class Recorder(NamedTuple):
     cmd_rows: np.ndarray
     frames: np.ndarray
     frame_div: int
+    frame_qpos: np.ndarray
 
 
 class Clock(NamedTuple):
@@ -221,7 +222,7 @@ def _commands(k, ctrl, qpos, commands) -> None:
 @njit(cache=True, inline="always")
 def _record(i, kernel, gather, rec) -> None:
     """Tick ``i``'s trace row (``gather.sources``: one (SRC_*, a, b) per column) and, every
-    ``frame_div`` ticks, the world positions of the frame sites."""
+    ``frame_div`` ticks, the world positions of the frame sites and ``qpos``."""
     qpos, qvel, states, site_xpos = kernel.qpos, kernel.qvel, kernel.states, kernel.site_xpos
     sources, rows = gather.sources, rec.rows
     for c in range(sources.shape[0]):
@@ -242,11 +243,16 @@ def _record(i, kernel, gather, rec) -> None:
             rows[i, c] = sp[0] * stretch + sp[2] * gather.ten_velocity[a]
         else:
             rows[i, c] = gather.constants[c]
-    frames, frame_ids = rec.frames, gather.frame_ids
-    if frames.shape[0] and i % rec.frame_div == 0:
-        for s in range(frame_ids.shape[0]):
-            for x in range(3):
-                frames[i // rec.frame_div, s, x] = site_xpos[frame_ids[s], x]
+    frames, frame_ids, frame_qpos = rec.frames, gather.frame_ids, rec.frame_qpos
+    if i % rec.frame_div == 0:
+        f = i // rec.frame_div
+        if frames.shape[0]:
+            for s in range(frame_ids.shape[0]):
+                for x in range(3):
+                    frames[f, s, x] = site_xpos[frame_ids[s], x]
+        if frame_qpos.shape[0]:
+            for q in range(qpos.shape[0]):
+                frame_qpos[f, q] = qpos[q]
 
 
 def _run_ticks(i0, n_ticks, clock, plant, ctl, loops, steps, events, rec, rng, queue, queue_rng):

@@ -106,7 +106,8 @@ def rate_divisor(slow_hz: float, fast_hz: float, what: str) -> int:
 class TickRecord:
     """Where ``ClosedLoop.run_ticks`` writes tick ``i``'s row: the plant's trace row
     (``rows[i]``), the loop's columns (``loop[m, i]``, ``LOOP_COLUMNS``) and, every
-    ``frame_div`` ticks, the 3-D frame of the plant's sites."""
+    ``frame_div`` ticks, the 3-D frame of the plant's sites and its model's ``qpos`` (a plant
+    with a MuJoCo model: the recording's body poses, ``pneuarm.sim.record.BodyPoses``)."""
 
     def __init__(self, plant, n_axes: int, n_ticks: int, fast_hz: float, frame_hz: float) -> None:
         self.rows = np.empty((n_ticks, len(plant.state_columns)))
@@ -114,8 +115,11 @@ class TickRecord:
         self.frame_div = max(int(round(fast_hz / frame_hz)), 1)
         n_frames = (n_ticks + self.frame_div - 1) // self.frame_div if plant.frame_sites else 0
         self.frames = np.empty((n_frames, len(plant.frame_sites), 3))
+        data = getattr(plant, "data", None)
+        n_poses = (n_ticks + self.frame_div - 1) // self.frame_div if data is not None else 0
+        self.frame_qpos = np.empty((n_poses, 0 if data is None else len(data.qpos)))
         self.compiled = Recorder(self.rows, self.loop[0], self.loop[1], self.loop[2],
-                                 self.frames, self.frame_div)  # the compiled ticks' view
+                                 self.frames, self.frame_div, self.frame_qpos)  # the compiled ticks' view
 
 
 class ClosedLoop:
@@ -308,7 +312,7 @@ class ClosedLoop:
         plant, sub, u, f_ref, cmd, k_max = (self.plant, self.substeps, self.u, self.f_ref,
                                             self.cmd, self.k_max)
         advance, trace_row, head, tail = plant.advance, plant.trace_row, self.head, self.tail
-        buf, frames, frame_div = rec.rows, rec.frames, rec.frame_div
+        buf, frames, frame_div, frame_qpos = rec.rows, rec.frames, rec.frame_div, rec.frame_qpos
         u_buf, f_ref_buf, cmd_buf, k_max_buf = rec.loop
         span = self.compiled_span if compiled else lambda i, n: None
         n_compiled = 0
@@ -331,8 +335,11 @@ class ClosedLoop:
             f_ref_buf[i] = f_ref
             cmd_buf[i] = cmd
             k_max_buf[i] = k_max
-            if i % frame_div == 0 and len(frames):
-                frames[i // frame_div] = plant.site_positions()
+            if i % frame_div == 0:
+                if len(frames):
+                    frames[i // frame_div] = plant.site_positions()
+                if len(frame_qpos):
+                    frame_qpos[i // frame_div] = plant.data.qpos
             i += 1
         return n_compiled
 
@@ -538,6 +545,8 @@ def run_loop(plant, axes: Sequence[AxisLoop], duration_s: float, *, events: Sequ
                  diagnostics=loop.diagnostics, run_metrics=[ax.controller.run_metrics() for ax in axes], events=tuple(events),
                  frame_sites=tuple(plant.frame_sites),
                  frame_t=(np.arange(len(frames)) * frame_div + 1) / fast_hz, frames=frames,
+                 frame_qpos=rec.frame_qpos,
+                 frame_qpos_t=(np.arange(len(rec.frame_qpos)) * frame_div + 1) / fast_hz,
                  compiled_ticks=n_compiled)
 
 

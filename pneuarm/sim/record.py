@@ -106,23 +106,23 @@ def _cell(views: list) -> rrb.TimeSeriesView | rrb.Horizontal:
 
 
 class BodyPoses:
-    """World poses of every body of a plant's MuJoCo model during a run (for the recording).
+    """World poses of every body of a plant's MuJoCo model during a run (for the recording):
+    ``mj_kinematics`` of the ``qpos`` the run kept at each 3-D frame (``Trace.frame_qpos``,
+    gathered in the compiled ticks too; the mocap bodies where they are now), at its times
+    ``t`` (``Trace.frame_qpos_t``)."""
 
-    Pass ``on_control`` to ``run_loop``: a pose at the first controller tick of axis 0 at or
-    after each frame time k / ``frame_hz`` (the state the controllers saw).
-    """
-
-    def __init__(self, plant, frame_hz: float = 50.0) -> None:
-        self.data, self.frame_hz = plant.data, frame_hz
-        self.t: list[float] = []
-        self.xpos: list[np.ndarray] = []
-        self.xquat: list[np.ndarray] = []
-
-    def on_control(self, axis: int, t: float) -> None:
-        if axis == 0 and t >= len(self.t) / self.frame_hz - 1e-9:
-            self.t.append(t)
-            self.xpos.append(self.data.xpos.copy())
-            self.xquat.append(self.data.xquat.copy())
+    def __init__(self, plant, trace) -> None:
+        model = plant.model
+        data = mujoco.MjData(model)
+        data.mocap_pos[:], data.mocap_quat[:] = plant.data.mocap_pos, plant.data.mocap_quat
+        qpos = trace.frame_qpos
+        self.t = trace.frame_qpos_t.tolist()
+        self.xpos = np.empty((len(qpos), model.nbody, 3))
+        self.xquat = np.empty((len(qpos), model.nbody, 4))
+        for k, q in enumerate(qpos):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            self.xpos[k], self.xquat[k] = data.xpos, data.xquat
 
 
 FLOOR_GRID_M = 0.1  # spacing of the 3-D view's floor grid (z = 0, MuJoCo's floor height)
