@@ -1,5 +1,24 @@
 """Test-session set-up shared by every test file."""
 
+import pytest
+
+
+@pytest.fixture
+def runner_calls(monkeypatch) -> list[int]:
+    """``[n]``: how many times the compiled runner (``pneuarm.sim.loop.run_ticks``) has been
+    called since the test set ``n`` (0 at the start)."""
+    import pneuarm.sim.loop as loop_module
+
+    calls = [0]
+    runner = loop_module.run_ticks
+
+    def counted(*args):
+        calls[0] += 1
+        return runner(*args)
+
+    monkeypatch.setattr(loop_module, "run_ticks", counted)
+    return calls
+
 
 def pytest_configure(config) -> None:
     """Fill numba's on-disk cache (``~/.cache/pneuarm-numba/<hash of the sources>``) once,

@@ -188,26 +188,12 @@ def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, frac
     assert untimed[0] == untimed[1]
 
 
-def _count_runner_calls(monkeypatch) -> list[int]:
-    import pneuarm.sim.loop as loop_module
-
-    calls = [0]
-    runner = loop_module.run_ticks
-
-    def counted(*args):
-        calls[0] += 1
-        return runner(*args)
-
-    monkeypatch.setattr(loop_module, "run_ticks", counted)
-    return calls
-
-
 @pytest.mark.parametrize(("sets", "calls"), [
     ((), 8),                          # the PID's ticks compiled: a call per COMPILED_SPAN_S
     (("controller=lqt",), 200),       # a controller stepped in Python: a call per period
     (("controller.rate_hz=250",), 8),
 ])
-def test_position_pid_steps_in_the_compiled_ticks(monkeypatch, sets, calls):
+def test_position_pid_steps_in_the_compiled_ticks(runner_calls, sets, calls):
     """testbed-sine's position PID steps inside the compiled ticks (the same compiled step as
     its Python ``step``, on the reference's compiled form): 2 s in 8 runner calls (0.25 s
     each, so that Ctrl-C is heard), the trace and the PID's final state equal the all-Python
@@ -219,12 +205,12 @@ def test_position_pid_steps_in_the_compiled_ticks(monkeypatch, sets, calls):
     scn = load_scenario("testbed-sine", ["duration_s=2.0", *sets])
     traces, states = [], []
     for compiled in (True, False):
-        counter = _count_runner_calls(monkeypatch)
+        runner_calls[0] = 0
         plant, axes, events, x0 = build_run(scn)
         traces.append(run_loop(plant, axes, scn.duration_s, seed=scn.seed, x0=x0,
                                compiled=compiled))
         states.append(np.array(getattr(axes[0].controller, "state", [])))
-        assert counter[0] == (calls if compiled else 0)
+        assert runner_calls[0] == (calls if compiled else 0)
     fast, slow = traces
     assert fast.compiled_ticks == len(fast["t"])
     assert np.array_equal(states[0], states[1])
@@ -273,7 +259,7 @@ def _assert_same_diagnostics(a, b) -> None:
     ("pendulum-hold", ("plant.preset=hardware",), 8),
     ("leg-hold", ("joints.hip.feedforward=full",), 199),
 ])
-def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
+def test_mpcs_step_in_the_compiled_ticks(runner_calls, name, sets, calls):
     """The MPCs step inside the compiled ticks (``mpc_compiled_step``; on the arm through the
     joint adapter and the arm's compiled control state) once DAQP's C model is set up: 2 s
     in 8 runner calls instead of 200; the trace, every step's diagnostics (but the solve
@@ -285,11 +271,11 @@ def test_mpcs_step_in_the_compiled_ticks(monkeypatch, name, sets, calls):
     scn = load_scenario(name, ["duration_s=2.0", *sets])
     traces, counts, ctrls = [], [], []
     for compiled in (True, False):
-        counter = _count_runner_calls(monkeypatch)
+        runner_calls[0] = 0
         plant, axes, events, x0 = build_run(scn)
         traces.append(run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
                                compiled=compiled))
-        counts.append(counter[0])
+        counts.append(runner_calls[0])
         ctrls.append([ax.controller for ax in axes])
     fast, slow = traces
     for fast_c, slow_c in zip(*ctrls):  # the lean kernel's own clock: one entry per step it

@@ -225,27 +225,17 @@ def test_every_plant_opens_on_its_front_camera_with_a_valid_blueprint(tmp_path, 
 # the arm's frames are mjData's site positions after mj_step: its position stage, one 0.2 ms
 # substep behind qpos (0.13 mm at arm-track's 0.6 m/s); a robot's (mj_step2, then mj_step1) are qpos's
 @pytest.mark.parametrize(("name", "atol_m"), [("arm-track", 5e-4), ("leg-hold", 1e-12)])
-def test_the_recordings_body_poses_are_the_runs_and_keep_the_controllers_compiled(name, atol_m, monkeypatch):
+def test_the_recordings_body_poses_are_the_runs_and_keep_the_controllers_compiled(name, atol_m, runner_calls):
     """The bodies the recording draws (``BodyPoses``: kinematics of the qpos the compiled ticks
     kept at 50 Hz) put every frame site where the run's own frames have it (the site's offset
     in its body turned by the body's pose); recording does not take the controllers out of
     the compiled ticks (the same runner calls as a run without it)."""
-    import pneuarm.sim.loop as loop_module
-
-    calls = [0]
-    runner = loop_module.run_ticks
-
-    def counted(*args):
-        calls[0] += 1
-        return runner(*args)
-
-    monkeypatch.setattr(loop_module, "run_ticks", counted)
     scn = load_scenario(name, ["duration_s=1"])
     counts = []
     for poses in (True, False):
-        calls[0] = 0
+        runner_calls[0] = 0
         _, trace, plant, body_poses = _simulate(scn, None, None, poses)
-        counts.append(calls[0])
+        counts.append(runner_calls[0])
     assert counts[0] == counts[1] < 10
     _, trace, plant, body_poses = _simulate(scn, None, None, True)
     m = plant.model
