@@ -158,11 +158,12 @@ def _run(sets, seed: int = 0, compiled: bool = True, duration_s: float = 2.0):
 
 
 def test_the_preset_runs_in_the_compiled_ticks_reproducibly():
-    """pendulum-hold under the preset (its push from 1.5 s included): every tick compiled
-    (with the output delay queued), the same seed gives the same numbers, and the Python
-    ticks the same bit for bit; another seed other numbers; the ideal run differs."""
+    """pendulum-hold under the preset (its push from 1.5 s included): every tick compiled but
+    the MPC's first period (with the output delay queued), the same seed gives the same
+    numbers, and the Python ticks the same bit for bit; another seed other numbers; the ideal
+    run differs."""
     a, b = _run(HW), _run(HW)
-    assert a.compiled_ticks == len(a["t"])
+    assert a.compiled_ticks >= len(a["t"]) - 10
     slow = _run(HW, compiled=False)
     assert slow.compiled_ticks == 0
     other, ideal = _run(HW, seed=1), _run([])

@@ -78,8 +78,11 @@ def test_the_env_is_the_loop():
             efforts[j].append(float(v))
             return v
         ax.controller.step = wrapped
+    # every step in Python, so that each one's effort is recorded (the compiled ticks step the
+    # MPC in compiled code, and equal these ticks bit for bit: tests/test_loop.py)
     trace = run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
-                     keep_diagnostics=False)
+                     keep_diagnostics=False, compiled=False)
+    assert len(efforts[0]) == 50
     env = ScenarioGymEnv("pendulum-hold", sets=["duration_s=0.5"], effort_limit=[1e6])
     env.reset(seed=scn.seed)
     q = []
