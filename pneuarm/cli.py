@@ -218,17 +218,20 @@ def cmd_view(args) -> int:
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise ValueError("pneuarm view opens a window, but there is no display (DISPLAY is not set); "
                          "pneuarm run --video FILE.mp4 films a run offscreen")
+    from pneuarm.scenarios.run import warm_up
     from pneuarm.sim.viewer import view_loop
 
     plant, axes, events, x0 = build_run(spec)
+    # numba loads (or compiles) the compiled ticks before the window opens: the first frames
+    # would otherwise hold it, and the viewer does not catch up more than MAX_LAG_S
+    warm_up(spec, plant, axes, events, x0, _progress)
     robot = getattr(plant, "robot", None)
     what = f"the custom robot {robot.name!r}" if robot is not None else f"the {plant.name}"
     print(f"pneuarm view: scenario {spec.name!r} running live on {what}; Ctrl + right-drag a body "
           "to pull it, Up/Down: stiffness bound, Space: pause; close the window to end", flush=True)
     stats = view_loop(plant, axes, events=events, seed=spec.seed, x0=x0,
                       duration_s=args.duration, realtime=args.realtime, show_ui=args.ui)
-    print(f"viewed {stats.sim_s:.2f} s of {spec.name} in {stats.wall_s:.1f} s "
-          f"({stats.real_time_factor:.2f}x real time, {stats.frames} frames); "
+    print(f"viewed {stats.sim_s:.2f} s of {spec.name} in {stats.wall_s:.1f} s ({stats.summary()}); "
           f"largest mouse force {stats.max_perturb_n:.1f} N")
     return 0
 

@@ -1,9 +1,12 @@
 """The closed loop live in MuJoCo's passive viewer: ``pneuarm view``.
 
 Any plant that steps a MuJoCo model (``plant.model``, ``plant.data``) runs here through the
-same per-tick logic as ``run_loop`` (:class:`pneuarm.sim.loop.ClosedLoop`: events,
-controllers, force loops) and its own ``advance`` (pneumatics at every substep), paced to the
-wall clock, while the viewer draws ``plant.data``:
+same ticks as ``run_loop`` (:class:`pneuarm.sim.loop.ClosedLoop`: events, controllers,
+force loops, the plant's substeps), compiled where the loop allows (:class:`ViewTicks`), paced
+to the wall clock, while the viewer's own thread draws ``plant.data``. Each frame's ticks are
+the simulated time due by the wall clock; the trajectory is ``run_loop``'s, whatever the frames
+(tests/test_viewer.py). The stats and the overlay give the physics' and the drawing's share of
+a frame separately (:class:`ViewStats`):
 
 - a mouse perturbation (double-click a body, then Ctrl + right-drag to pull it) acts as a
   force on that body: ``viewer.sync()`` writes MuJoCo's perturbation spring into
@@ -33,7 +36,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from pneuarm.sim.loop import AxisLoop, ClosedLoop
+from pneuarm.sim.loop import AxisLoop, ClosedLoop, TickRecord
 from pneuarm.sim.render import add_floor, add_push_arrows, view_pose
 
 BOUND_STEP = 1.5  # factor of one Up / Down key press on the stiffness bound
@@ -43,21 +46,84 @@ FRAME_S = 1.0 / 60.0  # the viewer is synced at about 60 Hz
 # caught up with in the next one's ticks, so the physics keeps real time with fewer frames
 MAX_LAG_S = 0.25
 KEY_SPACE, KEY_UP, KEY_DOWN, KEY_0 = 32, 265, 264, 48  # GLFW key codes
+RECORD_WINDOW_S = 10.0  # the ticks' rows (unused here) are kept for this long, then dropped
 
 
 @dataclass
 class ViewStats:
-    """What a viewing session did (for the caller and the tests)."""
+    """What a viewing session did (for the caller and the tests).
+
+    ``physics_s`` is the wall time of the ticks (the loop's thread, the viewer waiting);
+    ``draw_cpu_s`` the CPU time of the process's other threads: the viewer's window thread
+    drawing (with software OpenGL also its rasteriser's threads), which competes with the
+    physics for the cores. Real time is out of reach when ``physics_ms`` alone exceeds the
+    frame time ``frame_ms`` at 1x (the physics limits), or when the drawing's CPU leaves the
+    physics too little of the machine (the drawing limits).
+    """
 
     sim_s: float = 0.0
     wall_s: float = 0.0
     frames: int = 0
     max_perturb_n: float = 0.0  # largest perturbation force the mouse applied
     bounds: list[float] = field(default_factory=list)  # stiffness bounds at the end
+    physics_s: float = 0.0  # wall time of the ticks
+    draw_cpu_s: float = 0.0  # CPU time of the other threads (drawing)
+    ticks: int = 0
+    compiled_ticks: int = 0  # of them in compiled code
 
     @property
     def real_time_factor(self) -> float:
         return self.sim_s / self.wall_s if self.wall_s > 0 else math.nan
+
+    def _per_frame_ms(self, seconds: float) -> float:
+        return 1e3 * seconds / self.frames if self.frames else math.nan
+
+    @property
+    def frame_ms(self) -> float:
+        """Wall time of one frame of the loop (its ticks, the overlay, the sync, the wait)."""
+        return self._per_frame_ms(self.wall_s)
+
+    @property
+    def physics_ms(self) -> float:
+        """Wall time of one frame's ticks."""
+        return self._per_frame_ms(self.physics_s)
+
+    @property
+    def draw_cpu_ms(self) -> float:
+        """CPU time of the drawing threads per frame."""
+        return self._per_frame_ms(self.draw_cpu_s)
+
+    def summary(self) -> str:
+        """One line: real-time factor, frames, and per frame its time, physics and drawing."""
+        share = self.compiled_ticks / self.ticks if self.ticks else math.nan
+        return (f"{self.real_time_factor:.2f}x real time, {self.frames} frames of {self.frame_ms:.1f} ms: "
+                f"physics {self.physics_ms:.1f} ms ({share:.0%} of the ticks compiled), "
+                f"drawing {self.draw_cpu_ms:.1f} ms CPU a frame")
+
+
+class ViewTicks:
+    """The ticks of a started :class:`ClosedLoop` up to the one due, compiled where the loop
+    allows (``ClosedLoop.run_ticks``: the same trajectory as ``run_loop``'s whatever the
+    stops). The rows the ticks write (the viewer reads ``plant.data``) go to a record indexed
+    by tick that is renewed every ``window_s`` of simulated time: its memory is lazily
+    allocated, so what is held stays that window's rows."""
+
+    def __init__(self, loop: ClosedLoop, window_s: float = RECORD_WINDOW_S) -> None:
+        self.loop, self.i, self.compiled = loop, 0, 0
+        self._window = max(int(round(window_s * loop.fast_hz)), 1)
+        self._rec: TickRecord | None = None
+        self._end = 0
+
+    def run_to(self, due: int) -> None:
+        """Ticks ``i .. due - 1``."""
+        if due <= self.i:
+            return
+        if self._rec is None or due > self._end:
+            self._end = due + self._window
+            self._rec = TickRecord(self.loop.plant, len(self.loop.axes), self._end, self.loop.fast_hz,
+                                   self.loop.fast_hz / self._window)
+        self.compiled += self.loop.run_ticks(self.i, due, self._rec)
+        self.i = due
 
 
 class Keys:
@@ -134,12 +200,38 @@ def open_on_front_view(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     model.vis.global_.azimuth, model.vis.global_.elevation = cam.azimuth, cam.elevation
 
 
+def _other_threads_cpu_s() -> float:
+    """CPU seconds of the process's threads but the calling one (the viewer's drawing)."""
+    return time.process_time() - time.thread_time()
+
+
+class _Recent:
+    """Frame time, physics and drawing per frame (ms) over the last second of frames (the
+    session's means until a second has passed)."""
+
+    def __init__(self) -> None:
+        self._mark: tuple | None = None
+        self._ms: tuple[float, float, float] | None = None
+
+    def update(self, stats: ViewStats) -> tuple[float, float, float]:
+        now = (stats.frames, stats.wall_s, stats.physics_s, stats.draw_cpu_s)
+        if self._mark is None:
+            self._mark = now
+        elif now[1] - self._mark[1] >= 1.0 and now[0] > self._mark[0]:
+            n = now[0] - self._mark[0]
+            self._ms = tuple(1e3 * (a - b) / n for a, b in zip(now[1:], self._mark[1:]))
+            self._mark = now
+        return self._ms or (stats.frame_ms, stats.physics_ms, stats.draw_cpu_ms)
+
+
 def _overlay(loop: ClosedLoop, t: float, keys: Keys, rtf: float, perturb_n: float,
-             units: Sequence[str]) -> list[tuple]:
-    """The overlay: time, state, bounds and mouse force at the bottom left; the keys at the top."""
+             units: Sequence[str], frame_ms: Sequence[float]) -> list[tuple]:
+    """The overlay: time, the last second's frame time and its physics and drawing
+    (``frame_ms``, ms), bounds and mouse force at the bottom left; the keys at the top."""
     axes = "all axes" if keys.axis is None else loop.names[keys.axis]
-    left = ["time", *(f"K_max {n}" for n in loop.names), "mouse force"]
-    right = [f"{t:.2f} s  ({rtf:.2f}x real time, {'paused' if keys.paused else 'running'})"]
+    left = ["time", "frame", *(f"K_max {n}" for n in loop.names), "mouse force"]
+    right = [f"{t:.2f} s  ({rtf:.2f}x real time, {'paused' if keys.paused else 'running'})",
+             f"{frame_ms[0]:.0f} ms: physics {frame_ms[1]:.0f}, drawing {frame_ms[2]:.0f}"]
     right += [f"{k:.4g} {bound_unit(u)}" if math.isfinite(k) else "-" for k, u in zip(loop.k_max, units)]
     right += [f"{perturb_n:.1f} N"]
     small = mujoco.mjtFontScale.mjFONTSCALE_100
@@ -181,45 +273,44 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
         launch = mujoco.viewer.launch_passive
     model, data = plant.model, plant.data
     loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz, keep_diagnostics=False)
-    tick = loop.start(np.random.default_rng(seed), x0)
-    sub, advance = loop.substeps, plant.advance
-    keys = Keys(len(axes))
-    stats = ViewStats()
+    loop.start(np.random.default_rng(seed), x0)
+    ticks, keys, stats, recent = ViewTicks(loop), Keys(len(axes)), ViewStats(), _Recent()
     n_end = None if duration_s is None else int(round(duration_s * fast_hz))
-    i = 0
     units = [ax.unit for ax in plant.axes]
     open_on_front_view(model, data)
     before = set(threading.enumerate())
     with launch(model, data, key_callback=keys, show_left_ui=show_ui, show_right_ui=show_ui) as handle:
         with handle.lock():
             look_through_front_camera(handle.cam, model, data)
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), _other_threads_cpu_s()
         clock_i, clock_wall = 0, wall0  # the tick that is due at wall time clock_wall
-        while handle.is_running() and (n_end is None or i < n_end):
+        while handle.is_running() and (n_end is None or ticks.i < n_end):
             frame_start = time.perf_counter()
             for axis, factor in keys.take():
                 for note in scale_bounds(loop, axis, factor, units):
                     print(f"pneuarm view: {note}", flush=True)
             if keys.paused:
-                clock_i, clock_wall = i, frame_start
+                clock_i, clock_wall = ticks.i, frame_start
             else:
                 due = clock_i + int((frame_start - clock_wall) * realtime * fast_hz)
-                if due - i > MAX_LAG_S * realtime * fast_hz:  # slower than real time: do not catch up
-                    clock_i, clock_wall = i, frame_start
-                    due = i + int(MAX_LAG_S * realtime * fast_hz)
+                if due - ticks.i > MAX_LAG_S * realtime * fast_hz:  # slower than real time: do not catch up
+                    clock_i, clock_wall = ticks.i, frame_start
+                    due = ticks.i + int(MAX_LAG_S * realtime * fast_hz)
                 if n_end is not None:
                     due = min(due, n_end)
-                with handle.lock():  # the viewer draws between, never during, substeps
-                    while i < due:
-                        advance(sub, tick(i))
-                        i += 1
+                with handle.lock():  # the viewer draws between, never during, ticks
+                    t0 = time.perf_counter()
+                    ticks.run_to(due)
+                    stats.physics_s += time.perf_counter() - t0
             pert = float(np.linalg.norm(data.xfrc_applied[:, :3], axis=1).max()) if model.nbody else 0.0
             stats.max_perturb_n = max(stats.max_perturb_n, pert)
-            stats.sim_s = i / fast_hz
+            stats.sim_s, stats.ticks, stats.compiled_ticks = ticks.i / fast_hz, ticks.i, ticks.compiled
             stats.wall_s = time.perf_counter() - wall0
+            stats.draw_cpu_s = _other_threads_cpu_s() - cpu0
             if not handle.is_running():  # closed while the loop stepped
                 break
-            handle.set_texts(_overlay(loop, stats.sim_s, keys, stats.real_time_factor, pert, units))
+            handle.set_texts(_overlay(loop, stats.sim_s, keys, stats.real_time_factor, pert, units,
+                                      recent.update(stats)))
             scene = getattr(handle, "user_scn", None)
             if scene is not None:  # a floor if the model has none, the scenario's pushes as arrows
                 with handle.lock():
