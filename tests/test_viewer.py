@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,8 +18,8 @@ from fake_viewer import PULL_N, FakeViewer
 from pneuarm.scenarios.run import build_run
 from pneuarm.scenarios.schema import load_scenario
 from pneuarm.sim.events import Push
-from pneuarm.sim.loop import run_loop
-from pneuarm.sim.viewer import KEY_0, KEY_DOWN, KEY_SPACE, KEY_UP, Keys, view_loop
+from pneuarm.sim.loop import ClosedLoop, run_loop
+from pneuarm.sim.viewer import KEY_0, KEY_DOWN, KEY_SPACE, KEY_UP, Keys, ViewTicks, view_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,6 +49,83 @@ def test_a_mouse_pull_acts_on_the_arm_as_a_push():
     # equal but for where the force acts between ticks (the viewer's at every substep, the
     # push's at the tick's site position): within 1 % of the deflection
     np.testing.assert_allclose(viewed, plant2.data.qpos, atol=0.01 * moved)
+
+
+@pytest.mark.parametrize("scenario", ["arm-push-link3", "pendulum-lift", "testbed-sine-noisy"])
+def test_the_viewers_ticks_stopped_anywhere_are_run_loops(scenario):
+    """The viewer's ticks (compiled where the loop allows), stopped at random frame ends and
+    their record renewed within the run, leave the plant where ``run_loop`` does, bit for bit,
+    with as many ticks compiled (the arm's and the pendulum's all but a few)."""
+    spec = load_scenario(scenario, ["duration_s=1.2"])
+    plant, axes, events, x0 = build_run(spec)
+    loop = ClosedLoop(plant, axes, events=events, keep_diagnostics=False)
+    loop.start(np.random.default_rng(spec.seed), x0)
+    ticks, n = ViewTicks(loop, window_s=0.3), 1200
+    for due in np.cumsum(np.random.default_rng(1).integers(1, 120, n)):
+        ticks.run_to(min(int(due), n))
+    plant2, axes2, events2, x02 = build_run(spec)
+    trace = run_loop(plant2, axes2, spec.duration_s, events=events2, seed=spec.seed, x0=x02,
+                     keep_diagnostics=False)
+    assert ticks.i == n and ticks.compiled == trace.compiled_ticks
+    if not scenario.startswith("testbed"):  # noisy sensors: Python ticks (today)
+        assert ticks.compiled > 0.9 * n
+    np.testing.assert_array_equal(plant.trace_row(), plant2.trace_row())
+    np.testing.assert_array_equal(plant.data.qpos, plant2.data.qpos)
+    np.testing.assert_array_equal(plant.data.qvel, plant2.data.qvel)
+
+
+class DrawingViewer(FakeViewer):
+    """A windowless viewer with a drawing thread of its own that spends ``DRAW_CPU_S`` of CPU
+    at every sync (a frame drawn) while the loop waits for it; a worker thread started before
+    the viewer (as BLAS's) spends as much, and is not the drawing."""
+
+    DRAW_CPU_S = 0.02
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.threads = [self._start()]  # the worker
+
+    def __call__(self, *args, **kwargs):
+        self.threads.append(self._start())  # the drawing
+        return super().__call__(*args, **kwargs)
+
+    def _start(self) -> tuple[threading.Event, threading.Event]:
+        go, done = threading.Event(), threading.Event()
+        threading.Thread(target=self._serve, args=(go, done), daemon=True).start()
+        return go, done
+
+    def _serve(self, go: threading.Event, done: threading.Event) -> None:
+        while True:
+            go.wait()
+            go.clear()
+            t0 = time.thread_time()
+            while time.thread_time() - t0 < self.DRAW_CPU_S:
+                pass
+            done.set()
+
+    def sync(self):
+        super().sync()
+        for go, done in self.threads:
+            done.clear()
+            go.set()
+            done.wait()
+
+
+def test_the_stats_tell_the_physics_from_the_drawing():
+    """Per frame: the wall time, the ticks' wall time, and the CPU of the threads the viewer
+    started (the drawing: 20 ms a frame here, not the older worker's); the arm's ticks ran
+    compiled, as run_loop's do."""
+    plant, axes, events, x0 = _arm_run()
+    fake = DrawingViewer(plant.model, plant.data, None, {}, frames=15)
+    stats = view_loop(plant, axes, events=events, x0=x0, launch=fake)
+    assert stats.frames == 15 and stats.ticks == round(stats.sim_s * 1000) > 0
+    assert stats.compiled_ticks > 0.9 * stats.ticks
+    assert 1e3 * DrawingViewer.DRAW_CPU_S <= stats.draw_cpu_ms < 1.5e3 * DrawingViewer.DRAW_CPU_S
+    assert stats.frame_ms == pytest.approx(1e3 * stats.wall_s / 15)
+    assert 0.0 < stats.physics_s < stats.wall_s - 30 * DrawingViewer.DRAW_CPU_S  # not the drawing's wait
+    line = stats.summary()
+    assert f"{stats.frames} frames of {stats.frame_ms:.1f} ms: physics {stats.physics_ms:.1f} ms" in line
+    assert f"drawing {stats.draw_cpu_ms:.1f} ms CPU a frame" in line
 
 
 def test_keys_scale_the_stiffness_bound_and_pause():
@@ -79,8 +158,9 @@ def test_the_viewer_opens_ready_on_the_front_camera():
     eye = np.asarray(cam.lookat) - cam.distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     np.testing.assert_allclose(eye, front.pos, atol=1e-9)
     (bottom, top) = fake.texts
-    assert bottom[2].splitlines() == ["time", "K_max theta13", "K_max theta35", "mouse force"]
-    assert bottom[3].splitlines()[1] == "1000 N m/rad" and "Space" in top[2]
+    assert bottom[2].splitlines() == ["time", "frame", "K_max theta13", "K_max theta35", "mouse force"]
+    assert bottom[3].splitlines()[2] == "1000 N m/rad" and "Space" in top[2]
+    assert re.fullmatch(r"\d+ ms: physics \d+, drawing 0", bottom[3].splitlines()[1])  # no drawing thread
     assert all(len(line) <= 40 for block in (bottom, top) for line in block[3].splitlines())
 
 
@@ -161,6 +241,7 @@ def test_view_under_a_virtual_display_shows_the_arm(tmp_path):
         xvfb.wait()
     assert view.returncode == 0, (out, err)
     assert "viewed 2.00 s of arm-track" in out and "running live on the arm;" in out
+    assert " ms: physics " in out and " ms CPU a frame" in out
     blue, std = best
     assert std > 10.0 and blue > 200, best  # not blank: the arm's links are on screen
     if pressed:

@@ -66,17 +66,18 @@ def bench_ratios(repeats: int = 3) -> list[dict[str, Any]]:
 
 
 def _view_physics_s(plant, axes, events, seed, x0, sim_s: float) -> float:
-    """Wall seconds of ``sim_s`` of the viewer's ticks (``pneuarm.sim.viewer.view_loop``:
-    ``ClosedLoop``'s tick and the plant's ``advance``, every tick in Python)."""
+    """Wall seconds of ``sim_s`` of the viewer's ticks (``pneuarm.sim.viewer.ViewTicks``:
+    compiled where the loop allows), stopped every ``VIEW_FRAME_S`` as the viewer's frames."""
     from pneuarm.sim.loop import ClosedLoop
+    from pneuarm.sim.viewer import ViewTicks
 
     loop = ClosedLoop(plant, axes, events=events, keep_diagnostics=False)
-    tick = loop.start(np.random.default_rng(seed), x0)
-    sub, advance = loop.substeps, plant.advance
-    n = int(round(sim_s * 1000.0))
+    loop.start(np.random.default_rng(seed), x0)
+    ticks = ViewTicks(loop)
+    n, per_frame = int(round(sim_s * 1000.0)), int(round(VIEW_FRAME_S * 1000.0))
     t0 = time.perf_counter()
-    for i in range(n):
-        advance(sub, tick(i))
+    for due in range(per_frame, n + per_frame, per_frame):
+        ticks.run_to(min(due, n))
     return time.perf_counter() - t0
 
 
@@ -106,7 +107,7 @@ def _frame_s(plant, frames: int, shadows: bool) -> float:
 
 def bench_view(sim_s: float = 2.0, frames: int = 60) -> list[dict[str, Any]]:
     """Per bundled robot (``VIEW_ROBOTS``): the physics of one viewer frame (1/60 s of
-    simulated time) in the viewer's Python ticks and in ``run_loop``'s compiled ticks, and the
+    simulated time) in the viewer's ticks and in one ``run_loop``, and the
     drawing of one 640 x 480 frame with shadows off (the arm's light settings) and on."""
     from pneuarm.scenarios.run import build_run
     from pneuarm.scenarios.schema import load_scenario
@@ -116,11 +117,11 @@ def bench_view(sim_s: float = 2.0, frames: int = 60) -> list[dict[str, Any]]:
         scn = load_scenario(name)
         plant, axes, events, x0 = build_run(scn)
         _view_physics_s(plant, axes, events, scn.seed, x0, 0.05)  # warm-up
-        python_s = _view_physics_s(plant, axes, events, scn.seed, x0, sim_s)
+        viewer_s = _view_physics_s(plant, axes, events, scn.seed, x0, sim_s)
         compiled_s = _run(name, sim_s, ()).wall_s
         per_frame = VIEW_FRAME_S / sim_s
         frame_off, frame_on = _frame_s(plant, frames, False), _frame_s(plant, frames, True)
-        physics = python_s * per_frame
+        physics = viewer_s * per_frame
         rows.append(dict(robot=name, shadow_lights=int(plant.model.light_castshadow.sum()), physics_ms=1e3 * physics, compiled_physics_ms=1e3 * compiled_s * per_frame,
                          frame_ms=1e3 * frame_off, frame_shadows_ms=1e3 * frame_on,
                          physics_real_time_factor=VIEW_FRAME_S / physics))

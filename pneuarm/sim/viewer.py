@@ -32,6 +32,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -54,9 +55,8 @@ class ViewStats:
     """What a viewing session did (for the caller and the tests).
 
     ``physics_s`` is the wall time of the ticks (the loop's thread, the viewer waiting);
-    ``draw_cpu_s`` the CPU time of the process's other threads: the viewer's window thread
-    drawing (with software OpenGL also its rasteriser's threads), which competes with the
-    physics for the cores. Real time is out of reach when ``physics_ms`` alone exceeds the
+    ``draw_cpu_s`` the CPU time of the viewer's window thread drawing and of the threads its
+    OpenGL starts (:class:`DrawClock`), which compete with the physics for the cores. Real time is out of reach when ``physics_ms`` alone exceeds the
     frame time ``frame_ms`` at 1x (the physics limits), or when the drawing's CPU leaves the
     physics too little of the machine (the drawing limits).
     """
@@ -67,7 +67,7 @@ class ViewStats:
     max_perturb_n: float = 0.0  # largest perturbation force the mouse applied
     bounds: list[float] = field(default_factory=list)  # stiffness bounds at the end
     physics_s: float = 0.0  # wall time of the ticks
-    draw_cpu_s: float = 0.0  # CPU time of the other threads (drawing)
+    draw_cpu_s: float = 0.0  # CPU time of the viewer's threads (drawing)
     ticks: int = 0
     compiled_ticks: int = 0  # of them in compiled code
 
@@ -200,9 +200,32 @@ def open_on_front_view(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     model.vis.global_.azimuth, model.vis.global_.elevation = cam.azimuth, cam.elevation
 
 
-def _other_threads_cpu_s() -> float:
-    """CPU seconds of the process's threads but the calling one (the viewer's drawing)."""
-    return time.process_time() - time.thread_time()
+class DrawClock:
+    """CPU seconds of the threads started after it was made: the viewer's window thread and
+    the ones its OpenGL starts (software OpenGL rasterises in its own threads). Read from
+    ``/proc/self/task`` (Linux; an ended thread keeps its last reading); elsewhere the
+    process's CPU but the calling thread's, which also holds library worker threads (BLAS)."""
+
+    TASKS = Path("/proc/self/task")
+
+    def __init__(self) -> None:
+        self._proc = self.TASKS.is_dir()
+        self._before = self._tasks()
+        self._seen: dict[str, float] = {}
+        self._base = time.process_time() - time.thread_time()
+
+    def _tasks(self) -> set[str]:
+        return {t.name for t in self.TASKS.iterdir()} if self._proc else set()
+
+    def cpu_s(self) -> float:
+        if not self._proc:
+            return time.process_time() - time.thread_time() - self._base
+        for tid in self._tasks() - self._before:
+            try:  # schedstat: ns on a CPU, ns waiting, time slices
+                self._seen[tid] = int((self.TASKS / tid / "schedstat").read_text().split()[0]) * 1e-9
+            except (OSError, ValueError, IndexError):  # ended meanwhile, or no schedstat
+                pass
+        return sum(self._seen.values())
 
 
 class _Recent:
@@ -278,11 +301,11 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
     n_end = None if duration_s is None else int(round(duration_s * fast_hz))
     units = [ax.unit for ax in plant.axes]
     open_on_front_view(model, data)
-    before = set(threading.enumerate())
+    before, draw_clock = set(threading.enumerate()), DrawClock()
     with launch(model, data, key_callback=keys, show_left_ui=show_ui, show_right_ui=show_ui) as handle:
         with handle.lock():
             look_through_front_camera(handle.cam, model, data)
-        wall0, cpu0 = time.perf_counter(), _other_threads_cpu_s()
+        wall0, cpu0 = time.perf_counter(), draw_clock.cpu_s()
         clock_i, clock_wall = 0, wall0  # the tick that is due at wall time clock_wall
         while handle.is_running() and (n_end is None or ticks.i < n_end):
             frame_start = time.perf_counter()
@@ -305,8 +328,6 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
             pert = float(np.linalg.norm(data.xfrc_applied[:, :3], axis=1).max()) if model.nbody else 0.0
             stats.max_perturb_n = max(stats.max_perturb_n, pert)
             stats.sim_s, stats.ticks, stats.compiled_ticks = ticks.i / fast_hz, ticks.i, ticks.compiled
-            stats.wall_s = time.perf_counter() - wall0
-            stats.draw_cpu_s = _other_threads_cpu_s() - cpu0
             if not handle.is_running():  # closed while the loop stepped
                 break
             handle.set_texts(_overlay(loop, stats.sim_s, keys, stats.real_time_factor, pert, units,
@@ -324,6 +345,7 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
             rest = FRAME_S - (time.perf_counter() - frame_start)
             if rest > 0:
                 time.sleep(rest)
+            stats.wall_s, stats.draw_cpu_s = time.perf_counter() - wall0, draw_clock.cpu_s() - cpu0
         stats.bounds = [float(k) for k in loop.k_max]
     # the window's thread tears down its GL context after the handle closes: wait for it, or
     # GLFW's exit handler terminates under it (a segfault at interpreter exit)
