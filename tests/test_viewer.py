@@ -17,9 +17,19 @@ from fake_viewer import PULL_N, FakeViewer
 
 from pneuarm.scenarios.run import build_run
 from pneuarm.scenarios.schema import load_scenario
+from pneuarm.sim import viewer
 from pneuarm.sim.events import Push
 from pneuarm.sim.loop import ClosedLoop, run_loop
-from pneuarm.sim.viewer import KEY_0, KEY_DOWN, KEY_SPACE, KEY_UP, Keys, ViewTicks, view_loop
+from pneuarm.sim.viewer import (
+    KEY_0,
+    KEY_DOWN,
+    KEY_SPACE,
+    KEY_UP,
+    FramePacer,
+    Keys,
+    ViewTicks,
+    view_loop,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -126,6 +136,22 @@ def test_the_stats_tell_the_physics_from_the_drawing():
     line = stats.summary()
     assert f"{stats.frames} frames of {stats.frame_ms:.1f} ms: physics {stats.physics_ms:.1f} ms" in line
     assert f"drawing {stats.draw_cpu_ms:.1f} ms CPU a frame" in line
+
+
+def test_frames_stretch_while_the_drawing_takes_the_physics_cpu():
+    """Frames grow by STRETCH a frame (fewer drawn) while the ticks take most of a frame and
+    the drawing's CPU a quarter or more of it, up to MAX_FRAME_S; not when the drawing costs
+    no CPU (a GPU: fewer frames would not help the physics); back to FRAME_S once the ticks
+    take less than a quarter."""
+    FRAME_S, MAX_FRAME_S, STRETCH = viewer.FRAME_S, viewer.MAX_FRAME_S, viewer.STRETCH
+    pacer = FramePacer()
+    lengths = [pacer.update(0.1, 0.08, 0.05) for _ in range(30)]
+    assert lengths[:3] == pytest.approx([FRAME_S * STRETCH ** k for k in (1, 2, 3)])
+    assert lengths[-1] == MAX_FRAME_S
+    assert pacer.update(0.1, 0.4, 0.05) == MAX_FRAME_S  # within the band: kept
+    assert [pacer.update(0.1, 0.02, 0.05) for _ in range(30)][-1] == FRAME_S
+    gpu = FramePacer()
+    assert [gpu.update(0.1, 0.08, 0.001) for _ in range(5)] == [FRAME_S] * 5
 
 
 def test_keys_scale_the_stiffness_bound_and_pause():

@@ -41,7 +41,14 @@ from pneuarm.sim.loop import AxisLoop, ClosedLoop, TickRecord
 from pneuarm.sim.render import add_floor, add_push_arrows, view_pose
 
 BOUND_STEP = 1.5  # factor of one Up / Down key press on the stiffness bound
-FRAME_S = 1.0 / 60.0  # the viewer is synced at about 60 Hz
+FRAME_S = 1.0 / 60.0  # the viewer is synced at about 60 Hz, or less (FramePacer)
+MAX_FRAME_S = 0.2  # the longest frame the pacer stretches to (5 frames a second)
+# the window thread takes the viewer's lock once a frame, in this gap between the loop's holds
+# (it then prepares its scene, unlocks and draws while the next frame's ticks run)
+DRAW_GAP_S = 0.002
+PHYSICS_SHARE = 0.5  # frames are stretched while the ticks take more of the wall time than this
+DRAW_SHARE = 0.25  # ... and the drawing's CPU more than this share of it (software OpenGL)
+STRETCH = 1.25  # per frame
 # a loop slower than real time drops behind by at most this, then runs slow, this much simulated
 # time per frame: a frame that takes long to draw (software GL: 60-100 ms at 640 x 480) is
 # caught up with in the next one's ticks, so the physics keeps real time with fewer frames
@@ -200,6 +207,27 @@ def open_on_front_view(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     model.vis.global_.azimuth, model.vis.global_.elevation = cam.azimuth, cam.elevation
 
 
+class FramePacer:
+    """How long a frame lasts: ``FRAME_S``, stretched by ``STRETCH`` a frame (the viewer draws
+    fewer frames, each frame's ticks cover more simulated time) while the ticks take more
+    than ``PHYSICS_SHARE`` of the frame and the drawing's CPU more than ``DRAW_SHARE`` of it:
+    drawing in software (2 cores, the rasteriser's threads) takes the CPU the physics needs
+    to keep real time. Shortened again once the ticks take less than half that share; at
+    most ``MAX_FRAME_S``."""
+
+    def __init__(self) -> None:
+        self.frame_s = FRAME_S
+
+    def update(self, wall_s: float, physics_s: float, draw_cpu_s: float) -> float:
+        """The next frame's length after one of ``wall_s`` whose ticks took ``physics_s`` and
+        whose drawing ``draw_cpu_s`` of CPU."""
+        if physics_s > PHYSICS_SHARE * wall_s and draw_cpu_s > DRAW_SHARE * wall_s:
+            self.frame_s = min(self.frame_s * STRETCH, MAX_FRAME_S)
+        elif physics_s < 0.5 * PHYSICS_SHARE * wall_s:
+            self.frame_s = max(self.frame_s / STRETCH, FRAME_S)
+        return self.frame_s
+
+
 class DrawClock:
     """CPU seconds of the threads started after it was made: the viewer's window thread and
     the ones its OpenGL starts (software OpenGL rasterises in its own threads). Read from
@@ -298,6 +326,7 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
     loop = ClosedLoop(plant, axes, events=events, fast_hz=fast_hz, keep_diagnostics=False)
     loop.start(np.random.default_rng(seed), x0)
     ticks, keys, stats, recent = ViewTicks(loop), Keys(len(axes)), ViewStats(), _Recent()
+    pacer = FramePacer()
     n_end = None if duration_s is None else int(round(duration_s * fast_hz))
     units = [ax.unit for ax in plant.axes]
     open_on_front_view(model, data)
@@ -342,10 +371,14 @@ def view_loop(plant, axes: Sequence[AxisLoop], *, events: Sequence = (), seed: i
             stats.frames += 1
             if on_frame is not None:
                 on_frame(handle, stats)
-            rest = FRAME_S - (time.perf_counter() - frame_start)
-            if rest > 0:
-                time.sleep(rest)
+            with handle.lock():  # the window thread waits: it draws (at most) once a frame
+                rest = pacer.frame_s - (time.perf_counter() - frame_start) - DRAW_GAP_S
+                if rest > 0:
+                    time.sleep(rest)
+            time.sleep(DRAW_GAP_S)  # it takes the lock, then draws unlocked
+            last = (stats.wall_s, stats.physics_s, stats.draw_cpu_s)
             stats.wall_s, stats.draw_cpu_s = time.perf_counter() - wall0, draw_clock.cpu_s() - cpu0
+            pacer.update(*(a - b for a, b in zip((stats.wall_s, stats.physics_s, stats.draw_cpu_s), last)))
         stats.bounds = [float(k) for k in loop.k_max]
     # the window's thread tears down its GL context after the handle closes: wait for it, or
     # GLFW's exit handler terminates under it (a segfault at interpreter exit)
