@@ -117,3 +117,22 @@ def test_the_models_carry_the_one_floor_look():
 
     for text in (build_arm_mjcf(), TESTBED_XML.read_text()):
         assert FLOOR_ASSETS_XML in text and SKY_XML in text
+
+
+@pytest.mark.parametrize("scenario", ["testbed-sine", "pendulum-hold", "leg-hold", "tilt-reach"])
+def test_every_bundled_robot_is_lit_as_the_arm(scenario):
+    """The viewer and the videos draw every bundled robot with the arm's light settings: no
+    light casts a shadow (shadows triple the frame time in software OpenGL), the arm's
+    headlight, its lights' colours and its sky."""
+    import mujoco
+
+    from pneuarm.scenarios.run import build_run
+
+    arm = build_run(load_scenario("arm-track"))[0].model
+    model = build_run(load_scenario(scenario))[0].model
+    assert not model.light_castshadow.any() and not arm.light_castshadow.any()
+    for part in ("ambient", "diffuse", "specular"):
+        np.testing.assert_array_equal(getattr(model.vis.headlight, part), getattr(arm.vis.headlight, part))
+    for colour in ("light_diffuse", "light_specular", "light_ambient"):
+        np.testing.assert_array_equal(getattr(model, colour)[:1], getattr(arm, colour)[:1])
+    assert mujoco.mjtTexture.mjTEXTURE_SKYBOX in model.tex_type
