@@ -19,7 +19,7 @@ from pneuarm.scenarios.run import build_run
 from pneuarm.scenarios.schema import load_scenario
 from pneuarm.sim import viewer
 from pneuarm.sim.events import Push
-from pneuarm.sim.loop import ClosedLoop, run_loop
+from pneuarm.sim.loop import ClosedLoop, TickRecord, run_loop
 from pneuarm.sim.viewer import (
     KEY_0,
     KEY_DOWN,
@@ -28,6 +28,7 @@ from pneuarm.sim.viewer import (
     FramePacer,
     Keys,
     ViewTicks,
+    scale_bounds,
     view_loop,
 )
 
@@ -82,6 +83,35 @@ def test_the_viewers_ticks_stopped_anywhere_are_run_loops(scenario):
     np.testing.assert_array_equal(plant.trace_row(), plant2.trace_row())
     np.testing.assert_array_equal(plant.data.qpos, plant2.data.qpos)
     np.testing.assert_array_equal(plant.data.qvel, plant2.data.qvel)
+
+
+def _arm_bound_scaled_at(tick: int, factor: float, compiled: bool) -> np.ndarray:
+    """arm-track's joint positions after 0.8 s, both bounds scaled by ``factor`` (the Up / Down
+    keys' ``scale_bounds``) at ``tick``: through the viewer's ticks, or every tick in Python."""
+    plant, axes, events, x0 = _arm_run()
+    loop = ClosedLoop(plant, axes, events=events, keep_diagnostics=False)
+    loop.start(np.random.default_rng(0), x0)
+    units = [ax.unit for ax in plant.axes]
+    if compiled:
+        ticks = ViewTicks(loop)
+        ticks.run_to(tick)
+        scale_bounds(loop, None, factor, units)
+        ticks.run_to(800)
+        assert ticks.compiled > 700
+    else:
+        rec = TickRecord(plant, len(axes), 800, 1000.0, 1.0)
+        loop.run_ticks(0, tick, rec, compiled=False)
+        scale_bounds(loop, None, factor, units)
+        loop.run_ticks(tick, 800, rec, compiled=False)
+    return plant.data.qpos.copy()
+
+
+def test_a_key_changed_bound_acts_in_the_compiled_ticks():
+    """Up / Down between frames change what the compiled controller steps bound: the same
+    joint positions as the Python ticks give, and not those of the unchanged bound."""
+    viewed = _arm_bound_scaled_at(300, 0.2, True)
+    np.testing.assert_array_equal(viewed, _arm_bound_scaled_at(300, 0.2, False))
+    assert np.max(np.abs(viewed - _arm_bound_scaled_at(300, 1.0, True))) > 1e-4
 
 
 class DrawingViewer(FakeViewer):
