@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import NamedTuple
+from typing import NamedTuple, get_type_hints
 
 import llvmlite.binding as llvm
 import mujoco
@@ -61,11 +61,18 @@ def _load_mujoco_symbols() -> types.ExternalFunction:
 _mj_step = _load_mujoco_symbols()
 
 
-ACTUATOR_DTYPE = np.dtype([(name, np.bool_ if ActuatorConst.__annotations__[name] in (bool, "bool")
-                            else np.float64) for name in ActuatorConst._fields])
-"""The actuator constants as a typed record (one ``ActuatorConst`` per row, the same fields):
-numba dispatches an array argument in well under a microsecond, a tuple of NamedTuples in
-several, and ``table[i].area_a`` reads the field where ``ActuatorConst`` has it."""
+def _actuator_dtype() -> np.dtype:
+    hints = get_type_hints(ActuatorConst)  # the annotations are strings (future annotations)
+    return np.dtype([(name, np.bool_ if hints[name] is bool else np.float64)
+                     for name in ActuatorConst._fields])
+
+
+ACTUATOR_DTYPE = _actuator_dtype()
+"""The actuator constants as a typed record (one ``ActuatorConst`` per row, the same fields
+and types): numba dispatches an array argument in well under a microsecond, a tuple of
+NamedTuples in several, and ``table[i].area_a`` reads the field where ``ActuatorConst`` has
+it. ``actuator(table, i)`` is then of the same numba type as ``actuator_const``'s result, so
+a function of it compiles once for the kernels and for its Python callers."""
 
 
 def actuator_table(consts: tuple) -> np.ndarray:
@@ -351,6 +358,18 @@ class Stepper:
                                      self.branch_sign, self._normal), self.report,
             np.zeros(0), np.zeros(1))
         self._branch_ids = branch_ids
+        self._step = advance
+
+    def extend(self, kernel: NamedTuple) -> None:
+        """Step ``kernel`` from now on: a record holding this stepper's arrays and more of its
+        own (the arm's ``HandKernel``), advanced by its ``advance_kernel`` implementation, the
+        one the compiled ticks run (the Python ticks then compile no second specialisation)."""
+        step = advance_kernel.implementation(kernel)
+        if step is None or not all(getattr(kernel, f) is getattr(self.kernel, f)
+                                   for f in ("states", "consts", "report", "clock")):
+            raise TypeError(f"Stepper.extend: kernel = {type(kernel).__name__}: must be a "
+                            "registered advance_kernel record holding this stepper's arrays")
+        self.kernel, self._step = kernel, step
 
     def reference_branches(self, normal: np.ndarray) -> None:
         """Take the current configuration's triangle orientations (about ``normal``, world
@@ -364,7 +383,7 @@ class Stepper:
             self.branch_sign[k] = math.copysign(1.0, cross)
 
     def __call__(self, n: int, u_cmd: np.ndarray) -> None:
-        code = advance(self.kernel, n, u_cmd)
+        code = self._step(self.kernel, n, u_cmd)
         if code:
             raise self.violation(code)
 

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 from pneuarm import invariants as inv
 from pneuarm.params import ActuatorParams
@@ -216,7 +217,7 @@ def pneumatic_stiffness(x: float, p_a: float, p_b: float, c: ActuatorConst,
     return c.k * k_iso if adiabatic else k_iso
 
 
-@njit(cache=True)
+@register_jitable  # compiled code only: no Python entry (a wrapper unboxing ActuatorConst) to build
 def _chamber_update(m: float, p: float, v: float, mdot: float, p_port: float,
                     c: ActuatorConst, dt: float) -> tuple[float, float, float]:
     """One step of a chamber's mass and energy balance at fixed volume v; returns (m, p, mdot

@@ -42,8 +42,8 @@ from pneuarm.plants.arm.params import ArmDesignParams, ArmParams, default_arm_pa
 from pneuarm.plants.arm.readout import (
     ArmReadout,
     JointTables,
+    arm_control_state_compiled,
     arm_measure,
-    joint_control_state_compiled,
 )
 from pneuarm.plants.base import Axis, ControlState, SitePushes
 from pneuarm.plants.kernel import (
@@ -61,7 +61,6 @@ from pneuarm.plants.kernel import (
     sync_chambers,
 )
 from pneuarm.plants.sensing import (
-    differentiated,
     is_ideal,
     make_sensing,
     measurements,
@@ -256,6 +255,7 @@ class ArmPlant(SitePushes):
         if self._contact_adr >= 0:
             kernel = HandKernel(*kernel._replace(aux=np.zeros(4)), self.data.sensordata,
                                 self._contact_adr, self._hand_qadr.astype(np.int64), HAND_PARK.copy())
+            self._advance.extend(kernel)  # the Python ticks step it too: one compiled kernel
             sources += [(SRC_CONST, 0, 0)] + [(SRC_AUX, k, 0) for k in range(4)]
         else:
             sources += [(SRC_CONST, 0, 0)] * 5
@@ -449,10 +449,8 @@ class ArmPlant(SitePushes):
         """Angles, rates (the differentiated measurement with that option), tabulated moment
         arms and gravity torques, once per controller tick (compiled: the same tables as
         ``moment_arms`` and ``gravity_torque``)."""
-        out = np.empty((4, 2))
-        joint_control_state_compiled(self.data.qpos, self.data.qvel, self._control_tables, out)
-        if differentiated(self._sensing):
-            out[1] = self._sensing.v
+        out = np.empty((4, 2))  # the compiled ticks' own function (one compiled specialisation)
+        arm_control_state_compiled(self._control, self._advance.kernel, out)
         return ControlState(out[0], out[1], out[2], out[3])
 
     def trace_row(self) -> tuple[float, ...]:

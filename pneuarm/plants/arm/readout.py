@@ -5,7 +5,8 @@ an A/D step the stroke is quantised and mapped to the angle; otherwise position 
 stroke noise through the moment arm), that cylinder's two pressures, and the control state:
 angles, rates, the tabulated moment arms ds/dθ and gravity torques g(θ) (App. D.3). What the
 Python ticks and the compiled ticks (pneuarm.sim.compiled) read is the same code
-(``register_jitable``) on the same arrays.
+on the same arrays: ``arm_measure`` as plain Python in the Python ``measure`` and as
+``_measure`` in the compiled ticks, ``arm_control_state_compiled`` in both.
 """
 
 from __future__ import annotations
@@ -60,6 +61,37 @@ class ArmReadout(NamedTuple):
     theta_of_stroke: np.ndarray
 
 
+@njit(cache=True)
+def table_interp(x, xp, fp):
+    """``np.interp(x, xp, fp)`` for a scalar ``x`` on a non-decreasing ``xp``: numpy's own
+    arithmetic and cases (its ``arr_interp``, as numba's ``np.interp`` copies it), so the
+    values are equal bit for bit, at a fraction of the compile time of numba's general one
+    (one compiled specialisation for every caller: the plain and the ``register_jitable`` ones)."""
+    n = xp.shape[0]
+    if math.isnan(x):
+        return x
+    if x < xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]: lo becomes the last j with xp[j] <= x
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if xp[lo] == x:
+        return fp[lo]
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    y = slope * (x - xp[lo]) + fp[lo]
+    if math.isnan(y):  # numpy: if nan one way, try the other
+        y = slope * (x - xp[lo + 1]) + fp[lo + 1]
+        if math.isnan(y) and fp[lo] == fp[lo + 1]:
+            y = fp[lo]
+    return y
+
+
 @register_jitable
 def joint_control_state(qpos, qvel, tables, out) -> None:
     """A two-joint arm's control state (``ArmPlant.control_state``) into out = (θ, θ̇, ds/dθ,
@@ -71,7 +103,7 @@ def joint_control_state(qpos, qvel, tables, out) -> None:
     for k in range(2):
         out[0, k] = qpos[qj[k]]
         out[1, k] = qvel[dj[k]]
-        out[2, k] = np.interp(out[0, k], arm_table[k, 0], arm_table[k, 1])
+        out[2, k] = table_interp(out[0, k], arm_table[k, 0], arm_table[k, 1])
     i, u = _grid_cell(g_ax0, out[0, 0])
     j, v = _grid_cell(g_ax1, out[0, 1])
     for c in range(2):
@@ -79,7 +111,7 @@ def joint_control_state(qpos, qvel, tables, out) -> None:
                      + (1 - u) * v * g_table[i, j + 1, c] + u * v * g_table[i + 1, j + 1, c])
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _grid_cell(ax, x):
     """The cell of the uniform grid ``ax`` holding ``x`` (clipped to it) and where in it."""
     x = min(max(x, ax[0]), ax[-1])
@@ -87,7 +119,6 @@ def _grid_cell(ax, x):
     return i, (x - ax[i]) / (ax[i + 1] - ax[i])
 
 
-@register_jitable
 def arm_measure(r, kernel, t, rng, y) -> None:
     """``ArmPlant.measure``: per joint its angle, that cylinder's pressures (transducers,
     noise, A/D step) and the differentiated velocity (NaN: none)."""
@@ -104,36 +135,28 @@ def arm_measure(r, kernel, t, rng, y) -> None:
             stroke = qpos[r.qp[i]]
             if par[S_POSITION_NOISE]:
                 stroke += par[S_POSITION_NOISE] * gauss(rng)
-            th = np.interp(q * round(stroke / q), r.theta_of_stroke[i, 0], r.theta_of_stroke[i, 1])
+            th = table_interp(q * round(stroke / q), r.theta_of_stroke[i, 0], r.theta_of_stroke[i, 1])
         elif par[S_POSITION_NOISE]:  # angle noise: the stroke noise through the moment arm
-            arm = np.interp(th, tables.arm_table[i, 0], tables.arm_table[i, 1])
+            arm = table_interp(th, tables.arm_table[i, 0], tables.arm_table[i, 1])
             th = noisy_position(s, rng, th, arm)
         p_a, p_b = noisy_pressures(s, rng, p_a, p_b)
         v = read_velocity(s, i, t, th) if par[S_VELOCITY] else math.nan
         put_measurement(y[i], th, p_a, p_b, 0.0, v)
 
 
-@register_jitable
 def arm_control_state(r, kernel, cs) -> bool:
     """``ArmPlant.control_state``: ``joint_control_state``, the rates the differentiated
-    measurement's with that option."""
+    measurement's with that option (compiled: ``arm_control_state_compiled``)."""
     joint_control_state(kernel.qpos, kernel.qvel, r.tables, cs)
     if r.sensing.par[S_VELOCITY]:
         cs[1, 0], cs[1, 1] = r.sensing.v[0], r.sensing.v[1]
     return math.isfinite(cs[0].sum() + kernel.states.sum())
 
 
-joint_control_state_compiled = njit(cache=True)(joint_control_state)
-"""``joint_control_state`` as machine code, for the Python ticks' ``ArmPlant.control_state``."""
+_measure = measure_axes.register(ArmReadout)(njit(cache=True)(arm_measure))
+"""``arm_measure`` in the compiled ticks (compiled as itself: no wrapper around a
+``register_jitable`` copy, which would be a second library of the same code)."""
 
-
-@measure_axes.register(ArmReadout)
-@njit(cache=True)
-def _measure(r, kernel, t, rng, y) -> None:
-    arm_measure(r, kernel, t, rng, y)
-
-
-@control_state.register(ArmReadout)
-@njit(cache=True)
-def _control_state(r, kernel, cs) -> bool:
-    return arm_control_state(r, kernel, cs)
+arm_control_state_compiled = control_state.register(ArmReadout)(njit(cache=True)(arm_control_state))
+"""``arm_control_state`` as machine code: the compiled ticks' ``control_state`` and the
+Python ticks' ``ArmPlant.control_state`` (on the same records: one specialisation)."""
