@@ -28,6 +28,7 @@ import llvmlite.binding as llvm
 import mujoco
 import numpy as np
 from numba import njit, types
+from numba.extending import register_jitable
 
 from pneuarm import invariants as inv
 from pneuarm.dispatch import generic
@@ -159,14 +160,16 @@ class SliderKernel(NamedTuple):
     clock: np.ndarray  # (1,) mjData.time, advanced with it (the sensors' clock)
 
 
-@advance_kernel.register(SliderKernel)
-@njit(cache=True)
-def advance(k, n, u_cmd):
+@register_jitable
+def slider_substeps(k, n, u_cmd):
     """Run ``n`` substeps of pneumatics + ``mj_step``; states are updated in place.
 
     After every substep the invariants are checked (``check_invariants``); on the first
     broken one the run stops there and its code is returned (0: all held), with
     ``k.report`` = (code, index of the actuator/loop/branch, value, chamber or -1).
+    Compiled code that extends a ``SliderKernel`` (the arm's ``advance_with_hand``) calls
+    this (no Python entry point of its own to build for its record); Python and the
+    compiled ticks of a plain ``SliderKernel`` call ``advance``.
     """
     code = 0
     for _ in range(n):
@@ -179,6 +182,10 @@ def advance(k, n, u_cmd):
             return code
     sync_chambers(k.qpos, k.states, k.consts, k.qadr)
     return code
+
+
+advance = advance_kernel.register(SliderKernel)(njit(cache=True)(slider_substeps))
+"""``slider_substeps`` as a compiled function: ``advance(kernel, n, u_cmd)`` -> code."""
 
 
 @njit(cache=True, inline="always")

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
-from pneuarm.plants.kernel import SliderKernel, advance, advance_kernel
+from pneuarm.plants.kernel import SliderKernel, advance_kernel, slider_substeps
 
 HAND_RADIUS_M = 0.02  # assumed: a fist-sized striker
 HAND_MASS_KG = 0.6  # ISO/TS 15066:2016, Table A.3: effective mass of the hands and fingers
@@ -125,7 +125,7 @@ so that the ticks of a strike run compiled too."""
 @njit(cache=True)
 def advance_with_hand(k, n, u_cmd):
     """``advance`` (pneumatics + ``mj_step``), then the hand's trace values into ``k.aux``."""
-    code = advance(k, n, u_cmd)
+    code = slider_substeps(k, n, u_cmd)
     k.aux[0] = contact_force_n(k.sensordata, k.contact_adr)
     for c in range(3):
         k.aux[1 + c] = k.park[c] + k.qpos[k.hand_qadr[c]]
