@@ -42,8 +42,8 @@ from pneuarm.plants.arm.params import ArmDesignParams, ArmParams, default_arm_pa
 from pneuarm.plants.arm.readout import (
     ArmReadout,
     JointTables,
-    arm_control_state_compiled,
     arm_measure,
+    joint_control_state,
 )
 from pneuarm.plants.base import Axis, ControlState, SitePushes
 from pneuarm.plants.kernel import (
@@ -61,6 +61,7 @@ from pneuarm.plants.kernel import (
     sync_chambers,
 )
 from pneuarm.plants.sensing import (
+    differentiated,
     is_ideal,
     make_sensing,
     measurements,
@@ -449,8 +450,10 @@ class ArmPlant(SitePushes):
         """Angles, rates (the differentiated measurement with that option), tabulated moment
         arms and gravity torques, once per controller tick (compiled: the same tables as
         ``moment_arms`` and ``gravity_torque``)."""
-        out = np.empty((4, 2))  # the compiled ticks' own function (one compiled specialisation)
-        arm_control_state_compiled(self._control, self._advance.kernel, out)
+        out = np.empty((4, 2))
+        joint_control_state(self.data.qpos, self.data.qvel, self._control_tables, out)
+        if differentiated(self._sensing):
+            out[1] = self._sensing.v
         return ControlState(out[0], out[1], out[2], out[3])
 
     def trace_row(self) -> tuple[float, ...]:

@@ -6,7 +6,7 @@ stroke noise through the moment arm), that cylinder's two pressures, and the con
 angles, rates, the tabulated moment arms ds/dθ and gravity torques g(θ) (App. D.3). What the
 Python ticks and the compiled ticks (pneuarm.sim.compiled) read is the same code
 on the same arrays: ``arm_measure`` as plain Python in the Python ``measure`` and as
-``_measure`` in the compiled ticks, ``arm_control_state_compiled`` in both.
+``_measure`` in the compiled ticks, ``joint_control_state`` compiled in both.
 """
 
 from __future__ import annotations
@@ -92,12 +92,14 @@ def table_interp(x, xp, fp):
     return y
 
 
-@register_jitable
+@njit(cache=True)
 def joint_control_state(qpos, qvel, tables, out) -> None:
     """A two-joint arm's control state (``ArmPlant.control_state``) into out = (θ, θ̇, ds/dθ,
     g(θ)), each per joint: the joint angles and rates at qpos[qj], qvel[dj], the moment arms
     interpolated in their tables, g bilinearly in its grid, clipped to the ranges (as
-    ``ArmPlant.moment_arms`` and ``gravity_torque``)."""
+    ``ArmPlant.moment_arms`` and ``gravity_torque``). One compiled function for the Python
+    ticks (called on these few arrays: dispatching the plant's whole records costs numba
+    ~10 us a call) and the compiled ticks (``arm_control_state``)."""
     qj, dj, arm_table = tables.qj, tables.dj, tables.arm_table
     g_ax0, g_ax1, g_table = tables.g_ax0, tables.g_ax1, tables.g_table
     for k in range(2):
@@ -146,7 +148,7 @@ def arm_measure(r, kernel, t, rng, y) -> None:
 
 def arm_control_state(r, kernel, cs) -> bool:
     """``ArmPlant.control_state``: ``joint_control_state``, the rates the differentiated
-    measurement's with that option (compiled: ``arm_control_state_compiled``)."""
+    measurement's with that option."""
     joint_control_state(kernel.qpos, kernel.qvel, r.tables, cs)
     if r.sensing.par[S_VELOCITY]:
         cs[1, 0], cs[1, 1] = r.sensing.v[0], r.sensing.v[1]
@@ -157,6 +159,5 @@ _measure = measure_axes.register(ArmReadout)(njit(cache=True)(arm_measure))
 """``arm_measure`` in the compiled ticks (compiled as itself: no wrapper around a
 ``register_jitable`` copy, which would be a second library of the same code)."""
 
-arm_control_state_compiled = control_state.register(ArmReadout)(njit(cache=True)(arm_control_state))
-"""``arm_control_state`` as machine code: the compiled ticks' ``control_state`` and the
-Python ticks' ``ArmPlant.control_state`` (on the same records: one specialisation)."""
+_control_state = control_state.register(ArmReadout)(njit(cache=True)(arm_control_state))
+"""``arm_control_state`` in the compiled ticks."""
