@@ -243,3 +243,23 @@ def test_joint_estimators_work_in_joint_units():
     metrics, _ = _run("arm-track", *sets)
     assert metrics["joints"]["theta13"]["rmse_deg"] < 0.5
     assert metrics["joints"]["theta35"]["rmse_deg"] < 0.8
+
+
+def test_table_interp_is_np_interp_bit_for_bit():
+    """The readout's compiled interpolation (in place of numba's np.interp) gives numpy's
+    values exactly: in the cells, on the grid points, at both ends, outside, on a flat
+    cell and for NaN; compiled and as plain Python alike."""
+    from pneuarm.plants.arm.readout import table_interp
+
+    rng = np.random.default_rng(3)
+    xp = np.linspace(-1.3, 0.7, 181)
+    fp = np.sin(3.0 * xp) + 0.2 * xp
+    fp[40:45] = fp[40]  # a flat stretch
+    xs = np.concatenate([rng.uniform(-1.5, 0.9, 2000), xp, [xp[0], xp[-1], np.nextafter(xp[-1], 0.0),
+                                                          -np.inf, np.inf, np.nan]])
+    want = np.interp(xs, xp, fp)
+    for fn in (table_interp, table_interp.py_func):
+        got = np.array([fn(float(x), xp, fp) for x in xs])
+        np.testing.assert_array_equal(got.view(np.int64)[~np.isnan(want)],
+                                      want.view(np.int64)[~np.isnan(want)])
+        assert np.isnan(got[np.isnan(want)]).all()
