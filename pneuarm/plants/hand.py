@@ -35,9 +35,9 @@ from numba.extending import register_jitable
 from pneuarm.plants.kernel import (
     SliderKernel,
     TransmissionKernel,
-    advance,
     advance_kernel,
-    advance_transmission,
+    slider_substeps,
+    transmission_substeps,
 )
 
 HAND_RADIUS_M = 0.02  # assumed: a fist-sized striker
@@ -182,7 +182,7 @@ def _hand_values(k) -> None:
 @njit(cache=True)
 def advance_with_hand(k, n, u_cmd):
     """``advance`` (pneumatics + ``mj_step``), then the hand's trace values."""
-    code = advance(k, n, u_cmd)
+    code = slider_substeps(k, n, u_cmd)
     _hand_values(k)
     return code
 
@@ -191,7 +191,7 @@ def advance_with_hand(k, n, u_cmd):
 @njit(cache=True)
 def advance_transmission_with_hand(k, n, u_cmd):
     """``advance_transmission``, then the hand's trace values."""
-    code = advance_transmission(k, n, u_cmd)
+    code = transmission_substeps(k, n, u_cmd)
     _hand_values(k)
     return code
 

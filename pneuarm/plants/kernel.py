@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import math
 import os
-from typing import NamedTuple
+from typing import NamedTuple, get_type_hints
 
 import llvmlite.binding as llvm
 import mujoco
 import numpy as np
 from numba import njit, types
+from numba.extending import register_jitable
 
 from pneuarm import invariants as inv
 from pneuarm.dispatch import generic
@@ -61,11 +62,18 @@ def _load_mujoco_symbols() -> types.ExternalFunction:
 _mj_step = _load_mujoco_symbols()
 
 
-ACTUATOR_DTYPE = np.dtype([(name, np.bool_ if ActuatorConst.__annotations__[name] in (bool, "bool")
-                            else np.float64) for name in ActuatorConst._fields])
-"""The actuator constants as a typed record (one ``ActuatorConst`` per row, the same fields):
-numba dispatches an array argument in well under a microsecond, a tuple of NamedTuples in
-several, and ``table[i].area_a`` reads the field where ``ActuatorConst`` has it."""
+def _actuator_dtype() -> np.dtype:
+    hints = get_type_hints(ActuatorConst)  # the annotations are strings (future annotations)
+    return np.dtype([(name, np.bool_ if hints[name] is bool else np.float64)
+                     for name in ActuatorConst._fields])
+
+
+ACTUATOR_DTYPE = _actuator_dtype()
+"""The actuator constants as a typed record (one ``ActuatorConst`` per row, the same fields
+and types): numba dispatches an array argument in well under a microsecond, a tuple of
+NamedTuples in several, and ``table[i].area_a`` reads the field where ``ActuatorConst`` has
+it. ``actuator(table, i)`` is then of the same numba type as ``actuator_const``'s result, so
+a function of it compiles once for the kernels and for its Python callers."""
 
 
 def actuator_table(consts: tuple) -> np.ndarray:
@@ -152,14 +160,16 @@ class SliderKernel(NamedTuple):
     clock: np.ndarray  # (1,) mjData.time, advanced with it (the sensors' clock)
 
 
-@advance_kernel.register(SliderKernel)
-@njit(cache=True)
-def advance(k, n, u_cmd):
+@register_jitable
+def slider_substeps(k, n, u_cmd):
     """Run ``n`` substeps of pneumatics + ``mj_step``; states are updated in place.
 
     After every substep the invariants are checked (``check_invariants``); on the first
     broken one the run stops there and its code is returned (0: all held), with
     ``k.report`` = (code, index of the actuator/loop/branch, value, chamber or -1).
+    Compiled code that extends a ``SliderKernel`` (the arm's ``advance_with_hand``) calls
+    this (no Python entry point of its own to build for its record); Python and the
+    compiled ticks of a plain ``SliderKernel`` call ``advance``.
     """
     code = 0
     for _ in range(n):
@@ -172,6 +182,10 @@ def advance(k, n, u_cmd):
             return code
     sync_chambers(k.qpos, k.states, k.consts, k.qadr)
     return code
+
+
+advance = advance_kernel.register(SliderKernel)(njit(cache=True)(slider_substeps))
+"""``slider_substeps`` as a compiled function: ``advance(kernel, n, u_cmd)`` -> code."""
 
 
 @njit(cache=True, inline="always")
@@ -309,7 +323,33 @@ class CompiledTicks(NamedTuple):
     rng: np.random.Generator | None  # the sensors' random stream (None: ideal sensors)
 
 
-class Stepper:
+class KernelStepper:
+    """A kernel record bound to its model/data pair: ``stepper(n, u_cmd)`` runs ``n``
+    substeps with its ``advance_kernel`` implementation (``_step``), raising its
+    ``violation`` on a broken invariant; ``extend`` swaps the record for a larger one."""
+
+    kernel: NamedTuple
+    _step: object
+
+    def extend(self, kernel: NamedTuple) -> None:
+        """Step ``kernel`` from now on: a record holding this stepper's arrays and more of its
+        own (a plant's hand: ``pneuarm.plants.hand``), advanced by its ``advance_kernel``
+        implementation, the one the compiled ticks run (the Python ticks then compile no
+        second specialisation)."""
+        step = advance_kernel.implementation(kernel)
+        if step is None or not all(getattr(kernel, f) is getattr(self.kernel, f)
+                                   for f in ("states", "consts", "report", "clock")):
+            raise TypeError(f"{type(self).__name__}.extend: kernel = {type(kernel).__name__}: must be a "
+                            "registered advance_kernel record holding this stepper's arrays")
+        self.kernel, self._step = kernel, step
+
+    def __call__(self, n: int, u_cmd: np.ndarray) -> None:
+        code = self._step(self.kernel, n, u_cmd)
+        if code:
+            raise self.violation(code)
+
+
+class Stepper(KernelStepper):
     """``advance`` bound to a model/data pair: ``stepper(n, u_cmd, states)`` runs n substeps.
 
     Parameters
@@ -351,6 +391,7 @@ class Stepper:
                                      self.branch_sign, self._normal), self.report,
             np.zeros(0), np.zeros(1))
         self._branch_ids = branch_ids
+        self._step = advance
 
     def reference_branches(self, normal: np.ndarray) -> None:
         """Take the current configuration's triangle orientations (about ``normal``, world
@@ -362,11 +403,6 @@ class Stepper:
             if cross == 0.0:
                 raise ValueError(f"branch {self.branch_labels[k]!r}: the configuration is at its toggle")
             self.branch_sign[k] = math.copysign(1.0, cross)
-
-    def __call__(self, n: int, u_cmd: np.ndarray) -> None:
-        code = advance(self.kernel, n, u_cmd)
-        if code:
-            raise self.violation(code)
 
     def violation(self, code: int) -> inv.InvariantViolation:
         """The error for the broken invariant ``code`` the kernel reported."""
@@ -417,9 +453,8 @@ class TransmissionKernel(NamedTuple):
     clock: np.ndarray  # (1,) mjData.time, advanced with it (the sensors' clock)
 
 
-@advance_kernel.register(TransmissionKernel)
-@njit(cache=True)
-def advance_transmission(k, n, u_cmd):
+@register_jitable
+def transmission_substeps(k, n, u_cmd):
     """``advance`` for cylinders whose stroke is their motor's length (a slide joint or a
     tendon between two sites): stroke = ``actuator_length[a] - length0``.
 
@@ -458,7 +493,12 @@ def advance_transmission(k, n, u_cmd):
     return code
 
 
-class TransmissionStepper:
+advance_transmission = advance_kernel.register(TransmissionKernel)(njit(cache=True)(transmission_substeps))
+"""``transmission_substeps`` as a compiled function (``slider_substeps``'s note holds here
+too: a user's robot's ``advance_transmission_with_hand`` calls ``transmission_substeps``)."""
+
+
+class TransmissionStepper(KernelStepper):
     """``advance_transmission`` bound to a model/data pair: ``stepper(n, u_cmd)``.
 
     Parameters
@@ -482,22 +522,18 @@ class TransmissionStepper:
         self.consts, self.motors = consts, list(motors)
         self.model, self.data = model, data  # the raw addresses below must outlive self
         self.report = np.zeros(4)
-        self.strokes = np.zeros(len(aadr))
         self.kernel = TransmissionKernel(
             model._address, data._address, float(model.opt.timestep), data.qpos, data.qvel,
             data.actuator_length, data.actuator_velocity, data.ctrl, model.actuator_biasprm,
             data.site_xpos, states, actuator_table(consts), aadr, cadr,
             np.asarray(length0_m, float), np.arange(len(aadr)), no_checks(), self.report,
-            self.strokes, np.zeros(1))
+            np.zeros(len(aadr)), np.zeros(1))
+        self._step = advance_transmission
 
     def forward(self) -> None:
         """Position and velocity stages of the current state (lengths, moment arms, sites)."""
         mujoco.mj_step1(self.model, self.data)
 
-    def __call__(self, n: int, u_cmd: np.ndarray) -> None:
-        code = advance_transmission(self.kernel, n, u_cmd)
-        if code:
-            raise self.violation(code)
 
     def violation(self, code: int) -> inv.InvariantViolation:
         _, index, value, chamber = self.report

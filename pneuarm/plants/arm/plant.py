@@ -33,7 +33,7 @@ from pneuarm.plants.arm.readout import (
     ArmReadout,
     JointTables,
     arm_measure,
-    joint_control_state_compiled,
+    joint_control_state,
 )
 from pneuarm.plants.base import Axis, ControlState, SitePushes
 from pneuarm.plants.hand import HAND_CONTACT_BIT, HAND_PARK, Hand, HandPlant, with_hand
@@ -239,6 +239,7 @@ class ArmPlant(HandPlant, SitePushes):
         kernel = self._advance.kernel
         if self.hand.contact_adr >= 0:
             kernel = self.hand.kernel(kernel, 0)
+            self._advance.extend(kernel)  # the Python ticks step it too: one compiled kernel
             sources += [(SRC_CONST, 0, 0)] + [(SRC_AUX, k, 0) for k in range(4)]
         else:
             sources += [(SRC_CONST, 0, 0)] * 5
@@ -377,7 +378,7 @@ class ArmPlant(HandPlant, SitePushes):
         arms and gravity torques, once per controller tick (compiled: the same tables as
         ``moment_arms`` and ``gravity_torque``)."""
         out = np.empty((4, 2))
-        joint_control_state_compiled(self.data.qpos, self.data.qvel, self._control_tables, out)
+        joint_control_state(self.data.qpos, self.data.qvel, self._control_tables, out)
         if differentiated(self._sensing):
             out[1] = self._sensing.v
         return ControlState(out[0], out[1], out[2], out[3])

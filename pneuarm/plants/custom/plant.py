@@ -175,6 +175,7 @@ class CustomPlant(HandPlant, SitePushes):
         kernel = self._advance.kernel
         if strikes:  # the hand's contact force and position, after the strokes in aux
             kernel = self.hand.kernel(kernel, len(cyl))
+            self._advance.extend(kernel)  # the Python ticks step it too: one compiled kernel
             sources += [(SRC_AUX, len(cyl) + k, 0) for k in range(4)]
         gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
                             d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64),

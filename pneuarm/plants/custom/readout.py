@@ -4,7 +4,7 @@ Per axis its position (rad on a hinge, m on a slide), its cylinder's two pressur
 that option, the differentiated velocity. The potentiometer reads the cylinder's stroke: the
 position noise and the A/D step act on the stroke and reach the axis through MuJoCo's moment
 arm (d stroke / d q, from the actuator's moment). What the Python ticks and the compiled ticks
-(pneuarm.sim.compiled) read is the same code (``register_jitable``) on the same arrays.
+(pneuarm.sim.compiled) read is the same code on the same arrays.
 
 The control state (``cylinder_control_state``) is MuJoCo's own, in compiled code too: the
 moment arms are the actuator moments of the current state, the gravity loads ``mj_rne`` at
@@ -76,7 +76,6 @@ def moment_arm(r, i) -> float:
     return out
 
 
-@register_jitable
 def cylinder_measure(r, kernel, t, rng, y) -> None:
     """``CustomPlant.measure``: per axis its position (the stroke's noise and A/D step through
     the moment arm), its pressures (transducers, noise, A/D step), the differentiated velocity
@@ -102,10 +101,8 @@ def cylinder_measure(r, kernel, t, rng, y) -> None:
         put_measurement(y[i], x, p_a, p_b, 0.0, v)
 
 
-@measure_axes.register(CylinderReadout)
-@njit(cache=True)
-def _measure(r, kernel, t, rng, y) -> None:
-    cylinder_measure(r, kernel, t, rng, y)
+_measure = measure_axes.register(CylinderReadout)(njit(cache=True)(cylinder_measure))
+"""``cylinder_measure`` in the compiled ticks (compiled as itself; Python runs it as Python)."""
 
 
 class CylinderControl(NamedTuple):
@@ -121,7 +118,6 @@ class CylinderControl(NamedTuple):
     rne: np.ndarray
 
 
-@register_jitable
 def cylinder_control_state(c, kernel, cs) -> bool:
     """``CustomPlant.control_state`` into cs = (q, q̇, d stroke/dq, g(q)), each per axis: the
     positions and rates (the differentiated measurement's with that option), the moment arms
@@ -150,9 +146,6 @@ def cylinder_control_state(c, kernel, cs) -> bool:
     return True
 
 
-@control_state.register(CylinderControl)
-@njit(cache=True)
-def control_state_now(c, kernel, cs) -> bool:
-    """``cylinder_control_state`` as the compiled ticks call it, and the Python ticks
-    (``CustomPlant.control_state``)."""
-    return cylinder_control_state(c, kernel, cs)
+control_state_now = control_state.register(CylinderControl)(njit(cache=True)(cylinder_control_state))
+"""``cylinder_control_state`` compiled, for the compiled ticks and the Python ticks
+(``CustomPlant.control_state``: its MuJoCo calls run in compiled code only)."""
