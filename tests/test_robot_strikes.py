@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -66,18 +65,22 @@ def test_without_strikes_the_robot_has_no_hand():
 
 
 def test_the_strike_conserves_momentum_and_touches_only_the_link():
-    """Substep by substep, valves centred: m_h (v1 - v0) = the contact impulse on the hand
-    (mj_contactForce, world frame) plus its drive's, to 3 %; every contact of the hand is with
-    a geom of the struck link's body; the reported magnitude integrates to at least the
-    impulse's size."""
+    """Substep by substep, valves centred: m_h (v1 - v0) = the constraint impulse on the hand's
+    three world-axis slides (MuJoCo's ``qfrc_constraint``: only contacts act on them) plus its
+    drive's, to 3 %; the reported force (the contact sensor's magnitudes, as the trace shows
+    it) is at least that constraint force's magnitude at every substep and 0 out of contact;
+    every contact of the hand is with a geom of the struck link's body. (The robot's kernel
+    ends each substep with ``mj_step1``: ``mj_contactForce`` would read the new contacts'
+    rows of a constraint solve not made yet.)"""
     plant = CustomPlant(load_robot(*PENDULUM), strikes=True)
     plant.reset([math.radians(10.0)], np.random.default_rng(0))
     m, d = plant.model, plant.data
     imp = Impact("load", 0.0, 0.8, (0.0, 0.0, -1.0))
     origin = plant.site_position("push_load")
-    hand, arm, out = plant.hand.geom, m.body("arm").id, np.zeros(6)
+    hand, arm = plant.hand.geom, m.body("arm").id
+    drives = [m.actuator(f"{H.ROBOT_HAND_PREFIX}{j}_drive").id for j in H.HAND_JOINTS]
     u = np.array([c.u_off for c in plant.consts])
-    contact, drive, reported, v0 = np.zeros(3), np.zeros(3), 0.0, None
+    contact, drive, touching, v0 = np.zeros(3), np.zeros(3), 0, None
     dt, t = m.opt.timestep, 0.0
     while (pos := imp.position(t, origin)) is not None:
         plant.set_hand(pos, imp.velocity(t))
@@ -85,22 +88,22 @@ def test_the_strike_conserves_momentum_and_touches_only_the_link():
             v0 = plant.hand_state()[1]
         plant.advance(1, u)
         t += dt
+        f = d.qfrc_constraint[plant.hand.dadr].copy()
+        reported = plant.contact_force_n()
+        assert reported >= np.linalg.norm(f) * (1 - 1e-9), (t, reported, f)
+        assert (reported > 0.0) == bool(np.any(f != 0.0)), (t, reported, f)
+        touching += reported > 0.0
+        contact += f * dt
+        drive += d.actuator_force[drives] * dt
         for i in range(d.ncon):
             con = d.contact[i]
             if hand in (con.geom1, con.geom2):
                 other = con.geom1 if con.geom2 == hand else con.geom2
                 assert m.geom_bodyid[other] == arm, m.geom(other).name
-                mujoco.mj_contactForce(m, d, i, out)
-                f = con.frame.reshape(3, 3).T @ out[:3]  # on geom2, world frame
-                contact += (f if con.geom2 == hand else -f) * dt
-        drive += np.array([d.actuator_force[m.actuator(f"{H.ROBOT_HAND_PREFIX}{j}_drive").id]
-                           for j in H.HAND_JOINTS]) * dt
-        reported += plant.contact_force_n() * dt
     v1 = plant.hand_state()[1]
-    assert np.linalg.norm(contact) > 0.1  # a real strike (the hand's momentum is 0.48 N s)
+    assert np.linalg.norm(contact) > 0.1 and touching > 20  # a real strike (0.48 N s of momentum)
     err = np.linalg.norm(H.HAND_MASS_KG * (v1 - v0) - (contact + drive))
     assert err < 0.03 * np.linalg.norm(contact), (H.HAND_MASS_KG * (v1 - v0), contact, drive)
-    assert reported >= 0.99 * np.linalg.norm(contact)
 
 
 def test_a_softer_bound_gives_way_more_and_presses_less():
