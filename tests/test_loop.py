@@ -467,3 +467,24 @@ def test_numba_cache_is_keyed_by_every_source_file(tmp_path):
                                                         "NUMBA_CACHE_DIR": str(tmp_path / "c")},
                          capture_output=True, text=True, check=True, cwd=tmp_path / "copy0")
     assert list(Path(out.stdout.strip()).rglob("*.nbi")), "no index written in the keyed folder"
+
+
+def test_the_runner_is_called_through_its_entry_point_while_the_records_stay():
+    """Once the compiled ticks have run on a set of records, the next call with the same
+    records goes to that compilation's entry point directly (numba's dispatcher would type
+    them again, ~30 us a call: once per environment step); new records (the grown trace
+    record) go through the dispatcher once more. (The traces: this file's bit-for-bit tests.)"""
+    from pneuarm.env.scenario_env import ScenarioGymEnv
+    from pneuarm.sim import compiled
+
+    env = ScenarioGymEnv("pendulum-hold", sets=["duration_s=1.0"])
+    env.reset(seed=0)
+    paths = []
+    for _ in range(30):
+        before = env.loop._entry
+        env.step(np.zeros(1))
+        paths.append("same" if env.loop._entry is before else "new")
+    runner, _, entry = env.loop._entry
+    assert runner is compiled.run_ticks
+    assert entry in [c.entry_point for c in compiled.run_ticks.overloads.values()]
+    assert paths.count("same") >= 25, paths

@@ -222,6 +222,8 @@ class ClosedLoop:
         self._push = programs[0] if programs else PushProgram([], [], [False], self.plant)
         self._commanders = [tk.commands for tk in ticks if hasattr(tk, "commands")]
         self._no_commands = CtrlProgram.of([], [], np.zeros((0, 0)))
+        self._events_rec = EventTicks(self._push.record, self._no_commands)
+        self._entry = None  # (runner, its records, their compiled entry point): _call_runner
         if self._compiled_ok:
             self._bind_ticks(pid_loops)
 
@@ -429,16 +431,36 @@ class ClosedLoop:
         as the widest step (grown when a step needs more), cleared counts and status."""
         ctl = self._ctl_rec
         width = D_STEP + max([0] + [int(self._widths[j]) for j in self._axes_now])
-        if width > ctl.diag.shape[2] or len(self._axes_now) != len(ctl.step_axis):
+        axes_now = self._axes_now or [-1]
+        if width > ctl.diag.shape[2] or len(axes_now) != len(ctl.step_axis):
             ctl = ctl._replace(
-                step_axis=np.array(self._axes_now or [-1], np.int64),
+                step_axis=np.array(axes_now, np.int64),
                 diag=ctl.diag if width <= ctl.diag.shape[2] else np.zeros(ctl.diag.shape[:2] + (width,)))
             self._ctl_rec = ctl
         else:
-            ctl.step_axis[:] = self._axes_now or [-1]
+            ctl.step_axis[:] = axes_now
         ctl.count[:] = 0
         ctl.status[:] = 0
         return ctl
+
+    def _call_runner(self, runner, i: int, k: int, records: tuple) -> int:
+        """``runner(i, k, *records)``. numba's dispatcher works out the types of the records on
+        every call (about 30 us for the loop's: an environment's step pays it once per control
+        step); while they are the very objects of the last call, of the types numba compiled
+        it for, the call goes to that compilation's entry point directly. (Records are
+        immutable tuples of arrays, scalars and records, so the same objects are the same
+        types; the steps' tuple is compared element by element.)"""
+        key = records[:4] + records[4] + records[5:]
+        last = self._entry
+        if (last is not None and last[0] is runner and len(last[1]) == len(key)
+                and all(a is b for a, b in zip(last[1], key))):
+            return last[2](i, k, *records)
+        done = runner(i, k, *records)
+        compiled = None
+        if hasattr(runner, "overloads"):  # (a test's counting wrapper has none)
+            compiled = runner.overloads.get(tuple(runner.typeof_pyval(a) for a in (i, k, *records)))
+        self._entry = (runner, key, runner if compiled is None else compiled.entry_point)
+        return done
 
     def run_compiled(self, ct, i: int, k: int, rec: TickRecord) -> tuple[int, int | None]:
         """Ticks ``i .. i + k - 1`` in compiled code, ``head(i)`` done: the compiled
@@ -459,10 +481,12 @@ class ClosedLoop:
         commands = self._no_commands
         if self._commanders:  # the shaker's commands over these ticks
             commands = self._commanders[0](np.arange(i, i + k) / self.fast_hz)
-        runner = run_ticks_fresh if self._external else run_ticks
-        done = runner(i, k, self._clock, ct.ticks, ctl, loops, self._steps,
-                      EventTicks(pushes.record, commands), rec.compiled, ct.rng, self._queue,
-                      self._queue_rng)
+        if commands is not self._events_rec.commands:
+            self._events_rec = EventTicks(pushes.record, commands)
+        done = self._call_runner(run_ticks_fresh if self._external else run_ticks, i, k,
+                                 (self._clock, ct.ticks, ctl, loops, self._steps,
+                                  self._events_rec, rec.compiled, ct.rng, self._queue,
+                                  self._queue_rng))
         pushes.store(self.plant)
         self.u[:] = loops.u_cmd
         for j in np.flatnonzero(ctl.count):  # the steps made in there: their bookkeeping
