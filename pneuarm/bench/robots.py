@@ -20,10 +20,15 @@ _PRESET = HARDWARE_PRESET["custom"]
 # offsets, bandwidth, differentiated velocity), the output delay, each valve and chamber option
 PRESET_PIECES = {"sensors": tuple(f"sensors.{k}={v}" for k, v in _PRESET["sensors"].items()),
                  **{k.rpartition(".")[2]: (f"plant.{k}={v}",) for k, v in _PRESET["plant"].items()}}
+# three strikes of the hand on the pendulum's load, from above (pneuarm.plants.hand)
+STRIKES = tuple(f"impacts.{k}.{f}" for k, t in enumerate((1.0, 4.0, 7.0))
+                for f in ("link=load", f"start_s={t}", "speed_m_per_s=0.5", "direction=[0,0,-1]"))
 # (label, scenario, duration s, sets of the run, sets of its baseline, drop its events)
 RATIO_RUNS = (
     ("pendulum-hold, plant.preset=hardware", "pendulum-hold", 10.0, HARDWARE, (), False),
     ("leg-hold, plant.preset=hardware", "leg-hold", 10.0, HARDWARE, (), False),
+    ("pendulum-hold, preset and 3 strikes / ideal, none", "pendulum-hold", 10.0, HARDWARE + STRIKES,
+     (), False),
     ("arm-impacts, strikes / none", "arm-impacts", 16.0, (), (), True),
     *((f"pendulum-hold, preset piece: {piece}", "pendulum-hold", 10.0, sets, (), False)
       for piece, sets in PRESET_PIECES.items()),

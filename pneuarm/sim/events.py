@@ -668,8 +668,11 @@ class CtrlProgram(NamedTuple):
 
     @classmethod
     def of(cls, index, source, values) -> CtrlProgram:
-        index = np.asarray(index, np.int64)
-        return cls(index, np.asarray(source, np.int64),
+        """The program as the compiled ticks take it: always of one numba type (contiguous
+        int64, int64 and float64 arrays), which the loop's call of the runner relies on
+        (``ClosedLoop._call_runner``)."""
+        index = np.ascontiguousarray(index, np.int64).reshape(-1)
+        return cls(index, np.ascontiguousarray(source, np.int64).reshape(-1),
                    np.ascontiguousarray(values, float).reshape(len(values), len(index)))
 
 

@@ -222,7 +222,6 @@ class ClosedLoop:
         self._push = programs[0] if programs else PushProgram([], [], [False], self.plant)
         self._commanders = [tk.commands for tk in ticks if hasattr(tk, "commands")]
         self._no_commands = CtrlProgram.of([], [], np.zeros((0, 0)))
-        self._events_rec = EventTicks(self._push.record, self._no_commands)
         self._entry = None  # (runner, its records, their compiled entry point): _call_runner
         if self._compiled_ok:
             self._bind_ticks(pid_loops)
@@ -449,8 +448,10 @@ class ClosedLoop:
         step); while they are the very objects of the last call, of the types numba compiled
         it for, the call goes to that compilation's entry point directly. (Records are
         immutable tuples of arrays, scalars and records, so the same objects are the same
-        types; the steps' tuple is compared element by element.)"""
-        key = records[:4] + records[4] + records[5:]
+        types; the steps' tuple is compared element by element, the events by their pushes'
+        record: their actuator commands, new for every span of a run with strikes or a
+        shaker, are of one type, ``CtrlProgram.of``'s.)"""
+        key = records[:4] + records[4] + (records[5].pushes,) + records[6:]
         last = self._entry
         if (last is not None and last[0] is runner and len(last[1]) == len(key)
                 and all(a is b for a, b in zip(last[1], key))):
@@ -481,12 +482,10 @@ class ClosedLoop:
         commands = self._no_commands
         if self._commanders:  # the shaker's commands over these ticks
             commands = self._commanders[0](np.arange(i, i + k) / self.fast_hz)
-        if commands is not self._events_rec.commands:
-            self._events_rec = EventTicks(pushes.record, commands)
         done = self._call_runner(run_ticks_fresh if self._external else run_ticks, i, k,
                                  (self._clock, ct.ticks, ctl, loops, self._steps,
-                                  self._events_rec, rec.compiled, ct.rng, self._queue,
-                                  self._queue_rng))
+                                  EventTicks(pushes.record, commands), rec.compiled, ct.rng,
+                                  self._queue, self._queue_rng))
         pushes.store(self.plant)
         self.u[:] = loops.u_cmd
         for j in np.flatnonzero(ctl.count):  # the steps made in there: their bookkeeping
