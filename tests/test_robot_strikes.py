@@ -64,6 +64,21 @@ def test_without_strikes_the_robot_has_no_hand():
     assert plant.model.nbody == load_robot(*PENDULUM).compile().nbody
 
 
+def test_a_strike_on_a_robot_built_without_the_hand_is_refused_by_name():
+    """From Python, an ``Impact`` on a robot made without ``strikes=True`` (and on the testbed)
+    is a ValueError naming the missing hand before the run starts, not an error mid-run."""
+    from pneuarm.control import make_controller
+    from pneuarm.plants.testbed.plant import Testbed
+    from pneuarm.references import Constant
+    from pneuarm.sim.loop import AxisLoop
+
+    imp = Impact("load", 0.1, 0.5, (0.0, 0.0, -1.0))
+    for plant in (CustomPlant(load_robot(*PENDULUM)), Testbed()):
+        axes = [AxisLoop(make_controller("pid"), Constant(0.0 if plant.name == "testbed" else 0.17))]
+        with pytest.raises(ValueError, match=f"impacts: the {plant.name} plant has no striking hand"):
+            run_loop(plant, axes, 0.2, events=[imp])
+
+
 def test_the_strike_conserves_momentum_and_touches_only_the_link():
     """Substep by substep, valves centred: m_h (v1 - v0) = the constraint impulse on the hand's
     three world-axis slides (MuJoCo's ``qfrc_constraint``: only contacts act on them) plus its

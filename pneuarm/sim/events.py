@@ -436,6 +436,9 @@ class Impact(ScenarioEvent):
         tick after its end (the hand parked); between them the compiled ticks write the
         drive's commands along the path (``commands``: ``plant.hand_command``, the values
         ``set_hand`` writes), if the plant runs its ticks compiled with the hand out."""
+        if getattr(plant, "hand", None) is None:  # (a scenario with [[impacts]] builds it one)
+            raise ValueError(f"impacts: the {plant.name} plant has no striking hand (a custom "
+                             "robot gets one with CustomPlant(robot, strikes=True))")
         for imp in impacts:
             plant.check_link(imp.link)
         plant.track_contact = True
