@@ -71,6 +71,9 @@ class Sine:
         _check_finite(self)
 
     def __call__(self, t):
+        if type(t) is float:  # one time: numpy's sine (its values), without the arrays' cost
+            return float(self.bias_m + self.amplitude_m
+                         * np.sin(2 * np.pi * self.freq_hz * max(t - self.t0_s, 0.0)))
         tt = np.maximum(np.asarray(t, float) - self.t0_s, 0.0)
         out = self.bias_m + self.amplitude_m * np.sin(2 * np.pi * self.freq_hz * tt)
         return out if np.ndim(t) else float(out)

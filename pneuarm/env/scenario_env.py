@@ -126,8 +126,10 @@ class ScenarioGymEnv(gym.Env):
             raise ValueError(f"effort_limit = {effort_limit!r}: needs one positive finite value "
                              f"per axis ({', '.join(ax.name for ax in self.plant.axes)})")
         self.effort_limit = np.asarray(limits, np.float64)
+        self._effort_lo = -self.effort_limit
         self.metadata = {**self.metadata, "render_fps": round(float(control_hz))}
         self.spans = np.array([ax.hi - ax.lo for ax in self.plant.axes])
+        self._span_list = self.spans.tolist()
         self._spaces()
         self.compiled = bool(compiled)  # the ticks between actions in compiled code where the
         # loop allows it (ClosedLoop.run_ticks; False: every tick in Python, the same numbers)
@@ -206,18 +208,24 @@ class ScenarioGymEnv(gym.Env):
         """The observation vector in physical units."""
         ctx = self.plant.control_state()
         t = self.runner.tick / FAST_HZ
+        q, q_dot = ctx.q.tolist(), ctx.q_dot.tolist()
+        pressures = self.plant.states[:, (STATE_P_A, STATE_P_B)].tolist()
         rows = []
         for j, ax in enumerate(self.axes):
-            s = self.plant.states[j]
-            rows += [ctx.q[j], ctx.q_dot[j], s[STATE_P_A], s[STATE_P_B], float(ax.reference(t))]
-        return np.asarray(rows, np.float64)
+            rows += [q[j], q_dot[j], *pressures[j], float(ax.reference(t))]
+        return np.array(rows)
 
     def _observe(self, state: np.ndarray) -> np.ndarray:
         return self.obs_scale.to_unit(state) if self.normalize else state
 
-    def _info(self, state: np.ndarray) -> dict[str, Any]:
-        k = len(OBS_PER_AXIS)
-        dist = float(np.max(np.abs(state[0::k] - state[4::k]) / self.spans))
+    def _errors(self, state: np.ndarray) -> list[float]:
+        """Per axis, position less reference over the axis's range (floats: an environment
+        step's few numbers cost numpy more than they cost Python)."""
+        k, rows = len(OBS_PER_AXIS), state.tolist()
+        return [(rows[k * j] - rows[k * j + 4]) / span for j, span in enumerate(self._span_list)]
+
+    def _info(self, state: np.ndarray, errors: list[float] | None = None) -> dict[str, Any]:
+        dist = max(abs(e) for e in (self._errors(state) if errors is None else errors))
         return {"distance": dist, "is_success": dist <= self.success_fraction}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -242,9 +250,10 @@ class ScenarioGymEnv(gym.Env):
         if self.runner is None:
             raise RuntimeError("step() before reset()")
         a = arg.vector("action", action, len(self.held))
-        a = self.action_scale.from_unit(a) if self.normalize else np.clip(a, -self.effort_limit, self.effort_limit)
-        for c, v in zip(self.held, a):
-            c.value = float(v)
+        a = (self.action_scale.from_unit(a) if self.normalize
+             else np.minimum(np.maximum(a, self._effort_lo), self.effort_limit))  # (np.clip's, cheaper)
+        for c, v in zip(self.held, a.tolist()):
+            c.value = v
         try:
             self.runner.advance(self.ticks_per_step)
         except SimulationDiverged as exc:
@@ -252,11 +261,10 @@ class ScenarioGymEnv(gym.Env):
             info = {**self._info(self._last_state), "invariant": str(exc)}
             return self._observe(self._last_state.copy()), -float(len(self.axes)), True, False, info
         state = self._last_state = self._state()
-        k = len(OBS_PER_AXIS)
-        err = (state[0::k] - state[4::k]) / self.spans
-        reward = -float(np.sum(err**2))
+        err = self._errors(state)
+        reward = -math.fsum(e * e for e in err)
         truncated = self.runner.tick >= self.n_steps * self.ticks_per_step
-        return self._observe(state), reward, False, truncated, self._info(state)
+        return self._observe(state), reward, False, truncated, self._info(state, err)
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -28,6 +28,7 @@ lost steps: ``pneuarm.sim.output_timing``) run in the compiled ticks.
 from __future__ import annotations
 
 import math
+import operator
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -370,6 +371,13 @@ class ClosedLoop:
                     and mode[j] == FORCE_PID and self.outputs[j] == "force"):
                 adapt[j] = row
                 self._compilable[j] = True
+        # what every span reads, as plain lists (a span's Python is what an environment's
+        # step and a Python controller's tick pay, once each)
+        self._compilable_axes = [int(j) for j in np.flatnonzero(self._compilable)]
+        self._hold_axes = [j for j in range(n_ax) if mode[j] == HOLD]
+        self._busy_ticks = [tk for tk in self._event_ticks if hasattr(tk, "next_busy")]  # (the
+        # pushes run in the compiled ticks)
+        self._events_rec = EventTicks(self._push.record, self._no_commands)
         spec_rows = np.zeros((n_ax, max([1] + [len(sp) for sp in specs if sp is not None])))
         for j, sp in enumerate(specs):
             if sp is not None:
@@ -380,6 +388,7 @@ class ClosedLoop:
                                     np.full(1, -1, np.int64), np.zeros((n_ax, rows, D_STEP)),
                                     np.zeros(n_ax, np.int64), np.zeros(2, np.int64))
         self._steps = NO_STEPS
+        self._step_axes = [-1]  # ctl.step_axis's entries, as a list
         self._widths = np.zeros(n_ax, np.int64)
         # the compiled ticks wait up to three periods of the slowest axis whose controller declares
         # a compiled step for every such step to be ready (an MPC's from its third step): numba would otherwise
@@ -400,8 +409,8 @@ class ClosedLoop:
         ct = self.plant.compiled_ticks()
         if ct is None:
             return None
-        steps, axes_now, widths = [], [], self._widths
-        compilable = np.flatnonzero(self._compilable) if ct.ticks.control is not None else ()
+        steps, axes_now, widths, divs = [], [], self._widths, self.divs
+        compilable = self._compilable_axes if ct.ticks.control is not None else ()
         for j in compilable:
             cstep = self.axes[j].controller.compiled_step()
             if cstep is not None:
@@ -412,34 +421,39 @@ class ClosedLoop:
             return None
         self._all_ready = True
         self._axes_now = axes_now
-        python = [j for j in range(len(self.axes)) if j not in axes_now]
-        stop = min([n, i + self._span_max] + [(i // self.divs[j] + 1) * self.divs[j] for j in python])
-        t_next = (i + 1) / self.fast_hz
-        for event_tick in self._event_ticks:  # conservative: a tick early is only slower
-            if not hasattr(event_tick, "next_busy"):
-                continue  # the pushes: run in the compiled ticks
-            busy = event_tick.next_busy(t_next) * self.fast_hz
-            if busy < stop:
-                stop = max(i + 1, math.floor(busy))
-        self._steps = tuple(steps) if steps else NO_STEPS
-        self._external = any(compiled_step.is_external(d) for d in steps)
+        stop = min(n, i + self._span_max)
+        for j, d in enumerate(divs):  # the next tick of each controller stepped in Python
+            if j not in axes_now and (i // d + 1) * d < stop:
+                stop = (i // d + 1) * d
+        if self._busy_ticks:
+            t_next = (i + 1) / self.fast_hz
+            for event_tick in self._busy_ticks:  # conservative: a tick early is only slower
+                busy = event_tick.next_busy(t_next) * self.fast_hz
+                if busy < stop:
+                    stop = max(i + 1, math.floor(busy))
+        if steps:
+            self._steps = tuple(steps)
+            self._external = any(compiled_step.is_external(d) for d in steps)
+        else:
+            self._steps, self._external = NO_STEPS, False
         return stop - i, ct
 
     def _controllers_now(self) -> Controllers:
         """The controllers' record of this span: the step axes, a diagnostics buffer as wide
         as the widest step (grown when a step needs more), cleared counts and status."""
         ctl = self._ctl_rec
-        width = D_STEP + max([0] + [int(self._widths[j]) for j in self._axes_now])
         axes_now = self._axes_now or [-1]
+        width = D_STEP + max([int(self._widths[j]) for j in self._axes_now], default=0)
         if width > ctl.diag.shape[2] or len(axes_now) != len(ctl.step_axis):
             ctl = ctl._replace(
                 step_axis=np.array(axes_now, np.int64),
                 diag=ctl.diag if width <= ctl.diag.shape[2] else np.zeros(ctl.diag.shape[:2] + (width,)))
             self._ctl_rec = ctl
-        else:
+        elif axes_now != self._step_axes:
             ctl.step_axis[:] = axes_now
-        ctl.count[:] = 0
-        ctl.status[:] = 0
+        self._step_axes = axes_now
+        ctl.count.fill(0)
+        ctl.status.fill(0)
         return ctl
 
     def _call_runner(self, runner, i: int, k: int, records: tuple) -> int:
@@ -454,7 +468,7 @@ class ClosedLoop:
         key = records[:4] + records[4] + (records[5].pushes,) + records[6:]
         last = self._entry
         if (last is not None and last[0] is runner and len(last[1]) == len(key)
-                and all(a is b for a, b in zip(last[1], key))):
+                and all(map(operator.is_, last[1], key))):
             return last[2](i, k, *records)
         done = runner(i, k, *records)
         compiled = None
@@ -473,22 +487,20 @@ class ClosedLoop:
         loops = self._loops_rec
         if loops.u_cmd is not ct.u_cmd:
             loops = self._loops_rec = loops._replace(u_cmd=ct.u_cmd)
-        for j, mode in enumerate(loops.mode):
-            if mode == HOLD:
-                loops.u_cmd[j] = self._axis_input(j, None)
+        for j in self._hold_axes:
+            loops.u_cmd[j] = self._axis_input(j, None)
         ctl = self._controllers_now()
         pushes = self._push
         pushes.load(self.plant)
-        commands = self._no_commands
+        events = self._events_rec
         if self._commanders:  # the shaker's commands over these ticks
-            commands = self._commanders[0](np.arange(i, i + k) / self.fast_hz)
+            events = EventTicks(pushes.record, self._commanders[0](np.arange(i, i + k) / self.fast_hz))
         done = self._call_runner(run_ticks_fresh if self._external else run_ticks, i, k,
-                                 (self._clock, ct.ticks, ctl, loops, self._steps,
-                                  EventTicks(pushes.record, commands), rec.compiled, ct.rng,
-                                  self._queue, self._queue_rng))
+                                 (self._clock, ct.ticks, ctl, loops, self._steps, events,
+                                  rec.compiled, ct.rng, self._queue, self._queue_rng))
         pushes.store(self.plant)
         self.u[:] = loops.u_cmd
-        for j in np.flatnonzero(ctl.count):  # the steps made in there: their bookkeeping
+        for j in (np.flatnonzero(ctl.count) if self._axes_now else ()):  # the steps made in there: their bookkeeping
             rows = ctl.diag[j, :ctl.count[j], :D_STEP + self._widths[j]]
             ax = self.axes[j]
             booked = ax.controller.book_compiled(rows, self.keep_diagnostics)
