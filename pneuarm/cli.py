@@ -321,6 +321,10 @@ def cmd_bench(args) -> int:
               f"{r['compiled_speedup']:.2f}x faster")
         print(f"plant.preset=hardware: {r['hardware_preset_real_time_factor']:.1f}x real time, "
               f"cost ratio hardware / ideal: {r['hardware_preset_cost_ratio']:.2f}")
+        print(f"the PID at 1 kHz stepping in Python (a controller without a compiled step): "
+              f"{r['python_pid_1khz_real_time_factor']:.1f}x real time against "
+              f"{r['pid_1khz_real_time_factor']:.1f}x compiled: {r['python_controller_us_per_tick']:.0f} us "
+              f"of Python per controller tick")
     elif args.what == "env":
         from pneuarm.bench.env import bench_env, format_table
 

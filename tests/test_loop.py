@@ -139,7 +139,10 @@ def _scenario_traces(name, sets=()):
 
 @pytest.mark.parametrize(("name", "sets", "fraction"), [
     ("testbed-sine", ("duration_s=1.0",), 0.99),             # PID + force PID
-    ("testbed-steps", ("duration_s=0.5",), 0.99),            # open-loop voltage (held input)
+    # open-loop voltage (a held input) at 100 Hz (at its 1 kHz every tick is a Python
+    # controller's, and a one-tick span runs in Python: MIN_COMPILED_TICKS)
+    ("testbed-steps", ("duration_s=0.5", "controller.rate_hz=100"), 0.99),
+    ("testbed-steps", ("duration_s=0.3",), 0.0),
     ("testbed-sine", ("duration_s=0.5", "controller=smc"), 0.99),  # valve-area output
     # two MPCs, joint adapters, frames (the first 20 ticks Python: the MPCs step compiled from
     # their third step on, and the loop waits for both)

@@ -115,6 +115,14 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     def make_controller():
         return registry()[axis.controller](axis.controller_params)
 
+    def python_controller():
+        """The PID at 1 kHz stepping in Python at every tick (its compiled step withheld):
+        what a user's controller without a compiled step costs, the loop's Python around it
+        included (one compiled span per tick)."""
+        c = registry()[axis.controller](axis.controller_params.replace(rate_hz=1000.0))
+        c.compiled_step = lambda: None
+        return c
+
     hw = load_scenario(TESTBED_SCENARIO, ["plant.preset=hardware"])
     hw_plant = Testbed(hw.plant_params, hw.sensors)  # every realism option on (issue 13)
     simulate(plant, make_controller(), reference, 0.1)  # compile the kernel
@@ -123,6 +131,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     bare = []
     rtf_hw = []
     rtf_py = []
+    rtf_pyctl, rtf_ctl1k = [], []
     tracked, still = [], []
 
     def bare_now() -> float:  # a quarter of the run's simulated time, at rest
@@ -137,6 +146,9 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         rtf_py.append(simulate(plant, make_controller(), reference, sim_seconds,
                                compiled=False).real_time_factor)
         rtf_hw.append(simulate(hw_plant, make_controller(), reference, sim_seconds).real_time_factor)
+        rtf_pyctl.append(simulate(plant, python_controller(), reference, sim_seconds).real_time_factor)
+        rtf_ctl1k.append(simulate(plant, registry()[axis.controller](
+            axis.controller_params.replace(rate_hz=1000.0)), reference, sim_seconds).real_time_factor)
         tracked.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))]))
         still.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))], still=True))
     best_bare = max(max(b) for b in bare)
@@ -155,6 +167,11 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "compiled_tick_fraction": trace.compiled_ticks / len(trace["t"]),
         "hardware_preset_real_time_factor": max(rtf_hw),
         "hardware_preset_cost_ratio": max(rtf) / max(rtf_hw),  # vs the ideal plant
+        # the PID at 1 kHz compiled vs stepping in Python (a user's controller without a
+        # compiled step): the Python per controller tick, the controller's own step included
+        "pid_1khz_real_time_factor": max(rtf_ctl1k),
+        "python_pid_1khz_real_time_factor": max(rtf_pyctl),
+        "python_controller_us_per_tick": 1e3 * (1.0 / max(rtf_pyctl) - 1.0 / max(rtf_ctl1k)),
     }
     write_bench_json(out_dir, result)
     return result

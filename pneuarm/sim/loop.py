@@ -66,6 +66,10 @@ LOOP_COLUMNS = ("_u", "_f_ref", "_cmd", "_k_max")  # per axis, written by the lo
 # only between compiled calls, and a testbed run under the compiled PID would otherwise be one
 # call (a 600 s run took 40 s to answer Ctrl-C); 0.25 s is ~10 ms of wall time there
 COMPILED_SPAN_S = 0.25
+# The shortest run of compiled ticks: one tick costs less in Python than a compiled call's
+# set-up (a Python PID at 1 kHz: 80 -> 60 us per tick on the testbed, 123 -> 110 on the arm;
+# two ticks are cheaper compiled: 47 against 51 us; `pneuarm bench sim`)
+MIN_COMPILED_TICKS = 2
 
 
 @dataclass
@@ -421,10 +425,13 @@ class ClosedLoop:
             return None
         self._all_ready = True
         self._axes_now = axes_now
-        stop = min(n, i + self._span_max)
-        for j, d in enumerate(divs):  # the next tick of each controller stepped in Python
-            if j not in axes_now and (i // d + 1) * d < stop:
-                stop = (i // d + 1) * d
+        python_next = i + self._span_max  # the next tick of a controller stepped in Python
+        for j, d in enumerate(divs):
+            if j not in axes_now and (i // d + 1) * d < python_next:
+                python_next = (i // d + 1) * d
+        if python_next - i < MIN_COMPILED_TICKS:
+            return None  # the next tick is a Python controller's: this one is Python's too
+        stop = min(n, python_next)
         if self._busy_ticks:
             t_next = (i + 1) / self.fast_hz
             for event_tick in self._busy_ticks:  # conservative: a tick early is only slower
