@@ -345,7 +345,7 @@ class PneumaticArmTask(composer.Task):
 
     def pressures(self) -> np.ndarray:
         """[p1a, p1b, p2a, p2b], Pa (absolute)."""
-        return self.plant.states[:, [STATE_P_A, STATE_P_B]].ravel().copy()
+        return self.plant.states[:, [STATE_P_A, STATE_P_B]].ravel()  # (a list index: a copy)
 
     def moment_arms(self) -> np.ndarray:
         """Moment arms ds/dθ at the current angles (the plant's table), m/rad."""

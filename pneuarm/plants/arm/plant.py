@@ -406,15 +406,15 @@ class ArmPlant(HandPlant, SitePushes):
 
     @property
     def theta(self) -> np.ndarray:
-        return np.array([self.data.qpos[a] for a in self._qj])
+        return self.data.qpos[self._qj]  # (a list index: a copy)
 
     @property
     def theta_dot(self) -> np.ndarray:
-        return np.array([self.data.qvel[a] for a in self._dj])
+        return self.data.qvel[self._dj]
 
     @property
     def strokes(self) -> np.ndarray:
-        return np.array([self.data.qpos[a] for a in self._qp])
+        return self.data.qpos[self._qp]
 
     def moment_arms(self, theta: np.ndarray | None = None) -> np.ndarray:
         """Exact moment arms ds/dθ (m/rad) at θ (default: the measured angles).
