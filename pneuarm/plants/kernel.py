@@ -343,8 +343,22 @@ class KernelStepper:
                             "registered advance_kernel record holding this stepper's arrays")
         self.kernel, self._step = kernel, step
 
+    _entry: tuple | None = None  # (kernel, u_cmd, the compiled entry point they were typed for)
+
     def __call__(self, n: int, u_cmd: np.ndarray) -> None:
-        code = self._step(self.kernel, n, u_cmd)
+        # numba's dispatcher types the kernel record on every call (~8 us: a Python tick pays it
+        # once); while the kernel and input are the last call's objects, the call goes to the
+        # entry point they were typed for (as ClosedLoop._call_runner does for the runner)
+        entry = self._entry
+        if entry is not None and entry[0] is self.kernel and entry[1] is u_cmd and type(n) is int:
+            code = entry[2](self.kernel, n, u_cmd)
+        else:
+            step = self._step
+            code = step(self.kernel, n, u_cmd)
+            compiled = None
+            if hasattr(step, "overloads") and type(n) is int:
+                compiled = step.overloads.get(tuple(step.typeof_pyval(a) for a in (self.kernel, n, u_cmd)))
+            self._entry = None if compiled is None else (self.kernel, u_cmd, compiled.entry_point)
         if code:
             raise self.violation(code)
 
