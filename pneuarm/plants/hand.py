@@ -212,6 +212,8 @@ class Hand:
         m = model
         self.geom = m.geom(prefix + HAND_GEOM).id
         self.contype = int(m.geom_contype[self.geom])
+        self.body = int(m.geom_bodyid[self.geom])
+        self.body_contype = int(m.body_contype[self.body])
         self.qadr = np.array([m.joint(prefix + j).qposadr[0] for j in HAND_JOINTS], np.int64)
         self.dadr = np.array([m.joint(prefix + j).dofadr[0] for j in HAND_JOINTS], np.int64)
         self.ctrl = np.array([m.actuator_ctrladr[m.actuator(f"{prefix}{j}_drive").id]
@@ -242,7 +244,10 @@ class Hand:
         d.qvel[self.dadr] = 0.0
         d.ctrl[self.ctrl] = 0.0
         self.position_m = self.park_m.copy()
+        # out of collision: the geom, and its body, which MuJoCo's broadphase reads (the OR of
+        # its geoms' flags at compile time; left set, it costs a parked hand 0.25 us a substep)
         self.model.geom_contype[self.geom] = 0
+        self.model.body_contype[self.body] = 0
         self.parked = True
 
     def drive(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray | None = None) -> None:
@@ -257,6 +262,7 @@ class Hand:
         d.ctrl[self.ctrl] = self.command(pos_world_m, vel)
         self.position_m = self.park_m + d.qpos[self.qadr]
         self.model.geom_contype[self.geom] = self.contype
+        self.model.body_contype[self.body] = self.body_contype
         self.parked = False
 
     def command(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray) -> np.ndarray:
