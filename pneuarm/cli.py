@@ -333,12 +333,15 @@ def cmd_bench(args) -> int:
               f"the same model from the environment's reset state, bracketing each run:")
         print(format_table(r))
     elif args.what == "robots":
-        from pneuarm.bench.robots import bench_ratios, bench_view, format_tables
+        from pneuarm.bench.robots import bench_hand, bench_ratios, bench_view, format_tables
         from pneuarm.bench.sim import write_bench_json
 
-        r = {"ratios": bench_ratios(), "view": bench_view()}  # best of 3 runs each
+        r = {"ratios": bench_ratios(), "view": bench_view(), "hand": bench_hand()}  # best of 3 / 5
         write_bench_json(out, r)
         print(format_tables(r["ratios"], r["view"]))
+        h = r["hand"]
+        print(f"bare mj_step of pendulum-hold's model: {h['substep_us_without']:.2f} us a substep, "
+              f"{h['substep_us_with_hand']:.2f} with the parked hand ({h['ratio']:.2f}x)")
     elif args.what == "mpc":
         from pneuarm.bench.mpc import bench_mpc
 

@@ -1,12 +1,14 @@
 """``pneuarm bench robots``: the bundled robots under ``plant.preset = "hardware"`` and with
 strikes against the same runs without (wall-time ratios in one process, issue 27's goal <=
-1.2), the preset's pieces one at a time on pendulum-hold (where its cost goes), and what
+1.2), the preset's pieces one at a time on pendulum-hold (where its cost goes), MuJoCo's own
+cost of the parked hand on that model (``bench_hand``), and what
 ``pneuarm view`` spends per frame on each robot: physics (the viewer's ticks) and drawing (a
 640 x 480 frame offscreen).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -68,6 +70,30 @@ def bench_ratios(repeats: int = 3) -> list[dict[str, Any]]:
                          compiled_tick_fraction=fraction["with"],
                          baseline_compiled_tick_fraction=fraction["without"]))
     return rows
+
+
+def bench_hand(substeps: int = 40000, repeats: int = 5) -> dict[str, Any]:
+    """MuJoCo's own cost of the parked hand: bare ``mj_step`` of pendulum-hold's model with the
+    hand (its run with ``STRIKES``) and without, at rest, best of ``repeats`` interleaved runs
+    of ``substeps`` (us a substep)."""
+    import mujoco
+
+    from pneuarm.scenarios.run import build_run
+    from pneuarm.scenarios.schema import load_scenario
+
+    plants = {key: build_run(load_scenario("pendulum-hold", list(sets)))[0]
+              for key, sets in (("with", STRIKES), ("without", ()))}
+    best = {key: math.inf for key in plants}
+    for _ in range(repeats):
+        for key, plant in plants.items():
+            model, data = plant.model, mujoco.MjData(plant.model)
+            mujoco.mj_forward(model, data)
+            t0 = time.perf_counter()
+            for _ in range(substeps):
+                mujoco.mj_step(model, data)
+            best[key] = min(best[key], (time.perf_counter() - t0) / substeps)
+    return {"substep_us_with_hand": 1e6 * best["with"], "substep_us_without": 1e6 * best["without"],
+            "ratio": best["with"] / best["without"]}
 
 
 def _view_physics_s(plant, axes, events, seed, x0, sim_s: float) -> float:
