@@ -407,7 +407,8 @@ class ClosedLoop:
         """After ``head(i)``: (k, the plant's ``CompiledTicks``) if ticks ``i .. i + k - 1`` may run
         compiled (``run_compiled``): up to the next tick of a controller stepped in Python
         (the compiled ones step inside: ``Controller.compiled_step``), the next tick an event
-        acts, ``COMPILED_SPAN_S`` on, or ``n``. None when tick ``i`` needs the Python ``tail``."""
+        acts, ``COMPILED_SPAN_S`` on, or ``n``. None when tick ``i`` needs the Python ``tail``,
+        and when the next tick is a Python controller's (``MIN_COMPILED_TICKS``)."""
         if not self._compiled_ok:
             return None
         ct = self.plant.compiled_ticks()
