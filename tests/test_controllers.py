@@ -105,6 +105,35 @@ def test_estimators_recover_velocity_and_acceleration_from_noisy_sensors(kind):
         assert v_err < 0.15 * v_peak and a_err < 1.5 * a_peak
 
 
+def test_kalman_step_agrees_with_the_matrix_form():
+    """``kalman_step`` (plain loops, compiled) against the filter's matrix equations in numpy
+    (prediction, gain by a linear solve, Joseph form) over 300 noisy steps: the same state
+    and covariance to rounding."""
+    info = Testbed().info(0, 0.01)
+    est = make_estimator("kalman", info, 20.0)
+    rng = np.random.default_rng(2)
+    z = p_cov = None
+    for k in range(300):
+        x_m = 0.03 + 0.01 * math.sin(0.05 * k) + 2e-5 * rng.standard_normal()
+        f_meas = 40.0 * math.cos(0.05 * k) + rng.standard_normal()
+        p = est.params
+        if z is None:
+            z = np.array([x_m, 0.0, f_meas, 0.0, -f_meas - est._friction_input(0.0)])
+            p_cov = est.p_cov.copy()
+        else:
+            u = -p.coulomb_n * math.tanh(z[1] / est.v_eps) + est.gravity_n
+            z = est.a_d @ z + est.b_d * u
+            p_cov = est.a_d @ p_cov @ est.a_d.T + est.q_d
+        h = est.h
+        gain = np.linalg.solve(h @ p_cov @ h.T + est.r, h @ p_cov).T
+        z = z + gain @ (np.array([x_m, f_meas]) - h @ z)
+        ikh = np.eye(5) - gain @ h
+        p_cov = ikh @ p_cov @ ikh.T + gain @ est.r @ gain.T
+        est.update(Measurement(t=0.01 * k, x_m=x_m, p_a_pa=math.nan, p_b_pa=math.nan, f_n=f_meas))
+        np.testing.assert_allclose(est.z, z, rtol=1e-9, atol=1e-12 * np.abs(z).max())
+        np.testing.assert_allclose(est.p_cov, p_cov, rtol=1e-9, atol=1e-12 * np.abs(p_cov).max())
+
+
 def test_kalman_velocity_unbiased_under_a_steady_push():
     """The lumped-disturbance state absorbs a constant unmeasured force (contact)."""
     info = Testbed().info(0, 0.01)

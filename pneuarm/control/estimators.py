@@ -30,6 +30,7 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
+from numba import njit
 
 from pneuarm.control.base import Measurement, PlantInfo, Reference
 from pneuarm.control.linear_models import zoh_discretize
@@ -207,7 +208,6 @@ class KalmanDerivatives:
         # overturn the velocity within one period (|dt F_C / (v_eps m)| <= 1/2), else v = 0
         # turns into a limit cycle of the filter
         self.v_eps = max(p.coulomb_smoothing_m_per_s, 2.0 * p.coulomb_n * dt / m)
-        self.eye = np.eye(n)
         self.z: np.ndarray | None = None
         self.p_cov = np.diag([p.position_std_m**2, 1e-2, p.force_std_n**2, 1e4, 1e2])
 
@@ -217,30 +217,92 @@ class KalmanDerivatives:
 
     def update(self, y: Measurement) -> StateEstimate:
         f_meas = measured_effort(y, self.c)
-        meas = np.array([y.x_m, f_meas])
+        p = self.params
         if self.z is None:
             self.z = np.array([y.x_m, 0.0, f_meas, 0.0, -f_meas - self._friction_input(0.0)])
+            self._work = np.zeros((3, 5, 5))
+            kalman_step(self.z, self.p_cov, self.a_d, self.b_d, self.q_d, self.r, y.x_m, f_meas,
+                        p.coulomb_n, self.v_eps, self.gravity_n, False, self._work)
         else:
-            self.z = self.a_d @ self.z + self.b_d * self._friction_input(self.z[1])
-            self.p_cov = self.a_d @ self.p_cov @ self.a_d.T + self.q_d
-        innov = meas - self.h @ self.z
-        s = self.h @ self.p_cov @ self.h.T + self.r
-        gain = np.linalg.solve(s, self.h @ self.p_cov).T
-        self.z = self.z + gain @ innov
-        ikh = self.eye - gain @ self.h
-        self.p_cov = ikh @ self.p_cov @ ikh.T + gain @ self.r @ gain.T  # Joseph form
-        x, v, f, f_dot, d = self.z
-        p = self.params
+            kalman_step(self.z, self.p_cov, self.a_d, self.b_d, self.q_d, self.r, y.x_m, f_meas,
+                        p.coulomb_n, self.v_eps, self.gravity_n, True, self._work)
+        x, v, f, f_dot, d = self.z.tolist()
         a = (f + d - p.viscous_kg_per_s * v + self._friction_input(v)) / self.m
         j = (f_dot - p.viscous_kg_per_s * a) / self.m
         if math.isfinite(y.v_m_per_s):  # the rig's velocity signal (see the module docstring)
             v = y.v_m_per_s
-        return StateEstimate(float(x), float(v), float(a), float(j), float(f_meas), float(f_dot))
+        return StateEstimate(x, v, a, j, float(f_meas), f_dot)
 
     @property
     def disturbance_n(self) -> float:
         """Current estimate of the unmeasured force d, N."""
         return float(self.z[4]) if self.z is not None else 0.0
+
+
+@njit(cache=True)
+def kalman_step(z, p_cov, a_d, b_d, q_d, r, x_m, f_meas, coulomb_n, v_eps, gravity_n, predict,
+                work) -> None:
+    """One step of ``KalmanDerivatives`` in place on the state ``z`` and covariance ``p_cov``:
+    with ``predict`` the prediction (z = A z + b u(v), u the Coulomb and gravity input at the
+    estimated velocity; P = A P A' + Q), then the update on the measurements (x_m, f_meas) of
+    z[0] and z[2] (H selects them: S = H P H' + R is 2 x 2, the gain P H' S^-1), its covariance
+    in Joseph form. Plain loops on the 5 x 5 matrices: numpy's per-call cost was most of a
+    benchmark controller's step (~40 us of it in Python)."""
+    n = 5
+    tmp, ikh = work[0], work[1]
+    if predict:
+        u = -coulomb_n * math.tanh(z[1] / v_eps) + gravity_n
+        zn = work[2, 0]
+        for i in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += a_d[i, k] * z[k]
+            zn[i] = acc + b_d[i] * u
+        z[:] = zn
+        for i in range(n):  # tmp = A P
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += a_d[i, k] * p_cov[k, j]
+                tmp[i, j] = acc
+        for i in range(n):  # P = tmp A' + Q
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += tmp[i, k] * a_d[j, k]
+                p_cov[i, j] = acc + q_d[i, j]
+    # S = H P H' + R on the measured states 0 and 2; its inverse by the 2 x 2 formula
+    s00, s01 = p_cov[0, 0] + r[0, 0], p_cov[0, 2] + r[0, 1]
+    s10, s11 = p_cov[2, 0] + r[1, 0], p_cov[2, 2] + r[1, 1]
+    det = s00 * s11 - s01 * s10
+    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+    gain = work[2, 1:3]  # (2, 5): the gain's transpose
+    for i in range(n):
+        ph0, ph2 = p_cov[i, 0], p_cov[i, 2]  # (P H')[i]
+        gain[0, i] = ph0 * i00 + ph2 * i10
+        gain[1, i] = ph0 * i01 + ph2 * i11
+    e0, e1 = x_m - z[0], f_meas - z[2]
+    for i in range(n):
+        z[i] += gain[0, i] * e0 + gain[1, i] * e1
+    for i in range(n):  # I - K H
+        for j in range(n):
+            ikh[i, j] = (1.0 if i == j else 0.0)
+        ikh[i, 0] -= gain[0, i]
+        ikh[i, 2] -= gain[1, i]
+    for i in range(n):  # tmp = (I - K H) P
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += ikh[i, k] * p_cov[k, j]
+            tmp[i, j] = acc
+    for i in range(n):  # P = tmp (I - K H)' + K R K'
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += tmp[i, k] * ikh[j, k]
+            krk = (gain[0, i] * (r[0, 0] * gain[0, j] + r[0, 1] * gain[1, j])
+                   + gain[1, i] * (r[1, 0] * gain[0, j] + r[1, 1] * gain[1, j]))
+            p_cov[i, j] = acc + krk
 
 
 class DifferenceEstimator:
