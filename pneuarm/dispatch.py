@@ -30,6 +30,15 @@ from numba.core import types
 from numba.extending import intrinsic
 
 
+def entry_point(fn, *args) -> Callable:
+    """The compiled entry point of the njit function ``fn`` for the types of ``args`` (compiled
+    for them here): a call from Python that skips numba's dispatch, which types every argument
+    on every call (~3.5 us for a plant's 41 actuator constants). Every call must pass arguments
+    of these types."""
+    fn(*args)
+    return fn.overloads[tuple(fn.typeof_pyval(a) for a in args)].entry_point
+
+
 def generic(name: str, args: Sequence[str]) -> Callable:
     """A compiled function dispatched on the type of its first argument: a numba intrinsic
     (what compiled code calls; Python cannot) carrying ``register``, ``implementation`` and ``is_external``

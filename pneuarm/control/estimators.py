@@ -150,7 +150,8 @@ class KalmanParams(ParamSet):
 def measured_effort(y: Measurement, c) -> float:
     """The actuator effort in the controller's units: ``y.f_n`` where the axis adapter set it
     (an arm joint's torque, N m), else the piston force of the two pressures (eq. 9, N)."""
-    return y.f_n if math.isfinite(y.f_n) else pneumatic_force(y.p_a_pa, y.p_b_pa, c)
+    # (pneumatic_force's own body in Python: the same operations, without numba's dispatch)
+    return y.f_n if math.isfinite(y.f_n) else pneumatic_force.py_func(y.p_a_pa, y.p_b_pa, c)
 
 
 class KalmanDerivatives:

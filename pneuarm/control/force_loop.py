@@ -76,7 +76,7 @@ class ForcePID(ForceLoop):
 
     def force_of(self, y: Measurement) -> float:
         """Net pressure force from the two pressure sensors (eq. 9 without friction)."""
-        return pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
+        return pneumatic_force.py_func(y.p_a_pa, y.p_b_pa, self.c)  # (without numba's dispatch)
 
     def step(self, f_ref_n: float, y: Measurement) -> float:
         return force_pid_step(self.gains, self.state, f_ref_n, y.p_a_pa, y.p_b_pa)

@@ -17,6 +17,7 @@ from typing import ClassVar
 from pneuarm.control.base import Measurement, PlantInfo
 from pneuarm.control.estimators import Butterworth
 from pneuarm.control.force_loop import ForceLoop, register_force_loop
+from pneuarm.dispatch import entry_point
 from pneuarm.params import ParamSet, param
 from pneuarm.pneumatics.cylinder import actuator_const, force_rate_terms, pneumatic_force
 from pneuarm.pneumatics.valve import voltage_for_area
@@ -52,10 +53,12 @@ class ForceIOL(ForceLoop):
         self.prev_f_ref = math.nan
         self.area = 0.0
         self.w = 0.0
+        # force_rate_terms without numba's dispatch (its arguments: floats, the constants, a flag)
+        self._rate_terms = entry_point(force_rate_terms, 0.0, 0.0, 1e5, 1e5, self.c, True)
 
     def force_of(self, y: Measurement) -> float:
         """Net pressure force from the two pressure sensors (eq. 9 without friction)."""
-        return pneumatic_force(y.p_a_pa, y.p_b_pa, self.c)
+        return pneumatic_force.py_func(y.p_a_pa, y.p_b_pa, self.c)  # (without numba's dispatch)
 
     def step(self, f_ref_n: float, y: Measurement) -> float:
         p, c = self.params, self.c
@@ -70,9 +73,9 @@ class ForceIOL(ForceLoop):
         x = min(max(y.x_m, 0.0), c.stroke)
         p_a, p_b = max(y.p_a_pa, 1.0), max(y.p_b_pa, 1.0)
         # eq. 36: the drift does not depend on the flow direction; the numerator's sign picks it
-        _, drift = force_rate_terms(x, v, p_a, p_b, c, True)
+        _, drift = self._rate_terms(x, v, p_a, p_b, c, True)
         numerator = self.w - drift
-        gain, _ = force_rate_terms(x, v, p_a, p_b, c, numerator >= 0.0)
+        gain, _ = self._rate_terms(x, v, p_a, p_b, c, bool(numerator >= 0.0))
         area = numerator / gain if gain > 0.0 else math.copysign(self.a_lim, numerator)
         self.area = min(max(area, -self.a_lim), self.a_lim)
         return voltage_for_area(self.area, c.u_off, c.u_min, c.u_max, c.a_max)

@@ -20,6 +20,7 @@ from pneuarm.control.estimators import (
     ReferenceDerivatives,
     make_estimator,
 )
+from pneuarm.dispatch import entry_point
 from pneuarm.params import param
 from pneuarm.pneumatics.cylinder import actuator_const, force_rate_terms
 
@@ -53,6 +54,8 @@ class SlidingMode(Controller):
                                                p.derivative_cutoff_hz)
         self.s = 0.0
         self.saturated_steps = 0
+        # force_rate_terms without numba's dispatch (its arguments: floats, the constants, a flag)
+        self._rate_terms = entry_point(force_rate_terms, 0.0, 0.0, 1e5, 1e5, self.c, True)
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p, c = self.params, self.c
@@ -67,10 +70,10 @@ class SlidingMode(Controller):
         self.s = e_ddot + 2.0 * lam * e_dot + lam * lam * e  # eq. 54, n = 3
         x = min(max(est.x, 0.0), c.stroke)
         p_a, p_b = max(y.p_a_pa, 1.0), max(y.p_b_pa, 1.0)
-        _, drift = force_rate_terms(x, est.v, p_a, p_b, c, True)
+        _, drift = self._rate_terms(x, est.v, p_a, p_b, c, True)
         # eq. 57: dF/dt needed for x''' = x_d''' - 2 lambda e'' - lambda^2 e'
         numerator = m * (r_jerk - 2.0 * lam * e_ddot - lam * lam * e_dot) + b * acc - drift
-        gain, _ = force_rate_terms(x, est.v, p_a, p_b, c, numerator >= 0.0)
+        gain, _ = self._rate_terms(x, est.v, p_a, p_b, c, bool(numerator >= 0.0))
         u_eq = numerator / gain if gain > 0.0 else math.copysign(c.a_max, numerator)
         u = u_eq - p.k_sat_m2 * min(max(self.s / p.boundary_layer, -1.0), 1.0)  # eq. 56
         if abs(u) > c.a_max:
