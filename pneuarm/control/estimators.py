@@ -34,6 +34,7 @@ from numba import njit
 
 from pneuarm.control.base import Measurement, PlantInfo, Reference
 from pneuarm.control.linear_models import zoh_discretize
+from pneuarm.dispatch import entry_point
 from pneuarm.params import ParamSet, param
 from pneuarm.plants.force_loop_model import force_loop_model
 from pneuarm.pneumatics.cylinder import actuator_const, pneumatic_force
@@ -221,12 +222,14 @@ class KalmanDerivatives:
         p = self.params
         if self.z is None:
             self.z = np.array([y.x_m, 0.0, f_meas, 0.0, -f_meas - self._friction_input(0.0)])
-            self._work = np.zeros((3, 5, 5))
-            kalman_step(self.z, self.p_cov, self.a_d, self.b_d, self.q_d, self.r, y.x_m, f_meas,
-                        p.coulomb_n, self.v_eps, self.gravity_n, False, self._work)
+            self._model = KalmanModel(self.a_d, self.b_d, self.q_d, self.r, float(p.coulomb_n),
+                                      float(self.v_eps), float(self.gravity_n), np.zeros((3, 5, 5)))
+            # kalman_step's entry point (compiled on copies: its first call steps them)
+            self._step = entry_point(kalman_step, self._model, self.z.copy(), self.p_cov.copy(),
+                                     0.0, 0.0, False)
+            self._step(self._model, self.z, self.p_cov, float(y.x_m), float(f_meas), False)
         else:
-            kalman_step(self.z, self.p_cov, self.a_d, self.b_d, self.q_d, self.r, y.x_m, f_meas,
-                        p.coulomb_n, self.v_eps, self.gravity_n, True, self._work)
+            self._step(self._model, self.z, self.p_cov, float(y.x_m), float(f_meas), True)
         x, v, f, f_dot, d = self.z.tolist()
         a = (f + d - p.viscous_kg_per_s * v + self._friction_input(v)) / self.m
         j = (f_dot - p.viscous_kg_per_s * a) / self.m
@@ -240,9 +243,21 @@ class KalmanDerivatives:
         return float(self.z[4]) if self.z is not None else 0.0
 
 
+class KalmanModel(NamedTuple):
+    """``KalmanDerivatives``' discrete model as ``kalman_step`` reads it."""
+
+    a_d: np.ndarray  # (5, 5) transition
+    b_d: np.ndarray  # (5,) input (the Coulomb and gravity force)
+    q_d: np.ndarray  # (5, 5) process noise covariance
+    r: np.ndarray  # (2, 2) measurement noise covariance
+    coulomb_n: float
+    v_eps: float  # the Coulomb term's smoothing velocity
+    gravity_n: float
+    work: np.ndarray  # (3, 5, 5) scratch
+
+
 @njit(cache=True)
-def kalman_step(z, p_cov, a_d, b_d, q_d, r, x_m, f_meas, coulomb_n, v_eps, gravity_n, predict,
-                work) -> None:
+def kalman_step(model, z, p_cov, x_m, f_meas, predict) -> None:
     """One step of ``KalmanDerivatives`` in place on the state ``z`` and covariance ``p_cov``:
     with ``predict`` the prediction (z = A z + b u(v), u the Coulomb and gravity input at the
     estimated velocity; P = A P A' + Q), then the update on the measurements (x_m, f_meas) of
@@ -250,9 +265,10 @@ def kalman_step(z, p_cov, a_d, b_d, q_d, r, x_m, f_meas, coulomb_n, v_eps, gravi
     in Joseph form. Plain loops on the 5 x 5 matrices: numpy's per-call cost was most of a
     benchmark controller's step (~40 us of it in Python)."""
     n = 5
+    a_d, b_d, q_d, r, work = model.a_d, model.b_d, model.q_d, model.r, model.work
     tmp, ikh = work[0], work[1]
     if predict:
-        u = -coulomb_n * math.tanh(z[1] / v_eps) + gravity_n
+        u = -model.coulomb_n * math.tanh(z[1] / model.v_eps) + model.gravity_n
         zn = work[2, 0]
         for i in range(n):
             acc = 0.0
