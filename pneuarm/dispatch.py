@@ -30,13 +30,23 @@ from numba.core import types
 from numba.extending import intrinsic
 
 
-def entry_point(fn, *args) -> Callable:
-    """The compiled entry point of the njit function ``fn`` for the types of ``args`` (compiled
-    for them here): a call from Python that skips numba's dispatch, which types every argument
-    on every call (~3.5 us for a plant's 41 actuator constants). Every call must pass arguments
+def compiled_entry(fn, args: Sequence) -> Callable | None:
+    """The entry point of the njit function ``fn``'s compilation for the types of ``args``
+    (None: not compiled for them, or ``fn`` is no numba dispatcher): a call from Python that
+    skips numba's dispatch, which types every argument on every call (~3.5 us for a plant's 41
+    actuator constants, ~30 us for the compiled loop's records). Every call must pass arguments
     of these types."""
+    if not hasattr(fn, "overloads"):
+        return None
+    compiled = fn.overloads.get(tuple(fn.typeof_pyval(a) for a in args))
+    return None if compiled is None else compiled.entry_point
+
+
+def entry_point(fn, *args) -> Callable:
+    """``compiled_entry`` of ``fn`` for the types of ``args``, compiled for them here (by a call
+    on ``args``: their values must be safe to step)."""
     fn(*args)
-    return fn.overloads[tuple(fn.typeof_pyval(a) for a in args)].entry_point
+    return compiled_entry(fn, args)
 
 
 def generic(name: str, args: Sequence[str]) -> Callable:

@@ -31,7 +31,7 @@ from numba import njit, types
 from numba.extending import register_jitable
 
 from pneuarm import invariants as inv
-from pneuarm.dispatch import generic
+from pneuarm.dispatch import compiled_entry, generic
 from pneuarm.pneumatics.cylinder import (
     ActuatorConst,
     actuator_substep,
@@ -353,12 +353,9 @@ class KernelStepper:
         if entry is not None and entry[0] is self.kernel and entry[1] is u_cmd and type(n) is int:
             code = entry[2](self.kernel, n, u_cmd)
         else:
-            step = self._step
-            code = step(self.kernel, n, u_cmd)
-            compiled = None
-            if hasattr(step, "overloads") and type(n) is int:
-                compiled = step.overloads.get(tuple(step.typeof_pyval(a) for a in (self.kernel, n, u_cmd)))
-            self._entry = None if compiled is None else (self.kernel, u_cmd, compiled.entry_point)
+            code = self._step(self.kernel, n, u_cmd)
+            entry = compiled_entry(self._step, (self.kernel, n, u_cmd)) if type(n) is int else None
+            self._entry = None if entry is None else (self.kernel, u_cmd, entry)
         if code:
             raise self.violation(code)
 

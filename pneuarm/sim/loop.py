@@ -39,6 +39,7 @@ import numpy as np
 from pneuarm import arguments as check
 from pneuarm.control.base import D_FF, D_STEP, D_T, Controller, compiled_step
 from pneuarm.control.force_loop import make_force_loop
+from pneuarm.dispatch import compiled_entry
 from pneuarm.invariants import SimulationDiverged
 from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.references import kernel_spec
@@ -479,10 +480,8 @@ class ClosedLoop:
                 and all(map(operator.is_, last[1], key))):
             return last[2](i, k, *records)
         done = runner(i, k, *records)
-        compiled = None
-        if hasattr(runner, "overloads"):  # (a test's counting wrapper has none)
-            compiled = runner.overloads.get(tuple(runner.typeof_pyval(a) for a in (i, k, *records)))
-        self._entry = (runner, key, runner if compiled is None else compiled.entry_point)
+        entry = compiled_entry(runner, (i, k, *records))  # (None for a test's counting wrapper)
+        self._entry = (runner, key, runner if entry is None else entry)
         return done
 
     def run_compiled(self, ct, i: int, k: int, rec: TickRecord) -> tuple[int, int | None]:
