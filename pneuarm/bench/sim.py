@@ -115,11 +115,14 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     def make_controller():
         return registry()[axis.controller](axis.controller_params)
 
+    def pid_1khz():
+        return registry()[axis.controller](axis.controller_params.replace(rate_hz=1000.0))
+
     def python_controller():
         """The PID at 1 kHz stepping in Python at every tick (its compiled step withheld):
         what a user's controller without a compiled step costs, the loop's Python around it
-        included (one compiled span per tick)."""
-        c = registry()[axis.controller](axis.controller_params.replace(rate_hz=1000.0))
+        included (every tick a Python tick: MIN_COMPILED_TICKS)."""
+        c = pid_1khz()
         c.compiled_step = lambda: None
         return c
 
@@ -147,8 +150,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
                                compiled=False).real_time_factor)
         rtf_hw.append(simulate(hw_plant, make_controller(), reference, sim_seconds).real_time_factor)
         rtf_pyctl.append(simulate(plant, python_controller(), reference, sim_seconds).real_time_factor)
-        rtf_ctl1k.append(simulate(plant, registry()[axis.controller](
-            axis.controller_params.replace(rate_hz=1000.0)), reference, sim_seconds).real_time_factor)
+        rtf_ctl1k.append(simulate(plant, pid_1khz(), reference, sim_seconds).real_time_factor)
         tracked.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))]))
         still.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))], still=True))
     best_bare = max(max(b) for b in bare)
