@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 from absl.testing import absltest
@@ -299,6 +300,34 @@ def test_a_control_step_is_one_physics_step_of_compiled_ticks():
     assert runner.tick == 201
     with pytest.raises(ValueError, match="nstep = 3: must be a positive multiple of the 5"):
         physics.step(3)
+
+
+def test_a_mujoco_warning_in_the_ticks_is_a_physics_error():
+    """A MuJoCo warning counted during a control step's ticks raises dm_control's
+    PhysicsError naming it (LoopPhysics checks the counters only when they changed), and
+    inside ``suppress_physics_errors`` it is logged, not raised; a step without one passes."""
+    from dm_control.rl.control import PhysicsError
+
+    env = _fixed_env()
+    env.reset()
+    env.step(np.full(2, 5.3))
+    physics = env.physics
+    loop = physics.runner.loop
+    run_ticks = loop.run_ticks
+
+    def warn(*args):
+        done = run_ticks(*args)
+        physics.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number += 1
+        return done
+
+    loop.run_ticks = warn
+    with pytest.raises(PhysicsError, match="Warning\\(s\\) raised: mjWARN_BADQACC"):
+        physics.step()
+    with physics.suppress_physics_errors():
+        physics.step()  # logged
+    assert physics.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number == 2
+    loop.run_ticks = run_ticks
+    physics.step()  # no new warning: no error
 
 
 def test_a_diverged_loop_is_a_physics_error():

@@ -233,6 +233,8 @@ class PneumaticArmTask(composer.Task):
         self.dynamics = self.plant.dynamics
         self._d = physics.data.ptr
         self._ee_site = physics.model.ptr.site("end_effector").id
+        width = self.plant.states.shape[1]
+        self._pressures_at = np.array([STATE_P_A, STATE_P_B, width + STATE_P_A, width + STATE_P_B])
 
     @property
     def states(self) -> np.ndarray:
@@ -320,10 +322,12 @@ class PneumaticArmTask(composer.Task):
 
     def before_step(self, physics, action, random_state) -> None:
         action = np.asarray(action, float)
-        if action.shape != (2,) or not np.all(np.isfinite(action)):
+        if action.shape != (2,):
             raise ValueError(f"action = {action!r}: must be two finite numbers")
-        for ctrl, value in zip(self.actions, action):
-            ctrl.value = float(value)
+        a0, a1 = action.tolist()
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            raise ValueError(f"action = {action!r}: must be two finite numbers")
+        self.actions[0].value, self.actions[1].value = a0, a1
 
     @property
     def u_volts(self) -> np.ndarray:
@@ -345,7 +349,8 @@ class PneumaticArmTask(composer.Task):
 
     def pressures(self) -> np.ndarray:
         """[p1a, p1b, p2a, p2b], Pa (absolute)."""
-        return self.plant.states[:, [STATE_P_A, STATE_P_B]].ravel()  # (a list index: a copy)
+        states = self.plant.states  # (2, STATE_SIZE): the flat indices of the four pressures
+        return states.take(self._pressures_at)  # (a copy)
 
     def moment_arms(self) -> np.ndarray:
         """Moment arms ds/dθ at the current angles (the plant's table), m/rad."""
@@ -494,24 +499,37 @@ class JointTracking(PneumaticArmTask):
         self.references = refs
 
     def reference(self) -> np.ndarray:
+        return np.array(self._references_now())
+
+    def _references_now(self) -> tuple[float, float]:
         t = self._d.time
-        return np.array([float(r(t)) for r in self.references])
+        r0, r1 = self.references
+        return float(r0(t)), float(r1(t))
+
+    def _errors_now(self) -> tuple[float, float]:
+        """The two joint tracking errors now, rad (floats: numpy's values)."""
+        (q0, q1), (r0, r1) = self.plant.theta_now(), self._references_now()
+        return q0 - r0, q1 - r1
 
     def _goal_observation(self) -> np.ndarray:
         return self.reference()
 
     def _goal_reward(self) -> float:
-        e = (self.theta() - self.reference()) / self.tracking.error_scale_rad
-        g = np.exp(-0.5 * e**2)
-        return float((g[0] + g[1]) / 2.0)  # the mean of the two (as np.mean sums two: exactly)
+        s = self.tracking.error_scale_rad
+        e0, e1 = self._errors_now()
+        e0, e1 = e0 / s, e1 / s
+        # numpy's e**2 is e * e (Python's pow differs in the last bit), and numpy's exp
+        # (math.exp differs from it in the last bit for about 1 value in 2000)
+        g0, g1 = np.exp(np.array((-0.5 * (e0 * e0), -0.5 * (e1 * e1)))).tolist()
+        return (g0 + g1) / 2.0  # the mean of the two (as np.mean sums two: exactly)
 
     def _goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self._range_bounds()
 
     def distance(self) -> float:
         """The largest joint tracking error now, rad."""
-        e = self.theta() - self.reference()
-        return max(abs(float(e[0])), abs(float(e[1])))
+        e0, e1 = self._errors_now()
+        return max(abs(e0), abs(e1))
 
     @property
     def success_tolerance(self) -> float:

@@ -17,6 +17,8 @@ its plant's own MuJoCo data).
 
 from __future__ import annotations
 
+import numpy as np
+
 from pneuarm.gl import quiet_backend_probe
 from pneuarm.invariants import SimulationDiverged
 from pneuarm.sim.loop import ClosedLoop, TickRecord
@@ -100,34 +102,86 @@ class LoopPhysics(mjcf.Physics):
             if rest or ticks < 1:
                 raise ValueError(f"nstep = {nstep!r}: must be a positive multiple of the "
                                  f"{self._substeps_per_tick} MuJoCo timesteps of one fast tick")
-        with self.check_invalid_state():
-            try:
-                runner.advance(ticks)
-            except SimulationDiverged as exc:
-                raise control.PhysicsError(str(exc)) from exc
+        warnings = self._warnings  # MuJoCo's warning counters (dm_control's view of them)
+        before = warnings.tolist()
+        try:
+            runner.advance(ticks)
+        except SimulationDiverged as exc:
+            raise control.PhysicsError(str(exc)) from exc
+        if warnings.tolist() != before:  # dm_control's check on the counters before the ticks
+            check = self.check_invalid_state()  # (its exit raises PhysicsError, or logs it
+            check.__enter__()  # inside suppress_physics_errors; ~4 us a call, paid only here)
+            self._warnings_before[:] = before
+            check.__exit__(None, None, None)
 
 
 class _ControlStepUpdater(updater.Updater):
-    """composer's observation updater, with its shortcut for an observable read once per
-    control step (every step, undelayed, one value buffered: scheduled for the step's end)
-    also when a control step is one physics step; composer plans those through its general
-    schedule (a fifth of a control step's Python on the arm). The others go that way."""
+    """composer's observation updater, with a direct path for an observable read once per
+    control step when a control step is one physics step (every step, undelayed, one value
+    buffered, no aggregator, the singleton buffer dimension stripped: every observable of the
+    arm's tasks): its value is evaluated at the step's end (``update``, in the observables'
+    order: a corruptor's draws are composer's) and handed out as composer's buffer would, a
+    fresh array of the callable's value (composer plans such an observable through its general
+    schedule and a buffer of one: a third of a control step's Python on the arm). The others
+    go composer's way."""
+
+    _direct: dict | None = None  # name -> the latest value of each direct observable
+    _fresh = False  # whether no get_observation has handed out the latest values yet
+
+    def reset(self, physics, random_state) -> None:
+        super().reset(physics, random_state)
+        self._plan, self._direct = [], None
+        if self._is_nested or not self._strip_singleton_buffer_dim:
+            return
+        direct = {}
+        for name, enabled in self._enabled_structure.items():
+            simple = (enabled.update_interval == updater.DEFAULT_UPDATE_INTERVAL
+                      and enabled.delay == updater.DEFAULT_DELAY and enabled.buffer_size == 1
+                      and enabled.observable.aggregator is None)
+            if simple:  # the value reset inserted, as the buffer's read gives it
+                direct[name] = enabled.buffer.read(0)
+            self._plan.append((name, enabled, simple))
+        self._direct, self._fresh = direct, True
+        self._general = [enabled for _, enabled, simple in self._plan if not simple]
 
     def prepare_for_next_control_step(self) -> None:
-        general = []
-        for enabled in self._enabled_list or ():
-            if (enabled.update_interval == updater.DEFAULT_UPDATE_INTERVAL
-                    and enabled.delay == updater.DEFAULT_DELAY and enabled.buffer_size == 1
-                    and not enabled.update_schedule):
-                enabled.update_schedule.append((self._step_counter + 1, updater.DEFAULT_DELAY))
+        if self._direct is None:
+            super().prepare_for_next_control_step()
+            return
+        everything, self._enabled_list = self._enabled_list, self._general
+        try:
+            super().prepare_for_next_control_step()
+        finally:
+            self._enabled_list = everything
+
+    def update(self) -> None:
+        if self._direct is None:
+            super().update()
+            return
+        self._step_counter += 1
+        step, direct = self._step_counter, self._direct
+        for name, enabled, simple in self._plan:
+            if simple:
+                direct[name] = np.array(enabled.observation_callable())
+            elif enabled.update_schedule and enabled.update_schedule[0][0] == step:
+                timestamp, delay = enabled.update_schedule.popleft()
+                enabled.buffer.insert(timestamp, delay, enabled.observation_callable())
+        self._fresh = True
+
+    def get_observation(self):
+        if self._direct is None:
+            return super().get_observation()
+        direct, fresh, step = self._direct, self._fresh, self._step_counter
+        out = type(self._enabled_structure)()
+        for name, enabled, simple in self._plan:
+            if simple:  # handed out once as is, then as copies (composer's reads are fresh)
+                out[name] = direct[name] if fresh else direct[name].copy()
             else:
-                general.append(enabled)
-        if general or self._enabled_list is None:
-            everything, self._enabled_list = self._enabled_list, general
-            try:
-                super().prepare_for_next_control_step()
-            finally:
-                self._enabled_list = everything
+                value = enabled.buffer.read(step)
+                agg = enabled.observable.aggregator
+                out[name] = agg(value) if agg else value
+        self._fresh = False
+        return out
 
 
 class LoopEnvironment(composer.Environment):

@@ -181,9 +181,10 @@ class ArmPlant(HandPlant, SitePushes):
         self._qadr = np.array([m.joint(p).qposadr[0] for p in PISTONS], np.int64)
         self._dadr = np.array([m.joint(p).dofadr[0] for p in PISTONS], np.int64)
         self._cadr = np.array([m.actuator(f"{p}_force").id for p in PISTONS], np.int64)
-        self._qj = [m.joint(j).qposadr[0] for j in JOINTS]
-        self._dj = [m.joint(j).dofadr[0] for j in JOINTS]
-        self._qp = [m.joint(p).qposadr[0] for p in PISTONS]
+        self._qj = [int(m.joint(j).qposadr[0]) for j in JOINTS]
+        self._dj = [int(m.joint(j).dofadr[0]) for j in JOINTS]
+        self._qp = [int(m.joint(p).qposadr[0]) for p in PISTONS]
+        self._at = tuple(np.array(a, np.int64) for a in (self._qj, self._dj, self._qp))  # (take)
         self.hand = Hand(m, self.data, HAND_PARK)
         self._push_body = {k: m.site(s).bodyid[0] for k, s in PUSH_SITES.items()}
         self._push_site = {k: m.site(s).id for k, s in PUSH_SITES.items()}
@@ -406,15 +407,20 @@ class ArmPlant(HandPlant, SitePushes):
 
     @property
     def theta(self) -> np.ndarray:
-        return self.data.qpos[self._qj]  # (a list index: a copy)
+        return self.data.qpos.take(self._at[0])  # (a copy)
+
+    def theta_now(self) -> tuple[float, float]:
+        """The two joint angles now, rad, as floats."""
+        q = self.data.qpos
+        return float(q[self._qj[0]]), float(q[self._qj[1]])
 
     @property
     def theta_dot(self) -> np.ndarray:
-        return self.data.qvel[self._dj]
+        return self.data.qvel.take(self._at[1])
 
     @property
     def strokes(self) -> np.ndarray:
-        return self.data.qpos[self._qp]
+        return self.data.qpos.take(self._at[2])
 
     def moment_arms(self, theta: np.ndarray | None = None) -> np.ndarray:
         """Exact moment arms ds/dθ (m/rad) at θ (default: the measured angles).
