@@ -49,6 +49,34 @@ def entry_point(fn, *args) -> Callable:
     return compiled_entry(fn, args)
 
 
+class DirectCall:
+    """``fn(*args)`` for a Python caller, through the entry point of the last call's argument
+    types (``compiled_entry``) while the record arguments (at ``records``) are the last call's
+    objects: a record's object fixes its type; the other arguments must keep theirs (arrays of
+    one dtype, dimension and layout; floats; ints). A record replaced (a plant's kernel grown
+    by the hand) goes through numba's dispatch once more.
+
+    Parameters
+    ----------
+    fn : an njit function.
+    records : the positions of its record arguments.
+    """
+
+    def __init__(self, fn, records: Sequence[int]) -> None:
+        self.fn, self.records = fn, tuple(records)
+        self._last: tuple = ()
+        self._entry: Callable | None = None
+
+    def __call__(self, *args):
+        last, entry = self._last, self._entry
+        if entry is not None and all(args[k] is r for k, r in zip(self.records, last)):
+            return entry(*args)
+        out = self.fn(*args)
+        self._entry = compiled_entry(self.fn, args)
+        self._last = tuple(args[k] for k in self.records)
+        return out
+
+
 def generic(name: str, args: Sequence[str]) -> Callable:
     """A compiled function dispatched on the type of its first argument: a numba intrinsic
     (what compiled code calls; Python cannot) carrying ``register``, ``implementation`` and ``is_external``

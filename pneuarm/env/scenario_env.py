@@ -209,7 +209,7 @@ class ScenarioGymEnv(gym.Env):
         ctx = self.plant.control_state()
         t = self.runner.tick / FAST_HZ
         q, q_dot = ctx.q.tolist(), ctx.q_dot.tolist()
-        pressures = self.plant.states[:, (STATE_P_A, STATE_P_B)].tolist()
+        pressures = self.plant.states[:, STATE_P_A:STATE_P_B + 1].tolist()  # (adjacent columns)
         rows = []
         for j, ax in enumerate(self.axes):
             rows += [q[j], q_dot[j], *pressures[j], float(ax.reference(t))]

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from pneuarm import arguments as arg
+from pneuarm.dispatch import DirectCall
 from pneuarm.entity_table import EntityTable
 from pneuarm.params import ActuatorParams, SensorParams, TimingParams
 from pneuarm.plants.arm import geometry as geo
@@ -218,6 +219,7 @@ class ArmPlant(HandPlant, SitePushes):
         self._readout = ArmReadout(self._sensing, self._joint_tables, np.array(self._qp, np.int64),
                                    theta_of_stroke)
         self._control_tables, self._control = self._design_tables()
+        self._control_state_call = DirectCall(joint_control_state, records=(2,))
         self._y = np.zeros((2, Y_SIZE))  # the measurement rows (measure, the compiled ticks)
         self._ee_site = m.site("end_effector").id
         self._frame_ids = [m.site(name).id for name in FRAME_SITES]
@@ -379,7 +381,7 @@ class ArmPlant(HandPlant, SitePushes):
         arms and gravity torques, once per controller tick (compiled: the same tables as
         ``moment_arms`` and ``gravity_torque``)."""
         out = np.empty((4, 2))
-        joint_control_state(self.data.qpos, self.data.qvel, self._control_tables, out)
+        self._control_state_call(self.data.qpos, self.data.qvel, self._control_tables, out)
         if differentiated(self._sensing):
             out[1] = self._sensing.v
         return ControlState(out[0], out[1], out[2], out[3])

@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 from pneuarm import arguments as arg
+from pneuarm.dispatch import DirectCall
 from pneuarm.entity_table import EntityTable
 from pneuarm.params import SensorParams
 from pneuarm.plants.base import Axis, ControlState, SitePushes
@@ -192,6 +193,7 @@ class CustomPlant(HandPlant, SitePushes):
         self._control_data = sd = mujoco.MjData(m)
         self._control = CylinderControl(self._readout, m._address, sd._address, sd.qpos, sd.qvel,
                                         np.zeros(m.nv))
+        self._control_state_call = DirectCall(control_state_now, records=(0, 1))
         ticks = PlantTicks(kernel, self._readout, self._control, gather, self._y)
         self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
@@ -347,7 +349,7 @@ class CustomPlant(HandPlant, SitePushes):
         (``pneuarm.plants.custom.readout.cylinder_control_state``; ``gravity_torque`` and
         ``moment_arms`` give the same numbers)."""
         out = np.full((4, len(self.axes)), math.nan)
-        control_state_now(self._control, self._advance.kernel, out)
+        self._control_state_call(self._control, self._advance.kernel, out)
         return ControlState(out[0], out[1], out[2], out[3])
 
     def trace_row(self) -> tuple[float, ...]:
