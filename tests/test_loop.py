@@ -491,3 +491,38 @@ def test_the_runner_is_called_through_its_entry_point_while_the_records_stay():
     assert runner is compiled.run_ticks
     assert entry in [c.entry_point for c in compiled.run_ticks.overloads.values()]
     assert paths.count("same") >= 25, paths
+
+
+def test_a_direct_call_follows_its_record_and_agrees_with_the_dispatcher():
+    """``DirectCall`` (a plant's control state from Python): the entry point of the last
+    call's types while the record is the same object, numba's dispatch again for a new record,
+    of another type too; every call's result is the njit function's."""
+    from typing import NamedTuple
+
+    from numba import njit
+
+    from pneuarm.dispatch import DirectCall
+
+    class Gains(NamedTuple):
+        k: np.ndarray
+
+    class Offset(NamedTuple):
+        k: np.ndarray
+        c: float
+
+    @njit
+    def apply(x, rec, out):
+        for i in range(len(x)):
+            out[i] = rec.k[i] * x[i]
+        return out.sum()
+
+    call = DirectCall(apply, records=(1,))
+    x, out = np.array([1.0, 2.0]), np.zeros(2)
+    first = Gains(np.array([3.0, 4.0]))
+    assert call(x, first, out) == 11.0 and call._entry is not None
+    entry = call._entry
+    assert call(np.array([2.0, 0.5]), first, out) == 8.0 and call._entry is entry
+    other = Offset(np.array([-1.0, 1.0]), 2.0)  # another record type: dispatched, a new entry
+    assert call(x, other, out) == 1.0 and call._entry is not entry
+    assert out.tolist() == [-1.0, 2.0]
+    assert call(x, first, out) == apply(x, first, np.zeros(2))
