@@ -110,9 +110,10 @@ def known_keywords(where: str, kwargs: Mapping[str, Any], known: Iterable[str]) 
 
 def vector(name: str, value: Any, length: int) -> np.ndarray:
     """``length`` finite numbers (a list, tuple or array; a single number when ``length`` is 1)."""
-    if (isinstance(value, np.ndarray) and value.shape == (length,) and value.dtype.kind in "fiu"
-            and np.isfinite(value).all()):  # the common case, checked at once (an env's step)
-        return value.astype(np.float64)
+    if isinstance(value, np.ndarray) and value.shape == (length,) and value.dtype.kind in "fiu":
+        items = value.tolist()  # the common case (an env's step): a few numbers, checked as floats
+        if all(map(math.isfinite, items)):
+            return np.array(items, np.float64)
     if isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool) and length == 1:
         value = [value]
     items = sequence(name, list(value) if isinstance(value, np.ndarray) else value,
