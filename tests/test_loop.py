@@ -526,3 +526,35 @@ def test_a_direct_call_follows_its_record_and_agrees_with_the_dispatcher():
     assert call(x, other, out) == 1.0 and call._entry is not entry
     assert out.tolist() == [-1.0, 2.0]
     assert call(x, first, out) == apply(x, first, np.zeros(2))
+
+
+@pytest.mark.parametrize("where", ["angle", "chamber"])
+def test_a_non_finite_state_stops_the_python_ticks_naming_plant_and_time(where):
+    """The loop's head checks the state every controller stepping sees: a NaN position or an
+    infinite chamber state ends the run with SimulationDiverged naming the plant and the time
+    of the tick, before any controller steps on it."""
+    from pneuarm.invariants import SimulationDiverged
+
+    plant = Testbed()
+    control_state = plant.control_state
+    ctrl = make_controller("pid")
+    seen = []
+    step = ctrl.step
+
+    def record(t, y, ref):
+        seen.append(t)
+        return step(t, y, ref)
+
+    def poisoned():
+        ctx = control_state()
+        if plant.data.time > 0.055:
+            if where == "angle":
+                ctx.q[0] = math.nan
+            else:
+                plant.states[0, 3] = math.inf
+        return ctx
+
+    plant.control_state, ctrl.step = poisoned, record
+    with pytest.raises(SimulationDiverged, match=r"non-finite state of testbed at t = 0\.0600 s"):
+        run_loop(plant, [AxisLoop(ctrl, Constant(0.0254))], 0.2, compiled=False)
+    assert max(seen) == pytest.approx(0.05)

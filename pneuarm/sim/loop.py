@@ -264,8 +264,9 @@ class ClosedLoop:
             if any(stepping):  # the state every controller stepping now sees
                 ctx = control_state()
                 # a NaN or an infinity anywhere makes the sums non-finite (no overflow at
-                # these magnitudes); cheaper than isfinite on each array
-                if not math.isfinite(float(ctx.q.sum()) + float(plant.states.sum())):
+                # these magnitudes); cheaper than isfinite on each array, and Python's sum of
+                # a few dozen floats cheaper than numpy's
+                if not math.isfinite(sum(ctx.q.tolist()) + sum(plant.states.ravel().tolist())):
                     raise SimulationDiverged(f"non-finite state of {plant.name} at t = {t:.4f} s")
             for j in n_ax:
                 if stepping[j]:
