@@ -357,3 +357,55 @@ def test_a_diverged_loop_is_a_physics_error():
         genv.step(np.full(2, 5.3))
     genv.reset(seed=0)
     genv.step(np.full(2, 5.3))  # a new episode steps again
+
+
+@pytest.mark.parametrize("options", [
+    {},  # every observable on the direct path
+    {"theta_rad": {"delay": 2}, "pressure_pa": {"buffer_size": 3, "aggregator": "mean"},
+     "stroke_m": {"update_interval": 2}},  # composer's schedule for these three
+])
+def test_observations_equal_composers_own_updater(options, monkeypatch):
+    """LoopEnvironment's observation updater (a direct path for the once-per-step observables)
+    gives composer's observations, as its own updater gives them, bit for bit: with sensor
+    noise (the corruptors' draws in order), observables delayed, buffered, aggregated and
+    updated every other step on composer's schedule, over two episodes; a value handed out is
+    the caller's (a second read is a fresh array)."""
+    from dm_control.composer.observation import updater
+
+    from pneuarm.env.physics import LoopEnvironment, _ControlStepUpdater
+
+    sensors = SensorParams(position_noise_m=3e-6, pressure_noise_pa=500.0, force_noise_n=0.1)
+
+    def run(stock: bool) -> list:
+        if stock:  # composer's own updater
+            monkeypatch.setattr(LoopEnvironment, "_make_observation_updater",
+                                lambda self: updater.Updater(self._task.observables, 1, True, False))
+        env = make_env(seed=3, params=ArmTaskParams(time_limit_s=0.05), sensors=sensors)
+        for name, opts in options.items():
+            env.task.observables[name].configure(**opts)
+        out, rng = [], np.random.default_rng(0)
+        for _ in range(2):
+            ts = env.reset()
+            out.append(ts.observation)
+            while not ts.last():
+                ts = env.step(rng.uniform(0.0, 10.0, 2))
+                out.append(ts.observation)
+        made = type(env._observation_updater)
+        assert made is (updater.Updater if stock else _ControlStepUpdater)
+        if not stock:  # the configured ones on composer's schedule, the rest direct
+            plan = env._observation_updater._plan
+            assert {name for name, _, simple in plan if not simple} == set(options)
+        monkeypatch.undo()
+        again = env._observation_updater.get_observation()
+        assert all(again[k] is not out[-1][k] for k in again)
+        for k in again:
+            np.testing.assert_array_equal(again[k], out[-1][k])
+        return out
+
+    mine, stock = run(False), run(True)
+    assert len(mine) == len(stock) == 12
+    for a, b in zip(mine, stock):
+        assert list(a) == list(b)
+        for k in a:
+            assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
