@@ -167,6 +167,14 @@ def _scenario_traces(name, sets=()):
                        "sensors.pressure_cutoff_hz=160", "sensors.velocity=differentiated"), 0.99),
     ("testbed-sine", ("duration_s=0.5", "plant.preset=hardware", "controller=smc"), 0.0),  # a
     # held input under output timing: Python
+    # the impedance controller's compiled step (its Kalman filter; eq. 50 and the simple form),
+    # on a piston axis with noisy sensors and on the arm's joints (joint adapters, gravity
+    # feedforward); with the difference estimator it steps in Python
+    ("testbed-sine", ("duration_s=1.0", "controller=impedance", "plant.preset=hardware"), 0.99),
+    ("testbed-sine", ("duration_s=0.5", "controller=impedance", "controller.form=simple"), 0.99),
+    ("testbed-sine", ("duration_s=0.5", "controller=impedance", "controller.estimator=fd"), 0.85),
+    ("arm-track", ("duration_s=1.0", "joints.theta13.controller=impedance",
+                   "joints.theta35.controller=impedance"), 0.99),
 ])
 def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, fraction):
     """The same run with the ticks between controller steps compiled and with every tick in
@@ -194,6 +202,7 @@ def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, frac
 @pytest.mark.parametrize(("sets", "calls"), [
     ((), 8),                          # the PID's ticks compiled: a call per COMPILED_SPAN_S
     (("controller=lqt",), 200),       # a controller stepped in Python: a call per period
+    (("controller=impedance",), 8),   # its first step in Python (the Kalman filter's start)
     (("controller.rate_hz=250",), 8),
 ])
 def test_position_pid_steps_in_the_compiled_ticks(runner_calls, sets, calls):

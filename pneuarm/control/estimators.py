@@ -31,13 +31,15 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 import scipy.linalg as sla
 from numba import njit
+from numba.extending import register_jitable
 
 from pneuarm.control.base import Measurement, PlantInfo, Reference
 from pneuarm.control.linear_models import zoh_discretize
 from pneuarm.dispatch import entry_point
 from pneuarm.params import ParamSet, param
 from pneuarm.plants.force_loop_model import force_loop_model
-from pneuarm.pneumatics.cylinder import actuator_const, pneumatic_force
+from pneuarm.pneumatics.cylinder import ActuatorConst, actuator_const, pneumatic_force
+from pneuarm.signals import Y_F, Y_PA, Y_PB, Y_V, Y_X
 
 ESTIMATORS = ("kalman", "fd")
 REFERENCE_DERIVATIVES = ("analytic", "filtered")
@@ -242,6 +244,17 @@ class KalmanDerivatives:
         """Current estimate of the unmeasured force d, N."""
         return float(self.z[4]) if self.z is not None else 0.0
 
+    def compiled(self) -> KalmanEstimate | None:
+        """The filter as a compiled step reads it (``kalman_estimate``: the same state and
+        covariance arrays, stepped in place), None before its first ``update`` (which
+        initialises the state from the first measurement)."""
+        if self.z is None:
+            return None
+        if getattr(self, "_compiled", None) is None:
+            self._compiled = KalmanEstimate(self._model, self.z, self.p_cov, self.c,
+                                            float(self.params.viscous_kg_per_s), float(self.m))
+        return self._compiled
+
 
 class KalmanModel(NamedTuple):
     """``KalmanDerivatives``' discrete model as ``kalman_step`` reads it."""
@@ -320,6 +333,34 @@ def kalman_step(model, z, p_cov, x_m, f_meas, predict) -> None:
             krk = (gain[0, i] * (r[0, 0] * gain[0, j] + r[0, 1] * gain[1, j])
                    + gain[1, i] * (r[1, 0] * gain[0, j] + r[1, 1] * gain[1, j]))
             p_cov[i, j] = acc + krk
+
+
+class KalmanEstimate(NamedTuple):
+    """``KalmanDerivatives`` as a compiled step reads it (``kalman_estimate``)."""
+
+    model: KalmanModel
+    z: np.ndarray  # (5,) the state, shared with the Python filter
+    p_cov: np.ndarray  # (5, 5) its covariance, shared
+    c: ActuatorConst  # the cylinder (eq. 9 on the pressures)
+    viscous: float  # c_v of the model, in the axis's units
+    mass: float  # the moving mass, in the axis's units
+
+
+@register_jitable
+def kalman_estimate(k, y):
+    """``KalmanDerivatives.update`` on an axis's measurement row ``y`` (pneuarm.signals
+    ``Y_*``) in compiled code, after its first update: (x, v, a, j, f_meas, f_dot) in the same
+    operations (so the same numbers)."""
+    f_meas = y[Y_F] if math.isfinite(y[Y_F]) else pneumatic_force(y[Y_PA], y[Y_PB], k.c)
+    kalman_step(k.model, k.z, k.p_cov, y[Y_X], f_meas, True)
+    z, m = k.z, k.model
+    x, v, f, f_dot, d = z[0], z[1], z[2], z[3], z[4]
+    friction = -m.coulomb_n * math.tanh(v / m.v_eps) + m.gravity_n  # _friction_input
+    a = (f + d - k.viscous * v + friction) / k.mass
+    j = (f_dot - k.viscous * a) / k.mass
+    if math.isfinite(y[Y_V]):  # the rig's velocity signal
+        v = y[Y_V]
+    return x, v, a, j, f_meas, f_dot
 
 
 class DifferenceEstimator:

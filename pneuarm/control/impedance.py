@@ -15,14 +15,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
-from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference, register
+import numpy as np
+from numba import njit
+
+from pneuarm.control.base import (
+    CompiledStep,
+    Controller,
+    Measurement,
+    PlantInfo,
+    Reference,
+    compiled_step,
+    register,
+)
 from pneuarm.control.estimators import (
     EstimatedStateParams,
+    KalmanDerivatives,
+    KalmanEstimate,
     ReferenceDerivatives,
+    kalman_estimate,
     make_estimator,
 )
 from pneuarm.params import param
+from pneuarm.signals import Y_CMD, Y_R, Y_RD, Y_RDD
 
 
 @dataclass(frozen=True)
@@ -39,6 +55,38 @@ class ImpedanceParams(EstimatedStateParams):
     friction_smoothing_m_per_s: float = param(0.01, "m/s", "assumed: F~_f = F_C tanh(v / this); smooth so noisy velocity estimates do not chatter", 0.0, lo_open=True)
     force_limit_n: float = param(250.0, "N", "assumed: output limit, near the cylinder's force at 6.5 bar", 0.0, lo_open=True)
     force_loop: str = param("pid", "-", "inner force loop (§4.2.2)", choices=("pid", "iol"))
+
+
+# the law's numbers as the compiled step reads them (Impedance._law_row)
+L_K, L_B, L_M, L_SIMPLE, L_M_EST, L_B_EST, L_F_C, L_V_SMOOTH, L_LIMIT = range(9)
+
+
+class ImpedanceData(NamedTuple):
+    """The compiled step's record: the Kalman filter (its arrays the Python filter's) and the
+    law's numbers."""
+
+    kalman: KalmanEstimate
+    law: np.ndarray
+
+
+@compiled_step.register(ImpedanceData)
+@njit(cache=True)
+def impedance_compiled_step(data, y, row) -> int:
+    """``Impedance.step`` in the compiled ticks (with the Kalman filter and the reference's
+    analytic derivatives: r, r', r'' in ``y``), in the same operations."""
+    g = data.law
+    x, v, a, _, _, _ = kalman_estimate(data.kalman, y)
+    x_a, x_a_dot, x_a_ddot = y[Y_R], y[Y_RD], y[Y_RDD]
+    k, b = g[L_K], g[L_B]
+    if g[L_SIMPLE] != 0.0:
+        f = k * (x_a - x) + b * (x_a_dot - v)
+    else:  # eq. 50
+        m = g[L_M]
+        f_fric = g[L_F_C] * math.tanh(v / g[L_V_SMOOTH])
+        f = ((g[L_M_EST] - m) * a + (g[L_B_EST] - b) * v
+             + m * x_a_ddot + b * x_a_dot + k * (x_a - x) + f_fric)
+    y[Y_CMD] = min(max(f, -g[L_LIMIT]), g[L_LIMIT])
+    return 0
 
 
 @register("impedance")
@@ -59,6 +107,30 @@ class Impedance(Controller):
         self.estimator = make_estimator(p.estimator, plant, p.derivative_cutoff_hz)
         self.ref_derivs = ReferenceDerivatives(p.reference_derivatives, plant.dt_s,
                                                p.derivative_cutoff_hz)
+        self._compiled: CompiledStep | None = None
+        self._law = np.zeros(9)
+        self._law_of = None  # the parameters the law's row holds
+
+    def compiled_step(self) -> CompiledStep | None:
+        """The compiled step once the Kalman filter has its first measurement, with the
+        reference's analytic derivatives (the compiled ticks hand it r, r', r''); the
+        difference estimator and filtered reference derivatives step in Python."""
+        est = self.estimator
+        if not isinstance(est, KalmanDerivatives) or self.ref_derivs.fd is not None:
+            return None
+        if self._law_of is not self.params:  # (update_params replaces them)
+            p = self.params
+            self._law[:] = (p.stiffness_n_per_m, self.damping_ns_per_m, p.target_mass_kg,
+                            float(p.form == "simple"), p.mass_estimate_kg,
+                            p.damping_estimate_ns_per_m, p.friction_estimate_n,
+                            p.friction_smoothing_m_per_s, p.force_limit_n)
+            self._law_of = p
+        if self._compiled is None:
+            kalman = est.compiled()
+            if kalman is None:  # before the filter's first update (Python's step starts it)
+                return None
+            self._compiled = CompiledStep(ImpedanceData(kalman, self._law))
+        return self._compiled
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p = self.params
