@@ -175,6 +175,13 @@ def _scenario_traces(name, sets=()):
     ("testbed-sine", ("duration_s=0.5", "controller=impedance", "controller.estimator=fd"), 0.85),
     ("arm-track", ("duration_s=1.0", "joints.theta13.controller=impedance",
                    "joints.theta35.controller=impedance"), 0.99),
+    # LQT's compiled step (the Kalman filter, the reference's jerk from its compiled program,
+    # the integral's anti-windup); its force limit reached; the tracked position alone
+    ("testbed-sine", ("duration_s=1.0", "controller=lqt", "plant.preset=hardware"), 0.99),
+    ("testbed-sine", ("duration_s=0.5", "controller=lqt", "controller.force_limit_n=5"), 0.99),
+    ("testbed-sine", ("duration_s=0.5", "controller=lqt", "controller.reference_states=position"), 0.99),
+    ("arm-track", ("duration_s=1.0", "joints.theta13.controller=lqt",
+                   "joints.theta35.controller=lqt"), 0.99),
 ])
 def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, fraction):
     """The same run with the ticks between controller steps compiled and with every tick in
@@ -201,8 +208,9 @@ def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, frac
 
 @pytest.mark.parametrize(("sets", "calls"), [
     ((), 8),                          # the PID's ticks compiled: a call per COMPILED_SPAN_S
-    (("controller=lqt",), 200),       # a controller stepped in Python: a call per period
+    (("controller=smc",), 200),       # a controller stepped in Python: a call per period
     (("controller=impedance",), 8),   # its first step in Python (the Kalman filter's start)
+    (("controller=lqt",), 8),
     (("controller.rate_hz=250",), 8),
 ])
 def test_position_pid_steps_in_the_compiled_ticks(runner_calls, sets, calls):

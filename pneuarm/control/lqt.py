@@ -14,17 +14,32 @@ that reproduce r exactly on the design model.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy.linalg import expm
 
-from pneuarm.control.base import Controller, Measurement, PlantInfo, Reference, register
+from pneuarm.control.base import (
+    CompiledStep,
+    Controller,
+    Measurement,
+    PlantInfo,
+    Reference,
+    compiled_step,
+    register,
+)
 from pneuarm.control.estimators import (
     EstimatedStateParams,
+    KalmanDerivatives,
+    KalmanEstimate,
     ReferenceDerivatives,
+    kalman_estimate,
     make_estimator,
 )
 from pneuarm.params import param
+from pneuarm.references import kernel_spec, spec_derivatives
+from pneuarm.signals import Y_CMD, Y_R, Y_RD, Y_RDD, Y_T
 
 
 def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
@@ -79,6 +94,61 @@ class LQTParams(EstimatedStateParams):
     force_loop: str = param("pid", "-", "inner force loop (§4.2.2)", choices=("pid", "iol"))
 
 
+# LQT's numbers and state as the compiled step reads them
+P_MASS, P_VISCOUS, P_FULL, P_LIMIT, P_DT = range(5)
+Z_INT_ERROR, Z_SATURATED = range(2)  # x_I - int r (eq. 46); steps at the force limit
+
+
+class LQTData(NamedTuple):
+    """The compiled step's record: the Kalman filter, the reference's compiled program (its
+    jerk: r'' one period either side), the gain row, the numbers of the law, and the state
+    (the Python step's array)."""
+
+    kalman: KalmanEstimate
+    spec: np.ndarray
+    gains: np.ndarray
+    par: np.ndarray
+    state: np.ndarray
+
+
+@compiled_step.register(LQTData)
+@njit(cache=True)
+def lqt_compiled_step(data, y, row) -> int:
+    """``LQT.step`` in the compiled ticks (with the Kalman filter and the reference's analytic
+    derivatives), in the same operations."""
+    x, v, _, _, f_meas, f_dot = kalman_estimate(data.kalman, y)
+    p, z, k = data.par, data.state, data.gains
+    t, h = y[Y_T], p[P_DT]
+    r, r_dot, r_ddot = y[Y_R], y[Y_RD], y[Y_RDD]
+    before = max(t - h, 0.0)  # ReferenceDerivatives' jerk: a central difference of r''
+    r_jerk = ((spec_derivatives(data.spec, t + h)[2] - spec_derivatives(data.spec, before)[2])
+              / (t + h - before))
+    m, b = p[P_MASS], p[P_VISCOUS]
+    if p[P_FULL] != 0.0:
+        f_ff = m * r_ddot + b * r_dot
+        f_dot_ff = m * r_jerk + b * r_ddot
+        x0, x1, x2, x3 = r, r_dot, f_ff, f_dot_ff
+    else:
+        f_ff = 0.0
+        x0, x1, x2, x3 = r, 0.0, 0.0, 0.0
+    acc = 0.0
+    acc += k[0] * (x - x0)
+    acc += k[1] * (v - x1)
+    acc += k[2] * (f_meas - x2)
+    acc += k[3] * (f_dot - x3)
+    acc += k[4] * z[Z_INT_ERROR]
+    f = f_ff - acc
+    lim = p[P_LIMIT]
+    f_sat = min(max(f, -lim), lim)
+    e_pos = x - r
+    if f == f_sat or (f > f_sat) == (e_pos > 0):
+        z[Z_INT_ERROR] += h * e_pos
+    else:
+        z[Z_SATURATED] += 1.0
+    y[Y_CMD] = f_sat
+    return 0
+
+
 @register("lqt")
 class LQT(Controller):
     """Discrete infinite-horizon LQT with integral state; outputs a force reference."""
@@ -122,11 +192,41 @@ class LQT(Controller):
         self.estimator = make_estimator(p.estimator, plant, p.derivative_cutoff_hz)
         self.ref_derivs = ReferenceDerivatives(p.reference_derivatives, plant.dt_s,
                                                p.derivative_cutoff_hz)
-        self.int_error = 0.0  # x_I - int r (eq. 46)
-        self.saturated_steps = 0
+        self.state = np.zeros(2)  # [Z_INT_ERROR, Z_SATURATED]: the compiled step's too
+        self._ref, self._spec, self._compiled = None, None, None
+
+    int_error = property(lambda self: float(self.state[Z_INT_ERROR]), doc="x_I - int r (eq. 46)")
+    saturated_steps = property(lambda self: int(self.state[Z_SATURATED]),
+                               doc="controller steps at the force limit")
+
+    def compiled_step(self) -> CompiledStep | None:
+        """The compiled step once the Kalman filter has its first measurement, with the
+        reference's analytic derivatives and its compiled program (read at the Python steps);
+        the difference estimator, filtered reference derivatives and a reference without a
+        compiled form step in Python."""
+        est = self.estimator
+        if (not isinstance(est, KalmanDerivatives) or self.ref_derivs.fd is not None
+                or self._spec is None):
+            return None
+        if self._compiled is None or self._compiled.data.spec is not self._spec:
+            kalman = est.compiled()
+            if kalman is None:
+                return None
+            self._compiled = CompiledStep(LQTData(kalman, self._spec, self.k_row, np.zeros(5),
+                                                  self.state))
+            self._par_of = None
+        if self._par_of is not self.params:  # (update_params replaces them)
+            p = self.params
+            self._compiled.data.par[:] = (self.m, p.viscous_kg_per_s,
+                                          float(p.reference_states == "full"), p.force_limit_n,
+                                          self.dt)
+            self._par_of = p
+        return self._compiled
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p = self.params
+        if ref is not self._ref:  # its compiled program, for the compiled step's jerk
+            self._ref, self._spec = ref, kernel_spec(ref)
         est = self.estimator.update(y)
         r, r_dot, r_ddot, r_jerk = self.ref_derivs(t, ref)
         if p.reference_states == "full":
@@ -137,16 +237,16 @@ class LQT(Controller):
             f_ff = 0.0
             x_ref = (r, 0.0, 0.0, 0.0)
         err = (est.x - x_ref[0], est.v - x_ref[1], est.f_pneu - x_ref[2], est.f_dot - x_ref[3],
-               self.int_error)
+               self.state[Z_INT_ERROR])
         k = self.k_row
         f = f_ff - sum(k[i] * err[i] for i in range(5))
         f_sat = min(max(f, -p.force_limit_n), p.force_limit_n)
         e_pos = est.x - r
         # anti-windup: integrate only while the output is free or the error unwinds it
         if f == f_sat or (f > f_sat) == (e_pos > 0):
-            self.int_error += self.dt * e_pos
+            self.state[Z_INT_ERROR] += self.dt * e_pos
         else:
-            self.saturated_steps += 1
+            self.state[Z_SATURATED] += 1.0
         return f_sat
 
     def run_metrics(self) -> dict[str, float]:
