@@ -182,6 +182,13 @@ def _scenario_traces(name, sets=()):
     ("testbed-sine", ("duration_s=0.5", "controller=lqt", "controller.reference_states=position"), 0.99),
     ("arm-track", ("duration_s=1.0", "joints.theta13.controller=lqt",
                    "joints.theta35.controller=lqt"), 0.99),
+    # SMC's compiled step (eq. 57 through force_rate_terms, the valve area's voltage in the
+    # ticks): noisy sensors, x'' from the estimator, a chattering gain past +-A_max
+    ("testbed-sine", ("duration_s=1.0", "controller=smc", "sensors.position_noise_m=3e-6",
+                      "sensors.pressure_noise_pa=500"), 0.99),
+    ("testbed-sine", ("duration_s=0.5", "controller=smc", "controller.acceleration=estimator"), 0.99),
+    ("testbed-sine", ("duration_s=0.5", "controller=smc", "controller.lambda_per_s=150",
+                      "controller.k_sat_m2=3e-6"), 0.99),
 ])
 def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, fraction):
     """The same run with the ticks between controller steps compiled and with every tick in
@@ -206,19 +213,23 @@ def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, frac
     assert untimed[0] == untimed[1]
 
 
-@pytest.mark.parametrize(("sets", "calls"), [
-    ((), 8),                          # the PID's ticks compiled: a call per COMPILED_SPAN_S
-    (("controller=smc",), 200),       # a controller stepped in Python: a call per period
-    (("controller=impedance",), 8),   # its first step in Python (the Kalman filter's start)
-    (("controller=lqt",), 8),
-    (("controller.rate_hz=250",), 8),
+@pytest.mark.parametrize(("sets", "calls", "python_ticks"), [
+    ((), 8, 0),                       # the PID's ticks compiled: a call per COMPILED_SPAN_S
+    # a controller stepped in Python (the difference estimator): a call per period, but the
+    # first three periods' (the loop waits that long, in Python ticks, for a controller that
+    # declares a compiled step)
+    (("controller=impedance", "controller.estimator=fd"), 197, 30),
+    (("controller=impedance",), 8, 0),  # its first step in Python (the Kalman filter's start)
+    (("controller=lqt",), 8, 0),
+    (("controller=smc",), 8, 0),        # a valve-area output: the valve inverse in the ticks
+    (("controller.rate_hz=250",), 8, 0),
 ])
-def test_position_pid_steps_in_the_compiled_ticks(runner_calls, sets, calls):
+def test_position_pid_steps_in_the_compiled_ticks(runner_calls, sets, calls, python_ticks):
     """testbed-sine's position PID steps inside the compiled ticks (the same compiled step as
     its Python ``step``, on the reference's compiled form): 2 s in 8 runner calls (0.25 s
     each, so that Ctrl-C is heard), the trace and the PID's final state equal the all-Python
-    loop's bit for bit. A controller without a compiled form ends the compiled ticks at each
-    of its periods."""
+    loop's bit for bit; so do the impedance, LQT and SMC controllers. A controller without a
+    compiled form ends the compiled ticks at each of its periods."""
     from pneuarm.scenarios.run import build_run
     from pneuarm.scenarios.schema import load_scenario
 
@@ -232,7 +243,7 @@ def test_position_pid_steps_in_the_compiled_ticks(runner_calls, sets, calls):
         states.append(np.array(getattr(axes[0].controller, "state", [])))
         assert runner_calls[0] == (calls if compiled else 0)
     fast, slow = traces
-    assert fast.compiled_ticks == len(fast["t"])
+    assert fast.compiled_ticks == len(fast["t"]) - python_ticks
     assert np.array_equal(states[0], states[1])
     for col in slow.data:
         assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col

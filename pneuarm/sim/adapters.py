@@ -24,7 +24,9 @@ FEEDFORWARD = ("none", "gravity", "full")
 # adapter measures from the pressures (else the measurement's, NaN: eq. 9 in the controller),
 # gravity fed forward, the cylinder's areas and the atmosphere (for eq. 9), the piston force
 A_JOINT, A_GRAVITY, A_AREA_A, A_AREA_B, A_P_ATM, A_PISTON = range(6)  # = the effort itself
-ADAPTER_SIZE = 6
+# a valve-area output (the loop fills these: the valve inverse of the cylinder, §3.4.1)
+A_VALVE_AREA, A_U_OFF, A_U_MIN, A_U_MAX, A_A_MAX = range(6, 11)
+ADAPTER_SIZE = 11
 
 
 class AxisAdapter:

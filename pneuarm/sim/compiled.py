@@ -46,9 +46,22 @@ from pneuarm.plants.kernel import (
     control_state,
 )
 from pneuarm.plants.sensing import measure_axes
+from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.references import spec_derivatives
 from pneuarm.signals import Y_CMD, Y_F, Y_PA, Y_PB, Y_R, Y_RD, Y_RDD, Y_T
-from pneuarm.sim.adapters import A_AREA_A, A_AREA_B, A_GRAVITY, A_JOINT, A_P_ATM, A_PISTON
+from pneuarm.sim.adapters import (
+    A_A_MAX,
+    A_AREA_A,
+    A_AREA_B,
+    A_GRAVITY,
+    A_JOINT,
+    A_P_ATM,
+    A_PISTON,
+    A_U_MAX,
+    A_U_MIN,
+    A_U_OFF,
+    A_VALVE_AREA,
+)
 from pneuarm.sim.events import MAGNITUDE, PUSHED, push_tick
 from pneuarm.sim.output_timing import release_outputs, schedule_output
 
@@ -188,7 +201,10 @@ def _step_axis(t, j, data, ctl, yj, loops) -> bool:
     if not math.isfinite(effort):
         status[0], status[1] = NOT_FINITE, j
         return False
-    loops.f_new[j] = effort if a[A_PISTON] != 0.0 else effort / cs[2, j]
+    if a[A_VALVE_AREA] != 0.0:  # a valve area (SMC): held as the voltage of the valve inverse
+        loops.u_cmd[j] = voltage_for_area(effort, a[A_U_OFF], a[A_U_MIN], a[A_U_MAX], a[A_A_MAX])
+    else:  # a force reference for the force loop
+        loops.f_new[j] = effort if a[A_PISTON] != 0.0 else effort / cs[2, j]
     row[D_T], row[D_FF] = t, ff
     ctl.count[j] += 1
     return True

@@ -44,7 +44,15 @@ from pneuarm.invariants import SimulationDiverged
 from pneuarm.pneumatics.valve import voltage_for_area
 from pneuarm.references import kernel_spec
 from pneuarm.signals import AXIS_COLUMNS, Reference, Trace
-from pneuarm.sim.adapters import ADAPTER_SIZE, AxisAdapter
+from pneuarm.sim.adapters import (
+    A_A_MAX,
+    A_U_MAX,
+    A_U_MIN,
+    A_U_OFF,
+    A_VALVE_AREA,
+    ADAPTER_SIZE,
+    AxisAdapter,
+)
 from pneuarm.sim.compiled import (
     FORCE_PID,
     HOLD,
@@ -373,9 +381,16 @@ class ClosedLoop:
         self._compilable = np.zeros(n_ax, bool)
         for j, ax in enumerate(self.axes):
             row = ax.adapter.compiled_row()
-            if (row is not None and specs[j] is not None and self.on_control is None
-                    and mode[j] == FORCE_PID and self.outputs[j] == "force"):
+            if row is None or specs[j] is None or self.on_control is not None:
+                continue
+            if mode[j] == FORCE_PID and self.outputs[j] == "force":
                 adapt[j] = row
+                self._compilable[j] = True
+            elif (mode[j] == HOLD and self.outputs[j] == "area" and not self.delayed
+                  and not row.any()):  # a valve area on a plain axis: the valve inverse
+                c = self.plant.consts[j]
+                adapt[j, A_VALVE_AREA] = 1.0
+                adapt[j, [A_U_OFF, A_U_MIN, A_U_MAX, A_A_MAX]] = c.u_off, c.u_min, c.u_max, c.a_max
                 self._compilable[j] = True
         # what every span reads, as plain lists (a span's Python is what an environment's
         # step and a Python controller's tick pay, once each)
