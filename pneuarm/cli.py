@@ -325,6 +325,9 @@ def cmd_bench(args) -> int:
               f"{r['python_pid_1khz_real_time_factor']:.1f}x real time against "
               f"{r['pid_1khz_real_time_factor']:.1f}x compiled: {r['python_controller_us_per_tick']:.0f} us "
               f"of Python per controller tick")
+        print("benchmark controllers at 100 Hz, compiled step / stepping in Python: " + ", ".join(
+            f"{name} {b['real_time_factor']:.1f}x / {b['python_real_time_factor']:.1f}x real time "
+            f"({b['compiled_speedup']:.2f}x)" for name, b in r["benchmark_controllers"].items()))
     elif args.what == "env":
         from pneuarm.bench.env import bench_env, format_table
 

@@ -98,10 +98,14 @@ def bracketing(bare: list[tuple[float, float]], runs: list[float]) -> dict[str, 
     return {"cost_ratio": float(np.median(per)), "cost_ratio_per_repeat": per}
 
 
+BENCHMARK_CONTROLLERS = ("lqt", "impedance", "smc")  # §4.2's, besides the PID
+
+
 def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: int = 5) -> dict[str, Any]:
     """Default testbed scenario (pneumatics + PID loops + in-memory trace) vs bare stepping,
-    vs the same loop with every tick in Python, and with ``plant.preset = "hardware"`` (whose
-    noisy sensors and output timing keep every tick in Python) vs the ideal plant."""
+    vs the same loop with every tick in Python, with ``plant.preset = "hardware"`` vs the ideal
+    plant, the PID at 1 kHz stepping in Python vs compiled, and each of the other benchmark
+    controllers (``BENCHMARK_CONTROLLERS``) with its compiled step vs stepping in Python."""
     from pneuarm.control.base import registry
     from pneuarm.plants.testbed.plant import Testbed
     from pneuarm.scenarios.schema import TESTBED_SCENARIO, load_scenario
@@ -126,6 +130,14 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         c.compiled_step = lambda: None
         return c
 
+    def benchmark_controller(name: str, compiled: bool):
+        """A benchmark controller of §4.2 at its defaults (100 Hz), with its compiled step or
+        with it withheld (stepping in Python, the ticks between its steps compiled)."""
+        c = registry()[name]()
+        if not compiled:
+            c.compiled_step = lambda: None
+        return c
+
     hw = load_scenario(TESTBED_SCENARIO, ["plant.preset=hardware"])
     hw_plant = Testbed(hw.plant_params, hw.sensors)  # every realism option on (issue 13)
     simulate(plant, make_controller(), reference, 0.1)  # compile the kernel
@@ -136,6 +148,7 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     rtf_py = []
     rtf_pyctl, rtf_ctl1k = [], []
     tracked, still = [], []
+    benchmarks = {name: {True: [], False: []} for name in BENCHMARK_CONTROLLERS}
 
     def bare_now() -> float:  # a quarter of the run's simulated time, at rest
         return bare_at_rest_rtf(plant, [0.0254], "piston_force", 0.25 * sim_seconds)
@@ -151,6 +164,10 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         rtf_hw.append(simulate(hw_plant, make_controller(), reference, sim_seconds).real_time_factor)
         rtf_pyctl.append(simulate(plant, python_controller(), reference, sim_seconds).real_time_factor)
         rtf_ctl1k.append(simulate(plant, pid_1khz(), reference, sim_seconds).real_time_factor)
+        for name, runs in benchmarks.items():
+            for compiled in (True, False):
+                runs[compiled].append(simulate(plant, benchmark_controller(name, compiled), reference,
+                                               0.25 * sim_seconds).real_time_factor)
         tracked.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))]))
         still.append(tracked_stepping_rtf(plant, trace, [float(reference(0.0))], still=True))
     best_bare = max(max(b) for b in bare)
@@ -174,6 +191,11 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
         "pid_1khz_real_time_factor": max(rtf_ctl1k),
         "python_pid_1khz_real_time_factor": max(rtf_pyctl),
         "python_controller_us_per_tick": 1e3 * (1.0 / max(rtf_pyctl) - 1.0 / max(rtf_ctl1k)),
+        # the benchmark controllers at 100 Hz with their compiled steps and stepping in Python
+        "benchmark_controllers": {name: {"real_time_factor": max(runs[True]),
+                                         "python_real_time_factor": max(runs[False]),
+                                         "compiled_speedup": max(runs[True]) / max(runs[False])}
+                                  for name, runs in benchmarks.items()},
     }
     write_bench_json(out_dir, result)
     return result
