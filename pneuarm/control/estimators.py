@@ -25,6 +25,7 @@ differentiating position, but acceleration was measured via the Kalman filter", 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import ClassVar, NamedTuple
 
@@ -33,12 +34,13 @@ import scipy.linalg as sla
 from numba import njit
 from numba.extending import register_jitable
 
-from pneuarm.control.base import Measurement, PlantInfo, Reference
+from pneuarm.control.base import CompiledStep, Measurement, PlantInfo, Reference
 from pneuarm.control.linear_models import zoh_discretize
 from pneuarm.dispatch import entry_point
 from pneuarm.params import ParamSet, param
 from pneuarm.plants.force_loop_model import force_loop_model
 from pneuarm.pneumatics.cylinder import ActuatorConst, actuator_const, pneumatic_force
+from pneuarm.references import kernel_spec, spec_derivatives
 from pneuarm.signals import Y_F, Y_PA, Y_PB, Y_V, Y_X
 
 ESTIMATORS = ("kalman", "fd")
@@ -408,8 +410,12 @@ class ReferenceDerivatives:
                              f"{list(REFERENCE_DERIVATIVES)}")
         self.mode, self.dt = mode, dt_s
         self.fd = FilteredDifferences(cutoff_hz, 1.0 / dt_s) if mode == "filtered" else None
+        self._ref = None
+        self.spec: np.ndarray | None = None  # the last reference's compiled program (or None)
 
     def __call__(self, t: float, ref: Reference) -> tuple[float, float, float, float]:
+        if ref is not self._ref:  # its compiled program: a compiled step's jerk (reference_jerk)
+            self._ref, self.spec = ref, kernel_spec(ref)
         if self.fd is not None:
             r = float(ref(t))
             v, a, j = self.fd.update(r)
@@ -418,6 +424,53 @@ class ReferenceDerivatives:
         h = self.dt
         jerk = (ref.derivatives(t + h)[2] - ref.derivatives(max(t - h, 0.0))[2]) / (t + h - max(t - h, 0.0))
         return r, r_dot, r_ddot, jerk
+
+
+@register_jitable
+def reference_jerk(spec, t, h):
+    """``ReferenceDerivatives``' analytic jerk in compiled code, on the reference's compiled
+    program: the central difference of r'' over one period ``h`` (one-sided at t < h)."""
+    before = max(t - h, 0.0)
+    return (spec_derivatives(spec, t + h)[2] - spec_derivatives(spec, before)[2]) / (t + h - before)
+
+
+def compiled_filter(estimator, ref_derivs: ReferenceDerivatives) -> KalmanEstimate | None:
+    """What a benchmark controller's compiled step reads of its estimator: the Kalman filter's
+    record, or None where the step stays in Python (the difference estimator, filtered
+    reference derivatives, a reference without a compiled program, before the filter's first
+    update)."""
+    if (not isinstance(estimator, KalmanDerivatives) or ref_derivs.fd is not None
+            or ref_derivs.spec is None):
+        return None
+    return estimator.compiled()
+
+
+class CompiledLaw:
+    """A benchmark controller's compiled step (impedance, LQT, SMC): its record, made by
+    ``make(kalman, spec, numbers)`` from the filter's record (``compiled_filter``), the
+    reference's compiled program and an array of ``size`` floats, made again when the
+    reference changes; the array refilled with ``numbers(params)`` whenever the controller's
+    parameters change (``update_params`` replaces them)."""
+
+    def __init__(self, make: Callable, numbers: Callable, size: int) -> None:
+        self.make, self.numbers, self.size = make, numbers, size
+        self._step: CompiledStep | None = None
+        self._spec = self._params = None
+
+    def step(self, controller) -> CompiledStep | None:
+        """``controller.compiled_step()``: the step, or None where it stays in Python."""
+        kalman = compiled_filter(controller.estimator, controller.ref_derivs)
+        if kalman is None:
+            return None
+        spec = controller.ref_derivs.spec
+        if self._step is None or spec is not self._spec:
+            self._numbers = np.zeros(self.size)
+            self._step = CompiledStep(self.make(kalman, spec, self._numbers))
+            self._spec, self._params = spec, None
+        if controller.params is not self._params:
+            self._numbers[:] = self.numbers(controller.params)
+            self._params = controller.params
+        return self._step
 
 
 class ForceLoopKalman:

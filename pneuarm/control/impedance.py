@@ -30,8 +30,8 @@ from pneuarm.control.base import (
     register,
 )
 from pneuarm.control.estimators import (
+    CompiledLaw,
     EstimatedStateParams,
-    KalmanDerivatives,
     KalmanEstimate,
     ReferenceDerivatives,
     kalman_estimate,
@@ -57,7 +57,7 @@ class ImpedanceParams(EstimatedStateParams):
     force_loop: str = param("pid", "-", "inner force loop (§4.2.2)", choices=("pid", "iol"))
 
 
-# the law's numbers as the compiled step reads them (Impedance._law_row)
+# the law's numbers as the compiled step reads them
 L_K, L_B, L_M, L_SIMPLE, L_M_EST, L_B_EST, L_F_C, L_V_SMOOTH, L_LIMIT = range(9)
 
 
@@ -107,30 +107,16 @@ class Impedance(Controller):
         self.estimator = make_estimator(p.estimator, plant, p.derivative_cutoff_hz)
         self.ref_derivs = ReferenceDerivatives(p.reference_derivatives, plant.dt_s,
                                                p.derivative_cutoff_hz)
-        self._compiled: CompiledStep | None = None
-        self._law = np.zeros(9)
-        self._law_of = None  # the parameters the law's row holds
+        self._law = CompiledLaw(lambda kalman, spec, numbers: ImpedanceData(kalman, numbers),
+                                lambda p: (p.stiffness_n_per_m, self.damping_ns_per_m, p.target_mass_kg,
+                                           float(p.form == "simple"), p.mass_estimate_kg,
+                                           p.damping_estimate_ns_per_m, p.friction_estimate_n,
+                                           p.friction_smoothing_m_per_s, p.force_limit_n), 9)
 
     def compiled_step(self) -> CompiledStep | None:
-        """The compiled step once the Kalman filter has its first measurement, with the
-        reference's analytic derivatives (the compiled ticks hand it r, r', r''); the
-        difference estimator and filtered reference derivatives step in Python."""
-        est = self.estimator
-        if not isinstance(est, KalmanDerivatives) or self.ref_derivs.fd is not None:
-            return None
-        if self._law_of is not self.params:  # (update_params replaces them)
-            p = self.params
-            self._law[:] = (p.stiffness_n_per_m, self.damping_ns_per_m, p.target_mass_kg,
-                            float(p.form == "simple"), p.mass_estimate_kg,
-                            p.damping_estimate_ns_per_m, p.friction_estimate_n,
-                            p.friction_smoothing_m_per_s, p.force_limit_n)
-            self._law_of = p
-        if self._compiled is None:
-            kalman = est.compiled()
-            if kalman is None:  # before the filter's first update (Python's step starts it)
-                return None
-            self._compiled = CompiledStep(ImpedanceData(kalman, self._law))
-        return self._compiled
+        """The compiled step where its estimator allows (``CompiledLaw``: r, r', r'' from the
+        compiled ticks), else None (Python)."""
+        return self._law.step(self)
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p = self.params

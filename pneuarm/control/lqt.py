@@ -30,15 +30,15 @@ from pneuarm.control.base import (
     register,
 )
 from pneuarm.control.estimators import (
+    CompiledLaw,
     EstimatedStateParams,
-    KalmanDerivatives,
     KalmanEstimate,
     ReferenceDerivatives,
     kalman_estimate,
     make_estimator,
+    reference_jerk,
 )
 from pneuarm.params import param
-from pneuarm.references import kernel_spec, spec_derivatives
 from pneuarm.signals import Y_CMD, Y_R, Y_RD, Y_RDD, Y_T
 
 
@@ -120,9 +120,7 @@ def lqt_compiled_step(data, y, row) -> int:
     p, z, k = data.par, data.state, data.gains
     t, h = y[Y_T], p[P_DT]
     r, r_dot, r_ddot = y[Y_R], y[Y_RD], y[Y_RDD]
-    before = max(t - h, 0.0)  # ReferenceDerivatives' jerk: a central difference of r''
-    r_jerk = ((spec_derivatives(data.spec, t + h)[2] - spec_derivatives(data.spec, before)[2])
-              / (t + h - before))
+    r_jerk = reference_jerk(data.spec, t, h)
     m, b = p[P_MASS], p[P_VISCOUS]
     if p[P_FULL] != 0.0:
         f_ff = m * r_ddot + b * r_dot
@@ -193,40 +191,20 @@ class LQT(Controller):
         self.ref_derivs = ReferenceDerivatives(p.reference_derivatives, plant.dt_s,
                                                p.derivative_cutoff_hz)
         self.state = np.zeros(2)  # [Z_INT_ERROR, Z_SATURATED]: the compiled step's too
-        self._ref, self._spec, self._compiled = None, None, None
+        self._law = CompiledLaw(lambda kalman, spec, numbers: LQTData(kalman, spec, self.k_row, numbers, self.state),
+                                lambda p: (self.m, p.viscous_kg_per_s, float(p.reference_states == "full"),
+                                           p.force_limit_n, self.dt), 5)
 
     int_error = property(lambda self: float(self.state[Z_INT_ERROR]), doc="x_I - int r (eq. 46)")
     saturated_steps = property(lambda self: int(self.state[Z_SATURATED]),
                                doc="controller steps at the force limit")
 
     def compiled_step(self) -> CompiledStep | None:
-        """The compiled step once the Kalman filter has its first measurement, with the
-        reference's analytic derivatives and its compiled program (read at the Python steps);
-        the difference estimator, filtered reference derivatives and a reference without a
-        compiled form step in Python."""
-        est = self.estimator
-        if (not isinstance(est, KalmanDerivatives) or self.ref_derivs.fd is not None
-                or self._spec is None):
-            return None
-        if self._compiled is None or self._compiled.data.spec is not self._spec:
-            kalman = est.compiled()
-            if kalman is None:
-                return None
-            self._compiled = CompiledStep(LQTData(kalman, self._spec, self.k_row, np.zeros(5),
-                                                  self.state))
-            self._par_of = None
-        if self._par_of is not self.params:  # (update_params replaces them)
-            p = self.params
-            self._compiled.data.par[:] = (self.m, p.viscous_kg_per_s,
-                                          float(p.reference_states == "full"), p.force_limit_n,
-                                          self.dt)
-            self._par_of = p
-        return self._compiled
+        """The compiled step where its estimator allows (``CompiledLaw``), else None."""
+        return self._law.step(self)
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p = self.params
-        if ref is not self._ref:  # its compiled program, for the compiled step's jerk
-            self._ref, self._spec = ref, kernel_spec(ref)
         est = self.estimator.update(y)
         r, r_dot, r_ddot, r_jerk = self.ref_derivs(t, ref)
         if p.reference_states == "full":

@@ -28,17 +28,17 @@ from pneuarm.control.base import (
     register,
 )
 from pneuarm.control.estimators import (
+    CompiledLaw,
     EstimatedStateParams,
-    KalmanDerivatives,
     KalmanEstimate,
     ReferenceDerivatives,
     kalman_estimate,
     make_estimator,
+    reference_jerk,
 )
 from pneuarm.dispatch import entry_point
 from pneuarm.params import param
 from pneuarm.pneumatics.cylinder import ActuatorConst, actuator_const, force_rate_terms
-from pneuarm.references import kernel_spec, spec_derivatives
 from pneuarm.signals import Y_CMD, Y_PA, Y_PB, Y_R, Y_RD, Y_RDD, Y_T
 
 
@@ -80,9 +80,7 @@ def smc_compiled_step(data, y, row) -> int:
     p, z, c = data.par, data.state, data.c
     t, h = y[Y_T], p[P_DT]
     r, r_dot, r_ddot = y[Y_R], y[Y_RD], y[Y_RDD]
-    before = max(t - h, 0.0)  # ReferenceDerivatives' jerk: a central difference of r''
-    r_jerk = ((spec_derivatives(data.spec, t + h)[2] - spec_derivatives(data.spec, before)[2])
-              / (t + h - before))
+    r_jerk = reference_jerk(data.spec, t, h)
     m, b, lam = p[P_MASS], p[P_DAMPING], p[P_LAMBDA]
     acc = (f_pneu - b * v) / m if p[P_PRESSURE_ACC] != 0.0 else a_est  # eq. 55
     e, e_dot, e_ddot = x_est - r, v - r_dot, acc - r_ddot
@@ -117,7 +115,10 @@ class SlidingMode(Controller):
         self.ref_derivs = ReferenceDerivatives(p.reference_derivatives, plant.dt_s,
                                                p.derivative_cutoff_hz)
         self.state = np.zeros(2)  # [Z_S, Z_SATURATED]: the compiled step's too
-        self._ref, self._spec, self._compiled, self._par_of = None, None, None, None
+        self._law = CompiledLaw(lambda kalman, spec, numbers: SMCData(kalman, spec, self.c, numbers, self.state),
+                                lambda p: (p.mass_estimate_kg, p.damping_estimate_ns_per_m, p.lambda_per_s,
+                                           p.k_sat_m2, p.boundary_layer,
+                                           float(p.acceleration == "pressure"), plant.dt_s), 7)
         # force_rate_terms without numba's dispatch (its arguments: floats, the constants, a flag)
         self._rate_terms = entry_point(force_rate_terms, 0.0, 0.0, 1e5, 1e5, self.c, True)
 
@@ -126,33 +127,11 @@ class SlidingMode(Controller):
                                doc="controller steps whose area passed +-A_max")
 
     def compiled_step(self) -> CompiledStep | None:
-        """The compiled step once the Kalman filter has its first measurement, with the
-        reference's analytic derivatives and its compiled program (read at the Python steps);
-        the difference estimator, filtered reference derivatives and a reference without a
-        compiled form step in Python."""
-        est = self.estimator
-        if (not isinstance(est, KalmanDerivatives) or self.ref_derivs.fd is not None
-                or self._spec is None):
-            return None
-        if self._compiled is None or self._compiled.data.spec is not self._spec:
-            kalman = est.compiled()
-            if kalman is None:
-                return None
-            self._compiled = CompiledStep(SMCData(kalman, self._spec, self.c, np.zeros(7),
-                                                  self.state))
-            self._par_of = None
-        if self._par_of is not self.params:  # (update_params replaces them)
-            p = self.params
-            self._compiled.data.par[:] = (p.mass_estimate_kg, p.damping_estimate_ns_per_m,
-                                          p.lambda_per_s, p.k_sat_m2, p.boundary_layer,
-                                          float(p.acceleration == "pressure"), self.plant.dt_s)
-            self._par_of = p
-        return self._compiled
+        """The compiled step where its estimator allows (``CompiledLaw``), else None."""
+        return self._law.step(self)
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p, c = self.params, self.c
-        if ref is not self._ref:  # its compiled program, for the compiled step's jerk
-            self._ref, self._spec = ref, kernel_spec(ref)
         est = self.estimator.update(y)
         r, r_dot, r_ddot, r_jerk = self.ref_derivs(t, ref)
         m, b, lam = p.mass_estimate_kg, p.damping_estimate_ns_per_m, p.lambda_per_s
