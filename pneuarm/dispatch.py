@@ -64,16 +64,20 @@ class DirectCall:
 
     def __init__(self, fn, records: Sequence[int]) -> None:
         self.fn, self.records = fn, tuple(records)
-        self._last: tuple = ()
+        self._last: tuple = ()  # (position, the last call's object) per record
         self._entry: Callable | None = None
 
     def __call__(self, *args):
-        last, entry = self._last, self._entry
-        if entry is not None and all(args[k] is r for k, r in zip(self.records, last)):
-            return entry(*args)
+        entry = self._entry
+        if entry is not None:
+            for k, record in self._last:  # (a plain loop: a generator costs ~1 us a call)
+                if args[k] is not record:
+                    break
+            else:
+                return entry(*args)
         out = self.fn(*args)
         self._entry = compiled_entry(self.fn, args)
-        self._last = tuple(args[k] for k in self.records)
+        self._last = tuple((k, args[k]) for k in self.records)
         return out
 
 

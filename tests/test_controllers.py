@@ -118,7 +118,8 @@ def test_kalman_step_agrees_with_the_matrix_form():
         f_meas = 40.0 * math.cos(0.05 * k) + rng.standard_normal()
         p = est.params
         if z is None:
-            z = np.array([x_m, 0.0, f_meas, 0.0, -f_meas - est._friction_input(0.0)])
+            u0 = -p.coulomb_n * math.tanh(0.0 / est.v_eps) + est.gravity_n  # (the model's input at v = 0)
+            z = np.array([x_m, 0.0, f_meas, 0.0, -f_meas - u0])
             p_cov = est.p_cov.copy()
         else:
             u = -p.coulomb_n * math.tanh(z[1] / est.v_eps) + est.gravity_n

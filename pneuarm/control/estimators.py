@@ -217,17 +217,13 @@ class KalmanDerivatives:
         self.z: np.ndarray | None = None
         self.p_cov = np.diag([p.position_std_m**2, 1e-2, p.force_std_n**2, 1e4, 1e2])
 
-    def _friction_input(self, v: float) -> float:
-        p = self.params
-        return -p.coulomb_n * math.tanh(v / self.v_eps) + self.gravity_n
-
     def update(self, y: Measurement) -> StateEstimate:
         f_meas = measured_effort(y, self.c)
         p = self.params
         if self.z is None:
-            self.z = np.array([y.x_m, 0.0, f_meas, 0.0, -f_meas - self._friction_input(0.0)])
             self._model = KalmanModel(self.a_d, self.b_d, self.q_d, self.r, float(p.coulomb_n),
                                       float(self.v_eps), float(self.gravity_n), np.zeros((3, 5, 5)))
+            self.z = np.array([y.x_m, 0.0, f_meas, 0.0, -f_meas - friction_input(self._model, 0.0)])
             # kalman_step's entry point (compiled on copies: its first call steps them)
             self._step = entry_point(kalman_step, self._model, self.z.copy(), self.p_cov.copy(),
                                      0.0, 0.0, False)
@@ -235,8 +231,7 @@ class KalmanDerivatives:
         else:
             self._step(self._model, self.z, self.p_cov, float(y.x_m), float(f_meas), True)
         x, v, f, f_dot, d = self.z.tolist()
-        a = (f + d - p.viscous_kg_per_s * v + self._friction_input(v)) / self.m
-        j = (f_dot - p.viscous_kg_per_s * a) / self.m
+        a, j = model_rates(self._model, p.viscous_kg_per_s, self.m, v, f, f_dot, d)
         if math.isfinite(y.v_m_per_s):  # the rig's velocity signal (see the module docstring)
             v = y.v_m_per_s
         return StateEstimate(x, v, a, j, float(f_meas), f_dot)
@@ -271,6 +266,20 @@ class KalmanModel(NamedTuple):
     work: np.ndarray  # (3, 5, 5) scratch
 
 
+@register_jitable
+def friction_input(model, v):
+    """The model's known input at the velocity ``v``: the smoothed Coulomb term and gravity."""
+    return -model.coulomb_n * math.tanh(v / model.v_eps) + model.gravity_n
+
+
+@register_jitable
+def model_rates(model, viscous, mass, v, f, f_dot, d):
+    """The acceleration and jerk of ``KalmanDerivatives``' model at its state (v, F, F', d):
+    a = (F + d - c_v v + u(v)) / m, j = (F' - c_v a) / m (in Python and compiled code)."""
+    a = (f + d - viscous * v + friction_input(model, v)) / mass
+    return a, (f_dot - viscous * a) / mass
+
+
 @njit(cache=True)
 def kalman_step(model, z, p_cov, x_m, f_meas, predict) -> None:
     """One step of ``KalmanDerivatives`` in place on the state ``z`` and covariance ``p_cov``:
@@ -283,7 +292,7 @@ def kalman_step(model, z, p_cov, x_m, f_meas, predict) -> None:
     a_d, b_d, q_d, r, work = model.a_d, model.b_d, model.q_d, model.r, model.work
     tmp, ikh = work[0], work[1]
     if predict:
-        u = -model.coulomb_n * math.tanh(z[1] / model.v_eps) + model.gravity_n
+        u = friction_input(model, z[1])
         zn = work[2, 0]
         for i in range(n):
             acc = 0.0
@@ -355,11 +364,9 @@ def kalman_estimate(k, y):
     operations (so the same numbers)."""
     f_meas = y[Y_F] if math.isfinite(y[Y_F]) else pneumatic_force(y[Y_PA], y[Y_PB], k.c)
     kalman_step(k.model, k.z, k.p_cov, y[Y_X], f_meas, True)
-    z, m = k.z, k.model
+    z = k.z
     x, v, f, f_dot, d = z[0], z[1], z[2], z[3], z[4]
-    friction = -m.coulomb_n * math.tanh(v / m.v_eps) + m.gravity_n  # _friction_input
-    a = (f + d - k.viscous * v + friction) / k.mass
-    j = (f_dot - k.viscous * a) / k.mass
+    a, j = model_rates(k.model, k.viscous, k.mass, v, f, f_dot, d)
     if math.isfinite(y[Y_V]):  # the rig's velocity signal
         v = y[Y_V]
     return x, v, a, j, f_meas, f_dot
