@@ -136,3 +136,65 @@ def test_a_softer_bound_gives_way_more_and_presses_less():
     assert pressing[10.0] < 0.6 * pressing[80.0], pressing
     assert force[10.0].sum() < 0.8 * force[80.0].sum()
     assert give[10.0] > give[80.0] + math.radians(0.5), give
+
+
+def test_between_strikes_the_robot_steps_alone_and_nothing_reads_a_difference(monkeypatch):
+    """Between strikes the compiled ticks step the robot's model without the hand
+    (``RobotAlone``): two strikes, a push at the load and the hardware preset's noise over
+    2.5 s give every column, the 3-D frames and the recording's qpos of the Python ticks
+    (which step the model with the hand throughout) bit for bit, and the plant's data at the
+    end holds what theirs holds (every ``ALONE_FIELDS`` array; the world's row of the
+    whole-model sums aside). The robot alone stepped most of the run."""
+    sets = ("duration_s=2.5", "plant.preset=hardware", *STRIKE,
+            "impacts.1.link=load", "impacts.1.start_s=1.6", "impacts.1.speed_m_per_s=0.4",
+            "impacts.1.direction=[0.3, 0.0, -1.0]",
+            "pushes.0.start_s=1.0", "pushes.0.duration_s=1.2")
+    entered = []
+    enter = H.RobotAlone.enter
+    monkeypatch.setattr(H.RobotAlone, "enter", lambda self: (entered.append(self.data.time), enter(self)))
+    runs = {}
+    for compiled in (True, False):
+        scn = load_scenario("pendulum-hold", list(sets))
+        plant, axes, events, x0 = build_run(scn)
+        runs[compiled] = (run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0,
+                                   compiled=compiled), plant)
+    (fast, plant), (slow, python) = runs[True], runs[False]
+    for col in slow.data:
+        assert np.array_equal(fast.data[col], slow.data[col], equal_nan=True), col
+    assert np.array_equal(fast.frames, slow.frames)
+    assert np.array_equal(fast.frame_qpos, slow.frame_qpos)
+    assert fast["contact_n"].max() > 20.0 and fast["push_n"].max() > 5.0
+    for name in H.ALONE_FIELDS:
+        a, b = getattr(plant.data, name), getattr(python.data, name)
+        skip = 1 if name in H.WHOLE_MODEL_ROW else 0
+        assert np.array_equal(a[skip:], b[skip:], equal_nan=True), name
+    assert len(entered) >= 4 and plant.alone.data.time == plant.data.time
+    assert fast.compiled_ticks >= len(fast["t"]) - 10 - 8
+
+
+def test_a_strike_sets_off_at_its_paths_speed():
+    """The hand leaves its park for the strike's start at the path's velocity: its first
+    substep (out of contact) ends at that velocity, its drive pulling with a few newtons at
+    most (the drive acting on the parked hand's length instead would pull with 2.5 kN)."""
+    plant = CustomPlant(load_robot(*PENDULUM), strikes=True)
+    plant.reset([math.radians(10.0)], np.random.default_rng(0))
+    imp = Impact("load", 0.0, 0.5, (0.0, 0.0, -1.0))
+    start = plant.site_position("push_load") + np.array([0.0, 0.0, 0.05])
+    plant.set_hand(start, imp.velocity(0.0))
+    plant.advance(1, np.array([c.u_off for c in plant.consts]))
+    _, v = plant.hand_state()
+    assert np.allclose(v, [0.0, 0.0, -0.5], atol=1e-6), v
+    drives = [plant.model.actuator(f"{H.ROBOT_HAND_PREFIX}{j}_drive").id for j in H.HAND_JOINTS]
+    assert np.abs(plant.data.actuator_force[drives]).max() < 5.0
+
+
+def test_the_robot_alone_must_be_the_leading_part_of_the_model_with_the_hand():
+    """``RobotAlone`` of two models whose elements differ is refused, naming the elements."""
+    import mujoco
+
+    robot = load_robot(*PENDULUM).compile()
+    other = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body name='x'><joint type='hinge'/><geom size='0.1'/></body>"
+        "</worldbody></mujoco>")
+    with pytest.raises(ValueError, match="nbody = .* elements are not the first ones"):
+        H.RobotAlone(robot, other, mujoco.MjData(other))

@@ -19,7 +19,9 @@ The arm carries it always (``with_hand``, its MJCF); a user's robot gets it when
 strikes (``add_hand``: attached to its ``MjSpec``, its links' geoms made to collide with it). On
 both, ``Hand`` is what the plant does with it (park, drive, contact force), and the compiled
 ticks gather its contact force and position in the kernel (``SliderHandKernel``,
-``TransmissionHandKernel``), so a strike runs compiled.
+``TransmissionHandKernel``), so a strike runs compiled. Between strikes the compiled ticks of a
+user's robot step its model alone (``RobotAlone``): the parked hand's three DOFs cost MuJoCo
+more than a one-DOF robot's own.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from numba import njit
+from numba import njit, types
 from numba.extending import register_jitable
 
 from pneuarm.plants.kernel import (
@@ -196,6 +198,87 @@ def advance_transmission_with_hand(k, n, u_cmd):
     return code
 
 
+# the mjData arrays a robot's model alone shares with its model with the hand (``RobotAlone``
+# copies their robot part): the state and inputs, then what the position, velocity and
+# acceleration stages derive from them (what the kernel, the plant's readers, its renderers and
+# recordings read). Not the constraint solver's arena (contacts, efc_*: rebuilt every substep)
+ALONE_FIELDS = (
+    "qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "mocap_pos",
+    "mocap_quat", "eq_active", "userdata", "plugin_state",
+    "xpos", "xquat", "xmat", "xipos", "ximat", "xiquat", "xanchor", "xaxis", "geom_xpos",
+    "geom_xmat", "geom_xquat", "site_xpos", "site_xmat", "site_xquat", "cam_xpos", "cam_xmat",
+    "light_xpos", "light_xdir", "subtree_com", "cdof", "cinert", "crb", "ten_wrapadr",
+    "ten_wrapnum", "ten_J", "ten_length", "wrap_obj", "wrap_xpos", "actuator_length",
+    "moment_rownnz", "moment_rowadr", "moment_colind", "actuator_moment", "M", "qLD", "qLDiagInv",
+    "ten_velocity", "actuator_velocity", "cvel", "cdof_dot", "qfrc_bias", "qfrc_spring",
+    "qfrc_damper", "qfrc_gravcomp", "qfrc_fluid", "qfrc_passive", "subtree_linvel",
+    "subtree_angmom",
+    "act_dot", "actuator_force", "qfrc_actuator", "qfrc_smooth", "qacc_smooth", "qfrc_constraint",
+    "qacc", "cacc", "cfrc_int", "cfrc_ext", "sensordata", "energy",
+)
+# the world's row of these is the whole model's (the parked hand's mass in it): not copied
+WHOLE_MODEL_ROW = ("subtree_com", "subtree_linvel", "subtree_angmom")
+_memmove = types.ExternalFunction("memmove", types.intp(types.intp, types.intp, types.uintp))
+
+
+@njit(cache=True)
+def copy_blocks(plan: np.ndarray) -> None:
+    """Copy each row's (destination address, source address, bytes) of ``plan``."""
+    for r in range(plan.shape[0]):
+        _memmove(plan[r, 0], plan[r, 1], plan[r, 2])
+
+
+class RobotAlone:
+    """A user's robot's model without the hand, stepped by the compiled ticks while the hand is
+    parked: out of reach, at rest at its slides' origin with its drive at 0 (exactly: no force
+    on it, none from it), three DOFs the robot's physics does not see but MuJoCo pays for
+    (pendulum-hold: 2.9 us a substep alone, 3.4 with the parked hand; ``pneuarm bench robots``).
+
+    The hand is a kinematic tree of its own added after the robot's elements (``add_hand``), so
+    every robot quantity of the two models comes out of the same operations: the robot's
+    trajectory alone is the one with the parked hand bit for bit (tests/test_events.py).
+    ``enter`` copies the robot's part of the data with the hand (``ALONE_FIELDS``: the leading
+    block of each array; the time) into ``data`` before a run of compiled ticks, ``leave``
+    copies it back after: what the plant's Python ticks, renderers, the viewer and recordings
+    read is what stepping the model with the hand leaves there (the hand's part as the park
+    left it). Raises ValueError naming an array whose robot part is not its leading block.
+    """
+
+    def __init__(self, robot_model: mujoco.MjModel, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        for kind, count in (("BODY", "nbody"), ("JOINT", "njnt"), ("ACTUATOR", "nu"), ("SENSOR", "nsensor"),
+                            ("SITE", "nsite"), ("TENDON", "ntendon"), ("GEOM", "ngeom")):
+            n, obj = getattr(robot_model, count), getattr(mujoco.mjtObj, f"mjOBJ_{kind}")
+            if n > getattr(model, count) or any(mujoco.mj_id2name(robot_model, obj, i)
+                                                != mujoco.mj_id2name(model, obj, i) for i in range(n)):
+                raise ValueError(f"the robot's {count} = {n} elements are not the first ones of the model "
+                                 "with the hand")
+        self.model, self.data, self.full_data = robot_model, mujoco.MjData(robot_model), data
+        plan = []
+        for name in ALONE_FIELDS:
+            src, dst = getattr(self.data, name), getattr(data, name)
+            if not src.size:
+                continue
+            if (src.dtype != dst.dtype or src.shape[1:] != dst.shape[1:] or src.shape[0] > dst.shape[0]
+                    or not (src.flags.c_contiguous and dst.flags.c_contiguous)):
+                raise ValueError(f"mjData.{name}: the robot's {src.shape} is not the leading block of "
+                                 f"the model with the hand's {dst.shape}")
+            row = src.nbytes // src.shape[0]
+            skip = row if name in WHOLE_MODEL_ROW else 0
+            plan.append((dst.ctypes.data + skip, src.ctypes.data + skip, src.nbytes - skip))
+        self._leave = np.array(plan, np.int64).reshape(-1, 3)  # (robot alone -> with the hand)
+        self._enter = np.ascontiguousarray(self._leave[:, [1, 0, 2]])
+
+    def enter(self) -> None:
+        """The data with the hand's robot part, and its time, into ``data``."""
+        copy_blocks(self._enter)
+        self.data.time = self.full_data.time
+
+    def leave(self) -> None:
+        """``data``'s robot part and time back into the data with the hand."""
+        copy_blocks(self._leave)
+        self.full_data.time = self.data.time
+
+
 class Hand:
     """The hand of a plant's model: parked out of reach, or driven along a strike's path.
 
@@ -249,6 +332,10 @@ class Hand:
         self.model.geom_contype[self.geom] = 0
         self.model.body_contype[self.body] = 0
         self.parked = True
+        # the data's hand part is the parked state as MuJoCo leaves it (its derived values and
+        # solver warm start, 0) once the model with the hand has stepped since: the plant says
+        # so (a robot's model may step alone only then, RobotAlone)
+        self.steady = False
 
     def drive(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray | None = None) -> None:
         """Drive the hand along a strike's path: its spring pulls it to ``pos_world_m`` moving
@@ -263,7 +350,7 @@ class Hand:
         self.position_m = self.park_m + d.qpos[self.qadr]
         self.model.geom_contype[self.geom] = self.contype
         self.model.body_contype[self.body] = self.body_contype
-        self.parked = False
+        self.parked = self.steady = False
 
     def command(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray) -> np.ndarray:
         """What ``drive`` writes into the drive's ``ctrl`` for a path point and velocity."""

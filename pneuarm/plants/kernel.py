@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from typing import NamedTuple, get_type_hints
 
 import llvmlite.binding as llvm
@@ -321,6 +322,10 @@ class CompiledTicks(NamedTuple):
     ticks: PlantTicks
     u_cmd: np.ndarray  # the plant's per-axis input array, written in place
     rng: np.random.Generator | None  # the sensors' random stream (None: ideal sensors)
+    # the MuJoCo data the kernel steps where it is not the plant's ``data`` (the pushes act on
+    # it: pneuarm.plants.hand.RobotAlone), and what brings the plant's data up to date after
+    data: mujoco.MjData | None = None
+    after: Callable[[], None] | None = None
 
 
 class KernelStepper:

@@ -331,6 +331,7 @@ class PushProgram:
 
     def __init__(self, pushes: list[Push], links: list[str], active: list[bool], plant) -> None:
         self.links, self.active = links, active
+        self._on: dict[int, tuple] = {}  # (data, the record acting on it): record_on
         index = {link: k for k, link in enumerate(links)}
         points = [plant.push_point(link) for link in links]
         needs_ends = {p.link for p in pushes if p.frame == "link" or not math.isnan(p.at)}
@@ -349,6 +350,16 @@ class PushProgram:
             data.site_xmat if data is not None else np.zeros((0, 9)),
             data.qfrc_applied if data is not None else np.zeros(0), np.zeros(3),
             np.zeros(len(pushes)), np.zeros((3, 3)))
+
+    def record_on(self, data) -> PushRecord:
+        """``record`` acting on the MuJoCo data ``data`` (its site frames and ``qfrc_applied``)
+        instead of the plant's: a kernel stepping a model of its own (the robot alone,
+        pneuarm.plants.hand.RobotAlone); the pushes' state is the one ``record`` holds."""
+        on = self._on.get(id(data))
+        if on is None or on[0] is not data:
+            on = self._on[id(data)] = (data, self.record._replace(
+                site_xpos=data.site_xpos, site_xmat=data.site_xmat, qfrc=data.qfrc_applied))
+        return on[1]
 
     def load(self, plant) -> None:
         pushes, rec = getattr(plant, "pushes", {}), self.record
@@ -408,23 +419,28 @@ class Impact(ScenarioEvent):
                              f"{MAX_SPEED_M_PER_S:g} m/s")
         return self
 
-    def position(self, t: float, origin: np.ndarray) -> np.ndarray | None:
-        """Hand position at t given the site position at the start (None: not active)."""
+    def path(self, times: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The hand's path at ``times`` (s) given the site position at the start: positions
+        and velocities (m, m/s; one row per time: out along ``direction`` at ``speed``, then
+        back), and which times lie inside the strike."""
         d = np.asarray(self.direction, float)
         d = d / np.linalg.norm(d)
-        travel = self.approach_m + self.overtravel_m
-        t_out = travel / self.speed_m_per_s
-        tau = t - self.start_s
-        if tau < 0 or tau > 2 * t_out:
-            return None
-        s = self.speed_m_per_s * (tau if tau <= t_out else 2 * t_out - tau)
-        return origin + d * (s - self.approach_m)
+        t_out = (self.approach_m + self.overtravel_m) / self.speed_m_per_s
+        tau = np.asarray(times, float) - self.start_s
+        out = tau <= t_out
+        s = self.speed_m_per_s * np.where(out, tau, 2 * t_out - tau)
+        pos = origin + d * (s - self.approach_m)[:, None]
+        vel = d * np.where(out, self.speed_m_per_s, -self.speed_m_per_s)[:, None]
+        return pos, vel, (tau >= 0) & (tau <= 2 * t_out)
+
+    def position(self, t: float, origin: np.ndarray) -> np.ndarray | None:
+        """Hand position at t given the site position at the start (None: not active)."""
+        pos, _, active = self.path(np.array([t]), origin)
+        return pos[0] if active[0] else None
 
     def velocity(self, t: float) -> np.ndarray:
         """Velocity of the hand's path at t, m/s (out along ``direction``, then back)."""
-        d = np.asarray(self.direction, float)
-        t_out = (self.approach_m + self.overtravel_m) / self.speed_m_per_s
-        return d / np.linalg.norm(d) * (self.speed_m_per_s if t - self.start_s <= t_out else -self.speed_m_per_s)
+        return self.path(np.array([t]), np.zeros(3))[1][0]
 
     def window(self) -> tuple[float, float]:
         return (self.start_s, self.start_s + 2 * (self.approach_m + self.overtravel_m) / self.speed_m_per_s)
@@ -469,15 +485,13 @@ class Impact(ScenarioEvent):
             moving = sorted(k for k in origin if k not in done)  # tick: the last one sets the hand
             if not moving:
                 return CtrlProgram.of([], [], np.zeros((len(times), 0)))
+            for k in moving:
+                pos, vel, active = impacts[k].path(times, origin[k])
+                if not active.all():
+                    raise RuntimeError(f"impact {k}: compiled ticks at t = {times[~active][0]} s, after "
+                                       "the strike ended")
             index = plant.hand_controls()
-            values = np.empty((len(times), len(index)))
-            for r, t in enumerate(times.tolist()):
-                for k in moving:
-                    pos = impacts[k].position(t, origin[k])
-                    if pos is None:
-                        raise RuntimeError(f"impact {k}: compiled ticks at t = {t} s, after the strike ended")
-                    values[r] = plant.hand_command(pos, impacts[k].velocity(t))
-            return CtrlProgram.of(index, np.full(len(index), -1), values)
+            return CtrlProgram.of(index, np.full(len(index), -1), plant.hand_command(pos, vel))
 
         tick.next_busy = next_busy
         if hasattr(plant, "hand_command"):

@@ -131,7 +131,9 @@ class TickRecord:
         self.frames = np.empty((n_frames, len(plant.frame_sites), 3))
         data = getattr(plant, "data", None)
         n_poses = (n_ticks + self.frame_div - 1) // self.frame_div if data is not None else 0
-        self.frame_qpos = np.empty((n_poses, 0 if data is None else len(data.qpos)))
+        # (zeros: compiled ticks stepping a robot's model alone write its leading columns; the
+        # parked hand's, at its slides' origin, are 0: pneuarm.plants.hand.RobotAlone)
+        self.frame_qpos = np.zeros((n_poses, 0 if data is None else len(data.qpos)))
         self.compiled = Recorder(self.rows, self.loop[0], self.loop[1], self.loop[2],
                                  self.frames, self.frame_div, self.frame_qpos)  # the compiled ticks' view
 
@@ -399,6 +401,7 @@ class ClosedLoop:
         self._busy_ticks = [tk for tk in self._event_ticks if hasattr(tk, "next_busy")]  # (the
         # pushes run in the compiled ticks)
         self._events_rec = EventTicks(self._push.record, self._no_commands)
+        self._events_alone = None  # the pushes' on the data a plant's kernel steps alone
         spec_rows = np.zeros((n_ax, max([1] + [len(sp) for sp in specs if sp is not None])))
         for j, sp in enumerate(specs):
             if sp is not None:
@@ -516,11 +519,18 @@ class ClosedLoop:
         pushes = self._push
         pushes.load(self.plant)
         events = self._events_rec
+        if ct.data is not None:  # the kernel steps other data than the plant's: the pushes act there
+            record = pushes.record_on(ct.data)
+            if self._events_alone is None or self._events_alone.pushes is not record:
+                self._events_alone = EventTicks(record, self._no_commands)
+            events = self._events_alone
         if self._commanders:  # the shaker's commands over these ticks
-            events = EventTicks(pushes.record, self._commanders[0](np.arange(i, i + k) / self.fast_hz))
+            events = EventTicks(events.pushes, self._commanders[0](np.arange(i, i + k) / self.fast_hz))
         done = self._call_runner(run_ticks_fresh if self._external else run_ticks, i, k,
                                  (self._clock, ct.ticks, ctl, loops, self._steps, events,
                                   rec.compiled, ct.rng, self._queue, self._queue_rng))
+        if ct.after is not None:
+            ct.after()
         pushes.store(self.plant)
         self.u[:] = loops.u_cmd
         for j in (np.flatnonzero(ctl.count) if self._axes_now else ()):  # the steps made in there: their bookkeeping

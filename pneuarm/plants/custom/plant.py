@@ -35,7 +35,7 @@ from pneuarm.plants.custom.readout import (
     cylinder_measure,
 )
 from pneuarm.plants.custom.robot import Robot, show_position
-from pneuarm.plants.hand import ROBOT_HAND_PREFIX, Hand, HandPlant, add_hand, park_above
+from pneuarm.plants.hand import ROBOT_HAND_PREFIX, Hand, HandPlant, RobotAlone, add_hand, park_above
 from pneuarm.plants.kernel import (
     SRC_AUX,
     SRC_CONST,
@@ -125,13 +125,15 @@ class CustomPlant(HandPlant, SitePushes):
         self.robot = robot
         self.sensors = sensors or SensorParams()
         self.timing = robot.timing  # read by the closed loop (output delay, jitter, overruns)
-        self.model = m = robot.compile()
+        self.model = m = alone = robot.compile()
         if strikes:  # the hand waits above the robot, struck bodies: the links' sites' bodies
             park = park_above(m)
             bodies = [m.body(m.site_bodyid[m.site(site).id]).name for site in robot.links.values()]
             self.model = m = add_hand(dress(robot.spec.copy()), park, bodies).compile()
         self.data = mujoco.MjData(m)
         self.hand = Hand(m, self.data, park, ROBOT_HAND_PREFIX) if strikes else None
+        # between strikes the compiled ticks step the robot alone (RobotAlone)
+        self.alone = RobotAlone(alone, m, self.data) if strikes else None
         self.track_contact = False
         self._scratch = mujoco.MjData(m)  # configurations for g(q), M(q) (never stepped)
         cyl = robot.cylinders
@@ -174,28 +176,47 @@ class CustomPlant(HandPlant, SitePushes):
         sources.append((SRC_CONST, 0, 0))  # the push force
         push_col = len(sources) - 1
         kernel = self._advance.kernel
+        self._sensing = make_sensing(self.sensors, len(cyl))
+        self._ideal_sensors = is_ideal(self._sensing, force_sensor=False)
+        self._y = np.zeros((len(cyl), Y_SIZE))  # the measurement rows (measure, the compiled ticks)
+        # the control state's scratch data: its own (configure() may move the other one's
+        # axes between ticks; never stepped, its hand stays at its slides' origin)
+        self._control_data = sd = mujoco.MjData(m)
+        self._control_state_call = DirectCall(control_state_now, records=(0, 1))
+        self._compiled_alone = None
         if strikes:  # the hand's contact force and position, after the strokes in aux
             kernel = self.hand.kernel(kernel, len(cyl))
             self._advance.extend(kernel)  # the Python ticks step it too: one compiled kernel
+            # the robot alone: its own stepper on the chamber states, the hand's columns its park
+            alone_stepper = TransmissionStepper(alone, self.alone.data, self.consts, [c.motor for c in cyl],
+                                                self._length0, self.states)
+            parked = (0.0, *self.hand.park_m.tolist())
+            sources_alone = sources + [(SRC_CONST, 0, 0)] * 4
+            ticks, _ = self._ticks(self.alone.data, alone_stepper.kernel, sources_alone, push_col,
+                                   dict(zip(range(len(sources), len(sources) + 4), parked)))
+            self._compiled_alone = CompiledTicks(alone_stepper, ticks, self.u_cmd, None,
+                                                 data=self.alone.data, after=self.alone.leave)
             sources += [(SRC_AUX, len(cyl) + k, 0) for k in range(4)]
-        gather = RowSources(np.array(sources, np.int64), np.zeros(len(sources)), np.zeros((0, 3)),
-                            d.ten_length, d.ten_velocity, np.array(self._frame_ids, np.int64),
-                            push_col)
-        self._sensing = make_sensing(self.sensors, len(cyl))
-        self._ideal_sensors = is_ideal(self._sensing, force_sensor=False)
-        self._readout = CylinderReadout(self._sensing, self._qadr.astype(np.int64),
-                                        self._dadr.astype(np.int64), self._aadr.astype(np.int64),
-                                        d.moment_rowadr, d.moment_rownnz, d.moment_colind,
-                                        d.actuator_moment)
-        self._y = np.zeros((len(cyl), Y_SIZE))  # the measurement rows (measure, the compiled ticks)
-        # the control state's scratch data: its own (configure() may move the other one's
-        # axes between ticks)
-        self._control_data = sd = mujoco.MjData(m)
-        self._control = CylinderControl(self._readout, m._address, sd._address, sd.qpos, sd.qvel,
-                                        np.zeros(m.nv))
-        self._control_state_call = DirectCall(control_state_now, records=(0, 1))
-        ticks = PlantTicks(kernel, self._readout, self._control, gather, self._y)
+        ticks, self._readout = self._ticks(d, kernel, sources, push_col, {})
+        self._control = ticks.control
         self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
+
+    def _ticks(self, d: mujoco.MjData, kernel, sources: list, push_col: int,
+               constants: dict[int, float]) -> tuple[PlantTicks, CylinderReadout]:
+        """The compiled ticks' records of the robot on the data ``d`` stepped by ``kernel``
+        (the trace row's ``sources``, the SRC_CONST columns' values ``constants``) and the
+        readout among them; the sensors' state, the measurement rows and the control state's
+        scratch data are the plant's one set."""
+        values = np.zeros(len(sources))
+        values[list(constants)] = list(constants.values())
+        gather = RowSources(np.array(sources, np.int64), values, np.zeros((0, 3)), d.ten_length,
+                            d.ten_velocity, np.array(self._frame_ids, np.int64), push_col)
+        readout = CylinderReadout(self._sensing, self._qadr.astype(np.int64), self._dadr.astype(np.int64),
+                                  self._aadr.astype(np.int64), d.moment_rowadr, d.moment_rownnz,
+                                  d.moment_colind, d.actuator_moment)
+        m, sd = self.model, self._control_data
+        control = CylinderControl(readout, m._address, sd._address, sd.qpos, sd.qvel, np.zeros(m.nv))
+        return PlantTicks(kernel, readout, control, gather, self._y), readout
 
     @property
     def substeps_per_s(self) -> float:
@@ -303,6 +324,24 @@ class CustomPlant(HandPlant, SitePushes):
         self.rng = rng
         reset_sensing(self._sensing, rng, self.states[:, STATE_P_A:STATE_P_B + 1], self.data.time)
         self._compiled = self._compiled._replace(rng=None if self._ideal_sensors else rng)
+        if self._compiled_alone is not None:
+            self._compiled_alone = self._compiled_alone._replace(rng=self._compiled.rng)
+
+    def park_hand(self) -> None:
+        """``Hand.park``, and the position and velocity stages at the parked hand (the
+        substeps run ``mj_step2`` first: its drive must act on the hand where it now is)."""
+        self.hand.park()
+        self._advance.forward()
+
+    def set_hand(self, pos_world_m: np.ndarray, vel_world_m_per_s: np.ndarray | None = None) -> None:
+        """``HandPlant.set_hand``; the hand set off from its park: the position and velocity
+        stages at its path's start (without them its drive's first substep pulled on its
+        parked length: 2.5 kN on pendulum-hold's strike, sending the hand off at 1.3 m/s
+        instead of 0.5)."""
+        jump = self.hand.parked
+        super().set_hand(pos_world_m, vel_world_m_per_s)
+        if jump:
+            self._advance.forward()
 
     def check_link(self, link: str) -> None:
         if link not in self._push_site:
@@ -324,6 +363,8 @@ class CustomPlant(HandPlant, SitePushes):
         self.apply_pushes()
         self.u_cmd[:] = u_volts
         self._advance(n_substeps, self.u_cmd)
+        if self.hand is not None:
+            self.hand.steady = self.hand.parked
 
     @property
     def q(self) -> np.ndarray:
@@ -339,7 +380,17 @@ class CustomPlant(HandPlant, SitePushes):
 
     def compiled_ticks(self) -> CompiledTicks | None:
         """The compiled loop's view of the robot (pneuarm.sim.compiled); its push-force column
-        is written by the runner, per tick."""
+        is written by the runner, per tick. With the hand parked: the robot's model alone
+        (``RobotAlone``: its data brought up to the plant's now, and the plant's back after
+        the ticks: ``CompiledTicks.after``), from the tick after the park on (None at the
+        park's tick: a Python tick steps the model with the hand once, which leaves the
+        hand's part of the data as every later step would)."""
+        if self._compiled_alone is not None and self.hand.parked:
+            if not self.hand.steady:
+                return None
+            self.alone.enter()
+            self._compiled_alone.stepper.kernel.clock[0] = self.data.time
+            return self._compiled_alone
         self._advance.kernel.clock[0] = self.data.time
         return self._compiled
 
