@@ -181,7 +181,7 @@ class CustomPlant(HandPlant, SitePushes):
         self._y = np.zeros((len(cyl), Y_SIZE))  # the measurement rows (measure, the compiled ticks)
         # the control state's scratch data: its own (configure() may move the other one's
         # axes between ticks; never stepped, its hand stays at its slides' origin)
-        self._control_data = sd = mujoco.MjData(m)
+        self._control_data = mujoco.MjData(m)
         self._control_state_call = DirectCall(control_state_now, records=(0, 1))
         self._compiled_alone = None
         if strikes:  # the hand's contact force and position, after the strokes in aux
