@@ -380,19 +380,19 @@ class CustomPlant(HandPlant, SitePushes):
 
     def compiled_ticks(self) -> CompiledTicks | None:
         """The compiled loop's view of the robot (pneuarm.sim.compiled); its push-force column
-        is written by the runner, per tick. With the hand parked: the robot's model alone
-        (``RobotAlone``: its data brought up to the plant's now, and the plant's back after
-        the ticks: ``CompiledTicks.after``), from the tick after the park on (None at the
-        park's tick: a Python tick steps the model with the hand once, which leaves the
+        is written by the runner, per tick. While the hand is parked: the ticks on the
+        robot's model alone (``RobotAlone``: its data brought up to now, and the plant's back
+        after the ticks, ``CompiledTicks.after``), from the tick after the park on (None at
+        the park's tick: a Python tick steps the model with the hand once, which leaves the
         hand's part of the data as every later step would)."""
+        ticks = self._compiled
         if self._compiled_alone is not None and self.hand.parked:
             if not self.hand.steady:
                 return None
             self.alone.enter()
-            self._compiled_alone.stepper.kernel.clock[0] = self.data.time
-            return self._compiled_alone
-        self._advance.kernel.clock[0] = self.data.time
-        return self._compiled
+            ticks = self._compiled_alone
+        ticks.stepper.kernel.clock[0] = self.data.time
+        return ticks
 
     def control_state(self) -> ControlState:
         """Axis positions, rates (the differentiated measurement with that option), MuJoCo's
