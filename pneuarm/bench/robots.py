@@ -1,7 +1,8 @@
 """``pneuarm bench robots``: the bundled robots under ``plant.preset = "hardware"`` and with
 strikes against the same runs without (wall-time ratios in one process, issue 27's goal <=
-1.2), the preset's pieces one at a time on pendulum-hold (where its cost goes), MuJoCo's own
-cost of the parked hand on that model (``bench_hand``), and what
+1.2), the robot stepping its model alone between strikes against the model with the hand
+throughout, the preset's pieces one at a time on pendulum-hold (where its cost goes), MuJoCo's
+own cost of the parked hand on that model (``bench_hand``), and what
 ``pneuarm view`` spends per frame on each robot: physics (the viewer's ticks) and drawing (a
 640 x 480 frame offscreen).
 """
@@ -25,14 +26,17 @@ PRESET_PIECES = {"sensors": tuple(f"sensors.{k}={v}" for k, v in _PRESET["sensor
 # three strikes of the hand on the pendulum's load, from above (pneuarm.plants.hand)
 STRIKES = tuple(f"impacts.{k}.{f}" for k, t in enumerate((1.0, 4.0, 7.0))
                 for f in ("link=load", f"start_s={t}", "speed_m_per_s=0.5", "direction=[0,0,-1]"))
-# (label, scenario, duration s, sets of the run, sets of its baseline, drop its events)
+# (label, scenario, duration s, sets of the run, sets of its baseline, drop its events, the
+# baseline's robot steps alone between strikes: CustomPlant's ``alone``)
 RATIO_RUNS = (
-    ("pendulum-hold, plant.preset=hardware", "pendulum-hold", 10.0, HARDWARE, (), False),
-    ("leg-hold, plant.preset=hardware", "leg-hold", 10.0, HARDWARE, (), False),
+    ("pendulum-hold, plant.preset=hardware", "pendulum-hold", 10.0, HARDWARE, (), False, True),
+    ("leg-hold, plant.preset=hardware", "leg-hold", 10.0, HARDWARE, (), False, True),
     ("pendulum-hold, preset and 3 strikes / ideal, none", "pendulum-hold", 10.0, HARDWARE + STRIKES,
-     (), False),
-    ("arm-impacts, strikes / none", "arm-impacts", 16.0, (), (), True),
-    *((f"pendulum-hold, preset piece: {piece}", "pendulum-hold", 10.0, sets, (), False)
+     (), False, True),
+    ("pendulum-hold, preset and 3 strikes: robot alone between strikes / with the hand throughout",
+     "pendulum-hold", 10.0, HARDWARE + STRIKES, HARDWARE + STRIKES, False, False),
+    ("arm-impacts, strikes / none", "arm-impacts", 16.0, (), (), True, True),
+    *((f"pendulum-hold, preset piece: {piece}", "pendulum-hold", 10.0, sets, (), False, True)
       for piece, sets in PRESET_PIECES.items()),
 )
 VIEW_ROBOTS = ("arm-track", "leg-hold", "pendulum-hold", "tilt-reach", "testbed-sine")
@@ -40,14 +44,18 @@ VIEW_FRAME_S = 1.0 / 60.0  # pneuarm.sim.viewer.FRAME_S
 VIEW_SIZE = (480, 640)
 
 
-def _run(name: str, duration_s: float, sets, no_events: bool = False):
-    """A scenario's run (``run_loop`` after the scenario's warm-up): its trace."""
+def _run(name: str, duration_s: float, sets, no_events: bool = False, alone: bool = True):
+    """A scenario's run (``run_loop`` after the scenario's warm-up): its trace. ``alone=False``:
+    a user's robot with strikes steps its model with the hand throughout."""
+    from pneuarm.plants.custom.plant import CustomPlant
     from pneuarm.scenarios.run import build_run, warm_up
     from pneuarm.scenarios.schema import load_scenario
     from pneuarm.sim.loop import run_loop
 
     scn = load_scenario(name, [f"duration_s={duration_s:g}", *sets])
     plant, axes, events, x0 = build_run(scn)
+    if not alone and isinstance(plant, CustomPlant):
+        plant = CustomPlant(plant.robot, plant.sensors, strikes=plant.hand is not None, alone=False)
     events = [] if no_events else events
     warm_up(scn, plant, axes, events, x0)  # numba loads what the run calls
     return run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
@@ -57,12 +65,12 @@ def bench_ratios(repeats: int = 3) -> list[dict[str, Any]]:
     """Per ``RATIO_RUNS`` row: the best wall time of ``repeats`` runs with the option and
     without it (interleaved), their ratio and the compiled tick fractions."""
     rows = []
-    for label, name, dur, sets, base_sets, drop in RATIO_RUNS:
+    for label, name, dur, sets, base_sets, drop, base_alone in RATIO_RUNS:
         walls: dict[str, list[float]] = {"with": [], "without": []}
         fraction = {}
         for _ in range(repeats):
-            for key, s, no_ev in (("with", sets, False), ("without", base_sets, drop)):
-                tr = _run(name, dur, s, no_ev)
+            for key, s, no_ev, alone in (("with", sets, False, True), ("without", base_sets, drop, base_alone)):
+                tr = _run(name, dur, s, no_ev, alone)
                 walls[key].append(tr.wall_s)
                 fraction[key] = tr.compiled_ticks / len(tr["t"])
         w, wo = min(walls["with"]), min(walls["without"])

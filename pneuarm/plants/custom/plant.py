@@ -113,19 +113,24 @@ def recording_table(robot: Robot, model: mujoco.MjModel, strikes: bool = False) 
 
 class CustomPlant(HandPlant, SitePushes):
     """Step a user's robot with one valve voltage per cylinder; a ``Plant``. With ``strikes``
-    the model has the striking hand (``hand``; ``None`` without)."""
+    the model has the striking hand (``hand``; ``None`` without), and between strikes the
+    compiled ticks step the robot's model alone (``alone``, a ``RobotAlone``; ``alone=False``:
+    the model with the hand throughout, the same trace bit for bit at MuJoCo's cost of the
+    parked hand, ``pneuarm bench robots`` compares the two)."""
 
     name = "custom"
     input = "voltage"
 
-    def __init__(self, robot: Robot, sensors: SensorParams | None = None, strikes: bool = False) -> None:
+    def __init__(self, robot: Robot, sensors: SensorParams | None = None, strikes: bool = False,
+                 alone: bool = True) -> None:
         arg.instance("robot", robot, Robot)
         arg.instance("sensors", sensors, SensorParams, optional=True)
         arg.instance("strikes", strikes, bool)
+        arg.instance("alone", alone, bool)
         self.robot = robot
         self.sensors = sensors or SensorParams()
         self.timing = robot.timing  # read by the closed loop (output delay, jitter, overruns)
-        self.model = m = alone = robot.compile()
+        self.model = m = robot_alone = robot.compile()
         if strikes:  # the hand waits above the robot, struck bodies: the links' sites' bodies
             park = park_above(m)
             bodies = [m.body(m.site_bodyid[m.site(site).id]).name for site in robot.links.values()]
@@ -133,7 +138,7 @@ class CustomPlant(HandPlant, SitePushes):
         self.data = mujoco.MjData(m)
         self.hand = Hand(m, self.data, park, ROBOT_HAND_PREFIX) if strikes else None
         # between strikes the compiled ticks step the robot alone (RobotAlone)
-        self.alone = RobotAlone(alone, m, self.data) if strikes else None
+        self.alone = RobotAlone(robot_alone, m, self.data) if strikes and alone else None
         self.track_contact = False
         self._scratch = mujoco.MjData(m)  # configurations for g(q), M(q) (never stepped)
         cyl = robot.cylinders
@@ -187,15 +192,16 @@ class CustomPlant(HandPlant, SitePushes):
         if strikes:  # the hand's contact force and position, after the strokes in aux
             kernel = self.hand.kernel(kernel, len(cyl))
             self._advance.extend(kernel)  # the Python ticks step it too: one compiled kernel
-            # the robot alone: its own stepper on the chamber states, the hand's columns its park
-            alone_stepper = TransmissionStepper(alone, self.alone.data, self.consts, [c.motor for c in cyl],
-                                                self._length0, self.states)
+        if self.alone is not None:  # its own stepper on the chamber states, the hand's columns its park
+            alone_stepper = TransmissionStepper(robot_alone, self.alone.data, self.consts,
+                                                [c.motor for c in cyl], self._length0, self.states)
             parked = (0.0, *self.hand.park_m.tolist())
             sources_alone = sources + [(SRC_CONST, 0, 0)] * 4
             ticks, _ = self._ticks(self.alone.data, alone_stepper.kernel, sources_alone, push_col,
                                    dict(zip(range(len(sources), len(sources) + 4), parked)))
             self._compiled_alone = CompiledTicks(alone_stepper, ticks, self.u_cmd, None,
                                                  data=self.alone.data, after=self.alone.leave)
+        if strikes:
             sources += [(SRC_AUX, len(cyl) + k, 0) for k in range(4)]
         ticks, self._readout = self._ticks(d, kernel, sources, push_col, {})
         self._control = ticks.control
