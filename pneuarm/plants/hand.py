@@ -214,9 +214,10 @@ ALONE_FIELDS = (
     "qfrc_damper", "qfrc_gravcomp", "qfrc_fluid", "qfrc_passive", "subtree_linvel",
     "subtree_angmom",
     "act_dot", "actuator_force", "qfrc_actuator", "qfrc_smooth", "qacc_smooth", "qfrc_constraint",
-    "qacc", "cacc", "cfrc_int", "cfrc_ext", "sensordata", "energy",
+    "qacc", "cacc", "cfrc_int", "cfrc_ext", "sensordata",
 )
-# the world's row of these is the whole model's (the parked hand's mass in it): not copied
+# the world's row of these is the whole model's (the parked hand's mass in it): not copied (nor
+# mjData.energy, the whole model's sums): they stay at the last step of the model with the hand
 WHOLE_MODEL_ROW = ("subtree_com", "subtree_linvel", "subtree_angmom")
 _memmove = types.ExternalFunction("memmove", types.intp(types.intp, types.intp, types.uintp))
 
