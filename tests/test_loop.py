@@ -215,10 +215,9 @@ def test_compiled_ticks_give_the_python_loops_trace_bit_for_bit(name, sets, frac
 
 @pytest.mark.parametrize(("sets", "calls", "python_ticks"), [
     ((), 8, 0),                       # the PID's ticks compiled: a call per COMPILED_SPAN_S
-    # a controller stepped in Python (the difference estimator): a call per period, but the
-    # first three periods' (the loop waits that long, in Python ticks, for a controller that
-    # declares a compiled step)
-    (("controller=impedance", "controller.estimator=fd"), 197, 30),
+    # a controller stepped in Python (the difference estimator: ``compiles()`` False): a call
+    # per period from the first one (the loop waits for a compiled step only where one comes)
+    (("controller=impedance", "controller.estimator=fd"), 200, 0),
     (("controller=impedance",), 8, 0),  # its first step in Python (the Kalman filter's start)
     (("controller=lqt",), 8, 0),
     (("controller=smc",), 8, 0),        # a valve-area output: the valve inverse in the ticks
@@ -586,3 +585,19 @@ def test_a_non_finite_state_stops_the_python_ticks_naming_plant_and_time(where):
     with pytest.raises(SimulationDiverged, match=r"non-finite state of testbed at t = 0\.0600 s"):
         run_loop(plant, [AxisLoop(ctrl, Constant(0.0254))], 0.2, compiled=False)
     assert max(seen) == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(("name", "changes", "compiles"), [
+    ("pid", {}, True), ("mpc-v1", {}, True), ("open-loop", {}, False),
+    ("impedance", {}, True), ("impedance", {"estimator": "fd"}, False),
+    ("lqt", {"reference_derivatives": "filtered"}, False), ("smc", {"estimator": "fd"}, False),
+    ("smc", {}, True),
+])
+def test_a_controller_says_whether_it_offers_a_compiled_step(name, changes, compiles):
+    """``Controller.compiles``: the benchmark controllers step compiled with the Kalman filter
+    and the reference's own derivatives only; the loop waits for a compiled step only from
+    those (an impedance controller with the difference estimator: no Python ticks waiting,
+    ``test_position_pid_steps_in_the_compiled_ticks``)."""
+    c = make_controller(name)
+    c.params = c.params.replace(**changes)
+    assert c.compiles() is compiles

@@ -127,6 +127,12 @@ class Controller:
         Asked after ``reset`` at the start of every compiled span."""
         return None
 
+    def compiles(self) -> bool:
+        """Whether, as configured, it offers a compiled step once running (``compiled_step``
+        may be None for its first steps: the loop waits for those, in Python ticks, and only
+        for those). Default: its class has a ``compiled_step``."""
+        return type(self).compiled_step is not Controller.compiled_step
+
     def book_compiled(self, rows: np.ndarray, keep_diagnostics: bool) -> list[dict[str, Any]]:
         """Book the steps the compiled ticks made since the last call, one row each (``D_T``,
         ``D_FF``, then the step's own floats), in order; their ``diagnostics`` dicts if

@@ -441,20 +441,9 @@ def reference_jerk(spec, t, h):
     return (spec_derivatives(spec, t + h)[2] - spec_derivatives(spec, before)[2]) / (t + h - before)
 
 
-def compiled_filter(estimator, ref_derivs: ReferenceDerivatives) -> KalmanEstimate | None:
-    """What a benchmark controller's compiled step reads of its estimator: the Kalman filter's
-    record, or None where the step stays in Python (the difference estimator, filtered
-    reference derivatives, a reference without a compiled program, before the filter's first
-    update)."""
-    if (not isinstance(estimator, KalmanDerivatives) or ref_derivs.fd is not None
-            or ref_derivs.spec is None):
-        return None
-    return estimator.compiled()
-
-
 class CompiledLaw:
     """A benchmark controller's compiled step (impedance, LQT, SMC): its record, made by
-    ``make(kalman, spec, numbers)`` from the filter's record (``compiled_filter``), the
+    ``make(kalman, spec, numbers)`` from the filter's record (``KalmanDerivatives.compiled``), the
     reference's compiled program and an array of ``size`` floats, made again when the
     reference changes; the array refilled with ``numbers(params)`` whenever the controller's
     parameters change (``update_params`` replaces them)."""
@@ -464,12 +453,23 @@ class CompiledLaw:
         self._step: CompiledStep | None = None
         self._spec = self._params = None
 
+    @staticmethod
+    def compiles(params) -> bool:
+        """``controller.compiles()`` for its parameters: with the Kalman filter and the
+        reference's own derivatives (the difference estimator and filtered derivatives step in
+        Python)."""
+        return params.estimator == "kalman" and params.reference_derivatives == "analytic"
+
     def step(self, controller) -> CompiledStep | None:
-        """``controller.compiled_step()``: the step, or None where it stays in Python."""
-        kalman = compiled_filter(controller.estimator, controller.ref_derivs)
+        """``controller.compiled_step()``: the step, or None where it stays in Python (not
+        ``compiles``, a reference without a compiled program, before the filter's first
+        update)."""
+        spec = controller.ref_derivs.spec
+        if not self.compiles(controller.params) or spec is None:
+            return None
+        kalman = controller.estimator.compiled()
         if kalman is None:
             return None
-        spec = controller.ref_derivs.spec
         if self._step is None or spec is not self._spec:
             self._numbers = np.zeros(self.size)
             self._step = CompiledStep(self.make(kalman, spec, self._numbers))

@@ -118,6 +118,10 @@ class Impedance(Controller):
         compiled ticks), else None (Python)."""
         return self._law.step(self)
 
+    def compiles(self) -> bool:
+        """With the Kalman filter and the reference's own derivatives (``CompiledLaw``)."""
+        return CompiledLaw.compiles(self.params)
+
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p = self.params
         est = self.estimator.update(y)

@@ -130,6 +130,10 @@ class SlidingMode(Controller):
         """The compiled step where its estimator allows (``CompiledLaw``), else None."""
         return self._law.step(self)
 
+    def compiles(self) -> bool:
+        """With the Kalman filter and the reference's own derivatives (``CompiledLaw``)."""
+        return CompiledLaw.compiles(self.params)
+
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p, c = self.params, self.c
         est = self.estimator.update(y)

@@ -414,12 +414,11 @@ class ClosedLoop:
         self._steps = NO_STEPS
         self._step_axes = [-1]  # ctl.step_axis's entries, as a list
         self._widths = np.zeros(n_ax, np.int64)
-        # the compiled ticks wait up to three periods of the slowest axis whose controller declares
-        # a compiled step for every such step to be ready (an MPC's from its third step): numba would otherwise
+        # the compiled ticks wait up to three periods of the slowest axis whose controller offers
+        # a compiled step (``Controller.compiles``) for every such step to be ready (an MPC's from its third step): numba would otherwise
         # compile a second runner specialisation for the first periods
         self._all_ready = False
-        declared = [j for j in np.flatnonzero(self._compilable)
-                    if type(self.axes[j].controller).compiled_step is not Controller.compiled_step]
+        declared = [j for j in np.flatnonzero(self._compilable) if self.axes[j].controller.compiles()]
         self._ready_wait = 3 * max([int(self.divs[j]) for j in declared], default=0)
         self._clock = Clock(float(self.fast_hz), int(self.substeps))
 
