@@ -197,22 +197,22 @@ class CustomPlant(HandPlant, SitePushes):
                                                 [c.motor for c in cyl], self._length0, self.states)
             parked = (0.0, *self.hand.park_m.tolist())
             sources_alone = sources + [(SRC_CONST, 0, 0)] * 4
-            ticks, _ = self._ticks(self.alone.data, alone_stepper.kernel, sources_alone, push_col,
-                                   dict(zip(range(len(sources), len(sources) + 4), parked)))
+            ticks = self._ticks(self.alone.data, alone_stepper.kernel, sources_alone, push_col,
+                                dict(zip(range(len(sources), len(sources) + 4), parked)))
             self._compiled_alone = CompiledTicks(alone_stepper, ticks, self.u_cmd, None,
                                                  data=self.alone.data, after=self.alone.leave)
         if strikes:
             sources += [(SRC_AUX, len(cyl) + k, 0) for k in range(4)]
-        ticks, self._readout = self._ticks(d, kernel, sources, push_col, {})
-        self._control = ticks.control
+        ticks = self._ticks(d, kernel, sources, push_col, {})
+        self._readout, self._control = ticks.sensing, ticks.control
         self._compiled = CompiledTicks(self._advance, ticks, self.u_cmd, None)
 
     def _ticks(self, d: mujoco.MjData, kernel, sources: list, push_col: int,
-               constants: dict[int, float]) -> tuple[PlantTicks, CylinderReadout]:
+               constants: dict[int, float]) -> PlantTicks:
         """The compiled ticks' records of the robot on the data ``d`` stepped by ``kernel``
-        (the trace row's ``sources``, the SRC_CONST columns' values ``constants``) and the
-        readout among them; the sensors' state, the measurement rows and the control state's
-        scratch data are the plant's one set."""
+        (the trace row's ``sources``, the SRC_CONST columns' values ``constants``); the
+        sensors' state, the measurement rows and the control state's scratch data are the
+        plant's one set."""
         values = np.zeros(len(sources))
         values[list(constants)] = list(constants.values())
         gather = RowSources(np.array(sources, np.int64), values, np.zeros((0, 3)), d.ten_length,
@@ -222,7 +222,7 @@ class CustomPlant(HandPlant, SitePushes):
                                   d.moment_colind, d.actuator_moment)
         m, sd = self.model, self._control_data
         control = CylinderControl(readout, m._address, sd._address, sd.qpos, sd.qvel, np.zeros(m.nv))
-        return PlantTicks(kernel, readout, control, gather, self._y), readout
+        return PlantTicks(kernel, readout, control, gather, self._y)
 
     @property
     def substeps_per_s(self) -> float:
