@@ -401,7 +401,8 @@ class ClosedLoop:
         self._busy_ticks = [tk for tk in self._event_ticks if hasattr(tk, "next_busy")]  # (the
         # pushes run in the compiled ticks)
         self._events_rec = EventTicks(self._push.record, self._no_commands)
-        self._events_alone = None  # the pushes' on the data a plant's kernel steps alone
+        self._events_alone = None  # the events' record with the pushes acting on other data
+        # than the plant's (a kernel stepping a robot's model alone: CompiledTicks.data)
         spec_rows = np.zeros((n_ax, max([1] + [len(sp) for sp in specs if sp is not None])))
         for j, sp in enumerate(specs):
             if sp is not None:
@@ -415,8 +416,9 @@ class ClosedLoop:
         self._step_axes = [-1]  # ctl.step_axis's entries, as a list
         self._widths = np.zeros(n_ax, np.int64)
         # the compiled ticks wait up to three periods of the slowest axis whose controller offers
-        # a compiled step (``Controller.compiles``) for every such step to be ready (an MPC's from its third step): numba would otherwise
-        # compile a second runner specialisation for the first periods
+        # a compiled step (``Controller.compiles``) for every such step to be ready (an MPC's
+        # from its third step): numba would otherwise compile a second runner specialisation
+        # for the first periods
         self._all_ready = False
         declared = [j for j in np.flatnonzero(self._compilable) if self.axes[j].controller.compiles()]
         self._ready_wait = 3 * max([int(self.divs[j]) for j in declared], default=0)
