@@ -339,7 +339,7 @@ def cmd_bench(args) -> int:
         from pneuarm.bench.robots import bench_hand, bench_ratios, bench_view, format_tables
         from pneuarm.bench.sim import write_bench_json
 
-        r = {"ratios": bench_ratios(), "view": bench_view(), "hand": bench_hand()}  # best of 3 / 5
+        r = {"ratios": bench_ratios(), "view": bench_view(), "hand": bench_hand()}  # best of 5 each
         write_bench_json(out, r)
         print(format_tables(r["ratios"], r["view"]))
         h = r["hand"]

@@ -61,7 +61,7 @@ def _run(name: str, duration_s: float, sets, no_events: bool = False, alone: boo
     return run_loop(plant, axes, scn.duration_s, events=events, seed=scn.seed, x0=x0)
 
 
-def bench_ratios(repeats: int = 3) -> list[dict[str, Any]]:
+def bench_ratios(repeats: int = 5) -> list[dict[str, Any]]:
     """Per ``RATIO_RUNS`` row: the best wall time of ``repeats`` runs with the option and
     without it (interleaved), their ratio and the compiled tick fractions."""
     rows = []
