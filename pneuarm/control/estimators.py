@@ -34,7 +34,7 @@ import scipy.linalg as sla
 from numba import njit
 from numba.extending import register_jitable
 
-from pneuarm.control.base import CompiledStep, Measurement, PlantInfo, Reference
+from pneuarm.control.base import CompiledStep, Controller, Measurement, PlantInfo, Reference
 from pneuarm.control.linear_models import zoh_discretize
 from pneuarm.dispatch import entry_point
 from pneuarm.params import ParamSet, param
@@ -478,6 +478,21 @@ class CompiledLaw:
             self._numbers[:] = self.numbers(controller.params)
             self._params = controller.params
         return self._step
+
+
+class LawController(Controller):
+    """A benchmark controller of §4.2 (impedance, LQT, SMC) that steps compiled through its
+    ``CompiledLaw`` (``_law``, made by its ``reset``)."""
+
+    _law: CompiledLaw
+
+    def compiled_step(self) -> CompiledStep | None:
+        """The compiled step where its estimator allows (``CompiledLaw``), else None."""
+        return self._law.step(self)
+
+    def compiles(self) -> bool:
+        """With the Kalman filter and the reference's own derivatives (``CompiledLaw``)."""
+        return CompiledLaw.compiles(self.params)
 
 
 class ForceLoopKalman:

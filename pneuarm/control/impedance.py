@@ -21,8 +21,6 @@ import numpy as np
 from numba import njit
 
 from pneuarm.control.base import (
-    CompiledStep,
-    Controller,
     Measurement,
     PlantInfo,
     Reference,
@@ -33,6 +31,7 @@ from pneuarm.control.estimators import (
     CompiledLaw,
     EstimatedStateParams,
     KalmanEstimate,
+    LawController,
     ReferenceDerivatives,
     kalman_estimate,
     make_estimator,
@@ -90,7 +89,7 @@ def impedance_compiled_step(data, y, row) -> int:
 
 
 @register("impedance")
-class Impedance(Controller):
+class Impedance(LawController):
     """Force-based impedance controller about the reference (eq. 50, or the simple form)."""
 
     output = "force"
@@ -112,15 +111,6 @@ class Impedance(Controller):
                                            float(p.form == "simple"), p.mass_estimate_kg,
                                            p.damping_estimate_ns_per_m, p.friction_estimate_n,
                                            p.friction_smoothing_m_per_s, p.force_limit_n), 9)
-
-    def compiled_step(self) -> CompiledStep | None:
-        """The compiled step where its estimator allows (``CompiledLaw``: r, r', r'' from the
-        compiled ticks), else None (Python)."""
-        return self._law.step(self)
-
-    def compiles(self) -> bool:
-        """With the Kalman filter and the reference's own derivatives (``CompiledLaw``)."""
-        return CompiledLaw.compiles(self.params)
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p = self.params

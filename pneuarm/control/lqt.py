@@ -21,8 +21,6 @@ from numba import njit
 from scipy.linalg import expm
 
 from pneuarm.control.base import (
-    CompiledStep,
-    Controller,
     Measurement,
     PlantInfo,
     Reference,
@@ -33,6 +31,7 @@ from pneuarm.control.estimators import (
     CompiledLaw,
     EstimatedStateParams,
     KalmanEstimate,
+    LawController,
     ReferenceDerivatives,
     kalman_estimate,
     make_estimator,
@@ -148,7 +147,7 @@ def lqt_compiled_step(data, y, row) -> int:
 
 
 @register("lqt")
-class LQT(Controller):
+class LQT(LawController):
     """Discrete infinite-horizon LQT with integral state; outputs a force reference."""
 
     output = "force"
@@ -198,14 +197,6 @@ class LQT(Controller):
     int_error = property(lambda self: float(self.state[Z_INT_ERROR]), doc="x_I - int r (eq. 46)")
     saturated_steps = property(lambda self: int(self.state[Z_SATURATED]),
                                doc="controller steps at the force limit")
-
-    def compiled_step(self) -> CompiledStep | None:
-        """The compiled step where its estimator allows (``CompiledLaw``), else None."""
-        return self._law.step(self)
-
-    def compiles(self) -> bool:
-        """With the Kalman filter and the reference's own derivatives (``CompiledLaw``)."""
-        return CompiledLaw.compiles(self.params)
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p = self.params

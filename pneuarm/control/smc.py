@@ -19,8 +19,6 @@ import numpy as np
 from numba import njit
 
 from pneuarm.control.base import (
-    CompiledStep,
-    Controller,
     Measurement,
     PlantInfo,
     Reference,
@@ -31,6 +29,7 @@ from pneuarm.control.estimators import (
     CompiledLaw,
     EstimatedStateParams,
     KalmanEstimate,
+    LawController,
     ReferenceDerivatives,
     kalman_estimate,
     make_estimator,
@@ -100,7 +99,7 @@ def smc_compiled_step(data, y, row) -> int:
 
 
 @register("smc")
-class SlidingMode(Controller):
+class SlidingMode(LawController):
     """SMC with boundary layer; outputs the signed equivalent orifice area A_eq (m^2)."""
 
     output = "area"
@@ -125,14 +124,6 @@ class SlidingMode(Controller):
     s = property(lambda self: float(self.state[Z_S]), doc="the sliding variable (eq. 54), m/s^2")
     saturated_steps = property(lambda self: int(self.state[Z_SATURATED]),
                                doc="controller steps whose area passed +-A_max")
-
-    def compiled_step(self) -> CompiledStep | None:
-        """The compiled step where its estimator allows (``CompiledLaw``), else None."""
-        return self._law.step(self)
-
-    def compiles(self) -> bool:
-        """With the Kalman filter and the reference's own derivatives (``CompiledLaw``)."""
-        return CompiledLaw.compiles(self.params)
 
     def step(self, t: float, y: Measurement, ref: Reference) -> float:
         p, c = self.params, self.c
