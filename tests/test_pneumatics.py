@@ -27,6 +27,7 @@ from pneuarm.pneumatics.massflow_fit import exact_chamber_flow, fit_mass_flow
 from pneuarm.pneumatics.orifice import (
     R_LAMINAR,
     flow_coefficients,
+    flow_constants,
     flow_function,
     orifice_mass_flow,
 )
@@ -80,12 +81,12 @@ def test_laminar_secant_changes_flow_by_less_than_1p7_percent():
 
 def test_mass_flow_sign_per_direction():
     a = 1e-6
-    assert orifice_mass_flow(a, 6e5, T, 3e5, T, K, R, RCR) > 0  # charging from supply
-    assert orifice_mass_flow(a, 1e5, T, 3e5, T, K, R, RCR) < 0  # venting to exhaust
-    assert orifice_mass_flow(a, 3e5, T, 3e5, T, K, R, RCR) == 0.0
+    assert orifice_mass_flow(a, 6e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) > 0  # charging from supply
+    assert orifice_mass_flow(a, 1e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) < 0  # venting to exhaust
+    assert orifice_mass_flow(a, 3e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) == 0.0
     # flow is proportional to area (eq. 1)
-    assert orifice_mass_flow(2 * a, 6e5, T, 3e5, T, K, R, RCR) == pytest.approx(
-        2 * orifice_mass_flow(a, 6e5, T, 3e5, T, K, R, RCR))
+    assert orifice_mass_flow(2 * a, 6e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) == pytest.approx(
+        2 * orifice_mass_flow(a, 6e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR))
 
 
 C = actuator_const(ActuatorParams())

@@ -8,7 +8,7 @@ from pneuarm.pneumatics.cylinder import (
     pneumatic_force,
     pneumatic_stiffness,
 )
-from pneuarm.pneumatics.orifice import flow_function, orifice_mass_flow
+from pneuarm.pneumatics.orifice import flow_constants, flow_function, orifice_mass_flow
 from pneuarm.pneumatics.valve import equivalent_area, port_pressures, voltage_for_area
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "actuator_const",
     "equilibrium_state",
     "equivalent_area",
+    "flow_constants",
     "flow_function",
     "friction_force",
     "orifice_mass_flow",

@@ -22,7 +22,7 @@ from numba.extending import register_jitable
 
 from pneuarm import invariants as inv
 from pneuarm.params import ActuatorParams
-from pneuarm.pneumatics.orifice import flow_function, orifice_mass_flow
+from pneuarm.pneumatics.orifice import flow_constants, orifice_mass_flow, psi
 from pneuarm.pneumatics.valve import equivalent_area, port_pressures, spool_step
 
 STATE_SPOOL, STATE_M_A, STATE_M_B, STATE_P_A, STATE_P_B, STATE_MDOT_A, STATE_MDOT_B, \
@@ -84,6 +84,11 @@ class ActuatorConst(NamedTuple):
     fric_kp: float
     fric_kx: float
     tube_delay_s: float  # valve -> chamber transport delay of the tubing (0 = none)
+    # the gas's constants of the flow function (``orifice.flow_constants``: per substep they
+    # cost two pow() calls per orifice)
+    flow_c1: float
+    flow_c2: float
+    flow_edge: float
 
 
 def actuator_const(p: ActuatorParams) -> ActuatorConst:
@@ -132,6 +137,7 @@ def actuator_const(p: ActuatorParams) -> ActuatorConst:
         droop=c.supply_droop_pa_s_per_kg, heat_tau=g.heat_time_constant_s,
         fric_kp=f.pressure_gain, fric_kx=f.stroke_gain,
         tube_delay_s=c.tube_length_m / math.sqrt(g.k * g.r_j_per_kg_k * g.t_supply_k),
+        **dict(zip(("flow_c1", "flow_c2", "flow_edge"), flow_constants(g.k, g.r_j_per_kg_k, g.critical_ratio))),
     )
 
 
@@ -337,8 +343,9 @@ def actuator_substep(s: np.ndarray, x: float, u_cmd: float, c: ActuatorConst,
     va, vb = chamber_volumes(x, c)
     t_a = p_a * va / (m_a * c.r_gas)
     t_b = p_b * vb / (m_b * c.r_gas)
-    mdot_a = orifice_mass_flow(area, p_in_a, c.t_supply, p_a, t_a, c.k, c.r_gas, c.r_cr)
-    mdot_b = orifice_mass_flow(area, p_in_b, c.t_supply, p_b, t_b, c.k, c.r_gas, c.r_cr)
+    k, c1, c2, edge, r_cr = c.k, c.flow_c1, c.flow_c2, c.flow_edge, c.r_cr
+    mdot_a = orifice_mass_flow(area, p_in_a, c.t_supply, p_a, t_a, k, c1, c2, edge, r_cr)
+    mdot_b = orifice_mass_flow(area, p_in_b, c.t_supply, p_b, t_b, k, c1, c2, edge, r_cr)
     m_a, p_a, mdot_a = _chamber_update(m_a, p_a, va, mdot_a, p_in_a, c, dt)
     m_b, p_b, mdot_b = _chamber_update(m_b, p_b, vb, mdot_b, p_in_b, c, dt)
     s[STATE_M_A], s[STATE_M_B], s[STATE_P_A], s[STATE_P_B] = m_a, m_b, p_a, p_b
@@ -429,12 +436,13 @@ def force_rate_terms(x: float, v: float, p_a: float, p_b: float, c: ActuatorCons
     """
     v_a, v_b = chamber_volumes(x, c)
     t_s = c.t_supply
+    k, c1, c2, edge, r_cr = c.k, c.flow_c1, c.flow_c2, c.flow_edge, c.r_cr
     if extending:
-        psi_a = flow_function(c.p_s, p_a, t_s, c.k, c.r_gas, c.r_cr)
-        psi_b = flow_function(p_b, c.p_e, t_s, c.k, c.r_gas, c.r_cr)
+        psi_a = psi(c.p_s, p_a, t_s, k, c1, c2, edge, r_cr)
+        psi_b = psi(p_b, c.p_e, t_s, k, c1, c2, edge, r_cr)
     else:
-        psi_a = flow_function(p_a, c.p_e, t_s, c.k, c.r_gas, c.r_cr)
-        psi_b = flow_function(c.p_s, p_b, t_s, c.k, c.r_gas, c.r_cr)
+        psi_a = psi(p_a, c.p_e, t_s, k, c1, c2, edge, r_cr)
+        psi_b = psi(c.p_s, p_b, t_s, k, c1, c2, edge, r_cr)
     kk = 1.0 if c.isothermal else c.k
     gain = kk * c.r_gas * t_s * (c.area_a * psi_a / v_a + c.area_b * psi_b / v_b)
     drift = -kk * (p_a * c.area_a**2 / v_a + p_b * c.area_b**2 / v_b) * v
