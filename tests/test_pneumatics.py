@@ -27,8 +27,8 @@ from pneuarm.pneumatics.massflow_fit import exact_chamber_flow, fit_mass_flow
 from pneuarm.pneumatics.orifice import (
     R_LAMINAR,
     flow_coefficients,
-    flow_constants,
     flow_function,
+    orifice_flow,
     orifice_mass_flow,
 )
 from pneuarm.pneumatics.valve import (
@@ -81,12 +81,12 @@ def test_laminar_secant_changes_flow_by_less_than_1p7_percent():
 
 def test_mass_flow_sign_per_direction():
     a = 1e-6
-    assert orifice_mass_flow(a, 6e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) > 0  # charging from supply
-    assert orifice_mass_flow(a, 1e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) < 0  # venting to exhaust
-    assert orifice_mass_flow(a, 3e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) == 0.0
+    assert orifice_mass_flow(a, 6e5, T, 3e5, T, K, R, RCR) > 0  # charging from supply
+    assert orifice_mass_flow(a, 1e5, T, 3e5, T, K, R, RCR) < 0  # venting to exhaust
+    assert orifice_mass_flow(a, 3e5, T, 3e5, T, K, R, RCR) == 0.0
     # flow is proportional to area (eq. 1)
-    assert orifice_mass_flow(2 * a, 6e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR) == pytest.approx(
-        2 * orifice_mass_flow(a, 6e5, T, 3e5, T, K, *flow_constants(K, R, RCR), RCR))
+    assert orifice_mass_flow(2 * a, 6e5, T, 3e5, T, K, R, RCR) == pytest.approx(
+        2 * orifice_mass_flow(a, 6e5, T, 3e5, T, K, R, RCR))
 
 
 C = actuator_const(ActuatorParams())
@@ -275,3 +275,17 @@ def test_nearly_empty_chamber_and_end_stop_stay_physical():
     assert np.all(np.isfinite(s))
     assert s[STATE_P_A] >= C.p_e * 0.99 and s[STATE_M_A] > 0
     assert s[STATE_P_B] <= C.p_s * 1.01
+
+
+def test_the_kernels_flow_with_the_actuators_gas_constants_is_the_flow_function_bit_for_bit():
+    """The substep's orifice flow (``orifice_flow`` on the constants ``actuator_const`` stored
+    once) equals ``orifice_mass_flow`` from the gas's k, R and r_cr, to the last bit, in every
+    regime: choked, eq. 4, the secant within 0.1 % of equal pressures, none, and out of the
+    chamber."""
+    c = actuator_const(ActuatorParams())
+    a = 2e-6
+    for p_port, p_ch in ((6e5, 1.5e5), (6e5, 4.5e5), (6e5, 5.9995e5), (6e5, 6e5), (1e5, 3e5),
+                         (1e5, 1.0004e5), (3e5, 1e5)):
+        want = orifice_mass_flow(a, p_port, c.t_supply, p_ch, 310.0, c.k, c.r_gas, c.r_cr)
+        got = orifice_flow(a, p_port, c.t_supply, p_ch, 310.0, c.k, c.flow_c1, c.flow_c2, c.flow_edge, c.r_cr)
+        assert got == want, (p_port, p_ch, got, want)

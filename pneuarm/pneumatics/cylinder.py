@@ -22,7 +22,7 @@ from numba.extending import register_jitable
 
 from pneuarm import invariants as inv
 from pneuarm.params import ActuatorParams
-from pneuarm.pneumatics.orifice import flow_constants, orifice_mass_flow, psi
+from pneuarm.pneumatics.orifice import flow_constants, orifice_flow, psi
 from pneuarm.pneumatics.valve import equivalent_area, port_pressures, spool_step
 
 STATE_SPOOL, STATE_M_A, STATE_M_B, STATE_P_A, STATE_P_B, STATE_MDOT_A, STATE_MDOT_B, \
@@ -344,8 +344,8 @@ def actuator_substep(s: np.ndarray, x: float, u_cmd: float, c: ActuatorConst,
     t_a = p_a * va / (m_a * c.r_gas)
     t_b = p_b * vb / (m_b * c.r_gas)
     k, c1, c2, edge, r_cr = c.k, c.flow_c1, c.flow_c2, c.flow_edge, c.r_cr
-    mdot_a = orifice_mass_flow(area, p_in_a, c.t_supply, p_a, t_a, k, c1, c2, edge, r_cr)
-    mdot_b = orifice_mass_flow(area, p_in_b, c.t_supply, p_b, t_b, k, c1, c2, edge, r_cr)
+    mdot_a = orifice_flow(area, p_in_a, c.t_supply, p_a, t_a, k, c1, c2, edge, r_cr)
+    mdot_b = orifice_flow(area, p_in_b, c.t_supply, p_b, t_b, k, c1, c2, edge, r_cr)
     m_a, p_a, mdot_a = _chamber_update(m_a, p_a, va, mdot_a, p_in_a, c, dt)
     m_b, p_b, mdot_b = _chamber_update(m_b, p_b, vb, mdot_b, p_in_b, c, dt)
     s[STATE_M_A], s[STATE_M_B], s[STATE_P_A], s[STATE_P_B] = m_a, m_b, p_a, p_b

@@ -27,8 +27,7 @@ def exact_chamber_flow(area: np.ndarray, p: np.ndarray, c: ActuatorConst) -> np.
     for idx in np.ndindex(area.shape):
         a = area[idx]
         port = c.p_s if a >= 0 else c.p_e
-        out[idx] = orifice_mass_flow(abs(a), port, c.t_supply, p[idx], c.t_supply, c.k, c.flow_c1, c.flow_c2,
-                                     c.flow_edge, c.r_cr)
+        out[idx] = orifice_mass_flow(abs(a), port, c.t_supply, p[idx], c.t_supply, c.k, c.r_gas, c.r_cr)
     return out
 
 

@@ -62,15 +62,23 @@ def flow_function(p_up: float, p_down: float, t_up: float, k: float, r_gas: floa
 
 
 @njit(cache=True)
+def orifice_flow(area_m2: float, p_port: float, t_port: float, p_chamber: float,
+                 t_chamber: float, k: float, c1: float, c2: float, edge: float,
+                 r_cr: float) -> float:
+    """``orifice_mass_flow`` with the gas's ``flow_constants`` (c1, c2, edge) given: the
+    kernel's, whose actuators hold them."""
+    if p_port >= p_chamber:
+        return area_m2 * psi(p_port, p_chamber, t_port, k, c1, c2, edge, r_cr)
+    return -area_m2 * psi(p_chamber, p_port, t_chamber, k, c1, c2, edge, r_cr)
+
+
+@njit(cache=True)
 def orifice_mass_flow(area_m2: float, p_port: float, t_port: float, p_chamber: float,
-                      t_chamber: float, k: float, c1: float, c2: float, edge: float,
-                      r_cr: float) -> float:
-    """Mass flow into a chamber (kg/s, negative = out) through an orifice of area c_d A, the
-    gas's ``flow_constants`` (c1, c2, edge) given.
+                      t_chamber: float, k: float, r_gas: float, r_cr: float) -> float:
+    """Mass flow into a chamber (kg/s, negative = out) through an orifice of area c_d A.
 
     eq. 1: mdot = A c_d Psi(P_d, P_u); the direction follows the pressures (eqs. 2-3): the
     port (supply or exhaust side) is upstream when its pressure is higher.
     """
-    if p_port >= p_chamber:
-        return area_m2 * psi(p_port, p_chamber, t_port, k, c1, c2, edge, r_cr)
-    return -area_m2 * psi(p_chamber, p_port, t_chamber, k, c1, c2, edge, r_cr)
+    c1, c2, edge = flow_constants(k, r_gas, r_cr)
+    return orifice_flow(area_m2, p_port, t_port, p_chamber, t_chamber, k, c1, c2, edge, r_cr)
