@@ -122,21 +122,23 @@ def bench_sim(out_dir: Path | None = None, sim_seconds: float = 20.0, repeats: i
     def pid_1khz():
         return registry()[axis.controller](axis.controller_params.replace(rate_hz=1000.0))
 
+    def withheld(c):
+        """``c`` stepping in Python: its compiled step withheld, and said so (``compiles``:
+        the loop does not wait for it)."""
+        c.compiled_step, c.compiles = (lambda: None), (lambda: False)
+        return c
+
     def python_controller():
         """The PID at 1 kHz stepping in Python at every tick (its compiled step withheld):
         what a user's controller without a compiled step costs, the loop's Python around it
         included (every tick a Python tick: MIN_COMPILED_TICKS)."""
-        c = pid_1khz()
-        c.compiled_step = lambda: None
-        return c
+        return withheld(pid_1khz())
 
     def benchmark_controller(name: str, compiled: bool):
         """A benchmark controller of §4.2 at its defaults (100 Hz), with its compiled step or
         with it withheld (stepping in Python, the ticks between its steps compiled)."""
         c = registry()[name]()
-        if not compiled:
-            c.compiled_step = lambda: None
-        return c
+        return c if compiled else withheld(c)
 
     hw = load_scenario(TESTBED_SCENARIO, ["plant.preset=hardware"])
     hw_plant = Testbed(hw.plant_params, hw.sensors)  # every realism option on (issue 13)

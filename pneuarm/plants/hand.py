@@ -237,7 +237,7 @@ class RobotAlone:
 
     The hand is a kinematic tree of its own added after the robot's elements (``add_hand``), so
     every robot quantity of the two models comes out of the same operations: the robot's
-    trajectory alone is the one with the parked hand bit for bit (tests/test_events.py).
+    trajectory alone is the one with the parked hand bit for bit (tests/test_robot_strikes.py).
     ``enter`` copies the robot's part of the data with the hand (``ALONE_FIELDS``: the leading
     block of each array; the time) into ``data`` before a run of compiled ticks, ``leave``
     copies it back after: what the plant's Python ticks, renderers, the viewer and recordings

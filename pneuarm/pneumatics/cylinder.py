@@ -120,6 +120,7 @@ def actuator_const(p: ActuatorParams) -> ActuatorConst:
     else:
         t_min = g.t_supply_k * (P_FLOOR_PA / p_top) ** ((g.k - 1.0) / g.k)
         t_max = g.t_supply_k * g.k * ratio ** (g.k - 1.0)
+    flow_c1, flow_c2, flow_edge = flow_constants(g.k, g.r_j_per_kg_k, g.critical_ratio)
     return ActuatorConst(
         k=g.k, r_gas=g.r_j_per_kg_k, r_cr=g.critical_ratio, t_supply=g.t_supply_k,
         p_atm=g.p_atm_pa, isothermal=isothermal,
@@ -137,7 +138,7 @@ def actuator_const(p: ActuatorParams) -> ActuatorConst:
         droop=c.supply_droop_pa_s_per_kg, heat_tau=g.heat_time_constant_s,
         fric_kp=f.pressure_gain, fric_kx=f.stroke_gain,
         tube_delay_s=c.tube_length_m / math.sqrt(g.k * g.r_j_per_kg_k * g.t_supply_k),
-        **dict(zip(("flow_c1", "flow_c2", "flow_edge"), flow_constants(g.k, g.r_j_per_kg_k, g.critical_ratio))),
+        flow_c1=flow_c1, flow_c2=flow_c2, flow_edge=flow_edge,
     )
 
 

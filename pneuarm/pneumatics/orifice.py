@@ -24,13 +24,13 @@ def flow_coefficients(k: float, r_gas: float) -> tuple[float, float]:
 
 @njit(cache=True)
 def flow_constants(k: float, r_gas: float, r_cr: float) -> tuple[float, float, float]:
-    """A gas's constants of eqs. 4-5, computed once per actuator (``ActuatorConst.flow_c1``, ``flow_c2``,
-    ``flow_edge``): C1
-    of eq. 7; the choked value, eq. 4 at r_cr (eq. 4 and eq. 5 meet at the critical ratio only
-    if r_cr is the gas's own critical ratio; with the rounded 0.528 of §3.1 the choked value is
-    taken from eq. 4 at r_cr so that the flow stays continuous there: the difference to eq. 7's
-    C2 is 0.02 %); and eq. 4 at ``R_LAMINAR``, where the secant to r = 1 starts."""
-    c1 = math.sqrt(2.0 * k / (r_gas * (k - 1.0)))
+    """A gas's constants of eqs. 4-5, computed once per actuator (``ActuatorConst.flow_c1``,
+    ``flow_c2``, ``flow_edge``): C1 of eq. 7; the choked value, eq. 4 at r_cr (eq. 4 and eq. 5
+    meet at the critical ratio only if r_cr is the gas's own critical ratio; with the rounded
+    0.528 of §3.1 the choked value is taken from eq. 4 at r_cr so that the flow stays
+    continuous there: the difference to eq. 7's C2 is 0.02 %); and eq. 4 at ``R_LAMINAR``,
+    where the secant to r = 1 starts."""
+    c1, _ = flow_coefficients(k, r_gas)
     c2 = c1 * r_cr ** (1.0 / k) * math.sqrt(1.0 - r_cr ** ((k - 1.0) / k))
     edge = c1 * R_LAMINAR ** (1.0 / k) * math.sqrt(1.0 - R_LAMINAR ** ((k - 1.0) / k))
     return c1, c2, edge
